@@ -1,0 +1,250 @@
+"""Overdamped dynamics: the compiled time loop and the state it advances.
+
+One step, from the state at time t (positions X, polarities p, tractions f):
+
+    1. geometry + forces  : Xc, A, L, W and dW/dX of every cell          (energy)
+    2. traction           : f_m^a = sum_alpha f_alpha p_alpha / M_alpha    (active)
+    3. velocity           : u_m = (I - n n^T)(f_m^a - dW/dX_m) / zeta      (geometry: tangent)
+    4. move + project     : X <- put_back(X + u dt); u <- (X(t+dt) - X(t))/dt (chord velocity)
+    5. springs            : f_alpha += -kappa (p_alpha . u_alpha - v) dt      (p at t)
+    6. polarity           : p <- Rot(Omega dt) p, Omega = I_alpha^-1 Gamma0; tangent at new Xc, |p|=1
+    7. T1                 : bonds shorter than l_T1 flipped, shortest first, ties by index,
+                            skipping bonds whose cells an earlier flip of the step touched;
+                            polarities of the flipped cells re-projected
+    8. record             : every ``record_stride`` steps, a sample of the new state
+
+Steps 5-6 use the smooth motion of 4, so a T1's jump never enters ``u``. The loop stays in
+compiled code and returns to Python only when asked (n steps done), when an output buffer
+needs flushing, or when the integration goes unstable.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ._jit import kernel, literally
+
+from .active import add_traction, corotate_and_load, reproject_polarity
+from .energy import energy_gradient_kernel
+from .geometry import SPHERE, disp, normal, put_back
+from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
+
+# Status codes returned by ``advance``.
+STATUS_DONE = 0
+STATUS_FLUSH = 1
+STATUS_NONFINITE = 2
+STATUS_INVERTED = 3
+STATUS_TOPOLOGY = 4
+
+# Indices into the int64 ``counters`` array.
+C_T1 = 0
+C_REFUSED_THREE_SIDED = 1
+C_REFUSED_NEIGHBOURS = 2
+C_REFUSED_MAX_SIDES = 3
+C_DEFERRED = 4
+N_COUNTERS = 5
+
+# Indices into the float64 ``fparams`` array.
+P_K, P_A0, P_LAMBDA, P_KAPPA, P_V, P_DT, P_LT1, P_LNEW = range(8)
+
+# Columns of the series buffer.
+SERIES_VARS = ("time", "vt", "F", "W", "n_t1", "mean_speed")
+N_SERIES = len(SERIES_VARS)
+EVENT_COLS = ("step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B")
+
+
+@kernel
+def velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind, params, active):
+    """Tangential velocities ``(I - n n^T)(f^a - dW/dX)`` into ``force`` (V, 3); return sum |u|^2."""
+    literally(kind)  # compile one specialisation per geometry
+    V = X.shape[0]
+    for m in range(V):
+        force[m, 0] = -grad[m, 0]
+        force[m, 1] = -grad[m, 1]
+        force[m, 2] = -grad[m, 2]
+    if active:
+        add_traction(cell_vertices, cell_sides, polarity, traction, force)
+    s2 = 0.0
+    for m in range(V):
+        nx, ny, nz = normal(kind, params, X[m, 0], X[m, 1], X[m, 2])
+        fn = force[m, 0] * nx + force[m, 1] * ny + force[m, 2] * nz
+        force[m, 0] -= fn * nx
+        force[m, 1] -= fn * ny
+        force[m, 2] -= fn * nz
+        s2 += force[m, 0] ** 2 + force[m, 1] ** 2 + force[m, 2] ** 2
+    return s2
+
+
+@kernel
+def sample_state(X, cell_vertices, cell_sides, bonds, polarity, traction, kind, params, fparams,
+                 active, grad, force, centres, sarea, scratch, lengths):
+    """(W, F, mean speed) of the current state; bond lengths into ``lengths`` (E,).
+
+    The speed is the instantaneous tangential velocity of the state, so a sample depends on
+    the state alone, not on how it was reached.
+    """
+    literally(kind)  # compile one specialisation per geometry
+    W = energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, fparams[P_K],
+                               fparams[P_A0], fparams[P_LAMBDA], grad, centres, sarea, scratch)
+    velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind, params, active)
+    sp = 0.0
+    for m in range(X.shape[0]):
+        sp += np.sqrt(force[m, 0] ** 2 + force[m, 1] ** 2 + force[m, 2] ** 2)
+    for b in range(bonds.shape[0]):
+        i = bonds[b, 0]
+        j = bonds[b, 1]
+        dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+        lengths[b] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    return W, traction.mean(), sp / X.shape[0]
+
+
+@kernel
+def record_sample(step, X, cell_vertices, cell_sides, bonds, polarity, traction, kind, params,
+                  fparams, active, counters, tracker, bl_prev, series, n_series, bl_buf, bl_step,
+                  n_bl, grad, force, centres, sarea, scratch, lengths):
+    """Append a sample of the state at ``step`` to ``series``; track the ends of decreases of F.
+
+    ``tracker`` (3,) float64 holds (F of the previous sample, 1 if it was a decrease, its step).
+    When the previous sample ended a decrease of F, its bond lengths (kept in ``bl_prev``) are
+    appended to ``bl_buf`` (rows float32) with its step in ``bl_step``.
+    """
+    literally(kind)  # compile one specialisation per geometry
+    dt = fparams[P_DT]
+    W, F, sp = sample_state(X, cell_vertices, cell_sides, bonds, polarity, traction, kind, params,
+                            fparams, active, grad, force, centres, sarea, scratch, lengths)
+    k = n_series[0]
+    series[k, 0] = step * dt
+    series[k, 1] = fparams[P_V] * step * dt
+    series[k, 2] = F
+    series[k, 3] = W
+    series[k, 4] = counters[C_T1]
+    series[k, 5] = sp
+    n_series[0] = k + 1
+    if active:
+        dec = 1.0 if (tracker[2] >= 0 and F < tracker[0]) else 0.0
+        if tracker[1] > 0.5 and dec < 0.5:
+            r = n_bl[0]
+            for b in range(bl_prev.shape[0]):
+                bl_buf[r, b] = bl_prev[b]
+            bl_step[r] = np.int64(tracker[2])
+            n_bl[0] = r + 1
+        tracker[0] = F
+        tracker[1] = dec
+        tracker[2] = step
+        for b in range(bl_prev.shape[0]):
+            bl_prev[b] = lengths[b]
+
+
+@kernel
+def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
+            kind, params, fparams, active, step0, n_steps, record_stride,
+            counters, tracker, bl_prev,
+            series, n_series, bl_buf, bl_step, n_bl, events, n_events,
+            grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
+            cells4, touched_cells):
+    """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
+
+    State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
+    (N_COUNTERS,) int64, tracker (3,) float64, bl_prev (E,) float64.
+    Outputs appended: series (cap, N_SERIES) float64 with counter n_series (1,); bl_buf
+    (cap, E) float32 with bl_step (cap,) int64 and counter n_bl (1,); events (cap, 6) int64
+    with counter n_events (1,). The loop returns before a buffer could overflow.
+
+    Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
+    cell (inverted) or bond (topology) when there is one.
+    """
+    literally(kind)  # compile one specialisation per geometry
+    dt = fparams[P_DT]
+    kappa = fparams[P_KAPPA]
+    v = fparams[P_V]
+    lt1_sq = fparams[P_LT1] ** 2
+    l_new = fparams[P_LNEW]
+    V = X.shape[0]
+    E = bonds.shape[0]
+    inv_dt = 1.0 / dt
+    for s in range(n_steps):
+        step = step0 + s
+        if (n_series[0] + 1 > series.shape[0] or n_bl[0] + 1 > bl_buf.shape[0]
+                or n_events[0] + E > events.shape[0]):
+            return s, STATUS_FLUSH, -1
+        energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, fparams[P_K],
+                               fparams[P_A0], fparams[P_LAMBDA], grad, centres, sarea, scratch)
+        for c in range(cell_sides.shape[0]):
+            if not sarea[c] > 0.0:
+                return s, STATUS_INVERTED, c
+        s2 = velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind,
+                        params, active)
+        if not np.isfinite(s2):
+            return s, STATUS_NONFINITE, -1
+        for m in range(V):
+            X_old[m, 0] = X[m, 0]
+            X_old[m, 1] = X[m, 1]
+            X_old[m, 2] = X[m, 2]
+            X[m, 0] += force[m, 0] * dt
+            X[m, 1] += force[m, 1] * dt
+            X[m, 2] += force[m, 2] * dt
+            put_back(kind, params, X, m)
+            dx, dy, dz = disp(kind, params, X_old[m, 0], X_old[m, 1], X_old[m, 2],
+                              X[m, 0], X[m, 1], X[m, 2])
+            force[m, 0] = dx * inv_dt
+            force[m, 1] = dy * inv_dt
+            force[m, 2] = dz * inv_dt
+        corotate_and_load(X_old, force, cell_vertices, cell_sides, centres, kind, params,
+                          polarity, traction, kappa, v, dt, active)
+
+        # T1 transitions on the new positions.
+        n_cand = 0
+        for b in range(E):
+            i = bonds[b, 0]
+            j = bonds[b, 1]
+            dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+            l2 = dx * dx + dy * dy + dz * dz
+            if l2 < lt1_sq:
+                # Insertion sort by (length, index): candidates are few.
+                p = n_cand
+                while p > 0 and cand_len[p - 1] > l2:
+                    cand[p] = cand[p - 1]
+                    cand_len[p] = cand_len[p - 1]
+                    p -= 1
+                cand[p] = b
+                cand_len[p] = l2
+                n_cand += 1
+        if n_cand > 0:
+            n_touched = 0
+            for idx in range(n_cand):
+                b = cand[idx]
+                if not bond_cells(b, bonds, vertex_cells, cell_vertices, cell_sides, cells4):
+                    return s + 1, STATUS_TOPOLOGY, b
+                skip = False
+                for q in range(4):
+                    if touched[cells4[q]]:
+                        skip = True
+                if skip:
+                    counters[C_DEFERRED] += 1
+                    continue
+                code = t1_flip(b, X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds,
+                               kind, params, l_new, cells4)
+                if code == T1_DONE:
+                    counters[C_T1] += 1
+                    r = n_events[0]
+                    events[r, 0] = step
+                    events[r, 1] = b
+                    for q in range(4):
+                        events[r, 2 + q] = cells4[q]
+                        touched[cells4[q]] = True
+                        touched_cells[n_touched] = cells4[q]
+                        n_touched += 1
+                    n_events[0] = r + 1
+                elif code == T1_BAD_TOPOLOGY:
+                    return s + 1, STATUS_TOPOLOGY, b
+                else:
+                    counters[code] += 1
+            reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity,
+                               touched_cells, n_touched)
+            for q in range(n_touched):
+                touched[touched_cells[q]] = False
+
+        if (step + 1) % record_stride == 0:
+            record_sample(step + 1, X, cell_vertices, cell_sides, bonds, polarity, traction, kind,
+                          params, fparams, active, counters, tracker, bl_prev, series, n_series,
+                          bl_buf, bl_step, n_bl, grad, force, centres, sarea, scratch, lengths)
+    return n_steps, STATUS_DONE, -1

@@ -1,0 +1,17 @@
+"""Typed errors raised by the engine, each naming the offending parameter, cell or bond."""
+
+
+class VertexflowError(Exception):
+    """Base class of the package's errors."""
+
+
+class TopologyError(VertexflowError):
+    """The cell network broke an invariant (Euler counts, trivalence, orientation, sides)."""
+
+
+class UnstableError(VertexflowError):
+    """The integration went unstable (NaN or inf, an inverted cell, a vertex off the manifold)."""
+
+
+class ConfigError(VertexflowError, ValueError):
+    """A parameter is outside its allowed range or a configuration key is unknown."""

@@ -1,0 +1,294 @@
+"""The cell network: a trivalent polygon mesh stored as fixed-size integer tables.
+
+Topology tables (all int32; counts are invariant under T1, so sizes never change):
+
+* ``cell_vertices`` (N, MAX_SIDES): vertex indices of each cell in counter-clockwise order
+  seen from outside (along the tissue normal), padded with -1.
+* ``cell_sides`` (N,): number of sides M of each cell.
+* ``vertex_cells`` (V, 3): the three cells around each vertex (unordered).
+* ``bonds`` (E, 2): the two vertices of each bond.
+* ``vertex_bonds`` (V, 3): the three bonds at each vertex (unordered).
+
+On the sphere ``V = 2(N-2)`` and ``E = 3(N-2)``; on the torus ``V = 2N`` and ``E = 3N``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial import SphericalVoronoi
+
+from .errors import TopologyError
+from .geometry import PeriodicBox, Sphere
+
+MAX_SIDES = 24
+
+#: Independent random streams spawned from one seed; the index of each is fixed forever so
+#: adding a stream never changes the others.
+STREAM_CENTRES, STREAM_POLARITY, STREAM_SPARE1, STREAM_SPARE2 = range(4)
+
+
+def random_streams(seed: int) -> list[np.random.Generator]:
+    """Independent generators for centres, polarities, ... spawned from one ``seed``."""
+    children = np.random.SeedSequence(seed).spawn(4)
+    return [np.random.default_rng(c) for c in children]
+
+
+@dataclass
+class Tissue:
+    """A vertex-model tissue: positions, topology, and the cells' polarity and traction.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float64, vertex positions (length units sqrt(A0)).
+    cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds : topology tables (see module).
+    polarity : (N, 3) float64, unit polarity ``p_alpha`` tangent at each cell centre.
+    traction : (N,) float64, signed traction magnitude ``f_alpha`` (force units K A0^(3/2)).
+    geometry : ``Sphere`` or ``PeriodicBox``.
+    K, A0, Lambda : area stiffness, preferred area and perimeter tension of the energy.
+    """
+
+    vertices: np.ndarray
+    cell_vertices: np.ndarray
+    cell_sides: np.ndarray
+    vertex_cells: np.ndarray
+    bonds: np.ndarray
+    vertex_bonds: np.ndarray
+    polarity: np.ndarray
+    traction: np.ndarray
+    geometry: Sphere | PeriodicBox
+    K: float = 1.0
+    A0: float = 1.0
+    Lambda: float = 0.1
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cell_sides.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_bonds(self) -> int:
+        return int(self.bonds.shape[0])
+
+    @property
+    def cells(self) -> list[np.ndarray]:
+        """List of N int arrays of vertex indices, counter-clockwise seen from outside."""
+        return [self.cell_vertices[c, : self.cell_sides[c]].copy() for c in range(self.n_cells)]
+
+    def copy(self) -> "Tissue":
+        arrays = {
+            k: np.array(getattr(self, k), copy=True)
+            for k in ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds",
+                      "vertex_bonds", "polarity", "traction")
+        }
+        return replace(self, meta=dict(self.meta), **arrays)
+
+    def centres(self) -> np.ndarray:
+        """Cell centres ``Xc`` (N, 3): the plain vertex mean (minimum image on the torus)."""
+        out = np.empty((self.n_cells, 3))
+        for c, cell in enumerate(self.cells):
+            x = self.vertices[cell]
+            out[c] = x[0] + self.geometry.displacement(x[0], x).mean(axis=0)
+        return out
+
+    def areas(self) -> np.ndarray:
+        """Cell areas (N,) by the centroid triangulation of MODEL.md."""
+        return np.array([self.geometry.cell_area(self.vertices[c]) for c in self.cells])
+
+    def perimeters(self) -> np.ndarray:
+        """Cell perimeters (N,)."""
+        out = np.empty(self.n_cells)
+        for k, cell in enumerate(self.cells):
+            x = self.vertices[cell]
+            d = self.geometry.displacement(x, np.roll(x, -1, axis=0))
+            out[k] = np.linalg.norm(d, axis=1).sum()
+        return out
+
+    def bond_lengths(self) -> np.ndarray:
+        """Bond lengths (E,)."""
+        x = self.vertices
+        return np.linalg.norm(self.geometry.displacement(x[self.bonds[:, 0]], x[self.bonds[:, 1]]), axis=1)
+
+    def signed_areas(self) -> np.ndarray:
+        """Signed centroid-triangulation areas (N,): positive for a counter-clockwise cell."""
+        out = np.empty(self.n_cells)
+        for k, cell in enumerate(self.cells):
+            x = self.vertices[cell]
+            y = self.geometry.displacement(x[0], x)
+            a = y - y.mean(axis=0)
+            n = self.geometry.normal(x[0] + y.mean(axis=0))
+            out[k] = 0.5 * float(np.sum(np.cross(a, np.roll(a, -1, axis=0)) @ n))
+        return out
+
+    def neighbour_pairs(self) -> set[tuple[int, int]]:
+        """Set of (alpha, beta), alpha < beta, of cells that share a bond."""
+        pairs = set()
+        for b in range(self.n_bonds):
+            i, j = self.bonds[b]
+            common = sorted(set(self.vertex_cells[i]) & set(self.vertex_cells[j]))
+            pairs.add((int(common[0]), int(common[1])))
+        return pairs
+
+
+def build_topology(cells: list[np.ndarray], n_vertices: int):
+    """Topology tables from cell polygons.
+
+    Parameters
+    ----------
+    cells : list of N int arrays, vertex indices in cyclic order.
+    n_vertices : V.
+
+    Returns
+    -------
+    cell_vertices (N, MAX_SIDES), cell_sides (N,), vertex_cells (V, 3), bonds (E, 2),
+    vertex_bonds (V, 3), all int32.
+    """
+    n = len(cells)
+    cell_vertices = np.full((n, MAX_SIDES), -1, dtype=np.int32)
+    cell_sides = np.zeros(n, dtype=np.int32)
+    vertex_cells = np.full((n_vertices, 3), -1, dtype=np.int32)
+    filled = np.zeros(n_vertices, dtype=np.int64)
+    bond_index: dict[tuple[int, int], int] = {}
+    for c, cell in enumerate(cells):
+        m = len(cell)
+        if m < 3:
+            raise TopologyError(f"cell {c} has {m} sides; every cell needs at least 3")
+        if m > MAX_SIDES:
+            raise TopologyError(f"cell {c} has {m} sides; at most {MAX_SIDES} are supported")
+        cell_vertices[c, :m] = cell
+        cell_sides[c] = m
+        for k in range(m):
+            v = int(cell[k])
+            if filled[v] >= 3:
+                raise TopologyError(f"vertex {v} belongs to more than 3 cells; the network must be trivalent")
+            vertex_cells[v, filled[v]] = c
+            filled[v] += 1
+            w = int(cell[(k + 1) % m])
+            key = (min(v, w), max(v, w))
+            bond_index.setdefault(key, len(bond_index))
+    if np.any(filled != 3):
+        v = int(np.flatnonzero(filled != 3)[0])
+        raise TopologyError(f"vertex {v} belongs to {filled[v]} cells; the network must be trivalent")
+    bonds = np.array(sorted(bond_index, key=bond_index.get), dtype=np.int32).reshape(-1, 2)
+    vertex_bonds = np.full((n_vertices, 3), -1, dtype=np.int32)
+    nb = np.zeros(n_vertices, dtype=np.int64)
+    for b, (i, j) in enumerate(bonds):
+        for v in (i, j):
+            if nb[v] >= 3:
+                raise TopologyError(f"vertex {v} has more than 3 bonds")
+            vertex_bonds[v, nb[v]] = b
+            nb[v] += 1
+    return cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds
+
+
+def expected_counts(n_cells: int, geometry) -> tuple[int, int]:
+    """(V, E) fixed by Euler's formula: sphere 2(N-2), 3(N-2); torus 2N, 3N."""
+    if isinstance(geometry, Sphere):
+        return 2 * (n_cells - 2), 3 * (n_cells - 2)
+    return 2 * n_cells, 3 * n_cells
+
+
+def validate(tissue: Tissue, *, geometry: bool = True) -> None:
+    """Check every invariant of the network; raise ``TopologyError`` naming the first broken one.
+
+    Euler counts, at least 3 sides per cell, every vertex in exactly 3 cells and 3 bonds,
+    tables mutually consistent, each bond shared by exactly two cells traversing it in opposite
+    directions, mean number of sides exactly ``6 - 12/N`` (sphere) or 6 (torus), and every
+    cell positively oriented (counter-clockwise seen from outside). The combinatorial
+    orientation (each bond traversed once each way) is always checked; ``geometry=False``
+    skips the signed-area check, for networks whose positions are deliberately arbitrary.
+    """
+    t = tissue
+    n = t.n_cells
+    V, E = expected_counts(n, t.geometry)
+    if t.n_vertices != V or t.n_bonds != E:
+        raise TopologyError(f"counts V={t.n_vertices}, E={t.n_bonds}; Euler requires V={V}, E={E} for N={n}")
+    sides = t.cell_sides
+    if np.any(sides < 3):
+        c = int(np.flatnonzero(sides < 3)[0])
+        raise TopologyError(f"cell {c} has {sides[c]} sides; every cell needs at least 3")
+    want_total = 6 * n - 12 if isinstance(t.geometry, Sphere) else 6 * n
+    if int(sides.sum()) != want_total:
+        raise TopologyError(f"sum of sides {int(sides.sum())} != {want_total}: mean sides must be exactly "
+                            f"{'6 - 12/N' if isinstance(t.geometry, Sphere) else '6'}")
+    if not np.all(np.isfinite(t.vertices)):
+        raise TopologyError("non-finite vertex positions")
+    # Rebuild the tables from the cell lists and compare as sets.
+    cv, cs, vc, bonds, vb = build_topology(t.cells, V)
+    for v in range(V):
+        if set(vc[v]) != set(t.vertex_cells[v]):
+            raise TopologyError(f"vertex_cells of vertex {v} is {sorted(t.vertex_cells[v])}, cells say {sorted(vc[v])}")
+    want_bonds = {tuple(sorted(map(int, b))) for b in bonds}
+    have_bonds = {tuple(sorted(map(int, b))) for b in t.bonds}
+    if want_bonds != have_bonds or len(have_bonds) != E:
+        raise TopologyError("bond table disagrees with the cell polygons")
+    for v in range(V):
+        for b in t.vertex_bonds[v]:
+            if v not in t.bonds[b]:
+                raise TopologyError(f"vertex_bonds of vertex {v} lists bond {b}, which does not touch it")
+    # Each directed edge appears once: the two cells of a bond traverse it oppositely.
+    directed = set()
+    for c, cell in enumerate(t.cells):
+        m = len(cell)
+        if len(set(cell.tolist())) != m:
+            raise TopologyError(f"cell {c} repeats a vertex")
+        for k in range(m):
+            e = (int(cell[k]), int(cell[(k + 1) % m]))
+            if e in directed:
+                raise TopologyError(f"edge {e} traversed twice in the same direction (cell {c}): orientation broken")
+            directed.add(e)
+    if not geometry:
+        return
+    sa = t.signed_areas()
+    if np.any(sa <= 0):
+        c = int(np.argmin(sa))
+        raise TopologyError(f"cell {c} is not positively oriented (signed area {sa[c]:.3g})")
+
+
+def _tangent_unit(geometry, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Unit vectors uniform in the tangent plane at each of ``points`` (N, 3)."""
+    p = geometry.tangent(points, rng.normal(size=points.shape))
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
+                  A0: float = 1.0) -> Tissue:
+    """A random spherical tissue: Voronoi cells of ``n_cells`` uniform random centres.
+
+    Centres are uniform on the sphere of radius ``R = sqrt(N A0 / (4 pi))``; the cells are their
+    spherical Voronoi diagram; polarities are uniform in the tangent plane at each cell's centre
+    (drawn from an independent stream); tractions are 0.
+
+    >>> t = sphere_tissue(50, seed=1)
+    >>> t.vertices.shape, t.bonds.shape
+    ((96, 3), (144, 2))
+    """
+    if int(n_cells) != n_cells or n_cells < 4:
+        raise ValueError(f"n_cells must be an integer >= 4 for a sphere, got {n_cells}")
+    n_cells = int(n_cells)
+    geometry = Sphere.for_cells(n_cells, A0)
+    streams = random_streams(seed)
+    pts = streams[STREAM_CENTRES].normal(size=(n_cells, 3))
+    pts *= geometry.radius / np.linalg.norm(pts, axis=1, keepdims=True)
+    sv = SphericalVoronoi(pts, radius=geometry.radius)
+    sv.sort_vertices_of_regions()
+    X = geometry.put_back(np.asarray(sv.vertices, float))
+    cells = []
+    for region in sv.regions:
+        cell = np.asarray(region, dtype=np.int64)
+        x = X[cell]
+        a = x - x.mean(axis=0)
+        if np.sum(np.cross(a, np.roll(a, -1, axis=0)) @ x.mean(axis=0)) < 0:
+            cell = cell[::-1]
+        cells.append(cell)
+    cv, cs, vc, bonds, vb = build_topology(cells, X.shape[0])
+    tissue = Tissue(X, cv, cs, vc, bonds, vb, np.zeros((n_cells, 3)), np.zeros(n_cells), geometry,
+                    K=K, A0=A0, Lambda=Lambda, meta={"seed": int(seed)})
+    tissue.polarity = _tangent_unit(geometry, tissue.centres(), streams[STREAM_POLARITY])
+    validate(tissue)
+    return tissue

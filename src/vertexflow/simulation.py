@@ -1,0 +1,154 @@
+"""``Simulation``: owns a tissue's state and output buffers and drives the compiled loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import dynamics as dyn
+from .errors import TopologyError, UnstableError
+from .mesh import Tissue
+
+SERIES_CAPACITY = 4096
+BONDLENGTH_CAPACITY = 256
+
+
+@dataclass
+class Chunk:
+    """What one call of ``Simulation.advance`` produced (arrays copied out of the buffers).
+
+    series : (n, 6) float64 rows of ``dynamics.SERIES_VARS``.
+    events : (k, 6) int64 rows of ``dynamics.EVENT_COLS``.
+    bond_lengths : (j, E) float32, with ``bond_length_steps`` (j,) int64 the step of each row.
+    """
+
+    series: np.ndarray
+    events: np.ndarray
+    bond_lengths: np.ndarray
+    bond_length_steps: np.ndarray
+
+
+class Simulation:
+    """State plus driver of the overdamped random-traction vertex model.
+
+    Parameters
+    ----------
+    tissue : the initial ``Tissue`` (copied; the simulation owns its own arrays).
+    kappa : spring stiffness of each cell's traction.
+    v : anchor speed of the traction springs.
+    dt : time step.
+    l_T1 : bond length below which a T1 is made.
+    t1_ratio : length of the new bond after a T1, in units of ``l_T1``.
+    record_stride : record a sample every this many steps.
+
+    The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``),
+    so a run is reproducible from them alone.
+    """
+
+    def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
+                 t1_ratio: float = 1.25, record_stride: int = 100):
+        self.tissue = tissue.copy()
+        t = self.tissue
+        self.fparams = np.zeros(8)
+        self.fparams[dyn.P_K] = t.K
+        self.fparams[dyn.P_A0] = t.A0
+        self.fparams[dyn.P_LAMBDA] = t.Lambda
+        self.fparams[dyn.P_KAPPA] = kappa
+        self.fparams[dyn.P_V] = v
+        self.fparams[dyn.P_DT] = dt
+        self.fparams[dyn.P_LT1] = l_T1
+        self.fparams[dyn.P_LNEW] = t1_ratio * l_T1
+        self.record_stride = int(record_stride)
+        self.step = 0
+        self.counters = np.zeros(dyn.N_COUNTERS, dtype=np.int64)
+        self.tracker = np.array([0.0, 0.0, -1.0])
+        V, N, E = t.n_vertices, t.n_cells, t.n_bonds
+        ms = t.cell_vertices.shape[1]
+        self.bl_prev = np.zeros(E)
+        self._series = np.zeros((SERIES_CAPACITY, dyn.N_SERIES))
+        self._n_series = np.zeros(1, dtype=np.int64)
+        self._bl = np.zeros((BONDLENGTH_CAPACITY, E), dtype=np.float32)
+        self._bl_step = np.zeros(BONDLENGTH_CAPACITY, dtype=np.int64)
+        self._n_bl = np.zeros(1, dtype=np.int64)
+        self._events = np.zeros((4 * E + 1024, len(dyn.EVENT_COLS)), dtype=np.int64)
+        self._n_events = np.zeros(1, dtype=np.int64)
+        self._work = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((N, 3)), np.zeros(N),
+                      np.zeros((4, ms, 3)), np.zeros((V, 3)), np.zeros(E),
+                      np.zeros(E, dtype=np.int64), np.zeros(E), np.zeros(N, dtype=np.bool_),
+                      np.zeros(4, dtype=np.int32), np.zeros(4 * E, dtype=np.int32))
+
+    @property
+    def dt(self) -> float:
+        return float(self.fparams[dyn.P_DT])
+
+    @property
+    def time(self) -> float:
+        return self.step * self.dt
+
+    def _geometry(self):
+        g = self.tissue.geometry
+        return g.kind, g.params
+
+    def record(self, active: bool = True) -> None:
+        """Append a sample of the current state (used at the start of a phase)."""
+        t = self.tissue
+        kind, params = self._geometry()
+        w = self._work
+        if self._n_series[0] + 1 > self._series.shape[0] or self._n_bl[0] + 1 > self._bl.shape[0]:
+            raise RuntimeError("drain() the buffers before recording")
+        dyn.record_sample(self.step, t.vertices, t.cell_vertices, t.cell_sides, t.bonds, t.polarity,
+                          t.traction, kind, params, self.fparams, active, self.counters,
+                          self.tracker, self.bl_prev, self._series, self._n_series, self._bl,
+                          self._bl_step, self._n_bl, w[0], w[1], w[2], w[3], w[4], w[6])
+
+    def advance(self, n_steps: int, active: bool = True) -> Chunk:
+        """Advance ``n_steps`` steps (traction and springs on when ``active``); return the output.
+
+        Raises ``UnstableError`` (NaN/inf, inverted cell) or ``TopologyError`` with the step
+        and the offending cell or bond; the state is left as it was at the start of the bad step.
+        """
+        t = self.tissue
+        kind, params = self._geometry()
+        done_total = 0
+        chunks = []
+        while done_total < n_steps:
+            done, status, info = dyn.advance(
+                t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
+                t.polarity, t.traction, kind, params, self.fparams, active, self.step,
+                n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
+                self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
+                self._events, self._n_events, *self._work)
+            self.step += int(done)
+            done_total += int(done)
+            if status == dyn.STATUS_FLUSH:
+                chunks.append(self.drain())
+                continue
+            if status == dyn.STATUS_NONFINITE:
+                raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
+                                    f"the time step dt = {self.dt:g} is probably too large")
+            if status == dyn.STATUS_INVERTED:
+                raise UnstableError(f"cell {info} inverted (non-positive signed area) at step {self.step} "
+                                    f"(t = {self.time:.6g}): the time step dt = {self.dt:g} is probably too large")
+            if status == dyn.STATUS_TOPOLOGY:
+                raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
+        chunks.append(self.drain())
+        return _concat(chunks)
+
+    def drain(self) -> Chunk:
+        """Copy out and clear what the buffers hold."""
+        ns, nb, ne = int(self._n_series[0]), int(self._n_bl[0]), int(self._n_events[0])
+        out = Chunk(self._series[:ns].copy(), self._events[:ne].copy(), self._bl[:nb].copy(),
+                    self._bl_step[:nb].copy())
+        self._n_series[0] = 0
+        self._n_bl[0] = 0
+        self._n_events[0] = 0
+        return out
+
+
+def _concat(chunks: list[Chunk]) -> Chunk:
+    if len(chunks) == 1:
+        return chunks[0]
+    return Chunk(np.concatenate([c.series for c in chunks]), np.concatenate([c.events for c in chunks]),
+                 np.concatenate([c.bond_lengths for c in chunks]),
+                 np.concatenate([c.bond_length_steps for c in chunks]))
