@@ -1,0 +1,194 @@
+"""Shared helpers for the analysis objects: results containers, bootstrap, binning, plotting.
+
+Nothing here knows about the physics; it is the plumbing every measurement shares.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+__all__ = [
+    "Results",
+    "AnalysisBase",
+    "as_rng",
+    "log_bins",
+    "get_axis",
+    "weighted_linear_fit",
+    "to_markdown_table",
+    "jsonable",
+]
+
+
+class Results(SimpleNamespace):
+    """Attribute bag holding the numbers of one analysis.
+
+    Every estimate ``x`` comes with its uncertainty ``x_err`` (one standard deviation,
+    same units as ``x``). ``to_dict()`` gives a JSON-friendly copy (numpy scalars and
+    arrays become Python floats and lists; DataFrames become lists of records).
+    """
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: jsonable(v) for k, v in vars(self).items()}
+
+    def __repr__(self) -> str:  # compact: arrays by shape only
+        parts = []
+        for k, v in vars(self).items():
+            if isinstance(v, np.ndarray) and v.size > 6:
+                parts.append(f"{k}=<array {v.shape} {v.dtype}>")
+            elif hasattr(v, "shape") and hasattr(v, "columns"):
+                parts.append(f"{k}=<DataFrame {v.shape}>")
+            else:
+                parts.append(f"{k}={v!r}")
+        return "Results(" + ", ".join(parts) + ")"
+
+
+def jsonable(v: Any) -> Any:
+    """Convert numpy / pandas objects (recursively) to plain Python for JSON."""
+    if isinstance(v, dict):
+        return {str(k): jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return [jsonable(x) for x in v.tolist()]
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return None if not math.isfinite(f) else f
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.bool_,)):
+        return bool(v)
+    if hasattr(v, "to_dict") and hasattr(v, "columns"):  # DataFrame
+        return [jsonable(r) for r in v.to_dict(orient="records")]
+    if isinstance(v, Results):
+        return v.to_dict()
+    return v
+
+
+class AnalysisBase:
+    """Common shape of every analysis: configure in ``__init__``, ``run()`` returns self,
+    numbers land in ``.results``, ``plot(ax=None)`` draws on a matplotlib axis."""
+
+    results: Results
+
+    def __init__(self) -> None:
+        self.results = Results()
+        self._done = False
+
+    def run(self):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _require_run(self) -> None:
+        if not self._done:
+            self.run()
+
+    def plot(self, ax=None):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
+    """A numpy Generator from a seed, or the Generator itself."""
+    if isinstance(seed, np.random.Generator):
+        return seed
+    return np.random.default_rng(seed)
+
+
+def log_bins(x: np.ndarray, per_decade: float = 5.0, xmin: float | None = None,
+             xmax: float | None = None) -> np.ndarray:
+    """Logarithmically spaced bin edges covering ``[xmin, xmax]`` (defaults: range of ``x > 0``).
+
+    Returns an array of edges, shape (n_bins + 1,), with ``per_decade`` bins per factor 10.
+    """
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x) & (x > 0)]
+    lo = float(np.min(x)) if xmin is None else float(xmin)
+    hi = float(np.max(x)) if xmax is None else float(xmax)
+    if hi <= lo:
+        hi = lo * 1.0000001 + 1e-300
+    n = max(1, int(math.ceil(per_decade * math.log10(hi / lo))))
+    edges = np.geomspace(lo, hi, n + 1)
+    edges[-1] = np.nextafter(hi, np.inf)  # include the maximum in the last bin
+    return edges
+
+
+def get_axis(ax=None):
+    """Return ``ax``, or a new axis on a new figure when ``ax`` is None."""
+    if ax is None:
+        import matplotlib.pyplot as plt
+
+        _, ax = plt.subplots(figsize=(4.5, 3.5), constrained_layout=True)
+    return ax
+
+
+def weighted_linear_fit(x: np.ndarray, y: np.ndarray, sigma: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares straight line ``y = a + b x``.
+
+    Parameters: ``x``, ``y`` shape (n,); ``sigma`` shape (n,) standard errors of ``y`` or None
+    (unweighted). Returns ``(params, cov)`` with ``params = [a, b]`` and their 2x2 covariance
+    (from ``sigma`` taken as absolute errors, or from the residual scatter when unweighted).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    w = np.ones_like(x) if sigma is None else 1.0 / np.asarray(sigma, float) ** 2
+    A = np.stack([np.ones_like(x), x], axis=1)
+    AtW = A.T * w
+    M = AtW @ A
+    params = np.linalg.solve(M, AtW @ y)
+    cov = np.linalg.inv(M)
+    if sigma is None:
+        dof = max(len(x) - 2, 1)
+        res = y - A @ params
+        cov = cov * float(res @ res) / dof
+    return params, cov
+
+
+def _fmt_cell(v: Any, digits: int) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        if not math.isfinite(f):
+            return "" if math.isnan(f) else str(f)
+        return f"{f:.{digits}g}"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    return str(v).replace("|", "\\|")
+
+
+def to_markdown_table(rows: Sequence[Sequence[Any]] | Iterable[Sequence[Any]],
+                      header: Sequence[str], digits: int = 4,
+                      align: Sequence[str] | None = None) -> str:
+    """A GitHub-flavoured Markdown table from rows of cells (own formatter, no ``tabulate``).
+
+    Floats are printed with ``digits`` significant digits, NaN and None as empty cells.
+    ``align`` is a sequence of ``"l"``/``"r"``/``"c"`` per column (default: right for numbers).
+    """
+    rows = [[_fmt_cell(c, digits) for c in r] for r in rows]
+    header = [str(h) for h in header]
+    ncol = len(header)
+    widths = [max([len(header[j])] + [len(r[j]) for r in rows] + [3]) for j in range(ncol)]
+    if align is None:
+        align = ["l"] + ["r"] * (ncol - 1)
+
+    def rule(j: int) -> str:
+        w = widths[j]
+        a = align[j]
+        if a == "r":
+            return "-" * (w - 1) + ":"
+        if a == "c":
+            return ":" + "-" * (w - 2) + ":"
+        return "-" * w
+
+    def line(cells: Sequence[str]) -> str:
+        out = []
+        for j, c in enumerate(cells):
+            out.append(c.rjust(widths[j]) if align[j] == "r" else c.ljust(widths[j]))
+        return "| " + " | ".join(out) + " |"
+
+    lines = [line(header), "| " + " | ".join(rule(j) for j in range(ncol)) + " |"]
+    lines += [line(r) for r in rows]
+    return "\n".join(lines) + "\n"

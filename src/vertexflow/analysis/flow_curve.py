@@ -1,0 +1,264 @@
+"""Flow curve: Herschel–Bulkley fit ``v = A (F - F_c(N))^beta`` and finite-size ``F_c(N)``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+from scipy import optimize
+
+from ._base import AnalysisBase, as_rng, get_axis
+
+__all__ = ["FlowCurve"]
+
+
+def _glm(X: np.ndarray, y: np.ndarray, Winv_sqrt) -> tuple[np.ndarray, float]:
+    """Generalised linear least squares; ``Winv_sqrt`` whitens (matrix or vector of 1/sigma)."""
+    if Winv_sqrt.ndim == 1:
+        Xw, yw = X * Winv_sqrt[:, None], y * Winv_sqrt
+    else:
+        Xw, yw = Winv_sqrt @ X, Winv_sqrt @ y
+    # column scaling for conditioning
+    cs = np.sqrt(np.sum(Xw**2, axis=0))
+    cs[cs == 0] = 1.0
+    p, *_ = np.linalg.lstsq(Xw / cs, yw, rcond=None)
+    p = p / cs
+    res = yw - Xw @ p
+    return p, float(res @ res)
+
+
+class FlowCurve(AnalysisBase):
+    """Herschel–Bulkley fit of the steady-state flow curve over several system sizes at once.
+
+    Model: ``v = A (F - F_c(N))^beta``, i.e. ``<F> = F_c(N) + (v/A)^(1/beta)``, with one
+    ``beta`` and one ``A`` for all sizes and one ``F_c`` per ``N``. It is fitted to ``<F>``
+    (which carries the errors) by weighted least squares; for fixed ``beta`` the model is
+    linear in the ``F_c(N)`` and in ``A^(-1/beta)``, so those are solved exactly and only
+    ``beta`` is optimised (grid + bounded Brent). ``F`` is centred on its mean before the
+    solve, so float64 values that differ by ~1e-8 on ~0.1 keep their digits.
+
+    Parameters
+    ----------
+    v : array, shape (m,)
+        Driving speeds (> 0), one per (N, v) point.
+    F_mean, F_err : array, shape (m,)
+        Steady-state mean traction and its standard error (force units).
+    n_cells : array, shape (m,) or int
+        Number of cells of each point.
+    beta : float or None
+        None: fitted. A number: held fixed (``beta_err = 0``), e.g. the scaling-relation value.
+    errors : {"covariance", "bootstrap"}
+        Uncertainties from the covariance (inverse Hessian of chi-square, ``F_err`` taken as
+        absolute) or from a parametric bootstrap (``F`` redrawn about the fit with ``F_err``).
+    beta_bounds : (float, float)
+        Search interval for ``beta``.
+    d : int
+        Dimension, for ``F_c(N) - F_c(inf) ~ N^(-1/(d nu))``.
+
+    Results
+    -------
+    beta, beta_err, A, A_err, F_c (dict N -> value), F_c_err (dict N -> error), F_c_table
+    (DataFrame N, F_c, F_c_err), F_c_cov (covariance of the F_c, ordered by N), chi2, dof,
+    and with at least three sizes: F_c_inf, F_c_inf_err, nu, nu_err (covariance),
+    nu_err_mc (Monte Carlo over the correlated F_c), fss_exponent ``1/(d nu)`` with its error,
+    fss_amplitude. ``F_c(N) - F_c(inf)`` is fitted by generalised least squares using the
+    full F_c covariance (they share beta and A).
+    """
+
+    def __init__(self, v, F_mean, F_err, n_cells, *, beta: float | None = None,
+                 errors: str = "covariance", n_boot: int = 200, seed: int | None = 0,
+                 beta_bounds: tuple[float, float] = (0.2, 10.0), d: int = 2, n_mc: int = 400):
+        super().__init__()
+        self.v = np.asarray(v, np.float64).ravel()
+        self.F = np.asarray(F_mean, np.float64).ravel()
+        self.F_err = np.asarray(F_err, np.float64).ravel()
+        self.N = np.broadcast_to(np.asarray(n_cells), self.v.shape).astype(int)
+        if not (self.v.shape == self.F.shape == self.F_err.shape):
+            raise ValueError("v, F_mean and F_err must have the same shape")
+        if np.any(self.v <= 0) or np.any(self.F_err <= 0):
+            raise ValueError("v and F_err must be positive")
+        self.beta_fixed = beta
+        if errors not in ("covariance", "bootstrap"):
+            raise ValueError("errors must be 'covariance' or 'bootstrap'")
+        self.errors = errors
+        self.n_boot = int(n_boot)
+        self.seed = seed
+        self.beta_bounds = beta_bounds
+        self.d = d
+        self.n_mc = int(n_mc)
+        self.sizes = np.unique(self.N)
+
+    # -- core fit -----------------------------------------------------------------------
+    def _design(self, beta: float) -> np.ndarray:
+        X = (self.N[:, None] == self.sizes[None, :]).astype(float)
+        return np.column_stack([X, self.v ** (1.0 / beta)])
+
+    def _solve(self, y: np.ndarray, beta: float | None):
+        w = 1.0 / self.F_err
+        if beta is not None:
+            p, chi2 = _glm(self._design(beta), y, w)
+            return beta, p, chi2
+        lo, hi = np.log(self.beta_bounds)
+        grid = np.linspace(lo, hi, 60)
+        chis = [_glm(self._design(math.exp(g)), y, w)[1] for g in grid]
+        k = int(np.argmin(chis))
+        a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+        res = optimize.minimize_scalar(lambda g: _glm(self._design(math.exp(g)), y, w)[1],
+                                       bounds=(a, b), method="bounded",
+                                       options={"xatol": 1e-10})
+        beta = math.exp(res.x)
+        p, chi2 = _glm(self._design(beta), y, w)
+        return beta, p, chi2
+
+    def run(self) -> "FlowCurve":
+        r = self.results
+        F0 = float(np.mean(self.F))
+        y = self.F - F0
+        beta, p, chi2 = self._solve(y, self.beta_fixed)
+        k = len(self.sizes)
+        Fc, B = p[:k] + F0, p[k]
+        r.beta = float(beta)
+        r.beta_fixed = self.beta_fixed is not None
+        r.chi2 = chi2
+        r.dof = int(len(y) - k - 1 - (0 if r.beta_fixed else 1))
+        if B <= 0:
+            A = math.nan
+        else:
+            A = B ** (-beta)
+        # covariance from the Jacobian of the model (params: F_c..., B, [beta])
+        e = 1.0 / beta
+        vb = self.v**e
+        J = self._design(beta)
+        if not r.beta_fixed:
+            J = np.column_stack([J, -B * vb * np.log(self.v) / beta**2])
+        Jw = J / self.F_err[:, None]
+        cov = np.linalg.pinv(Jw.T @ Jw)
+        if self.errors == "bootstrap":
+            rng = as_rng(self.seed)
+            fit = (J[:, : k + 1] @ p)
+            reps = []
+            for _ in range(self.n_boot):
+                yb = fit + self.F_err * rng.standard_normal(len(y))
+                bb, pb, _ = self._solve(yb, self.beta_fixed)
+                reps.append(np.concatenate([pb, [] if r.beta_fixed else [bb]]))
+            reps = np.array(reps)
+            cov = np.cov(reps, rowvar=False)
+            r.boot = reps
+        perr = np.sqrt(np.diag(cov))
+        r.error_method = self.errors
+        r.beta_err = 0.0 if r.beta_fixed else float(perr[k + 1])
+        # A = B^-beta: propagate through (B, beta)
+        if np.isfinite(A):
+            g = np.zeros(len(perr))
+            g[k] = -beta * A / B
+            if not r.beta_fixed:
+                g[k + 1] = -A * math.log(B)
+            r.A = float(A)
+            r.A_err = float(math.sqrt(max(g @ cov @ g, 0.0)))
+        else:
+            r.A, r.A_err = math.nan, math.nan
+        r.F_c = {int(n): float(Fc[i]) for i, n in enumerate(self.sizes)}
+        r.F_c_err = {int(n): float(perr[i]) for i, n in enumerate(self.sizes)}
+        r.F_c_cov = cov[:k, :k]
+        r.F_c_table = pd.DataFrame({"N": self.sizes.astype(int), "F_c": Fc, "F_c_err": perr[:k]})
+        if k >= 3:
+            self._finite_size(Fc - F0, cov[:k, :k], F0)
+        self._done = True
+        return self
+
+    # -- finite size ----------------------------------------------------------------------
+    def _fss_solve(self, y: np.ndarray, L: np.ndarray):
+        """GLS fit of y = c + a N^-w over w; returns (w, [c, a], chi2)."""
+        Ns = self.sizes.astype(float)
+
+        def chi(w):
+            X = np.column_stack([np.ones_like(Ns), Ns ** (-w)])
+            return _glm(X, y, L)
+
+        grid = np.linspace(0.01, 3.0, 120)
+        chis = [chi(w)[1] for w in grid]
+        j = int(np.argmin(chis))
+        a, b = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
+        res = optimize.minimize_scalar(lambda w: chi(w)[1], bounds=(a, b), method="bounded",
+                                       options={"xatol": 1e-10})
+        w = float(res.x)
+        p, c2 = chi(w)
+        return w, p, c2
+
+    def _finite_size(self, y: np.ndarray, cov: np.ndarray, F0: float) -> None:
+        r = self.results
+        Ns = self.sizes.astype(float)
+        # whitening matrix L with L^T L = cov^-1
+        try:
+            Linv = np.linalg.cholesky(cov)
+            L = np.linalg.inv(Linv)
+        except np.linalg.LinAlgError:
+            L = 1.0 / np.sqrt(np.diag(cov))
+        w, p, c2 = self._fss_solve(y, L)
+        c, a = p
+        J = np.column_stack([np.ones_like(Ns), Ns ** (-w), -a * np.log(Ns) * Ns ** (-w)])
+        Jw = L @ J if L.ndim == 2 else J * L[:, None]
+        pc = np.linalg.pinv(Jw.T @ Jw)
+        r.F_c_inf = float(c + F0)
+        r.F_c_inf_err = float(math.sqrt(pc[0, 0]))
+        r.fss_amplitude = float(a)
+        r.fss_exponent = w
+        r.fss_exponent_err = float(math.sqrt(pc[2, 2]))
+        r.nu = 1.0 / (self.d * w)
+        r.nu_err = r.nu * r.fss_exponent_err / w
+        r.fss_chi2 = c2
+        # Monte Carlo over the correlated F_c
+        rng = as_rng(None if self.seed is None else self.seed + 1)
+        draws = rng.multivariate_normal(y, cov, size=self.n_mc)
+        nus = []
+        for yb in draws:
+            wb, _, _ = self._fss_solve(yb, L)
+            nus.append(1.0 / (self.d * wb))
+        nus = np.array(nus)
+        r.nu_mc = nus
+        r.nu_err_mc = float(np.std(nus, ddof=1))
+
+    # -- plots --------------------------------------------------------------------------
+    def plot(self, ax=None):
+        """``v`` against ``F - F_c(N)`` (log-log) per N with the common Herschel–Bulkley law."""
+        self._require_run()
+        ax = get_axis(ax)
+        r = self.results
+        for n in self.sizes:
+            m = self.N == n
+            x = self.F[m] - r.F_c[int(n)]
+            ax.errorbar(x, self.v[m], xerr=self.F_err[m], fmt="o", ms=4, label=f"N={int(n)}")
+        xs = self.F - np.array([r.F_c[int(n)] for n in self.N])
+        xs = xs[xs > 0]
+        if len(xs) and np.isfinite(r.A):
+            g = np.geomspace(xs.min(), xs.max(), 50)
+            ax.plot(g, r.A * g**r.beta, "k-",
+                    label=rf"$\beta={r.beta:.3f}\pm{r.beta_err:.3f}$")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(r"$\langle F\rangle - F_c(N)$")
+        ax.set_ylabel("v")
+        ax.legend(fontsize="small")
+        return ax
+
+    def plot_fss(self, ax=None):
+        """``F_c(N)`` against ``N^(-1/(d nu))`` with the finite-size fit (needs >= 3 sizes)."""
+        self._require_run()
+        ax = get_axis(ax)
+        r = self.results
+        t = r.F_c_table
+        if not hasattr(r, "nu"):
+            ax.errorbar(t.N, t.F_c, yerr=t.F_c_err, fmt="o")
+            ax.set_xscale("log")
+            ax.set_xlabel("N")
+        else:
+            x = t.N.to_numpy(float) ** (-r.fss_exponent)
+            ax.errorbar(x, t.F_c, yerr=t.F_c_err, fmt="o")
+            g = np.linspace(0, x.max() * 1.05, 50)
+            ax.plot(g, r.F_c_inf + r.fss_amplitude * g, "k-",
+                    label=rf"$\nu={r.nu:.3f}\pm{r.nu_err:.3f}$, $F_c(\infty)={r.F_c_inf:.5g}$")
+            ax.set_xlabel(rf"$N^{{-1/(d\nu)}}$")
+            ax.legend(fontsize="small")
+        ax.set_ylabel(r"$F_c(N)$")
+        return ax
