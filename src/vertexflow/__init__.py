@@ -15,3 +15,10 @@ __all__ = [
     "ConfigError", "PeriodicBox", "Sphere", "Tissue", "TopologyError", "UnstableError",
     "VertexflowError", "__version__", "sphere_tissue", "validate",
 ]
+
+from .energy import energy, energy_gradient
+from .io import Run, open_run
+from .config import RunConfig, make_config
+from .runner import run_simulation
+
+__all__ += ["Run", "RunConfig", "energy", "energy_gradient", "make_config", "open_run", "run_simulation"]

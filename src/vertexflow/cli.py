@@ -1,0 +1,193 @@
+"""Command line: a thin shell over the Python API.
+
+    vertexflow run --cells 200 --seed 1 --v 1e-3 --kappa 0.01 --until 2 --out runs/x
+    vertexflow demo
+    vertexflow bench
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from .errors import ConfigError, VertexflowError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Vertex-model simulations of epithelial tissues driven by random cell traction.")
+err_console = Console(stderr=True)
+
+#: CLI flag name -> RunConfig field.
+FLAGS = {
+    "cells": "n_cells", "lambda_": "Lambda", "kappa": "kappa", "v": "v", "dt": "dt", "l_t1": "l_T1",
+    "t1_ratio": "t1_ratio", "seed": "seed", "until": "until", "relax": "relax",
+    "record_every": "record_every", "snapshot_every": "snapshot_every",
+}
+
+
+def _fail(message: str, code: int = 2) -> None:
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def _progress_bar(quiet: bool):
+    if quiet:
+        return None, None
+    progress = Progress(
+        TextColumn("[bold]{task.fields[phase]:<5}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+        TextColumn("v t = {task.fields[vt]:.4g}  F = {task.fields[F]:.5g}  T1s = {task.fields[n_t1]}"),
+        console=err_console, transient=False)
+    tasks = {}
+
+    def update(phase, done, total, info):
+        if phase not in tasks:
+            tasks[phase] = progress.add_task(phase, total=total, phase=phase, vt=0.0, F=0.0, n_t1=0)
+        progress.update(tasks[phase], completed=done, total=total, **info)
+
+    return progress, update
+
+
+def _build_config(config_file: Optional[Path], overrides: dict):
+    from .config import load_config_file, make_config
+
+    values = load_config_file(config_file) if config_file else {}
+    values.update({FLAGS[k]: v for k, v in overrides.items() if v is not None})
+    return make_config(**values)
+
+
+@app.command()
+def run(
+    out: Path = typer.Option(..., "--out", "-o", help="Run directory to create."),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file of parameters; flags override it."),
+    cells: Optional[int] = typer.Option(None, "--cells", help="Number of cells N [default 200]."),
+    lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [0.1]."),
+    kappa: Optional[float] = typer.Option(None, "--kappa", help="Traction spring stiffness kappa [0.01]."),
+    v: Optional[float] = typer.Option(None, "--v", help="Anchor speed v [1e-3]."),
+    dt: Optional[float] = typer.Option(None, "--dt", help="Time step [0.01]."),
+    l_t1: Optional[float] = typer.Option(None, "--l-t1", help="T1 threshold bond length l_T1 [0.002]."),
+    t1_ratio: Optional[float] = typer.Option(None, "--t1-ratio", help="New bond length after a T1 / l_T1 [1.25]."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of all random streams [0]."),
+    until: Optional[float] = typer.Option(None, "--until", help="End of driving, in units of v t [2]."),
+    relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [100]."),
+    record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [min(1, run/1000)]."),
+    snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [start and end only]."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+):
+    """Run the reference protocol: relax, then drive the traction springs until v t = UNTIL."""
+    from .runner import RunExistsError, run_simulation
+
+    params = {k: v_ for k, v_ in locals().items() if k in FLAGS}
+    try:
+        cfg = _build_config(config, params)
+    except ConfigError as e:
+        _fail(str(e))
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+        _fail(f"{out} already exists and is not empty; choose another --out or pass --force to overwrite it")
+    progress, update = _progress_bar(quiet)
+    try:
+        if progress:
+            with progress:
+                run_simulation(cfg, out, force=force, progress=update)
+        else:
+            run_simulation(cfg, out, force=force)
+    except RunExistsError as e:
+        _fail(str(e))
+    except VertexflowError as e:
+        _fail(f"{type(e).__name__}: {e}", code=1)
+    err_console.print(f"run written to [bold]{out}[/]")
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("demo-run"), "--out", "-o", help="Run directory for the demo."),
+    force: bool = typer.Option(True, "--force/--no-force", help="Overwrite the demo directory if it exists."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+):
+    """A small, quick run (N = 100, about a minute) and a PNG of F against v t."""
+    from .config import make_config
+    from .io import open_run
+    from .runner import run_simulation
+
+    cfg = make_config(n_cells=100, seed=1, v=1e-2, kappa=0.01, until=3.0, relax=50.0, dt=0.01,
+                      record_every=0.5, snapshot_every=25.0)
+    progress, update = _progress_bar(quiet)
+    if progress:
+        with progress:
+            run_simulation(cfg, out, force=force, progress=update)
+    else:
+        run_simulation(cfg, out, force=force)
+    png = out / "loading.png"
+    _demo_figure(open_run(out), png)
+    err_console.print(f"run written to [bold]{out}[/]; loading curve in [bold]{png}[/]")
+
+
+def _demo_figure(run, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    try:
+        from .viz import plot_loading, plot_state
+    except ImportError:
+        plot_loading = plot_state = None
+    s = run.series
+    kappa = run.config["kappa"]
+    if plot_state is not None:
+        fig = plt.figure(figsize=(7.0, 3.2))
+        ax0 = fig.add_subplot(1, 2, 1)
+        plot_state(run, -1, ax=ax0)
+        ax = fig.add_subplot(1, 2, 2)
+    else:
+        fig, ax = plt.subplots(figsize=(4.0, 3.0))
+    ax.plot(s["vt"], s["F"], lw=1.0, color="C0", label="F")
+    vt_max = float(s["vt"].max())
+    ax.plot([0, vt_max], [0, kappa * vt_max], ls="--", lw=0.8, color="0.5", label=r"$\kappa v t$")
+    ax.set_xlabel(r"spring displacement $v t$")
+    ax.set_ylabel(r"traction $F = \langle f_\alpha \rangle$")
+    ax.set_ylim(0, 1.15 * float(s["F"].max()))
+    ax.legend(frameon=False, loc="lower right")
+    ax.set_title(f"N = {run.config['n_cells']}, v = {run.config['v']:g}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png, dpi=150)
+    plt.close(fig)
+
+
+@app.command()
+def bench(
+    sizes: str = typer.Option("100,200,400,800,3200,12800", "--sizes", help="Comma-separated numbers of cells."),
+):
+    """Microseconds per active step and steps per second on one core, JIT warm-up apart."""
+    from rich.table import Table
+
+    from .benchmark import bench as run_bench
+
+    try:
+        ns = [int(x) for x in sizes.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"--sizes must be comma-separated integers, got {sizes!r}")
+    rows = run_bench(sizes=tuple(ns))
+    table = Table(title="active step, sphere, one core")
+    for col in ("N", "µs/step", "steps/s"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(str(r["n_cells"]), f"{r['us_per_step']:.1f}", f"{r['steps_per_second']:.0f}")
+    Console().print(table)
+    warm = rows[0].get("jit_seconds") if rows else None
+    if warm is not None:
+        Console().print(f"JIT warm-up (first call in this process): {warm:.2f} s"
+                        f"{' (from the on-disk cache)' if rows[0].get('cache_hit') else ''}")
+
+
+def main() -> None:  # pragma: no cover
+    try:
+        app()
+    except VertexflowError as e:
+        err_console.print(f"[bold red]error:[/] {e}")
+        sys.exit(1)

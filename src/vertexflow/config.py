@@ -1,0 +1,118 @@
+"""The run configuration: one typed, validated record, written with every run.
+
+Every field has a MODEL.md name. Bad input raises ``ConfigError`` with one line naming the
+parameter and its allowed range, before any work starts.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import ConfigError
+
+#: Explicit Euler is limited by the area-elastic modes (stiffness ~K): at Lambda = 0.1 a
+#: relaxing N = 200 tissue integrates at dt = 0.16 and inverts cells within a few steps at
+#: dt = 0.25, for l_T1 = 0.002 and 0.04 alike (the short-bond transverse modes, stiffness
+#: ~Lambda / l, are cut off by the T1s). The bound keeps a margin below that.
+DT_STABLE = 0.15
+
+
+def dt_max(Lambda: float, l_T1: float, K: float = 1.0) -> float:
+    """Largest time step the engine accepts (time units zeta/(K A0)); see ``DT_STABLE``."""
+    return DT_STABLE / (K + Lambda)
+
+
+class RunConfig(BaseModel):
+    """Parameters of one run of the reference protocol (units: A0 = K = zeta = 1).
+
+    Attributes mirror MODEL.md: ``n_cells`` (N), ``Lambda``, ``kappa``, ``v``, ``dt``,
+    ``l_T1``, ``t1_ratio``; the protocol adds ``seed``, ``relax`` (passive relaxation time run
+    first, T1s on, no traction), ``until`` (end of driving in units of spring displacement
+    ``v t``), ``record_every`` (time units between samples; default ``min(1, duration/1000)``)
+    and ``snapshot_every`` (time units between full-state snapshots; default: only the start
+    and the end of driving).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    geometry: Literal["sphere"] = "sphere"
+    n_cells: int = Field(200, ge=4, le=1_000_000)
+    Lambda: float = Field(0.1, ge=0.0, le=10.0)
+    kappa: float = Field(0.01, gt=0.0, le=1e3)
+    v: float = Field(1e-3, gt=0.0, le=10.0)
+    dt: float = Field(0.01, gt=0.0)
+    l_T1: float = Field(0.002, gt=0.0, le=0.2)
+    t1_ratio: float = Field(1.25, gt=1.0, le=10.0)
+    seed: int = Field(0, ge=0, lt=2**63)
+    until: float = Field(2.0, gt=0.0)
+    relax: float = Field(100.0, ge=0.0)
+    record_every: float | None = Field(None, gt=0.0)
+    snapshot_every: float | None = Field(None, gt=0.0)
+
+    @model_validator(mode="after")
+    def _check_combinations(self) -> "RunConfig":
+        bound = dt_max(self.Lambda, self.l_T1)
+        if self.dt > bound:
+            raise ValueError(f"dt = {self.dt:g} is too large for stability: with Lambda = {self.Lambda:g} "
+                             f"and l_T1 = {self.l_T1:g} it must be <= {bound:.4g}")
+        if self.t1_ratio * self.l_T1 >= 0.5:
+            raise ValueError(f"t1_ratio * l_T1 = {self.t1_ratio * self.l_T1:g} must stay well below the typical "
+                             f"bond length (~0.6): use t1_ratio * l_T1 < 0.5")
+        return self
+
+    @property
+    def duration(self) -> float:
+        """Driving time ``until / v`` (time units)."""
+        return self.until / self.v
+
+    def resolved(self) -> "RunConfig":
+        """A copy with every default made explicit (record_every rounded to whole steps)."""
+        rec = self.record_every if self.record_every is not None else min(1.0, self.duration / 1000.0)
+        rec = max(1, round(rec / self.dt)) * self.dt
+        data = self.model_dump()
+        data["record_every"] = rec
+        if self.snapshot_every is not None:
+            data["snapshot_every"] = max(1, round(self.snapshot_every / self.dt)) * self.dt
+        return RunConfig(**data)
+
+    def steps(self, time: float) -> int:
+        """Number of whole steps covering ``time``."""
+        return int(round(time / self.dt))
+
+
+def _explain(err: ValidationError) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(x) for x in e.get("loc", ())) or "config"
+    msg = e.get("msg", "invalid")
+    if e.get("type") == "extra_forbidden":
+        allowed = ", ".join(RunConfig.model_fields)
+        return f"unknown parameter '{loc}'; allowed: {allowed}"
+    msg = msg.removeprefix("Value error, ")
+    if loc == "config":
+        return msg
+    return f"{loc}: {msg} (got {e.get('input')!r})"
+
+
+def make_config(**values: Any) -> RunConfig:
+    """Build a ``RunConfig``; raise ``ConfigError`` with a one-line explanation if invalid."""
+    try:
+        return RunConfig(**values)
+    except ValidationError as err:
+        raise ConfigError(_explain(err)) from None
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    """Read a TOML config (a flat table, or the ``[config]`` table of a run's config.toml)."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+    if "config" in data and isinstance(data["config"], dict):
+        data = data["config"]
+    return data
