@@ -23,9 +23,10 @@ from __future__ import annotations
 import numpy as np
 from ._jit import kernel, literally
 
-from .active import add_traction, corotate_and_load, reproject_polarity
+from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
-from .geometry import SPHERE, disp, normal, put_back
+from .geometry import disp, normal
+from .kernels import bond_pass, cell_pass, corotate_pass, perimeter_pass, vertex_pass
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -140,7 +141,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             counters, tracker, bl_prev,
             series, n_series, bl_buf, bl_step, n_bl, events, n_events,
             grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-            cells4, touched_cells):
+            cells4, touched_cells, corners, cellw, fscratch):
     """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
 
     State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
@@ -148,66 +149,48 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     Outputs appended: series (cap, N_SERIES) float64 with counter n_series (1,); bl_buf
     (cap, E) float32 with bl_step (cap,) int64 and counter n_bl (1,); events (cap, 6) int64
     with counter n_events (1,). The loop returns before a buffer could overflow.
+    Work arrays: the rest; ``corners``, ``cellw``, ``fscratch`` are ``kernels.fast_buffers``.
+
+    The step runs the fused kernels of ``kernels`` (the optimised twin of the reference
+    kernels): the force accumulator ``grad`` holds ``-dW/dX + f^a``, starting each step with
+    the perimeter forces that the previous step's bond pass left there.
 
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
     """
     literally(kind)  # compile one specialisation per geometry
     dt = fparams[P_DT]
+    K = fparams[P_K]
+    A0 = fparams[P_A0]
+    Lam = fparams[P_LAMBDA]
     kappa = fparams[P_KAPPA]
     v = fparams[P_V]
     lt1_sq = fparams[P_LT1] ** 2
     l_new = fparams[P_LNEW]
-    V = X.shape[0]
     E = bonds.shape[0]
-    inv_dt = 1.0 / dt
+    F = grad
+    U = force
+    F[:, :] = 0.0
+    perimeter_pass(X, bonds, kind, params, Lam, F)
     for s in range(n_steps):
         step = step0 + s
         if (n_series[0] + 1 > series.shape[0] or n_bl[0] + 1 > bl_buf.shape[0]
                 or n_events[0] + E > events.shape[0]):
             return s, STATUS_FLUSH, -1
-        energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, fparams[P_K],
-                               fparams[P_A0], fparams[P_LAMBDA], grad, centres, sarea, scratch)
-        for c in range(cell_sides.shape[0]):
-            if not sarea[c] > 0.0:
-                return s, STATUS_INVERTED, c
-        s2 = velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind,
-                        params, active)
+        # 1-2. area forces and traction (F already holds the perimeter forces).
+        bad = cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K, A0,
+                        active, F, corners, cellw, fscratch)
+        if bad >= 0:
+            return s, STATUS_INVERTED, bad
+        # 3-4. velocities, move, chord velocities (X is left unmoved when not finite).
+        s2 = vertex_pass(X, F, U, X_old, kind, params, dt)
         if not np.isfinite(s2):
             return s, STATUS_NONFINITE, -1
-        for m in range(V):
-            X_old[m, 0] = X[m, 0]
-            X_old[m, 1] = X[m, 1]
-            X_old[m, 2] = X[m, 2]
-            X[m, 0] += force[m, 0] * dt
-            X[m, 1] += force[m, 1] * dt
-            X[m, 2] += force[m, 2] * dt
-            put_back(kind, params, X, m)
-            dx, dy, dz = disp(kind, params, X_old[m, 0], X_old[m, 1], X_old[m, 2],
-                              X[m, 0], X[m, 1], X[m, 2])
-            force[m, 0] = dx * inv_dt
-            force[m, 1] = dy * inv_dt
-            force[m, 2] = dz * inv_dt
-        corotate_and_load(X_old, force, cell_vertices, cell_sides, centres, kind, params,
-                          polarity, traction, kappa, v, dt, active)
-
-        # T1 transitions on the new positions.
-        n_cand = 0
-        for b in range(E):
-            i = bonds[b, 0]
-            j = bonds[b, 1]
-            dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
-            l2 = dx * dx + dy * dy + dz * dz
-            if l2 < lt1_sq:
-                # Insertion sort by (length, index): candidates are few.
-                p = n_cand
-                while p > 0 and cand_len[p - 1] > l2:
-                    cand[p] = cand[p - 1]
-                    cand_len[p] = cand_len[p - 1]
-                    p -= 1
-                cand[p] = b
-                cand_len[p] = l2
-                n_cand += 1
+        # 5-6. springs and polarity.
+        corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, polarity,
+                      traction, kappa, v, dt, active)
+        # 7. T1 candidates on the new positions, with the next step's perimeter forces.
+        n_cand = bond_pass(X, bonds, kind, params, Lam, F, lt1_sq, cand, cand_len)
         if n_cand > 0:
             n_touched = 0
             for idx in range(n_cand):
@@ -238,13 +221,18 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                     return s + 1, STATUS_TOPOLOGY, b
                 else:
                     counters[code] += 1
-            reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity,
-                               touched_cells, n_touched)
-            for q in range(n_touched):
-                touched[touched_cells[q]] = False
+            if n_touched > 0:
+                reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity,
+                                   touched_cells, n_touched)
+                for q in range(n_touched):
+                    touched[touched_cells[q]] = False
+                # Flipped vertices moved: redo the perimeter forces.
+                F[:, :] = 0.0
+                perimeter_pass(X, bonds, kind, params, Lam, F)
 
+        # 8. record (X_old and U are free here: F keeps the perimeter forces).
         if (step + 1) % record_stride == 0:
             record_sample(step + 1, X, cell_vertices, cell_sides, bonds, polarity, traction, kind,
                           params, fparams, active, counters, tracker, bl_prev, series, n_series,
-                          bl_buf, bl_step, n_bl, grad, force, centres, sarea, scratch, lengths)
+                          bl_buf, bl_step, n_bl, X_old, U, centres, sarea, scratch, lengths)
     return n_steps, STATUS_DONE, -1

@@ -54,6 +54,30 @@ def normal(kind, params, x, y, z):
 
 
 @kernel
+def normal_dir(kind, params, x, y, z):
+    """A vector along the tissue normal at (x, y, z), not normalised: (x, y, z) on the sphere, e_z flat.
+
+    For signs and projections that need no unit vector (``v - (v.d) d / |d|^2``), saving the
+    square root of ``normal``.
+    """
+    if kind == SPHERE:
+        return x, y, z
+    return 0.0, 0.0, 1.0
+
+
+@kernel
+def tangent_on(kind, params, x, y, z, vx, vy, vz):
+    """Projection ``(I - n n^T) v`` at a point (x, y, z) that lies on the manifold.
+
+    On the sphere the point is at radius ``R`` (as after ``put_back``), so ``n = X/R``.
+    """
+    if kind == SPHERE:
+        s = (vx * x + vy * y + vz * z) / (params[0] * params[0])
+        return vx - s * x, vy - s * y, vz - s * z
+    return vx, vy, 0.0
+
+
+@kernel
 def put_back(kind, params, X, m):
     """Put vertex ``m`` of ``X`` (V, 3) back on the manifold, in place."""
     if kind == SPHERE:

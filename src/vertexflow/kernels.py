@@ -1,0 +1,349 @@
+"""The fused fast path of one time step: the optimised twin of the reference kernels.
+
+``dynamics.advance`` runs these instead of composing the readable reference kernels
+(``energy.energy_gradient_kernel``, ``active.add_traction``, the tangent projection of
+``dynamics.velocities`` and ``active.corotate_and_load``). The physics and the step order are
+the same (see ``dynamics``); only the bookkeeping differs, and ``tests/test_kernels.py`` checks
+that both give the same step to rounding. What is fused or reused:
+
+* **Perimeter forces per bond.** ``W`` holds ``Lambda l_b`` per bond (each bond is in two cells
+  with ``Lambda/2`` each), so bond (i, j) pushes ``+Lambda e_hat`` on i and ``-Lambda e_hat`` on j
+  (``e_hat`` from i to j). ``bond_pass`` computes them in the end-of-step pass over bonds that
+  also looks for T1 candidates, for the next step's force; it is redone after T1 flips.
+* **Cell pass** (``cell_pass``): centres, areas, the area gradient and the traction
+  ``f_alpha p_alpha / M`` are scattered into the force in one pass. It keeps each corner's
+  ``a_k = X_k - Xc`` (in a compact corner array: the cells' corners are stored one cell after
+  the other, ``sum_alpha M_alpha = 3 V`` corners in all) and the inertia tensor
+  ``sum (|a|^2 Id - a a^T)`` of each cell, which depend on positions at t only.
+* **Vertex pass** (``vertex_pass``): tangent projection, the move, ``put_back`` and the chord
+  velocity, with ``n = X/R`` on the sphere (``|X| = R`` there after ``put_back``).
+* **Co-rotation** (``corotate_pass``): ``Gamma0 = sum a_k x u_k`` (``sum a_k = 0``, so
+  subtracting ``u_alpha`` changes nothing but rounding), ``Omega = I^-1 Gamma0``, the spring
+  update, the rotation ``Rot(Omega dt)`` (``rotate_fast``: short series for small angles), and
+  the re-projection on the tangent plane at the new centre.
+
+Every kernel is compiled once per geometry (``numba.literally(kind)``), and goes through the
+geometry primitives of ``geometry``, so the same code serves the sphere and the flat box.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import kernel, literally
+from .active import rotate, solve3
+from .geometry import disp, normal_dir, put_back, tangent_on
+
+# Columns of the per-cell work array ``cellw`` (N, CELLW_COLS) filled by ``cell_pass``.
+CW_CX, CW_CY, CW_CZ, CW_I00, CW_I01, CW_I02, CW_I11, CW_I12, CW_I22 = range(9)
+CELLW_COLS = 9
+
+#: Below this squared angle ``rotate_fast`` uses the Taylor series (|theta| < 1e-2: the
+#: series to theta^6 is exact in double precision).
+SMALL_ANGLE_SQ = 1e-4
+
+
+def fast_buffers(n_vertices: int, n_cells: int, max_sides: int) -> tuple[np.ndarray, ...]:
+    """Work arrays of the fast path: corners (3V, 3), cellw (N, CELLW_COLS), scratch (2, MS, 3)."""
+    return (np.zeros((3 * n_vertices, 3)), np.zeros((n_cells, CELLW_COLS)),
+            np.zeros((2, max_sides, 3)))
+
+
+@kernel
+def rotate_fast(px, py, pz, wx, wy, wz):
+    """``active.rotate`` (Rodrigues, angle |w| about w/|w|) with a series for small angles.
+
+    With ``th2 = |w|^2``: ``cos th``, ``sin th / th`` and ``(1 - cos th)/th2`` to order th^6,
+    which is exact in double precision for |th| < 1e-2; larger angles use the exact formula.
+    """
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 >= SMALL_ANGLE_SQ:
+        return rotate(px, py, pz, wx, wy, wz)
+    c = 1.0 - th2 * (0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0)))
+    sc = 1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 * (1.0 / 5040.0)))
+    oc = 0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 * (1.0 / 40320.0)))
+    wdp = (wx * px + wy * py + wz * pz) * oc
+    cx = wy * pz - wz * py
+    cy = wz * px - wx * pz
+    cz = wx * py - wy * px
+    return (px * c + cx * sc + wx * wdp,
+            py * c + cy * sc + wy * wdp,
+            pz * c + cz * sc + wz * wdp)
+
+
+@kernel
+def perimeter_pass(X, bonds, kind, params, Lam, F):
+    """Add the perimeter force of every bond to ``F`` (V, 3): ``+Lambda e_hat`` on its first vertex."""
+    literally(kind)  # compile one specialisation per geometry
+    for b in range(bonds.shape[0]):
+        i = bonds[b, 0]
+        j = bonds[b, 1]
+        dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+        l2 = dx * dx + dy * dy + dz * dz
+        s = Lam / np.sqrt(l2) if l2 > 0.0 else 0.0
+        F[i, 0] += s * dx
+        F[i, 1] += s * dy
+        F[i, 2] += s * dz
+        F[j, 0] -= s * dx
+        F[j, 1] -= s * dy
+        F[j, 2] -= s * dz
+
+
+@kernel
+def bond_pass(X, bonds, kind, params, Lam, F, lt1_sq, cand, cand_len):
+    """``perimeter_pass`` plus the T1 candidates: bonds with l^2 < ``lt1_sq``.
+
+    Candidates go to ``cand`` / ``cand_len`` (squared lengths) sorted by (length, index);
+    returns their number.
+    """
+    literally(kind)  # compile one specialisation per geometry
+    n_cand = 0
+    for b in range(bonds.shape[0]):
+        i = bonds[b, 0]
+        j = bonds[b, 1]
+        dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+        l2 = dx * dx + dy * dy + dz * dz
+        s = Lam / np.sqrt(l2) if l2 > 0.0 else 0.0
+        F[i, 0] += s * dx
+        F[i, 1] += s * dy
+        F[i, 2] += s * dz
+        F[j, 0] -= s * dx
+        F[j, 1] -= s * dy
+        F[j, 2] -= s * dz
+        if l2 < lt1_sq:
+            # Insertion sort by (length, index): candidates are few.
+            p = n_cand
+            while p > 0 and cand_len[p - 1] > l2:
+                cand[p] = cand[p - 1]
+                cand_len[p] = cand_len[p - 1]
+                p -= 1
+            cand[p] = b
+            cand_len[p] = l2
+            n_cand += 1
+    return n_cand
+
+
+@kernel
+def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K, A0, active,
+              F, corners, cellw, scratch):
+    """Area forces and traction of every cell added to ``F`` (V, 3); corners and inertia kept.
+
+    ``F`` must already hold the perimeter forces (``bond_pass``). Writes ``corners`` (3V, 3)
+    with each cell's ``a_k = X_k - Xc`` (cells one after the other, in cell order) and
+    ``cellw`` (N, CELLW_COLS) with the centre and the inertia tensor ``sum(|a|^2 Id - a a^T)``.
+    ``scratch`` is (2, MAX_SIDES, 3). Returns the first cell whose signed area is not
+    positive, or -1.
+    """
+    literally(kind)  # compile one specialisation per geometry
+    gA = scratch[0]
+    gB = scratch[1]
+    bad = -1
+    off = 0
+    for c in range(cell_sides.shape[0]):
+        m = cell_sides[c]
+        v0 = cell_vertices[c, 0]
+        x0 = X[v0, 0]
+        y0 = X[v0, 1]
+        z0 = X[v0, 2]
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        for k in range(m):
+            v = cell_vertices[c, k]
+            dx, dy, dz = disp(kind, params, x0, y0, z0, X[v, 0], X[v, 1], X[v, 2])
+            corners[off + k, 0] = dx
+            corners[off + k, 1] = dy
+            corners[off + k, 2] = dz
+            sx += dx
+            sy += dy
+            sz += dz
+        inv_m = 1.0 / m
+        sx *= inv_m
+        sy *= inv_m
+        sz *= inv_m
+        for k in range(m):
+            corners[off + k, 0] -= sx
+            corners[off + k, 1] -= sy
+            corners[off + k, 2] -= sz
+        cx0 = x0 + sx
+        cy0 = y0 + sy
+        cz0 = z0 + sz
+        nx, ny, nz = normal_dir(kind, params, cx0, cy0, cz0)
+        area = 0.0
+        sg = 0.0
+        gsx = 0.0
+        gsy = 0.0
+        gsz = 0.0
+        i00 = 0.0
+        i01 = 0.0
+        i02 = 0.0
+        i11 = 0.0
+        i12 = 0.0
+        i22 = 0.0
+        for k in range(m):
+            kp = k + 1 if k + 1 < m else 0
+            ax = corners[off + k, 0]
+            ay = corners[off + k, 1]
+            az = corners[off + k, 2]
+            bx = corners[off + kp, 0]
+            by = corners[off + kp, 1]
+            bz = corners[off + kp, 2]
+            cx = ay * bz - az * by
+            cy = az * bx - ax * bz
+            cz = ax * by - ay * bx
+            c2 = cx * cx + cy * cy + cz * cz
+            ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
+            area += c2 * ic
+            sg += cx * nx + cy * ny + cz * nz
+            tx = cx * ic
+            ty = cy * ic
+            tz = cz * ic
+            # Triangle k gives a_{k+1} x n_k to corner k and n_k x a_k to corner k+1.
+            px = by * tz - bz * ty
+            py = bz * tx - bx * tz
+            pz = bx * ty - by * tx
+            qx = ty * az - tz * ay
+            qy = tz * ax - tx * az
+            qz = tx * ay - ty * ax
+            gA[k, 0] = px
+            gA[k, 1] = py
+            gA[k, 2] = pz
+            gB[k, 0] = qx
+            gB[k, 1] = qy
+            gB[k, 2] = qz
+            gsx += px + qx
+            gsy += py + qy
+            gsz += pz + qz
+            xx = ax * ax
+            yy = ay * ay
+            zz = az * az
+            i00 += yy + zz
+            i11 += xx + zz
+            i22 += xx + yy
+            i01 -= ax * ay
+            i02 -= ax * az
+            i12 -= ay * az
+        if not sg > 0.0 and bad < 0:
+            bad = c
+        # dA/dX_k = (gA_k + gB_{k-1})/2 - mean(...); force -K (A - A0) dA/dX_k + f p / M.
+        pref = K * (0.5 * area - A0)
+        h = -0.5 * pref
+        kx = 0.5 * pref * inv_m * gsx
+        ky = 0.5 * pref * inv_m * gsy
+        kz = 0.5 * pref * inv_m * gsz
+        if active:
+            s = traction[c] * inv_m
+            kx += s * polarity[c, 0]
+            ky += s * polarity[c, 1]
+            kz += s * polarity[c, 2]
+        for k in range(m):
+            km = k - 1 if k > 0 else m - 1
+            v = cell_vertices[c, k]
+            F[v, 0] += h * (gA[k, 0] + gB[km, 0]) + kx
+            F[v, 1] += h * (gA[k, 1] + gB[km, 1]) + ky
+            F[v, 2] += h * (gA[k, 2] + gB[km, 2]) + kz
+        cellw[c, CW_CX] = cx0
+        cellw[c, CW_CY] = cy0
+        cellw[c, CW_CZ] = cz0
+        cellw[c, CW_I00] = i00
+        cellw[c, CW_I01] = i01
+        cellw[c, CW_I02] = i02
+        cellw[c, CW_I11] = i11
+        cellw[c, CW_I12] = i12
+        cellw[c, CW_I22] = i22
+        off += m
+    return bad
+
+
+@kernel
+def vertex_pass(X, F, U, X_old, kind, params, dt):
+    """Velocity, move and chord velocity of every vertex; ``F`` is read and zeroed.
+
+    ``u = (I - n n^T) F`` (zeta = 1), ``X <- put_back(X + u dt)``, ``U = (X(t+dt) - X(t))/dt``;
+    the old positions go to ``X_old``. Returns ``sum |u|^2``; when it is not finite, ``X`` is
+    restored from ``X_old`` before returning, so nothing has moved.
+    """
+    literally(kind)  # compile one specialisation per geometry
+    inv_dt = 1.0 / dt
+    s2 = 0.0
+    V = X.shape[0]
+    for m in range(V):
+        x = X[m, 0]
+        y = X[m, 1]
+        z = X[m, 2]
+        ux, uy, uz = tangent_on(kind, params, x, y, z, F[m, 0], F[m, 1], F[m, 2])
+        F[m, 0] = 0.0
+        F[m, 1] = 0.0
+        F[m, 2] = 0.0
+        s2 += ux * ux + uy * uy + uz * uz
+        X_old[m, 0] = x
+        X_old[m, 1] = y
+        X_old[m, 2] = z
+        X[m, 0] = x + ux * dt
+        X[m, 1] = y + uy * dt
+        X[m, 2] = z + uz * dt
+        put_back(kind, params, X, m)
+        dx, dy, dz = disp(kind, params, x, y, z, X[m, 0], X[m, 1], X[m, 2])
+        U[m, 0] = dx * inv_dt
+        U[m, 1] = dy * inv_dt
+        U[m, 2] = dz * inv_dt
+    if not np.isfinite(s2):
+        for m in range(V):
+            X[m, 0] = X_old[m, 0]
+            X[m, 1] = X_old[m, 1]
+            X[m, 2] = X_old[m, 2]
+    return s2
+
+
+@kernel
+def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, polarity, traction,
+                  kappa, v, dt, load):
+    """``active.corotate_and_load`` from the corners and inertia kept by ``cell_pass``."""
+    literally(kind)  # compile one specialisation per geometry
+    off = 0
+    for c in range(cell_sides.shape[0]):
+        m = cell_sides[c]
+        ux = 0.0
+        uy = 0.0
+        uz = 0.0
+        gx = 0.0
+        gy = 0.0
+        gz = 0.0
+        for k in range(m):
+            q = cell_vertices[c, k]
+            wx = U[q, 0]
+            wy = U[q, 1]
+            wz = U[q, 2]
+            rx = corners[off + k, 0]
+            ry = corners[off + k, 1]
+            rz = corners[off + k, 2]
+            ux += wx
+            uy += wy
+            uz += wz
+            gx += ry * wz - rz * wy
+            gy += rz * wx - rx * wz
+            gz += rx * wy - ry * wx
+        off += m
+        inv_m = 1.0 / m
+        ux *= inv_m
+        uy *= inv_m
+        uz *= inv_m
+        # The 1/M of Gamma0 and I_alpha cancel in Omega = I^-1 Gamma0.
+        ox, oy, oz = solve3(cellw[c, CW_I00], cellw[c, CW_I01], cellw[c, CW_I02],
+                            cellw[c, CW_I11], cellw[c, CW_I12], cellw[c, CW_I22], gx, gy, gz)
+        px = polarity[c, 0]
+        py = polarity[c, 1]
+        pz = polarity[c, 2]
+        if load:
+            traction[c] -= kappa * (px * ux + py * uy + pz * uz - v) * dt
+        px, py, pz = rotate_fast(px, py, pz, ox * dt, oy * dt, oz * dt)
+        nx, ny, nz = normal_dir(kind, params, cellw[c, CW_CX] + ux * dt,
+                                cellw[c, CW_CY] + uy * dt, cellw[c, CW_CZ] + uz * dt)
+        pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
+        px -= pn * nx
+        py -= pn * ny
+        pz -= pn * nz
+        ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
+        polarity[c, 0] = px * ip
+        polarity[c, 1] = py * ip
+        polarity[c, 2] = pz * ip
