@@ -81,6 +81,12 @@ def _runs_of_decrease(Fs: np.ndarray, threshold: float) -> tuple[np.ndarray, np.
     return starts, ends
 
 
+def _loaded(gaps: pd.DataFrame, rate: float, load_frac: float, dt: float) -> np.ndarray:
+    """Loaded-gap test of :meth:`Avalanches.split_merge` for a gaps table."""
+    allowance = np.maximum(gaps.duration.to_numpy() - dt, 0.0)
+    return gaps.rise.to_numpy() >= load_frac * rate * allowance * (1 - 1e-9)
+
+
 class Avalanches(AnalysisBase):
     """Avalanches of ``F(t)`` sampled every ``dt_sample``.
 
@@ -119,7 +125,7 @@ class Avalanches(AnalysisBase):
     >>> from vertexflow.analysis.synthetic import sawtooth
     >>> t, F = sawtooth([0, 10, 11, 20, 22, 30], [0, 1e-3, 0.0, 9e-4, 1e-4, 9e-4], 0.01)
     >>> r = Avalanches(t, F, n_cells=100, kappa=0.01, dt_sample=0.1).run().results
-    >>> [round(s, 6) for s in r.sizes], [round(T, 6) for T in r.durations]
+    >>> r.sizes.round(6).tolist(), r.durations.round(6).tolist()
     ([10.0, 8.0], [1.0, 2.0])
     """
 
@@ -195,9 +201,13 @@ class Avalanches(AnalysisBase):
                     load_frac: float = 0.5) -> tuple[float, float]:
         """Splitting and merging fractions of this sampling relative to a finer ``reference``.
 
-        A gap between two consecutive avalanches is *loaded* when ``F`` rises over it by at
-        least ``load_frac * loading_rate * gap_duration``: in a genuine quiet interval the
-        springs load the tissue at the steady rate; a pause inside one drop does not.
+        A gap of ``g`` samples between two consecutive avalanches (from the last decreasing
+        sample of one to the sample before the first decrease of the next) is *loaded* when
+        ``F`` rises over it by at least ``load_frac * loading_rate * (g - 1) * dt``: in a
+        genuine quiet interval the springs load the tissue at the steady rate, a pause inside
+        one drop does not. One sample interval is allowed for the end of the drop and the
+        start of the loading sharing an interval, so a one-sample gap always counts as loaded
+        (a pause shorter than about two samples cannot be told from a short quiet interval).
 
         * split fraction: share of this sampling's gaps that are not loaded (a drop cut in two);
         * merge fraction: share of this sampling's avalanches whose interval ``(start, end)``
@@ -210,7 +220,7 @@ class Avalanches(AnalysisBase):
         rate = reference.results.loading_rate if loading_rate is None else loading_rate
         g = self.results.gaps
         if len(g) and np.isfinite(rate):
-            split = float(np.mean(g.rise.to_numpy() < load_frac * rate * g.duration.to_numpy()))
+            split = float(np.mean(~_loaded(g, rate, load_frac, self.dt_sample)))
         else:
             split = 0.0
         gr = reference.results.gaps
@@ -219,7 +229,7 @@ class Avalanches(AnalysisBase):
             return split, 0.0
         if len(gr) == 0 or not np.isfinite(rate):
             return split, 0.0
-        loaded = gr.rise.to_numpy() >= load_frac * rate * gr.duration.to_numpy()
+        loaded = _loaded(gr, rate, load_frac, reference.dt_sample)
         mids = 0.5 * (gr.t_from.to_numpy() + gr.t_to.to_numpy())
         runs = gr.run.to_numpy()
         merged = np.zeros(r.n_avalanches, bool)
@@ -232,14 +242,15 @@ class Avalanches(AnalysisBase):
         return split, float(np.mean(merged))
 
     def scan(self, dt_values: Sequence[float], *, reference_dt: float | None = None,
-             xmin: float | None = None, n_boot: int = 100, load_frac: float = 0.5,
-             max_split_frac: float = 0.05, max_merge_frac: float = 0.05,
-             min_avalanches: int = 30, seed: int | None = 0) -> pd.DataFrame:
+             xmin: float | None = None, xmax: float | None = None, n_boot: int = 100,
+             load_frac: float = 0.5, max_split_frac: float = 0.05, max_merge_frac: float = 0.05,
+             min_avalanches: int = 30, duration_smin: float | None = None,
+             seed: int | None = 0) -> pd.DataFrame:
         """How the avalanche statistics move with ``dt_sample``.
 
         For each ``dt`` in ``dt_values`` (time units): number of avalanches, mean size (± s.e.),
-        fitted ``tau`` (:class:`PowerLawFit`, ``xmin`` fixed if given, else KS per ``dt``),
-        ``z/d_f`` (:class:`DurationScaling`), and the split / merge fractions of
+        fitted ``tau`` (:class:`PowerLawFit`, ``xmin`` fixed if given, else KS per ``dt``;
+        ``xmax`` honoured), ``z/d_f`` (:class:`DurationScaling` above ``duration_smin``), and the split / merge fractions of
         :meth:`split_merge` against the finest ``dt`` (or ``reference_dt``).
 
         Criterion: a ``dt`` is flagged ``split`` when its split fraction exceeds
@@ -268,15 +279,15 @@ class Avalanches(AnalysisBase):
                        split_frac=split, merge_frac=merge)
             if r.n_avalanches >= min_avalanches:
                 try:
-                    pf = PowerLawFit(r.sizes, xmin=xmin, n_boot=n_boot, compare=False,
-                                     min_tail=min(50, max(10, r.n_avalanches // 4)),
+                    pf = PowerLawFit(r.sizes, xmin=xmin, xmax=xmax, n_boot=n_boot,
+                                     compare=False, min_tail=min(50, max(10, r.n_avalanches // 4)),
                                      seed=seed).run().results
                     row.update(tau=pf.tau, tau_err=pf.tau_err, xmin=pf.xmin)
                 except ValueError:
                     pass
                 try:
                     ds = DurationScaling(r.sizes, r.durations, n_boot=n_boot,
-                                         smin=xmin, seed=seed).run().results
+                                         smin=duration_smin, seed=seed).run().results
                     row.update(z_over_df=ds.z_over_df, z_over_df_err=ds.z_over_df_err)
                 except ValueError:
                     pass
@@ -296,7 +307,7 @@ class Avalanches(AnalysisBase):
             split_limit=float(split_dts.max()) if len(split_dts) else math.nan,
             merge_limit=float(merge_dts.min()) if len(merge_dts) else math.nan,
             recommended_dt=rec, reference_dt=ref_dt, loading_rate=rate,
-            criterion=(f"gap loaded if rise >= {load_frac} * loading_rate * duration; "
+            criterion=(f"gap loaded if rise >= {load_frac} * loading_rate * (duration - dt); "
                        f"split if unloaded-gap fraction > {max_split_frac}; merged if fraction "
                        f"of avalanches spanning a loaded gap at dt={ref_dt:g} > {max_merge_frac}"),
         )
@@ -358,7 +369,8 @@ def plot_scan(table: pd.DataFrame, axes=None):
 
 
 def compare_velocities(series_by_v: Mapping[float, tuple], n_cells: int, kappa: float,
-                       dt_sample: float, *, xmin: float | None = None, reference_factor: float = 4.0,
+                       dt_sample: float, *, xmin: float | None = None, xmax: float | None = None,
+                       duration_smin: float | None = None, reference_factor: float = 4.0,
                        n_boot: int = 100, load_frac: float = 0.5, n_sigma: float = 2.0,
                        seed: int | None = 0, **avalanche_kwargs) -> pd.DataFrame:
     """Do the avalanche statistics at one ``dt_sample`` hold as ``v`` decreases?
@@ -366,7 +378,8 @@ def compare_velocities(series_by_v: Mapping[float, tuple], n_cells: int, kappa: 
     ``series_by_v`` maps each driving speed ``v`` to ``(time, F)`` (arrays or lists of arrays
     per run, as for :class:`Avalanches`). For each ``v``: number of avalanches, mean size,
     ``tau`` and ``z/d_f`` with errors, and the split / merge fractions at ``dt_sample`` against
-    ``dt_sample / reference_factor``. ``tau_dev_sigma`` and ``z_dev_sigma`` are the deviations
+    ``dt_sample / reference_factor``; ``xmin``/``xmax`` go to :class:`PowerLawFit`,
+    ``duration_smin`` to :class:`DurationScaling`. ``tau_dev_sigma`` and ``z_dev_sigma`` are the deviations
     from the smallest ``v`` in combined standard errors; ``consistent`` is True when both are
     below ``n_sigma`` (the smallest-v row is its own reference). Rows sorted by decreasing v.
     """
@@ -385,13 +398,14 @@ def compare_velocities(series_by_v: Mapping[float, tuple], n_cells: int, kappa: 
                    z_over_df=math.nan, z_over_df_err=math.nan, split_frac=split,
                    merge_frac=merge)
         try:
-            pf = PowerLawFit(r.sizes, xmin=xmin, n_boot=n_boot, compare=False,
+            pf = PowerLawFit(r.sizes, xmin=xmin, xmax=xmax, n_boot=n_boot, compare=False,
                              min_tail=min(50, max(10, r.n_avalanches // 4)), seed=seed).run().results
             row.update(tau=pf.tau, tau_err=pf.tau_err)
         except ValueError:
             pass
         try:
-            ds = DurationScaling(r.sizes, r.durations, smin=xmin, n_boot=n_boot, seed=seed).run().results
+            ds = DurationScaling(r.sizes, r.durations, smin=duration_smin, n_boot=n_boot,
+                                 seed=seed).run().results
             row.update(z_over_df=ds.z_over_df, z_over_df_err=ds.z_over_df_err)
         except ValueError:
             pass

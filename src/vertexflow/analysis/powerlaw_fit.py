@@ -154,8 +154,13 @@ def _tpl_loglik(a: float, mu: float, x: np.ndarray, xmin: float, L: float) -> np
     return -a * np.log(x) - (mu / xmin) * x - _tpl_log_norm(a, mu, xmin, L)
 
 
-def _fit_tpl(x: np.ndarray, xmin: float, xmax: float | None, a0: float) -> tuple[float, float]:
-    """Fit p(x) ∝ x^-a exp(-lam x) on [xmin, xmax]; returns (a, lam)."""
+def _fit_tpl(x: np.ndarray, xmin: float, xmax: float | None, a0: float
+             ) -> tuple[float, float, float]:
+    """Fit p(x) ∝ x^-a exp(-lam x) on [xmin, xmax]; returns (a, lam, a_err).
+
+    ``a_err`` is from the observed Fisher information (numerical Hessian of the negative
+    log-likelihood in (a, ln lam)); at the boundary lam = 0 it is the pure power-law value.
+    """
     L = math.inf if xmax is None else math.log(xmax / xmin)
     slx = float(np.sum(np.log(x)))
     sx = float(np.sum(x)) / xmin
@@ -178,8 +183,28 @@ def _fit_tpl(x: np.ndarray, xmin: float, xmax: float | None, a0: float) -> tuple
     # the pure power law (lam = 0) is the boundary of this family: keep whichever is better
     if not (math.isinf(L) and a0 <= 1.0):
         if a0 * slx + n * _tpl_log_norm(a0, 0.0, xmin, L) < best.fun:
-            return a0, 0.0
-    return float(a), math.exp(lmu) / xmin
+            b = 1.0 - a0
+            var_ln = (1.0 / b**2 if math.isinf(L)
+                      else (_mean_log(b + 1e-5, L) - _mean_log(b - 1e-5, L)) / 2e-5)
+            return a0, 0.0, 1.0 / math.sqrt(n * var_ln)
+    h = np.array([1e-3, 1e-2])
+    p0 = np.array([a, lmu])
+    H = np.zeros((2, 2))
+    f0 = nll(p0)
+    for i in range(2):
+        for j in range(2):
+            ei, ej = np.eye(2)[i] * h[i], np.eye(2)[j] * h[j]
+            if i == j:
+                H[i, i] = (nll(p0 + ei) - 2 * f0 + nll(p0 - ei)) / h[i] ** 2
+            else:
+                H[i, j] = (nll(p0 + ei + ej) - nll(p0 + ei - ej) - nll(p0 - ei + ej)
+                           + nll(p0 - ei - ej)) / (4 * h[i] * h[j])
+    try:
+        cov = np.linalg.inv(H)
+        a_err = math.sqrt(cov[0, 0]) if cov[0, 0] > 0 else math.nan
+    except np.linalg.LinAlgError:
+        a_err = math.nan
+    return float(a), math.exp(lmu) / xmin, float(a_err)
 
 
 # --------------------------------------------------------------------------------------
@@ -214,8 +239,8 @@ class PowerLawFit(AnalysisBase):
     ``llr_exponential``, ``p_exponential`` (Vuong's normalised test, two-sided; positive llr
     favours the power law), ``llr_truncated``, ``p_truncated`` (nested test: llr <= 0, the
     p-value is for the null "no cutoff" from the boundary-corrected ½χ²₁ law; a small value
-    means the cutoff is significant), ``truncated_tau``, ``truncated_lambda`` (cutoff rate,
-    1/size), ``exponential_lambda`` and ``comparison`` (a DataFrame of the same numbers).
+    means the cutoff is significant), ``truncated_tau``, ``truncated_tau_err`` (Fisher information),
+    ``truncated_lambda`` (cutoff rate, 1/size), ``exponential_lambda`` and ``comparison`` (a DataFrame of the same numbers).
 
     Example
     -------
@@ -341,7 +366,7 @@ class PowerLawFit(AnalysisBase):
         sd = float(np.std(d))
         p_exp = float(special.erfc(abs(R) / (math.sqrt(2 * n) * sd))) if sd > 0 else 0.0
         # truncated power law (nested, boundary lam = 0)
-        a_t, lam_t = _fit_tpl(t, xmin, self.xmax, a)
+        a_t, lam_t, a_t_err = _fit_tpl(t, xmin, self.xmax, a)
         ltp = _tpl_loglik(a_t, lam_t * xmin, t, xmin, L)
         Rt = min(0.0, float(np.sum(lpl) - np.sum(ltp)))
         p_tpl = float(0.5 * stats.chi2.sf(-2.0 * Rt, 1)) if Rt < 0 else 1.0
@@ -349,6 +374,7 @@ class PowerLawFit(AnalysisBase):
         r.llr_exponential = R
         r.p_exponential = p_exp
         r.truncated_tau = float(a_t)
+        r.truncated_tau_err = float(a_t_err)
         r.truncated_lambda = float(lam_t)
         r.llr_truncated = Rt
         r.p_truncated = p_tpl
