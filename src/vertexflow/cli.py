@@ -191,3 +191,10 @@ def main() -> None:  # pragma: no cover
     except VertexflowError as e:
         err_console.print(f"[bold red]error:[/] {e}")
         sys.exit(1)
+
+
+from vertexflow.viz.cli import show as _show, movie as _movie, export as _export  # noqa: E402
+
+app.command("show")(_show)
+app.command("movie")(_movie)
+app.command("export")(_export)

@@ -1,7 +1,37 @@
-"""Pictures of tissues and runs: snapshots, loading curves, movies, ParaView export."""
+"""Pictures of tissues and runs: snapshots, loading curves, movies, ParaView export.
 
-from .quantities import QUANTITIES, cell_quantity, local_speed
-from .tissue import DEFAULT_VIEW, plot_tissue, view_basis
+>>> import vertexflow
+>>> from vertexflow.viz import plot_tissue
+>>> ax = plot_tissue(vertexflow.sphere_tissue(50, seed=1), color_by="sides")   # doctest: +SKIP
+>>> ax.figure.savefig("tissue.png")                                           # doctest: +SKIP
 
-__all__ = ["DEFAULT_VIEW", "QUANTITIES", "cell_quantity", "local_speed", "plot_tissue",
-           "view_basis"]
+Everything here works offscreen (Agg backend). See docs/visualisation.md. The names below are
+imported on first use, so that ``import vertexflow.viz.cli`` (done by the command line at
+start-up) does not load matplotlib.
+"""
+
+from importlib import import_module
+
+_NAMES = {
+    "COLUMN_WIDTH": "_style", "PAGE_WIDTH": "_style", "journal_style": "_style",
+    "movie": "movie",
+    "QUANTITIES": "quantities", "cell_quantity": "quantities", "local_speed": "quantities",
+    "plot_loading": "run", "plot_state": "run", "show": "run", "snapshot_index": "run",
+    "t1_cells": "run",
+    "DEFAULT_VIEW": "tissue", "plot_tissue": "tissue", "view_basis": "tissue",
+    "export_vtk": "vtk", "read_cells": "vtk", "tissue_mesh": "vtk", "write_tissue": "vtk",
+}
+
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        value = getattr(import_module(f".{_NAMES[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_NAMES))
