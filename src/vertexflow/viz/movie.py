@@ -7,8 +7,9 @@ marker at the snapshot's time (colour ``speed``: since the run's previous snapsh
 arrow scale, are fixed over the whole movie (the range of the data over all frames) so colours
 mean the same on every frame.
 
-Frames are rendered in parallel by worker processes (``concurrent.futures``, "spawn" start,
-Agg backend) and written in order: MP4 (H.264, through the ffmpeg that the imageio-ffmpeg
+Frames are rendered in parallel by worker processes (``concurrent.futures``; "fork" start where
+the platform has it, else "spawn"; each frame a bare Agg ``Figure``, so the caller's pyplot
+backend is never touched) and written in order: MP4 (H.264, through the ffmpeg that the imageio-ffmpeg
 wheel ships) for ``.mp4``/``.mov``/``.mkv``/``.avi``, GIF for ``.gif``; when ffmpeg fails
 the movie is written as a GIF beside the requested path instead. Rendering is deterministic:
 the same run and options give the same frames whatever the number of workers.
@@ -106,11 +107,6 @@ def _init_worker(shared: dict) -> None:
 
 def render_frame(frame: dict, shared: dict | None = None) -> np.ndarray:
     """Render one frame to an RGB array (H, W, 3) uint8 (``shared`` as built by ``movie``)."""
-    import matplotlib
-
-    if matplotlib.get_backend().lower() != "agg":
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -134,7 +130,6 @@ def render_frame(frame: dict, shared: dict | None = None) -> np.ndarray:
         plot_loading(sh["curve"], ax=lax, at=frame["time"])
         fig.canvas.draw()
         rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
     return rgb
 
 
@@ -175,14 +170,15 @@ def movie(run_dir, out="movie.mp4", *, fps: float = 10.0, jobs: int | None = Non
     jobs = max(1, min(jobs, len(frames)))
 
     writer = _Writer(out, fps)
-    bar = _progress(progress, len(frames), out)
+    bar = None
     try:
         if jobs == 1:
+            bar = _progress(progress, len(frames), out)
             for frame in frames:
                 writer.append(render_frame(frame, shared))
                 bar.advance()
         else:
-            ctx = multiprocessing.get_context("spawn")
+            ctx = multiprocessing.get_context(_start_method())
             with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
                                      initargs=(shared,)) as pool:
                 pending, nxt = [], 0
@@ -190,12 +186,22 @@ def movie(run_dir, out="movie.mp4", *, fps: float = 10.0, jobs: int | None = Non
                     while nxt < len(frames) and len(pending) < 3 * jobs:
                         pending.append(pool.submit(_render_job, frames[nxt]))
                         nxt += 1
+                    if bar is None:  # after the workers exist: no thread is forked with them
+                        bar = _progress(progress, len(frames), out)
                     writer.append(pending.pop(0).result())
                     bar.advance()
     finally:
-        bar.stop()
+        if bar is not None:
+            bar.stop()
         path = writer.close()
     return path
+
+
+def _start_method() -> str:
+    """"fork" where there is one (workers start at once and need no importable ``__main__``),
+    else "spawn". The pool's workers are all started before the progress bar's thread."""
+    methods = multiprocessing.get_all_start_methods()
+    return "fork" if "fork" in methods else "spawn"
 
 
 class _progress:
