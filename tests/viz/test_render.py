@@ -83,6 +83,15 @@ def test_signed_traction_uses_a_symmetric_linear_norm(tissue):
     plt.close(ax.figure)
 
 
+def test_one_signed_traction_uses_a_sequential_map(tissue):
+    t = tissue.copy()
+    t.traction = np.abs(t.traction) + 0.01
+    coll = mappable(plot_tissue(t, color_by="traction"))
+    assert coll.cmap.name.startswith("viridis")
+    assert (coll.norm.vmin, coll.norm.vmax) == pytest.approx((t.traction.min(), t.traction.max()))
+    plt.close("all")
+
+
 def test_given_range_and_values_override(tissue):
     vals = np.linspace(0, 1, tissue.n_cells)
     ax = plot_tissue(tissue, color_by=vals, label="test value", vmin=-1, vmax=2)

@@ -32,8 +32,10 @@ __all__ = ["plot_tissue", "view_basis", "DEFAULT_VIEW"]
 DEFAULT_VIEW = (20.0, -60.0)
 
 BOND_COLOR = "0.15"
-HIGHLIGHT_COLOR = "#00b050"
+HIGHLIGHT_COLOR = "#e4007c"
 NAN_COLOR = "0.85"
+#: Colour map of a signed quantity whose values all have one sign.
+SEQUENTIAL = "viridis"
 
 
 def view_basis(view=DEFAULT_VIEW) -> np.ndarray:
@@ -83,6 +85,8 @@ def _colour_scheme(values: np.ndarray, q: Quantity, cmap, vmin, vmax):
         m = max(-lo, hi)
         norm = Normalize(vmin=-m, vmax=m)
     else:
+        if q.kind == "signed" and cmap is None:  # one sign only: a sequential map
+            cm = mpl.colormaps[SEQUENTIAL].with_extremes(bad=NAN_COLOR)
         norm = Normalize(vmin=lo, vmax=hi)
     return cm, norm, None, (lo, hi)
 
@@ -154,7 +158,8 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         or ``values``), or an array (N,) of values to colour by (then give ``label``).
     view : (elevation, azimuth) in degrees of the viewing direction (sphere only).
     cmap : colour map name or object; default per quantity (sides: discrete ``RdBu_r`` with
-        hexagons neutral; area, speed: sequential; traction: diverging, centred on 0).
+        hexagons neutral; area, speed: sequential; traction: diverging and centred on 0 when
+        it takes both signs, else sequential).
     arrows : draw each cell's traction ``f_alpha p_alpha`` as an arrow (module docstring).
     highlight_cells : cell indices to outline (e.g. cells of a recent T1).
     values : (N,) float values overriding ``color_by``'s own (``color_by`` then names the
