@@ -43,6 +43,14 @@ class FiniteSizeScaling(AnalysisBase):
     d_f_by_moment (DataFrame: m, d_f, d_f_err), d_f_boot. After :meth:`optimise_collapse`:
     collapse_tau, collapse_tau_err, collapse_d_f, collapse_d_f_err, collapse_quality.
 
+    norm_window : (float, float), "auto" or None
+        Normalisation of ``P(S)`` in the collapse. None: each histogram is a probability
+        density (divided by its total count). A window ``(s_lo, s_hi)`` well below every
+        cutoff: divided by the count in that window instead, which removes the N dependence
+        of the normalisation ``int S^-tau g(S/S_c) dS`` (a correction ``~ S_c^(1-tau)`` that
+        biases the collapse strongly when ``tau`` is near 1). "auto" (default): the window
+        ``[s0, 2 s0)`` with ``s0 = smin`` or the smallest size.
+
     Collapse quality (:meth:`collapse_quality`): for every ordered pair of curves
     ``ln[S^tau P(S)]`` against ``ln[S / N^(d_f/d)]`` (log-binned histograms, bins with at
     least ``min_count`` avalanches), the points of one curve inside the range of the other
@@ -53,7 +61,8 @@ class FiniteSizeScaling(AnalysisBase):
 
     def __init__(self, sizes_by_N: Mapping[int, np.ndarray], *, d: int = 2,
                  moments=(1, 2, 3), smin: float | None = None, n_boot: int = 200,
-                 seed: int | None = 0, per_decade: float = 5.0, min_count: int = 5):
+                 seed: int | None = 0, per_decade: float = 5.0, min_count: int = 5,
+                 norm_window: tuple[float, float] | str | None = "auto"):
         super().__init__()
         if len(sizes_by_N) < 2:
             raise ValueError("finite-size scaling needs at least two system sizes")
@@ -74,18 +83,10 @@ class FiniteSizeScaling(AnalysisBase):
         self.seed = seed
         self.per_decade = float(per_decade)
         self.min_count = int(min_count)
+        self.norm_window = norm_window
         self._hist = None
 
     # -- moments ------------------------------------------------------------------------
-    @staticmethod
-    def _ratio(s: np.ndarray, w: np.ndarray | None, m: int) -> float:
-        # scale to avoid overflow of high moments
-        sc = np.max(s)
-        x = s / sc
-        if w is None:
-            return float(sc * np.sum(x ** (m + 1)) / np.sum(x**m))
-        return float(sc * (w @ x ** (m + 1)) / (w @ x**m))
-
     def run(self) -> "FiniteSizeScaling":
         r = self.results
         rng = as_rng(self.seed)
@@ -94,16 +95,29 @@ class FiniteSizeScaling(AnalysisBase):
         ms = self.moments
         val = np.zeros((len(ms), k))
         boot = np.full((len(ms), k, self.n_boot), np.nan)
+        orders = sorted({m for m in ms} | {m + 1 for m in ms})
         for j, n in enumerate(Ns):
             s = self.sizes[int(n)]
             if len(s) < 2:
                 raise ValueError(f"fewer than two sizes for N={int(n)}")
+            sc = float(np.max(s))
+            x = s / sc  # scaled to avoid overflow of high moments
+            P = np.stack([x**k for k in orders])  # (n_orders, n)
+            mom = P.sum(axis=1)
+            pos = {k: i for i, k in enumerate(orders)}
             for a, m in enumerate(ms):
-                val[a, j] = self._ratio(s, None, m)
-            for b in range(self.n_boot):
-                w = np.bincount(rng.integers(0, len(s), len(s)), minlength=len(s)).astype(float)
+                val[a, j] = sc * mom[pos[m + 1]] / mom[pos[m]]
+            done = 0
+            ns = len(s)
+            chunk = max(1, min(self.n_boot, 4_000_000 // ns))
+            while done < self.n_boot:
+                c = min(chunk, self.n_boot - done)
+                idx = rng.integers(0, ns, (c, ns)) + ns * np.arange(c)[:, None]
+                W = np.bincount(idx.ravel(), minlength=c * ns).reshape(c, ns).astype(float)
+                M = W @ P.T  # (c, n_orders)
                 for a, m in enumerate(ms):
-                    boot[a, j, b] = self._ratio(s, w, m)
+                    boot[a, j, done:done + c] = sc * M[:, pos[m + 1]] / M[:, pos[m]]
+                done += c
         err = np.std(boot, axis=2, ddof=1) if self.n_boot > 1 else np.full_like(val, np.nan)
         ia = ms.index(2)
         r.N = Ns.astype(int)
@@ -143,6 +157,7 @@ class FiniteSizeScaling(AnalysisBase):
         if self._hist is None:
             allS = np.concatenate(list(self.sizes.values()))
             lo = self.smin if self.smin is not None else allS.min()
+            lo_all = lo
             edges = np.geomspace(lo, allS.max() * (1 + 1e-12),
                                  max(2, int(math.ceil(self.per_decade * math.log10(allS.max() / lo)))) + 1)
             centres = np.sqrt(edges[:-1] * edges[1:])
@@ -151,7 +166,13 @@ class FiniteSizeScaling(AnalysisBase):
             for n, s in self.sizes.items():
                 c, _ = np.histogram(s, edges)
                 keep = c >= self.min_count
-                out[n] = (centres[keep], c[keep] / (len(s) * widths[keep]), c[keep])
+                if self.norm_window is None:
+                    norm = len(s)
+                else:
+                    lo, hi = ((lo_all, 2.0 * lo_all) if self.norm_window == "auto"
+                              else self.norm_window)
+                    norm = max(int(np.sum((s >= lo) & (s < hi))), 1)
+                out[n] = (centres[keep], c[keep] / (norm * widths[keep]), c[keep])
             self._hist = out
         return self._hist
 
