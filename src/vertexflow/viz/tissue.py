@@ -216,7 +216,8 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
 
         shown = set(int(c) for c in cells)
         if highlight_cells is not None:
-            hl = [k for k, c in enumerate(cells) if int(c) in set(int(h) for h in highlight_cells)]
+            wanted = {int(h) for h in np.ravel(highlight_cells)}
+            hl = [k for k, c in enumerate(cells) if int(c) in wanted]
             if hl:
                 hcoll = PolyCollection([polys[k] for k in hl], facecolors="none",
                                        edgecolors=highlight_color, linewidths=highlight_width,
