@@ -28,6 +28,48 @@ def _glm(X: np.ndarray, y: np.ndarray, Winv_sqrt) -> tuple[np.ndarray, float]:
     return p, float(res @ res)
 
 
+def _cov_from_jac(Jw: np.ndarray) -> np.ndarray:
+    """Parameter covariance ``(Jw^T Jw)^-1`` for a whitened Jacobian, with column scaling
+    so that parameters of very different magnitude (F_c ~ 0.1, A^(-1/beta) ~ 1e-6) keep
+    their precision."""
+    cs = np.sqrt(np.sum(Jw**2, axis=0))
+    cs[cs == 0] = 1.0
+    Js = Jw / cs
+    M = Js.T @ Js
+    try:
+        Mi = np.linalg.inv(M)
+    except np.linalg.LinAlgError:
+        Mi = np.linalg.pinv(M)
+    return Mi / np.outer(cs, cs)
+
+
+def _whiten(X: np.ndarray, W) -> np.ndarray:
+    return X * W[:, None] if W.ndim == 1 else W @ X
+
+
+def _profile_min(design, grid: np.ndarray, Y: np.ndarray, W) -> np.ndarray:
+    """Minimiser over a uniform ``grid`` of the profiled chi-square, for every row of ``Y``.
+
+    ``design(g)`` gives the (m, p) design matrix at grid value ``g``; the linear parameters
+    are profiled out exactly. ``Y`` has shape (n_rep, m) (data, not whitened). The minimum
+    is refined by a parabola through the three grid points around it. Returns (n_rep,).
+    """
+    Yw = Y * W[None, :] if W.ndim == 1 else Y @ W.T
+    yy = np.sum(Yw * Yw, axis=1)
+    chi = np.empty((Y.shape[0], len(grid)))
+    for k, g in enumerate(grid):
+        Xw = _whiten(design(g), W)
+        Q = Xw @ np.linalg.pinv(Xw)
+        chi[:, k] = yy - np.sum((Yw @ Q) * Yw, axis=1)
+    j = np.clip(np.argmin(chi, axis=1), 1, len(grid) - 2)
+    r = np.arange(len(j))
+    cm, c0, cp = chi[r, j - 1], chi[r, j], chi[r, j + 1]
+    den = cp - 2 * c0 + cm
+    h = grid[1] - grid[0]
+    shift = np.where(den > 0, -0.5 * h * (cp - cm) / np.where(den > 0, den, 1.0), 0.0)
+    return grid[j] + np.clip(shift, -h, h)
+
+
 class FlowCurve(AnalysisBase):
     """Herschel–Bulkley fit of the steady-state flow curve over several system sizes at once.
 
@@ -132,15 +174,21 @@ class FlowCurve(AnalysisBase):
         J = self._design(beta)
         if not r.beta_fixed:
             J = np.column_stack([J, -B * vb * np.log(self.v) / beta**2])
-        Jw = J / self.F_err[:, None]
-        cov = np.linalg.pinv(Jw.T @ Jw)
+        cov = _cov_from_jac(J / self.F_err[:, None])
         if self.errors == "bootstrap":
             rng = as_rng(self.seed)
             fit = (J[:, : k + 1] @ p)
+            Yb = fit[None, :] + self.F_err[None, :] * rng.standard_normal((self.n_boot, len(y)))
+            w = 1.0 / self.F_err
+            if r.beta_fixed:
+                betas = np.full(self.n_boot, beta)
+            else:
+                lo, hi = np.log(self.beta_bounds)
+                grid = np.linspace(lo, hi, 400)
+                betas = np.exp(_profile_min(lambda g: self._design(math.exp(g)), grid, Yb, w))
             reps = []
-            for _ in range(self.n_boot):
-                yb = fit + self.F_err * rng.standard_normal(len(y))
-                bb, pb, _ = self._solve(yb, self.beta_fixed)
+            for bb, yb in zip(betas, Yb):
+                pb, _ = _glm(self._design(bb), yb, w)
                 reps.append(np.concatenate([pb, [] if r.beta_fixed else [bb]]))
             reps = np.array(reps)
             cov = np.cov(reps, rowvar=False)
@@ -198,8 +246,7 @@ class FlowCurve(AnalysisBase):
         w, p, c2 = self._fss_solve(y, L)
         c, a = p
         J = np.column_stack([np.ones_like(Ns), Ns ** (-w), -a * np.log(Ns) * Ns ** (-w)])
-        Jw = L @ J if L.ndim == 2 else J * L[:, None]
-        pc = np.linalg.pinv(Jw.T @ Jw)
+        pc = _cov_from_jac(L @ J if L.ndim == 2 else J * L[:, None])
         r.F_c_inf = float(c + F0)
         r.F_c_inf_err = float(math.sqrt(pc[0, 0]))
         r.fss_amplitude = float(a)
@@ -208,14 +255,13 @@ class FlowCurve(AnalysisBase):
         r.nu = 1.0 / (self.d * w)
         r.nu_err = r.nu * r.fss_exponent_err / w
         r.fss_chi2 = c2
-        # Monte Carlo over the correlated F_c
+        # Monte Carlo over the correlated F_c (profiled grid search, vectorised)
         rng = as_rng(None if self.seed is None else self.seed + 1)
         draws = rng.multivariate_normal(y, cov, size=self.n_mc)
-        nus = []
-        for yb in draws:
-            wb, _, _ = self._fss_solve(yb, L)
-            nus.append(1.0 / (self.d * wb))
-        nus = np.array(nus)
+        grid = np.linspace(0.005, 3.0, 600)
+        wb = _profile_min(lambda w_: np.column_stack([np.ones_like(Ns), Ns ** (-w_)]),
+                          grid, draws, L)
+        nus = 1.0 / (self.d * wb)
         r.nu_mc = nus
         r.nu_err_mc = float(np.std(nus, ddof=1))
 

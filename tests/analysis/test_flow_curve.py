@@ -1,0 +1,82 @@
+"""FlowCurve on synthetic Herschel–Bulkley data with known beta and F_c(N)."""
+
+import numpy as np
+import pytest
+
+from vertexflow.analysis import FlowCurve
+from vertexflow.analysis.synthetic import herschel_bulkley
+
+NS = np.array([100, 200, 400, 800])
+V = np.geomspace(1e-4, 1e-1, 8)
+
+
+def _data(beta=1.6, nu=1.5, A=1.0, err=2e-5, seed=0, Ns=NS, fc_inf=0.1, fc_amp=0.05, scale=1.0):
+    rng = np.random.default_rng(seed)
+    Fc = fc_inf + fc_amp * Ns ** (-1.0 / (2 * nu))
+    vv, nn = np.meshgrid(V, Ns)
+    fc = np.meshgrid(V, Fc)[1]
+    F = fc + scale * (herschel_bulkley(vv, fc, A, beta) - fc)
+    e = np.full(F.size, err)
+    return vv.ravel(), F.ravel() + e * rng.standard_normal(F.size), e, nn.ravel(), Fc
+
+
+def test_beta_and_critical_forces_recovered():
+    pulls_b, pulls_nu = [], []
+    for seed in range(6):
+        v, F, e, n, Fc = _data(seed=seed)
+        r = FlowCurve(v, F, e, n).run().results
+        pulls_b.append((r.beta - 1.6) / r.beta_err)
+        pulls_nu.append((r.nu - 1.5) / r.nu_err)
+        fc_pull = np.array([(r.F_c[N] - fc) / r.F_c_err[N] for N, fc in zip(NS, Fc)])
+        assert np.all(np.abs(fc_pull) < 4)
+        assert abs(r.F_c_inf - 0.1) < 4 * r.F_c_inf_err
+        assert r.A == pytest.approx(1.0, abs=4 * r.A_err)
+        assert r.dof == len(F) - len(NS) - 2
+    assert np.sum(np.abs(pulls_b) < 2) >= 5
+    assert np.sum(np.abs(pulls_nu) < 2) >= 5
+    assert r.nu_err_mc == pytest.approx(r.nu_err, rel=0.3)
+
+
+def test_bootstrap_errors_agree_with_covariance():
+    v, F, e, n, _ = _data(seed=11)
+    cov = FlowCurve(v, F, e, n).run().results
+    boot = FlowCurve(v, F, e, n, errors="bootstrap", n_boot=150).run().results
+    assert boot.beta == cov.beta
+    assert boot.beta_err == pytest.approx(cov.beta_err, rel=0.25)
+    assert boot.F_c_err[400] == pytest.approx(cov.F_c_err[400], rel=0.25)
+
+
+def test_beta_fixed():
+    v, F, e, n, Fc = _data(seed=2)
+    right = FlowCurve(v, F, e, n, beta=1.6).run().results
+    wrong = FlowCurve(v, F, e, n, beta=2.0).run().results
+    assert right.beta == 1.6 and right.beta_err == 0.0 and right.beta_fixed
+    assert right.dof == len(F) - len(NS) - 1
+    assert right.chi2 / right.dof < 2.0
+    assert wrong.chi2 > 100 * right.chi2
+    for N, fc in zip(NS, Fc):
+        assert abs(right.F_c[N] - fc) < 4 * right.F_c_err[N]
+
+
+def test_tiny_variations_in_float64():
+    # F_c ~ 0.1 with differences ~1e-8 and a flow part ~1e-6: centring keeps the digits
+    v, F, e, n, Fc = _data(seed=3, err=1e-11, fc_amp=1e-7, scale=1e-6)
+    r = FlowCurve(v, F, e, n).run().results
+    assert abs(r.beta - 1.6) < 4 * r.beta_err and r.beta_err < 0.01
+    for N, fc in zip(NS, Fc):
+        assert abs(r.F_c[N] - fc) < 4 * r.F_c_err[N]
+        assert r.F_c_err[N] < 1e-10
+    assert abs(r.nu - 1.5) < 4 * r.nu_err
+
+
+def test_two_sizes_no_finite_size_fit_and_plots():
+    v, F, e, n, _ = _data(Ns=NS[:2])
+    fc = FlowCurve(v, F, e, n).run()
+    assert not hasattr(fc.results, "nu")
+    assert len(fc.results.F_c) == 2
+    assert fc.plot().get_xscale() == "log"
+    fc.plot_fss()
+    v, F, e, n, _ = _data(Ns=NS[:3])
+    three = FlowCurve(v, F, e, n).run()
+    assert np.isfinite(three.results.nu)  # three sizes: exactly determined
+    three.plot_fss()
