@@ -21,12 +21,12 @@ needs flushing, or when the integration goes unstable.
 from __future__ import annotations
 
 import numpy as np
-from ._jit import kernel, literally
+from ._jit import kernel
 
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
-from .geometry import disp, normal
-from .kernels import bond_pass, cell_pass, corotate_pass, perimeter_pass, vertex_pass
+from .geometry import PERIODIC, SPHERE, disp, normal
+from .kernels import bond_pass, cell_pass, corotate_pass, is_finite, perimeter_pass, vertex_pass
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -56,7 +56,6 @@ EVENT_COLS = ("step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B")
 @kernel
 def velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind, params, active):
     """Tangential velocities ``(I - n n^T)(f^a - dW/dX)`` into ``force`` (V, 3); return sum |u|^2."""
-    literally(kind)  # compile one specialisation per geometry
     V = X.shape[0]
     for m in range(V):
         force[m, 0] = -grad[m, 0]
@@ -83,7 +82,6 @@ def sample_state(X, cell_vertices, cell_sides, bonds, polarity, traction, kind, 
     The speed is the instantaneous tangential velocity of the state, so a sample depends on
     the state alone, not on how it was reached.
     """
-    literally(kind)  # compile one specialisation per geometry
     W = energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, fparams[P_K],
                                fparams[P_A0], fparams[P_LAMBDA], grad, centres, sarea, scratch)
     velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind, params, active)
@@ -108,7 +106,6 @@ def record_sample(step, X, cell_vertices, cell_sides, bonds, polarity, traction,
     When the previous sample ended a decrease of F, its bond lengths (kept in ``bl_prev``) are
     appended to ``bl_buf`` (rows float32) with its step in ``bl_step``.
     """
-    literally(kind)  # compile one specialisation per geometry
     dt = fparams[P_DT]
     W, F, sp = sample_state(X, cell_vertices, cell_sides, bonds, polarity, traction, kind, params,
                             fparams, active, grad, force, centres, sarea, scratch, lengths)
@@ -158,7 +155,6 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
     """
-    literally(kind)  # compile one specialisation per geometry
     dt = fparams[P_DT]
     K = fparams[P_K]
     A0 = fparams[P_A0]
@@ -184,7 +180,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             return s, STATUS_INVERTED, bad
         # 3-4. velocities, move, chord velocities (X is left unmoved when not finite).
         s2 = vertex_pass(X, F, U, X_old, kind, params, dt)
-        if not np.isfinite(s2):
+        if not is_finite(s2):
             return s, STATUS_NONFINITE, -1
         # 5-6. springs and polarity.
         corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, polarity,
@@ -236,3 +232,49 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                           params, fparams, active, counters, tracker, bl_prev, series, n_series,
                           bl_buf, bl_step, n_bl, X_old, U, centres, sarea, scratch, lengths)
     return n_steps, STATUS_DONE, -1
+
+
+@kernel
+def advance_sphere(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
+                   params, fparams, active, step0, n_steps, record_stride,
+                   counters, tracker, bl_prev,
+                   series, n_series, bl_buf, bl_step, n_bl, events, n_events,
+                   grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
+                   cells4, touched_cells, corners, cellw, fscratch):
+    """``advance`` with ``kind = SPHERE`` fixed at compile time (no ``kind`` argument)."""
+    return advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
+                   SPHERE, params, fparams, active, step0, n_steps, record_stride,
+                   counters, tracker, bl_prev,
+                   series, n_series, bl_buf, bl_step, n_bl, events, n_events,
+                   grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
+                   cells4, touched_cells, corners, cellw, fscratch)
+
+
+@kernel
+def advance_periodic(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
+                     params, fparams, active, step0, n_steps, record_stride,
+                     counters, tracker, bl_prev,
+                     series, n_series, bl_buf, bl_step, n_bl, events, n_events,
+                     grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
+                     cells4, touched_cells, corners, cellw, fscratch):
+    """``advance`` with ``kind = PERIODIC`` fixed at compile time (no ``kind`` argument)."""
+    return advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
+                   PERIODIC, params, fparams, active, step0, n_steps, record_stride,
+                   counters, tracker, bl_prev,
+                   series, n_series, bl_buf, bl_step, n_bl, events, n_events,
+                   grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
+                   cells4, touched_cells, corners, cellw, fscratch)
+
+
+def advance_for(kind: int):
+    """The compiled ``advance`` of geometry ``kind``, to call from Python.
+
+    ``advance`` itself specialises on ``kind`` with ``numba.literally``, which makes every call
+    from Python go through the compiler's slow path (about 0.1 s); these per-geometry entry
+    points take no ``kind`` and dispatch in microseconds. Only the one used gets compiled.
+    """
+    if kind == SPHERE:
+        return advance_sphere
+    if kind == PERIODIC:
+        return advance_periodic
+    raise ValueError(f"unknown geometry kind {kind}")

@@ -22,7 +22,7 @@ that both give the same step to rounding. What is fused or reused:
   update, the rotation ``Rot(Omega dt)`` (``rotate_fast``: short series for small angles), and
   the re-projection on the tangent plane at the new centre.
 
-Every kernel is compiled once per geometry (``numba.literally(kind)``), and goes through the
+Every kernel is compiled once per geometry (the geometry tuple `params` has a length per geometry, see geometry.py), and goes through the
 geometry primitives of ``geometry``, so the same code serves the sphere and the flat box.
 """
 
@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import kernel, literally
+from ._jit import kernel
 from .active import rotate, solve3
 from .geometry import disp, normal_dir, put_back, tangent_on
 
@@ -47,6 +47,17 @@ def fast_buffers(n_vertices: int, n_cells: int, max_sides: int) -> tuple[np.ndar
     """Work arrays of the fast path: corners (3V, 3), cellw (N, CELLW_COLS), scratch (2, MS, 3)."""
     return (np.zeros((3 * n_vertices, 3)), np.zeros((n_cells, CELLW_COLS)),
             np.zeros((2, max_sides, 3)))
+
+
+@kernel
+def is_finite(x):
+    """``x`` is neither NaN nor infinite.
+
+    Written as ``|x| < inf`` on purpose: under the package's fast-math flags, LLVM folds
+    ``np.isfinite`` to True once it is inlined next to arithmetic on ``x``, whereas this
+    comparison survives (no 'nnan'/'ninf' flag lets it assume the answer).
+    """
+    return abs(x) < np.inf
 
 
 @kernel
@@ -74,11 +85,11 @@ def rotate_fast(px, py, pz, wx, wy, wz):
 @kernel
 def perimeter_pass(X, bonds, kind, params, Lam, F):
     """Add the perimeter force of every bond to ``F`` (V, 3): ``+Lambda e_hat`` on its first vertex."""
-    literally(kind)  # compile one specialisation per geometry
+    prm = params  # a tuple: already in registers
     for b in range(bonds.shape[0]):
         i = bonds[b, 0]
         j = bonds[b, 1]
-        dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+        dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
         l2 = dx * dx + dy * dy + dz * dz
         s = Lam / np.sqrt(l2) if l2 > 0.0 else 0.0
         F[i, 0] += s * dx
@@ -96,12 +107,12 @@ def bond_pass(X, bonds, kind, params, Lam, F, lt1_sq, cand, cand_len):
     Candidates go to ``cand`` / ``cand_len`` (squared lengths) sorted by (length, index);
     returns their number.
     """
-    literally(kind)  # compile one specialisation per geometry
+    prm = params  # a tuple: already in registers
     n_cand = 0
     for b in range(bonds.shape[0]):
         i = bonds[b, 0]
         j = bonds[b, 1]
-        dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+        dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
         l2 = dx * dx + dy * dy + dz * dz
         s = Lam / np.sqrt(l2) if l2 > 0.0 else 0.0
         F[i, 0] += s * dx
@@ -134,7 +145,7 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
     ``scratch`` is (2, MAX_SIDES, 3). Returns the first cell whose signed area is not
     positive, or -1.
     """
-    literally(kind)  # compile one specialisation per geometry
+    prm = params  # a tuple: already in registers
     gA = scratch[0]
     gB = scratch[1]
     bad = -1
@@ -150,7 +161,7 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
         sz = 0.0
         for k in range(m):
             v = cell_vertices[c, k]
-            dx, dy, dz = disp(kind, params, x0, y0, z0, X[v, 0], X[v, 1], X[v, 2])
+            dx, dy, dz = disp(kind, prm, x0, y0, z0, X[v, 0], X[v, 1], X[v, 2])
             corners[off + k, 0] = dx
             corners[off + k, 1] = dy
             corners[off + k, 2] = dz
@@ -168,7 +179,7 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
         cx0 = x0 + sx
         cy0 = y0 + sy
         cz0 = z0 + sz
-        nx, ny, nz = normal_dir(kind, params, cx0, cy0, cz0)
+        nx, ny, nz = normal_dir(kind, prm, cx0, cy0, cz0)
         area = 0.0
         sg = 0.0
         gsx = 0.0
@@ -263,7 +274,7 @@ def vertex_pass(X, F, U, X_old, kind, params, dt):
     the old positions go to ``X_old``. Returns ``sum |u|^2``; when it is not finite, ``X`` is
     restored from ``X_old`` before returning, so nothing has moved.
     """
-    literally(kind)  # compile one specialisation per geometry
+    prm = params  # a tuple: already in registers
     inv_dt = 1.0 / dt
     s2 = 0.0
     V = X.shape[0]
@@ -271,7 +282,7 @@ def vertex_pass(X, F, U, X_old, kind, params, dt):
         x = X[m, 0]
         y = X[m, 1]
         z = X[m, 2]
-        ux, uy, uz = tangent_on(kind, params, x, y, z, F[m, 0], F[m, 1], F[m, 2])
+        ux, uy, uz = tangent_on(kind, prm, x, y, z, F[m, 0], F[m, 1], F[m, 2])
         F[m, 0] = 0.0
         F[m, 1] = 0.0
         F[m, 2] = 0.0
@@ -282,12 +293,12 @@ def vertex_pass(X, F, U, X_old, kind, params, dt):
         X[m, 0] = x + ux * dt
         X[m, 1] = y + uy * dt
         X[m, 2] = z + uz * dt
-        put_back(kind, params, X, m)
-        dx, dy, dz = disp(kind, params, x, y, z, X[m, 0], X[m, 1], X[m, 2])
+        put_back(kind, prm, X, m)
+        dx, dy, dz = disp(kind, prm, x, y, z, X[m, 0], X[m, 1], X[m, 2])
         U[m, 0] = dx * inv_dt
         U[m, 1] = dy * inv_dt
         U[m, 2] = dz * inv_dt
-    if not np.isfinite(s2):
+    if not is_finite(s2):
         for m in range(V):
             X[m, 0] = X_old[m, 0]
             X[m, 1] = X_old[m, 1]
@@ -299,7 +310,7 @@ def vertex_pass(X, F, U, X_old, kind, params, dt):
 def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, polarity, traction,
                   kappa, v, dt, load):
     """``active.corotate_and_load`` from the corners and inertia kept by ``cell_pass``."""
-    literally(kind)  # compile one specialisation per geometry
+    prm = params  # a tuple: already in registers
     off = 0
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
@@ -337,7 +348,7 @@ def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, po
         if load:
             traction[c] -= kappa * (px * ux + py * uy + pz * uz - v) * dt
         px, py, pz = rotate_fast(px, py, pz, ox * dt, oy * dt, oz * dt)
-        nx, ny, nz = normal_dir(kind, params, cellw[c, CW_CX] + ux * dt,
+        nx, ny, nz = normal_dir(kind, prm, cellw[c, CW_CX] + ux * dt,
                                 cellw[c, CW_CY] + uy * dt, cellw[c, CW_CZ] + uz * dt)
         pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
         px -= pn * nx

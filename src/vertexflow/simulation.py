@@ -112,12 +112,13 @@ class Simulation:
         """
         t = self.tissue
         kind, params = self._geometry()
+        step_kernel = dyn.advance_for(kind)
         done_total = 0
         chunks = []
         while done_total < n_steps:
-            done, status, info = dyn.advance(
+            done, status, info = step_kernel(
                 t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
-                t.polarity, t.traction, kind, params, self.fparams, active, self.step,
+                t.polarity, t.traction, params, self.fparams, active, self.step,
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
                 self._events, self._n_events, *self._work)
