@@ -6,7 +6,7 @@ engine's NaN and inverted-cell checks keep working. ``cache=True`` keeps compile
 disk so a second start skips the JIT.
 """
 
-from numba import literally, njit
+from numba import njit
 
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 

@@ -10,7 +10,7 @@ tangent at the cell centre.
 from __future__ import annotations
 
 import numpy as np
-from ._jit import kernel, literally
+from ._jit import kernel
 
 from .geometry import disp, normal
 
@@ -85,7 +85,6 @@ def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params
     kappa, v, dt : spring stiffness, anchor speed, time step.
     load : bool, False during passive relaxation (springs frozen).
     """
-    literally(kind)  # compile one specialisation per geometry
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
         inv_m = 1.0 / m
@@ -150,7 +149,6 @@ def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params
 @kernel
 def reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity, cells, n):
     """Re-project the polarity of ``cells[:n]`` onto the tangent plane at their centre, normalised."""
-    literally(kind)  # compile one specialisation per geometry
     for idx in range(n):
         c = cells[idx]
         m = cell_sides[c]

@@ -15,7 +15,7 @@ The perimeter gives ``dL/dX_k = e_{k-1}/|e_{k-1}| - e_k/|e_k|`` with ``e_k = X_{
 from __future__ import annotations
 
 import numpy as np
-from ._jit import kernel, literally
+from ._jit import kernel
 
 from .geometry import disp, normal
 
@@ -42,7 +42,6 @@ def energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, La
     -------
     W : float, the energy.
     """
-    literally(kind)  # compile one specialisation per geometry
     grad[:, :] = 0.0
     a = scratch[0]
     tn = scratch[1]

@@ -9,12 +9,17 @@ Both geometries store positions as 3-vectors. The flat box keeps ``z = 0`` and i
 ``e_z``, so cross products, areas and rotations are the same code on both.
 
 The compiled kernels cannot hold Python objects, so each geometry is also described by an
-integer ``kind`` and a float64 parameter vector ``params`` (shape (3,)) that the compiled
-primitives below branch on:
+integer ``kind`` and a tuple of floats ``params`` that the compiled primitives below branch on:
 
-* ``SPHERE``:   ``params = (R, 0, 0)``
+* ``SPHERE``:   ``params = (R,)``
 * ``PERIODIC``: ``params = (Lx, Ly, shear_offset)``; ``shear_offset`` is the Lees–Edwards
   shift of the image above the box along x (0 for the plain torus).
+
+The primitives branch on ``len(params)``, which Numba knows at compile time: each geometry
+gets its own specialisation of every kernel with the branches folded away, and calls from
+Python dispatch on the tuple's type at no cost. (``numba.literally(kind)`` does the same
+folding but re-runs type inference on every call from Python, ~0.2 s a call: do not use it.)
+``kind`` is kept in the signatures for readability and for Python-side checks.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ def disp(kind, params, ax, ay, az, bx, by, bz):
     dx = bx - ax
     dy = by - ay
     dz = bz - az
-    if kind == PERIODIC:
+    if len(params) == 3:  # periodic box (folded at compile time)
         lx = params[0]
         ly = params[1]
         ny = np.floor(dy / ly + 0.5)
@@ -47,7 +52,7 @@ def disp(kind, params, ax, ay, az, bx, by, bz):
 @kernel
 def normal(kind, params, x, y, z):
     """Unit normal of the tissue at the point (x, y, z): radial on the sphere, e_z when flat."""
-    if kind == SPHERE:
+    if len(params) == 1:  # sphere (folded at compile time)
         r = np.sqrt(x * x + y * y + z * z)
         return x / r, y / r, z / r
     return 0.0, 0.0, 1.0
@@ -60,7 +65,7 @@ def normal_dir(kind, params, x, y, z):
     For signs and projections that need no unit vector (``v - (v.d) d / |d|^2``), saving the
     square root of ``normal``.
     """
-    if kind == SPHERE:
+    if len(params) == 1:  # sphere (folded at compile time)
         return x, y, z
     return 0.0, 0.0, 1.0
 
@@ -71,7 +76,7 @@ def tangent_on(kind, params, x, y, z, vx, vy, vz):
 
     On the sphere the point is at radius ``R`` (as after ``put_back``), so ``n = X/R``.
     """
-    if kind == SPHERE:
+    if len(params) == 1:  # sphere (folded at compile time)
         s = (vx * x + vy * y + vz * z) / (params[0] * params[0])
         return vx - s * x, vy - s * y, vz - s * z
     return vx, vy, 0.0
@@ -80,7 +85,7 @@ def tangent_on(kind, params, x, y, z, vx, vy, vz):
 @kernel
 def put_back(kind, params, X, m):
     """Put vertex ``m`` of ``X`` (V, 3) back on the manifold, in place."""
-    if kind == SPHERE:
+    if len(params) == 1:  # sphere (folded at compile time)
         r = np.sqrt(X[m, 0] ** 2 + X[m, 1] ** 2 + X[m, 2] ** 2)
         s = params[0] / r
         X[m, 0] *= s
@@ -112,7 +117,7 @@ class Sphere:
 
     @property
     def params(self) -> np.ndarray:
-        return np.array([self.radius, 0.0, 0.0])
+        return (float(self.radius),)
 
     def displacement(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Bond vectors ``b - a``; ``a, b`` of shape (..., 3)."""
@@ -156,7 +161,7 @@ class PeriodicBox:
 
     @property
     def params(self) -> np.ndarray:
-        return np.array([self.Lx, self.Ly, self.shear_offset])
+        return (float(self.Lx), float(self.Ly), float(self.shear_offset))
 
     def displacement(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         d = np.asarray(b, float) - np.asarray(a, float)

@@ -18,7 +18,7 @@ already share a bond, or when A or B would exceed ``MAX_SIDES``.
 from __future__ import annotations
 
 import numpy as np
-from ._jit import kernel, literally
+from ._jit import kernel
 
 from .errors import TopologyError
 from .geometry import disp, normal, put_back
@@ -133,7 +133,6 @@ def _replace(arr, row, old, new):
 def t1_flip(b, X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds,
             kind, params, l_new, cells_out):
     """Flip bond ``b`` in place; return a T1_* code; the four cells go to ``cells_out`` (4,)."""
-    literally(kind)  # compile one specialisation per geometry
     if not bond_cells(b, bonds, vertex_cells, cell_vertices, cell_sides, cells_out):
         return T1_BAD_TOPOLOGY
     P = cells_out[0]

@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+
+import vertexflow as vf
+from vertexflow.mesh import random_streams
+
+
+@pytest.mark.parametrize("n_cells,seed", [(12, 0), (50, 3), (200, 1), (801, 7)])
+def test_sphere_tissue_invariants(n_cells, seed):
+    t = vf.sphere_tissue(n_cells, seed)
+    assert t.n_vertices == 2 * (n_cells - 2)
+    assert t.n_bonds == 3 * (n_cells - 2)
+    assert t.cell_sides.min() >= 3
+    # mean number of sides exactly 6 - 12/N
+    assert t.cell_sides.sum() == 6 * n_cells - 12
+    assert np.all(np.bincount(t.vertex_cells.ravel(), minlength=n_cells) == t.cell_sides)
+    assert np.all(t.signed_areas() > 0)
+    R = np.sqrt(n_cells / (4 * np.pi))
+    np.testing.assert_allclose(np.linalg.norm(t.vertices, axis=1), R, rtol=1e-12)
+    # polarities: unit and tangent at the cell centres
+    n = t.geometry.normal(t.centres())
+    np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, rtol=1e-12)
+    assert np.abs(np.sum(t.polarity * n, axis=1)).max() < 1e-12
+    assert np.all(t.traction == 0)
+    vf.validate(t)
+
+
+def test_total_area_close_to_sphere():
+    t = vf.sphere_tissue(400, 2)
+    # chord polygons lie inside the sphere: a little less than 4 pi R^2 = N
+    assert 0.97 * 400 < t.areas().sum() < 400
+
+
+def test_same_seed_same_tissue_and_different_seed_differs():
+    a, b, c = vf.sphere_tissue(60, 5), vf.sphere_tissue(60, 5), vf.sphere_tissue(60, 6)
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.polarity, b.polarity)
+    assert not np.allclose(a.vertices[: c.n_vertices], c.vertices)
+
+
+def test_streams_are_independent_children_of_one_seed():
+    s1, s2 = random_streams(9), random_streams(9)
+    assert s1[0].random() == s2[0].random()
+    # The polarity stream is not the centres stream shifted or reused.
+    a = random_streams(9)[0].normal(size=1000)
+    b = random_streams(9)[1].normal(size=1000)
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.1
+
+
+def test_polarities_uncorrelated_with_cell_shapes():
+    t = vf.sphere_tissue(1600, 4)
+    centres = t.centres()
+    n = t.geometry.normal(centres)
+    # Shape axis of each cell: principal axis of its vertex cloud in the tangent plane.
+    cos2 = []
+    sides = []
+    for c, cell in enumerate(t.cells):
+        r = t.vertices[cell] - centres[c]
+        r = r - np.outer(r @ n[c], n[c])
+        w, vecs = np.linalg.eigh(r.T @ r)
+        axis = vecs[:, -1]
+        cos2.append(2 * (t.polarity[c] @ axis) ** 2 - 1)  # cos of twice the angle
+        sides.append(len(cell))
+    cos2 = np.array(cos2)
+    # Nematic alignment with the shape axis averages to 0 (std of the mean ~ 0.7/sqrt(N) = 0.018).
+    assert abs(cos2.mean()) < 0.06
+    assert abs(np.corrcoef(cos2, sides)[0, 1]) < 0.08
+
+
+def test_validate_rejects_broken_networks(tissue200):
+    t = tissue200.copy()
+    t.cell_sides[0] -= 1
+    with pytest.raises(vf.TopologyError):
+        vf.validate(t)
+    t = tissue200.copy()
+    t.cell_vertices[3, : t.cell_sides[3]] = t.cell_vertices[3, : t.cell_sides[3]][::-1]
+    with pytest.raises(vf.TopologyError, match="orient|direction"):
+        vf.validate(t)
+    t = tissue200.copy()
+    t.vertices[5] = np.nan
+    with pytest.raises(vf.TopologyError, match="finite"):
+        vf.validate(t)
+
+
+def test_bad_cell_count_is_refused():
+    with pytest.raises(ValueError, match="n_cells"):
+        vf.sphere_tissue(2, 0)
