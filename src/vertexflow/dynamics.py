@@ -25,7 +25,7 @@ from ._jit import kernel
 
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
-from .geometry import PERIODIC, SPHERE, disp, normal
+from .geometry import disp, normal
 from .kernels import bond_pass, cell_pass, corotate_pass, is_finite, perimeter_pass, vertex_pass
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
@@ -232,49 +232,3 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                           params, fparams, active, counters, tracker, bl_prev, series, n_series,
                           bl_buf, bl_step, n_bl, X_old, U, centres, sarea, scratch, lengths)
     return n_steps, STATUS_DONE, -1
-
-
-@kernel
-def advance_sphere(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
-                   params, fparams, active, step0, n_steps, record_stride,
-                   counters, tracker, bl_prev,
-                   series, n_series, bl_buf, bl_step, n_bl, events, n_events,
-                   grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-                   cells4, touched_cells, corners, cellw, fscratch):
-    """``advance`` with ``kind = SPHERE`` fixed at compile time (no ``kind`` argument)."""
-    return advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
-                   SPHERE, params, fparams, active, step0, n_steps, record_stride,
-                   counters, tracker, bl_prev,
-                   series, n_series, bl_buf, bl_step, n_bl, events, n_events,
-                   grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-                   cells4, touched_cells, corners, cellw, fscratch)
-
-
-@kernel
-def advance_periodic(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
-                     params, fparams, active, step0, n_steps, record_stride,
-                     counters, tracker, bl_prev,
-                     series, n_series, bl_buf, bl_step, n_bl, events, n_events,
-                     grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-                     cells4, touched_cells, corners, cellw, fscratch):
-    """``advance`` with ``kind = PERIODIC`` fixed at compile time (no ``kind`` argument)."""
-    return advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
-                   PERIODIC, params, fparams, active, step0, n_steps, record_stride,
-                   counters, tracker, bl_prev,
-                   series, n_series, bl_buf, bl_step, n_bl, events, n_events,
-                   grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-                   cells4, touched_cells, corners, cellw, fscratch)
-
-
-def advance_for(kind: int):
-    """The compiled ``advance`` of geometry ``kind``, to call from Python.
-
-    ``advance`` itself specialises on ``kind`` with ``numba.literally``, which makes every call
-    from Python go through the compiler's slow path (about 0.1 s); these per-geometry entry
-    points take no ``kind`` and dispatch in microseconds. Only the one used gets compiled.
-    """
-    if kind == SPHERE:
-        return advance_sphere
-    if kind == PERIODIC:
-        return advance_periodic
-    raise ValueError(f"unknown geometry kind {kind}")

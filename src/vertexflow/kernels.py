@@ -44,8 +44,8 @@ SMALL_ANGLE_SQ = 1e-4
 
 
 def fast_buffers(n_vertices: int, n_cells: int, max_sides: int) -> tuple[np.ndarray, ...]:
-    """Work arrays of the fast path: corners (3V, 3), cellw (N, CELLW_COLS), scratch (2, MS, 3)."""
-    return (np.zeros((3 * n_vertices, 3)), np.zeros((n_cells, CELLW_COLS)),
+    """Work arrays of the fast path: corners (N, MS, 3), cellw (N, CELLW_COLS), scratch (2, MS, 3)."""
+    return (np.zeros((n_cells, max_sides, 3)), np.zeros((n_cells, CELLW_COLS)),
             np.zeros((2, max_sides, 3)))
 
 
@@ -139,20 +139,18 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
               F, corners, cellw, scratch):
     """Area forces and traction of every cell added to ``F`` (V, 3); corners and inertia kept.
 
-    ``F`` must already hold the perimeter forces (``bond_pass``). Writes ``corners`` (3V, 3)
-    with each cell's ``a_k = X_k - Xc`` (cells one after the other, in cell order) and
-    ``cellw`` (N, CELLW_COLS) with the centre and the inertia tensor ``sum(|a|^2 Id - a a^T)``.
-    ``scratch`` is (2, MAX_SIDES, 3). Returns the first cell whose signed area is not
-    positive, or -1.
+    ``F`` must already hold the perimeter forces (``bond_pass``). Writes ``corners``
+    (N, MAX_SIDES, 3) with each cell's ``a_k = X_k - Xc`` and ``cellw`` (N, CELLW_COLS) with
+    the centre and the inertia tensor ``sum(|a|^2 Id - a a^T)``. ``scratch`` is
+    (2, MAX_SIDES, 3). Returns the first cell whose signed area is not positive, or -1.
     """
     prm = params  # a tuple: already in registers
-    gA = scratch[0]
-    gB = scratch[1]
+    G = scratch[0]
     bad = -1
-    off = 0
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
-        v0 = cell_vertices[c, 0]
+        a = corners[c]
+        v0 = np.uint32(cell_vertices[c, 0])
         x0 = X[v0, 0]
         y0 = X[v0, 1]
         z0 = X[v0, 2]
@@ -160,11 +158,11 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
         sy = 0.0
         sz = 0.0
         for k in range(m):
-            v = cell_vertices[c, k]
+            v = np.uint32(cell_vertices[c, k])
             dx, dy, dz = disp(kind, prm, x0, y0, z0, X[v, 0], X[v, 1], X[v, 2])
-            corners[off + k, 0] = dx
-            corners[off + k, 1] = dy
-            corners[off + k, 2] = dz
+            a[k, 0] = dx
+            a[k, 1] = dy
+            a[k, 2] = dz
             sx += dx
             sy += dy
             sz += dz
@@ -172,71 +170,85 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
         sx *= inv_m
         sy *= inv_m
         sz *= inv_m
-        for k in range(m):
-            corners[off + k, 0] -= sx
-            corners[off + k, 1] -= sy
-            corners[off + k, 2] -= sz
         cx0 = x0 + sx
         cy0 = y0 + sy
         cz0 = z0 + sz
-        nx, ny, nz = normal_dir(kind, prm, cx0, cy0, cz0)
+        # Triangle k = (a_k, a_{k+1}) with unit normal t_k gives a_{k+1} x t_k / 2 to corner k
+        # and t_k x a_k / 2 to corner k+1 (dA/da); G_k sums both (times 2).
         area = 0.0
-        sg = 0.0
+        csx = 0.0
+        csy = 0.0
+        csz = 0.0
         gsx = 0.0
         gsy = 0.0
         gsz = 0.0
-        i00 = 0.0
-        i01 = 0.0
-        i02 = 0.0
-        i11 = 0.0
-        i12 = 0.0
-        i22 = 0.0
+        sxx = 0.0
+        syy = 0.0
+        szz = 0.0
+        sxy = 0.0
+        sxz = 0.0
+        syz = 0.0
+        ax = a[0, 0] - sx
+        ay = a[0, 1] - sy
+        az = a[0, 2] - sz
+        a0x = ax
+        a0y = ay
+        a0z = az
+        qx = 0.0
+        qy = 0.0
+        qz = 0.0
         for k in range(m):
-            kp = k + 1 if k + 1 < m else 0
-            ax = corners[off + k, 0]
-            ay = corners[off + k, 1]
-            az = corners[off + k, 2]
-            bx = corners[off + kp, 0]
-            by = corners[off + kp, 1]
-            bz = corners[off + kp, 2]
+            a[k, 0] = ax
+            a[k, 1] = ay
+            a[k, 2] = az
+            if k + 1 < m:
+                bx = a[k + 1, 0] - sx
+                by = a[k + 1, 1] - sy
+                bz = a[k + 1, 2] - sz
+            else:
+                bx = a0x
+                by = a0y
+                bz = a0z
             cx = ay * bz - az * by
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             c2 = cx * cx + cy * cy + cz * cz
             ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
             area += c2 * ic
-            sg += cx * nx + cy * ny + cz * nz
+            csx += cx
+            csy += cy
+            csz += cz
             tx = cx * ic
             ty = cy * ic
             tz = cz * ic
-            # Triangle k gives a_{k+1} x n_k to corner k and n_k x a_k to corner k+1.
             px = by * tz - bz * ty
             py = bz * tx - bx * tz
             pz = bx * ty - by * tx
+            G[k, 0] = px + qx
+            G[k, 1] = py + qy
+            G[k, 2] = pz + qz
             qx = ty * az - tz * ay
             qy = tz * ax - tx * az
             qz = tx * ay - ty * ax
-            gA[k, 0] = px
-            gA[k, 1] = py
-            gA[k, 2] = pz
-            gB[k, 0] = qx
-            gB[k, 1] = qy
-            gB[k, 2] = qz
             gsx += px + qx
             gsy += py + qy
             gsz += pz + qz
-            xx = ax * ax
-            yy = ay * ay
-            zz = az * az
-            i00 += yy + zz
-            i11 += xx + zz
-            i22 += xx + yy
-            i01 -= ax * ay
-            i02 -= ax * az
-            i12 -= ay * az
-        if not sg > 0.0 and bad < 0:
+            sxx += ax * ax
+            syy += ay * ay
+            szz += az * az
+            sxy += ax * ay
+            sxz += ax * az
+            syz += ay * az
+            ax = bx
+            ay = by
+            az = bz
+        G[0, 0] += qx
+        G[0, 1] += qy
+        G[0, 2] += qz
+        nx, ny, nz = normal_dir(kind, prm, cx0, cy0, cz0)
+        if not csx * nx + csy * ny + csz * nz > 0.0 and bad < 0:
             bad = c
-        # dA/dX_k = (gA_k + gB_{k-1})/2 - mean(...); force -K (A - A0) dA/dX_k + f p / M.
+        # dA/dX_k = (G_k - mean G)/2; force -K (A - A0) dA/dX_k + f p / M.
         pref = K * (0.5 * area - A0)
         h = -0.5 * pref
         kx = 0.5 * pref * inv_m * gsx
@@ -248,21 +260,19 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
             ky += s * polarity[c, 1]
             kz += s * polarity[c, 2]
         for k in range(m):
-            km = k - 1 if k > 0 else m - 1
-            v = cell_vertices[c, k]
-            F[v, 0] += h * (gA[k, 0] + gB[km, 0]) + kx
-            F[v, 1] += h * (gA[k, 1] + gB[km, 1]) + ky
-            F[v, 2] += h * (gA[k, 2] + gB[km, 2]) + kz
+            v = np.uint32(cell_vertices[c, k])
+            F[v, 0] += h * G[k, 0] + kx
+            F[v, 1] += h * G[k, 1] + ky
+            F[v, 2] += h * G[k, 2] + kz
         cellw[c, CW_CX] = cx0
         cellw[c, CW_CY] = cy0
         cellw[c, CW_CZ] = cz0
-        cellw[c, CW_I00] = i00
-        cellw[c, CW_I01] = i01
-        cellw[c, CW_I02] = i02
-        cellw[c, CW_I11] = i11
-        cellw[c, CW_I12] = i12
-        cellw[c, CW_I22] = i22
-        off += m
+        cellw[c, CW_I00] = syy + szz
+        cellw[c, CW_I01] = -sxy
+        cellw[c, CW_I02] = -sxz
+        cellw[c, CW_I11] = sxx + szz
+        cellw[c, CW_I12] = -syz
+        cellw[c, CW_I22] = sxx + syy
     return bad
 
 
@@ -311,9 +321,9 @@ def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, po
                   kappa, v, dt, load):
     """``active.corotate_and_load`` from the corners and inertia kept by ``cell_pass``."""
     prm = params  # a tuple: already in registers
-    off = 0
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
+        a = corners[c]
         ux = 0.0
         uy = 0.0
         uz = 0.0
@@ -321,20 +331,19 @@ def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, po
         gy = 0.0
         gz = 0.0
         for k in range(m):
-            q = cell_vertices[c, k]
+            q = np.uint32(cell_vertices[c, k])
             wx = U[q, 0]
             wy = U[q, 1]
             wz = U[q, 2]
-            rx = corners[off + k, 0]
-            ry = corners[off + k, 1]
-            rz = corners[off + k, 2]
+            rx = a[k, 0]
+            ry = a[k, 1]
+            rz = a[k, 2]
             ux += wx
             uy += wy
             uz += wz
             gx += ry * wz - rz * wy
             gy += rz * wx - rx * wz
             gz += rx * wy - ry * wx
-        off += m
         inv_m = 1.0 / m
         ux *= inv_m
         uy *= inv_m

@@ -112,13 +112,12 @@ class Simulation:
         """
         t = self.tissue
         kind, params = self._geometry()
-        step_kernel = dyn.advance_for(kind)
         done_total = 0
         chunks = []
         while done_total < n_steps:
-            done, status, info = step_kernel(
+            done, status, info = dyn.advance(
                 t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
-                t.polarity, t.traction, params, self.fparams, active, self.step,
+                t.polarity, t.traction, kind, params, self.fparams, active, self.step,
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
                 self._events, self._n_events, *self._work)
@@ -131,8 +130,11 @@ class Simulation:
                 raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
                                     f"the time step dt = {self.dt:g} is probably too large")
             if status == dyn.STATUS_INVERTED:
-                raise UnstableError(f"cell {info} inverted (non-positive signed area) at step {self.step} "
-                                    f"(t = {self.time:.6g}): the time step dt = {self.dt:g} is probably too large")
+                raise UnstableError(
+                    f"cell {info} inverted or folded (non-positive signed area) at step {self.step} "
+                    f"(t = {self.time:.6g}). If it happens within a few steps of the start, dt = {self.dt:g} "
+                    "is too large; if it persists at smaller dt, the cell folded under strong traction "
+                    "(the centroid-triangulation area does not resist folding): lower v or kappa")
             if status == dyn.STATUS_TOPOLOGY:
                 raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
         chunks.append(self.drain())
