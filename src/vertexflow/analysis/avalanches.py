@@ -143,6 +143,12 @@ class Avalanches(AnalysisBase):
         self.resampled: list[tuple[np.ndarray, np.ndarray]] = []
         self.scan_table: pd.DataFrame | None = None
 
+    @property
+    def recording_interval(self) -> float:
+        """Median spacing of the recorded times over all runs (time units)."""
+        d = [np.diff(t) for t, _ in self.runs if len(t) > 1]
+        return float(np.median(np.concatenate(d))) if d else math.nan
+
     def _with_dt(self, dt: float) -> "Avalanches":
         return Avalanches([t for t, _ in self.runs], [f for _, f in self.runs], self.n_cells,
                           self.kappa, dt, resample=self.resample, threshold=self.threshold,
@@ -256,6 +262,9 @@ class Avalanches(AnalysisBase):
         Criterion: a ``dt`` is flagged ``split`` when its split fraction exceeds
         ``max_split_frac`` and ``merged`` when its merge fraction exceeds ``max_merge_frac``;
         it is ``ok`` when neither holds and it has at least ``min_avalanches`` avalanches.
+        A ``dt`` below the recording interval (median spacing of ``time``) repeats records,
+        which splits every drop: it is flagged ``split`` (column ``below_recording``), and the
+        reference is the smallest ``dt`` at or above the recording interval.
         ``table.attrs`` holds ``split_limit`` (largest split ``dt``), ``merge_limit`` (smallest
         merged ``dt``), ``recommended_dt`` (the ok ``dt`` closest to the geometric centre of
         the ok range), ``loading_rate`` and the criterion. The table is also kept as
@@ -265,7 +274,13 @@ class Avalanches(AnalysisBase):
         from .powerlaw_fit import PowerLawFit
 
         dts = np.sort(np.asarray(dt_values, float))
-        ref_dt = float(dts[0]) if reference_dt is None else float(reference_dt)
+        rec = self.recording_interval
+        below = dts < rec * (1 - 1e-9)
+        if reference_dt is None:
+            # the finest sampling that still sees a new record in every interval
+            ref_dt = float(dts[~below][0]) if (~below).any() else rec
+        else:
+            ref_dt = float(reference_dt)
         ref = self._with_dt(ref_dt).run()
         rate = ref.results.loading_rate
         rows = []
@@ -293,7 +308,8 @@ class Avalanches(AnalysisBase):
                     pass
             rows.append(row)
         tab = pd.DataFrame(rows)
-        tab["split"] = tab.split_frac > max_split_frac
+        tab["below_recording"] = below
+        tab["split"] = (tab.split_frac > max_split_frac) | below
         tab["merged"] = tab.merge_frac > max_merge_frac
         tab["ok"] = ~tab.split & ~tab.merged & (tab.n_avalanches >= min_avalanches)
         split_dts = tab.dt_sample[tab.split]
@@ -378,7 +394,7 @@ def compare_velocities(series_by_v: Mapping[float, tuple], n_cells: int, kappa: 
     ``series_by_v`` maps each driving speed ``v`` to ``(time, F)`` (arrays or lists of arrays
     per run, as for :class:`Avalanches`). For each ``v``: number of avalanches, mean size,
     ``tau`` and ``z/d_f`` with errors, and the split / merge fractions at ``dt_sample`` against
-    ``dt_sample / reference_factor``; ``xmin``/``xmax`` go to :class:`PowerLawFit`,
+    ``max(dt_sample / reference_factor, recording interval)``; ``xmin``/``xmax`` go to :class:`PowerLawFit`,
     ``duration_smin`` to :class:`DurationScaling`. ``tau_dev_sigma`` and ``z_dev_sigma`` are the deviations
     from the smallest ``v`` in combined standard errors; ``consistent`` is True when both are
     below ``n_sigma`` (the smallest-v row is its own reference). Rows sorted by decreasing v.
@@ -390,7 +406,8 @@ def compare_velocities(series_by_v: Mapping[float, tuple], n_cells: int, kappa: 
     for v in sorted(series_by_v, reverse=True):
         t, F = series_by_v[v]
         av = Avalanches(t, F, n_cells, kappa, dt_sample, **avalanche_kwargs).run()
-        ref = av._with_dt(dt_sample / reference_factor).run()
+        ref_dt = max(dt_sample / reference_factor, av.recording_interval)
+        ref = av._with_dt(ref_dt).run()
         split, merge = av.split_merge(ref, None, load_frac)
         r = av.results
         row = dict(v=float(v), n_avalanches=r.n_avalanches, mean_size=r.mean_size,

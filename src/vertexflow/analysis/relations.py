@@ -168,7 +168,8 @@ class ScalingRelations(AnalysisBase):
         return self
 
     def to_markdown(self, digits: int = 3) -> str:
-        """The table as Markdown: relation, predicted ± linear (± MC), measured, deviation."""
+        """The table as Markdown: relation, predicted ± linear error, Monte Carlo median and
+        68 % interval, measured value, deviation in combined (linear) standard errors."""
         self._require_run()
 
         def pm(v, e):
@@ -180,13 +181,14 @@ class ScalingRelations(AnalysisBase):
 
         rows = []
         for t in self.results.table.itertuples():
-            rows.append([t.quantity, t.relation, pm(t.predicted, t.predicted_err_linear),
-                         pm(t.predicted_err_mc, None) if math.isfinite(t.predicted_err_mc) else "",
+            mc = (f"{t.mc_median:.{digits}g} [{t.mc_lo:.{digits}g}, {t.mc_hi:.{digits}g}]"
+                  if math.isfinite(t.mc_median) else "")
+            rows.append([t.quantity, t.relation, pm(t.predicted, t.predicted_err_linear), mc,
                          pm(t.measured, t.measured_err),
                          "" if not math.isfinite(t.deviation_sigma) else f"{t.deviation_sigma:.2f}"])
         return to_markdown_table(
-            rows, ["quantity", "relation", "predicted (linear err)", "MC err", "measured",
-                   "deviation (sigma)"], align=["l", "l", "r", "r", "r", "r"])
+            rows, ["quantity", "relation", "predicted ± linear err", "MC median [16 %, 84 %]",
+                   "measured", "deviation (sigma)"], align=["l", "l", "r", "r", "r", "r"])
 
     def plot(self, ax=None):
         """Predicted (from the relation) and measured values side by side, with errors."""

@@ -1,0 +1,501 @@
+"""The analysis pipeline on already-loaded arrays: steady state, every measurement, outputs.
+
+:func:`analyze_runs` takes :class:`RunData` records (plain numpy arrays, one per run) and an
+:class:`AnalysisOptions`, and returns a :class:`Report` whose :meth:`Report.write` puts the
+figures (PNG and PDF), ``exponents.csv``, ``exponents.json`` and ``relations.md`` in a folder.
+The command line (:mod:`vertexflow.analysis.cli`) only loads runs and calls this.
+
+Choices and their defaults (all recorded in ``exponents.json`` under ``choices``):
+
+* steady state: samples with ``v t >= steady_from``; by default
+  ``steady_from = steady_factor * <F>_late / kappa`` with ``<F>_late`` the mean of ``F`` over the
+  second half of the run and ``steady_factor = 2``. Loading from rest raises ``F`` by at most
+  ``kappa v t``, so the steady value cannot be reached before ``v t = <F>/kappa``; twice that
+  leaves one more loading length for the transient. If that would leave less than a fifth of
+  the run, the last fifth is used instead (and the fallback is recorded).
+* reference group: the smallest ``v``, and at that ``v`` the largest ``N``; the size
+  distribution, durations and pseudo-gap are measured there. Finite-size scaling uses every
+  ``N`` at the smallest ``v``; the flow curve every (N, v).
+* ``dt_sample``: by default the ``recommended_dt`` of an :meth:`Avalanches.scan` of the
+  reference group over ``dt_values`` (default 9 values from the median recording interval to
+  256 times it); if no value passes, 4 recording intervals.
+* ``xmin``: KS choice of :class:`PowerLawFit` unless given; ``xmax`` none unless given. The
+  duration fit uses ``S >= xmin``.
+* pseudo-gap window: ``lmin = 5 l_T1`` and ``lmax = 10 lmin`` unless given.
+* flow curve: mean ``F`` of each run over its steady state with a block-average error (10
+  blocks); runs at the same (N, v) are averaged (error: spread of run means over sqrt(n) with
+  three or more runs, else the combined block errors).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ._base import jsonable, to_markdown_table
+
+__all__ = ["RunData", "AnalysisOptions", "Report", "analyze_runs", "run_data_from_run",
+           "steady_state_start", "block_mean", "summary_markdown"]
+
+
+@dataclass
+class RunData:
+    """One run as plain arrays.
+
+    time (n,) and F (n,) float64 of the driving phase; vt (n,) the spring displacement
+    ``v t`` (default ``v * time``); bond_lengths (n_samples, n_bonds) with bond_time
+    (n_samples,): bond lengths recorded just after avalanches.
+    """
+
+    n_cells: int
+    kappa: float
+    v: float
+    time: np.ndarray
+    F: np.ndarray
+    vt: np.ndarray | None = None
+    bond_lengths: np.ndarray | None = None
+    bond_time: np.ndarray | None = None
+    l_T1: float | None = None
+    label: str = ""
+    config: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.time = np.asarray(self.time, np.float64)
+        self.F = np.asarray(self.F, np.float64)
+        self.vt = self.v * self.time if self.vt is None else np.asarray(self.vt, np.float64)
+        if self.bond_lengths is None:
+            self.bond_lengths = np.zeros((0, 0), np.float32)
+            self.bond_time = np.zeros(0)
+        self.bond_lengths = np.asarray(self.bond_lengths)
+        self.bond_time = np.asarray(self.bond_time, np.float64)
+
+
+def run_data_from_run(run, label: str = "") -> RunData:
+    """Adapter from a run object of ``vertexflow.open_run`` (``.config``, ``.series``,
+    ``.bond_lengths``) to :class:`RunData`."""
+    cfg = dict(run.config)
+    s = run.series
+    time = np.asarray(s["time"].values, np.float64)
+    vt = np.asarray(s["vt"].values, np.float64) if "vt" in s else None
+    bl = run.bond_lengths
+    bt = np.asarray(bl["time"].values, np.float64) if "time" in bl.coords else np.zeros(bl.shape[0])
+    return RunData(n_cells=int(cfg["n_cells"]), kappa=float(cfg["kappa"]), v=float(cfg["v"]),
+                   time=time, F=np.asarray(s["F"].values, np.float64), vt=vt,
+                   bond_lengths=np.asarray(bl.values), bond_time=bt,
+                   l_T1=float(cfg["l_T1"]) if "l_T1" in cfg else None,
+                   label=label or str(getattr(run, "path", "")), config=cfg)
+
+
+@dataclass
+class AnalysisOptions:
+    """Choices of the pipeline (see the module docstring for the defaults)."""
+
+    steady_from: float | None = None
+    steady_factor: float = 2.0
+    dt_sample: float | None = None
+    dt_values: Sequence[float] | None = None
+    xmin: float | None = None
+    xmax: float | None = None
+    lmin: float | None = None
+    lmax: float | None = None
+    n_boot: int = 200
+    seed: int = 0
+    d: int = 2
+
+
+def steady_state_start(vt: np.ndarray, F: np.ndarray, kappa: float,
+                       steady_from: float | None = None, factor: float = 2.0) -> tuple[float, str]:
+    """Start of the steady state in units of ``v t`` and how it was chosen.
+
+    ``vt``, ``F``: shape (n,). Returns ``(vt_start, rule)``.
+    """
+    if steady_from is not None:
+        return float(steady_from), "given"
+    late = F[len(F) // 2:]
+    start = factor * float(np.mean(late)) / kappa
+    if len(vt) and start > vt[0] + 0.8 * (vt[-1] - vt[0]):
+        return float(vt[0] + 0.8 * (vt[-1] - vt[0])), "fallback: last fifth of the run"
+    return start, f"{factor} <F>_late / kappa"
+
+
+def block_mean(x: np.ndarray, n_blocks: int = 10) -> tuple[float, float]:
+    """Mean of ``x`` (n,) and its standard error from ``n_blocks`` contiguous block means."""
+    x = np.asarray(x, np.float64)
+    if len(x) < 2:
+        return (float(x[0]) if len(x) else math.nan), math.nan
+    if len(x) < 2 * n_blocks:
+        return float(np.mean(x)), float(np.std(x, ddof=1) / math.sqrt(len(x)))
+    m = len(x) // n_blocks
+    b = x[: m * n_blocks].reshape(n_blocks, m).mean(axis=1)
+    return float(np.mean(x)), float(np.std(b, ddof=1) / math.sqrt(n_blocks))
+
+
+class Report:
+    """Everything :func:`analyze_runs` measured.
+
+    ``exponents`` (DataFrame: name, value, err, method, n, notes), ``choices`` (dict),
+    ``skipped`` (dict section -> reason), ``objects`` (the analysis objects by name),
+    ``tables`` (DataFrames by name), ``figures`` (matplotlib figures by file stem),
+    ``relations_markdown``.
+    """
+
+    def __init__(self):
+        self.exponents_rows: list[dict] = []
+        self.choices: dict[str, Any] = {}
+        self.skipped: dict[str, str] = {}
+        self.objects: dict[str, Any] = {}
+        self.tables: dict[str, pd.DataFrame] = {}
+        self.figures: dict[str, Any] = {}
+        self.relations_markdown = ""
+
+    def add(self, name, value, err, method, n=None, notes=""):
+        self.exponents_rows.append(dict(name=name, value=float(value), err=float(err),
+                                        method=method, n=n, notes=notes))
+
+    @property
+    def exponents(self) -> pd.DataFrame:
+        return pd.DataFrame(self.exponents_rows, columns=["name", "value", "err", "method", "n", "notes"])
+
+    def get(self, name: str) -> tuple[float, float] | None:
+        for r in self.exponents_rows:
+            if r["name"] == name:
+                return r["value"], r["err"]
+        return None
+
+    def write(self, out: Path, formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
+        """Write figures (``formats``, default PNG and PDF), exponents.csv/json/md, the tables
+        (CSV) and relations.md into ``out``; returns the paths written."""
+        import matplotlib.pyplot as plt
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for stem, fig in self.figures.items():
+            if fig.get_layout_engine() is not None:
+                fig.get_layout_engine().execute(fig)  # lay out once, then freeze for all formats
+                fig.set_layout_engine("none")
+            else:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    fig.tight_layout()
+            for ext in formats:
+                p = out / f"{stem}.{ext}"
+                fig.savefig(p, dpi=150)
+                written.append(p)
+            plt.close(fig)
+        p = out / "exponents.csv"
+        self.exponents.to_csv(p, index=False)
+        written.append(p)
+        for name, tab in self.tables.items():
+            p = out / f"{name}.csv"
+            tab.to_csv(p, index=False)
+            written.append(p)
+        payload = {
+            "exponents": {r["name"]: {k: v for k, v in r.items() if k != "name"}
+                          for r in self.exponents_rows},
+            "choices": self.choices,
+            "skipped": self.skipped,
+        }
+        p = out / "exponents.json"
+        p.write_text(json.dumps(jsonable(payload), indent=2))
+        written.append(p)
+        p = out / "exponents.md"
+        p.write_text(summary_markdown(self))
+        written.append(p)
+        p = out / "relations.md"
+        p.write_text(self.relations_markdown or "No scaling relation could be evaluated.\n")
+        written.append(p)
+        return written
+
+
+def _fig(ncols: int = 1, size=(4.5, 3.5)):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, ncols, figsize=(size[0] * ncols, size[1]))
+    return fig, axes
+
+
+def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None) -> Report:
+    """Run every measurement that the given runs allow (see the module docstring)."""
+    from .avalanches import Avalanches, compare_velocities, plot_scan, plot_velocity_check
+    from .durations import DurationScaling
+    from .finite_size import FiniteSizeScaling
+    from .flow_curve import FlowCurve
+    from .powerlaw_fit import PowerLawFit
+    from .pseudogap import PseudoGap
+    from .relations import ScalingRelations
+
+    opt = options or AnalysisOptions()
+    if not runs:
+        raise ValueError("no runs to analyse")
+    rep = Report()
+    rep.choices["options"] = asdict(opt)
+    caught = (ValueError, np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError)
+
+    # ---- steady state -------------------------------------------------------------
+    steady = []
+    fig, ax = _fig()
+    rule_by_run = {}
+    for k, r in enumerate(runs):
+        vts, rule = steady_state_start(r.vt, r.F, r.kappa, opt.steady_from, opt.steady_factor)
+        m = r.vt >= vts
+        t_start = float(r.time[m][0]) if m.any() else math.inf
+        bm = r.bond_time >= t_start if len(r.bond_time) else np.zeros(0, bool)
+        steady.append(dict(run=r, t=r.time[m], F=r.F[m], bl=r.bond_lengths[bm] if len(bm) else
+                           r.bond_lengths[:0], vt_start=vts, t_start=t_start))
+        rule_by_run[r.label or str(k)] = dict(vt_start=vts, rule=rule, n_samples=int(m.sum()))
+        step = max(1, len(r.vt) // 4000)  # the figure does not need every record
+        ax.plot(r.vt[::step], r.F[::step], lw=0.6,
+                label=f"N={r.n_cells}, v={r.v:g}" if k < 8 else None)
+        ax.axvline(vts, color="0.6", lw=0.5, ls=":")
+    ax.set_xlabel("v t")
+    ax.set_ylabel("F")
+    ax.legend(fontsize="x-small")
+    rep.figures["loading"] = fig
+    rep.choices["steady_state"] = rule_by_run
+
+    groups: dict[tuple[int, float], list[dict]] = {}
+    for s in steady:
+        if len(s["t"]) >= 2:
+            groups.setdefault((s["run"].n_cells, s["run"].v), []).append(s)
+    if not groups:
+        raise ValueError("no run has a steady state to analyse")
+    v_min = min(v for _, v in groups)
+    N_ref = max(n for n, v in groups if v == v_min)
+    ref_key = (N_ref, v_min)
+    ref = groups[ref_key]
+    kappa = ref[0]["run"].kappa
+    rep.choices["reference_group"] = {"n_cells": N_ref, "v": v_min, "n_runs": len(ref)}
+
+    def avalanches(key, dt):
+        g = groups[key]
+        return Avalanches([s["t"] for s in g], [s["F"] for s in g], key[0], g[0]["run"].kappa, dt)
+
+    # ---- dt_sample ----------------------------------------------------------------
+    raw_dt = float(np.median(np.concatenate([np.diff(s["t"]) for s in ref])))
+    dt = opt.dt_sample
+    if dt is None or opt.dt_values is not None:
+        dts = (np.asarray(opt.dt_values, float) if opt.dt_values is not None
+               else raw_dt * 2.0 ** np.arange(9))
+        try:
+            scan = avalanches(ref_key, dts[0]).scan(dts, xmin=opt.xmin, xmax=opt.xmax,
+                                                    n_boot=min(opt.n_boot, 100), seed=opt.seed)
+            rep.tables["avalanche_scan"] = scan
+            rep.choices["dt_scan"] = dict(scan.attrs)
+            axes = plot_scan(scan)
+            rep.figures["avalanche_scan"] = axes[0].figure
+            if dt is None:
+                rec = scan.attrs.get("recommended_dt", math.nan)
+                dt = float(rec) if np.isfinite(rec) else 4 * raw_dt
+                rep.choices["dt_sample_rule"] = ("scan recommended" if np.isfinite(rec)
+                                                 else "fallback: 4 recording intervals")
+        except caught as e:
+            rep.skipped["avalanche_scan"] = str(e)
+            dt = 4 * raw_dt if dt is None else dt
+            rep.choices.setdefault("dt_sample_rule", "fallback: 4 recording intervals")
+    else:
+        rep.choices["dt_sample_rule"] = "given"
+    rep.choices["dt_sample"] = dt
+    rep.choices["recording_interval"] = raw_dt
+
+    av = {key: avalanches(key, dt).run() for key in groups}
+    rep.objects["avalanches"] = av
+    rep.tables["avalanche_counts"] = pd.DataFrame(
+        [dict(n_cells=k[0], v=k[1], n_runs=len(groups[k]), n_avalanches=a.results.n_avalanches,
+              mean_size=a.results.mean_size, mean_size_err=a.results.mean_size_err)
+         for k, a in sorted(av.items())])
+    S_ref = av[ref_key].results.sizes
+    T_ref = av[ref_key].results.durations
+
+    # ---- size distribution ----------------------------------------------------------
+    pl = None
+    try:
+        pl = PowerLawFit(S_ref, xmin=opt.xmin, xmax=opt.xmax, n_boot=opt.n_boot, seed=opt.seed).run()
+        p = pl.results
+        rep.add("tau", p.tau, p.tau_err, "MLE, bootstrap", p.n_tail,
+                f"xmin={p.xmin:.4g} ({p.xmin_method}), xmax={p.xmax}")
+        if hasattr(p, "truncated_tau") and np.isfinite(p.truncated_tau_err):
+            rep.add("tau_cutoff_fit", p.truncated_tau, p.truncated_tau_err,
+                    "MLE power law x exponential cutoff, Fisher information", p.n_tail,
+                    f"cutoff 1/lambda={1 / p.truncated_lambda if p.truncated_lambda > 0 else math.inf:.4g}; "
+                    f"LR p={p.p_truncated:.3g}")
+        rep.choices["xmin"] = p.xmin
+        rep.choices["xmax"] = p.xmax
+        rep.tables["powerlaw_comparison"] = p.comparison
+        rep.objects["powerlaw"] = pl
+        fig, ax = _fig()
+        pl.plot(ax)
+        rep.figures["size_distribution"] = fig
+    except caught as e:
+        rep.skipped["size_distribution"] = str(e)
+
+    # ---- durations ------------------------------------------------------------------
+    try:
+        smin = pl.results.xmin if pl is not None else opt.xmin
+        ds = DurationScaling(S_ref, T_ref, smin=smin, n_boot=opt.n_boot, seed=opt.seed).run()
+        rep.add("z_over_df", ds.results.z_over_df, ds.results.z_over_df_err,
+                "log-binned means, bootstrap", ds.results.n_avalanches, f"S >= {smin}")
+        rep.objects["durations"] = ds
+        fig, ax = _fig()
+        ds.plot(ax)
+        rep.figures["durations"] = fig
+    except caught as e:
+        rep.skipped["durations"] = str(e)
+
+    # ---- finite-size scaling --------------------------------------------------------
+    by_N = {n: av[(n, v)].results.sizes for (n, v) in groups if v == v_min
+            and av[(n, v)].results.n_avalanches >= 20}
+    if len(by_N) >= 2:
+        try:
+            smin = pl.results.xmin if pl is not None else opt.xmin
+            fss = FiniteSizeScaling(by_N, smin=smin, n_boot=opt.n_boot, seed=opt.seed,
+                                    d=opt.d).run()
+            f = fss.results
+            rep.add("d_f", f.d_f, f.d_f_err, "S_c=<S^3>/<S^2> vs N, bootstrap", len(by_N),
+                    f"N={sorted(by_N)}")
+            rep.tables["moment_ratios"] = f.ratios
+            tau0 = pl.results.tau if pl is not None else 1.5
+            fss.optimise_collapse(tau0=tau0, d_f0=f.d_f)
+            rep.add("tau_collapse", f.collapse_tau, f.collapse_tau_err, "collapse optimum",
+                    len(by_N), f.collapse_err_method)
+            rep.add("d_f_collapse", f.collapse_d_f, f.collapse_d_f_err, "collapse optimum",
+                    len(by_N), f.collapse_err_method)
+            rep.objects["finite_size"] = fss
+            fig, axes = _fig(2)
+            fss.plot_cutoff(axes[0])
+            fss.plot(axes[1])
+            rep.figures["finite_size"] = fig
+        except caught as e:
+            rep.skipped["finite_size"] = str(e)
+    else:
+        rep.skipped["finite_size"] = "fewer than two system sizes at the smallest v"
+
+    # ---- velocity check -------------------------------------------------------------
+    vs = sorted(v for n, v in groups if n == N_ref)
+    if len(vs) >= 2:
+        try:
+            data = {v: ([s["t"] for s in groups[(N_ref, v)]], [s["F"] for s in groups[(N_ref, v)]])
+                    for v in vs}
+            smin = pl.results.xmin if pl is not None else opt.xmin
+            vc = compare_velocities(data, N_ref, kappa, dt, xmin=smin, xmax=opt.xmax,
+                                    duration_smin=smin, n_boot=min(opt.n_boot, 100),
+                                    seed=opt.seed)
+            rep.tables["velocity_check"] = vc
+            fig, ax = _fig()
+            plot_velocity_check(vc, ax)
+            rep.figures["velocity_check"] = fig
+        except caught as e:
+            rep.skipped["velocity_check"] = str(e)
+    else:
+        rep.skipped["velocity_check"] = "one v only at the reference N"
+
+    # ---- pseudo-gap -----------------------------------------------------------------
+    bls = [s["bl"] for s in ref if s["bl"].size]
+    l_T1 = ref[0]["run"].l_T1
+    lmin = opt.lmin if opt.lmin is not None else (5 * l_T1 if l_T1 else None)
+    if bls and lmin is not None:
+        lmax = opt.lmax if opt.lmax is not None else 10 * lmin
+        rep.choices["pseudogap_window"] = [lmin, lmax]
+        try:
+            L = np.concatenate([np.asarray(b, np.float64).reshape(b.shape[0], -1) for b in bls])
+            pg = PseudoGap(L, lmin, lmax, n_boot=opt.n_boot, seed=opt.seed).run()
+            g = pg.results
+            rep.add("theta", g.theta, g.theta_err, "cumulative fit, bootstrap over samples",
+                    g.n_samples, f"window [{lmin:.4g}, {lmax:.4g}], residual {g.residual:.3g}")
+            rep.add("theta_mle", g.theta_mle, g.theta_mle_err, "MLE in window, bootstrap",
+                    g.n_in_window, f"window [{lmin:.4g}, {lmax:.4g}]")
+            rep.objects["pseudogap"] = pg
+            lmins = np.geomspace(lmin, 10 * lmin, 5)
+            lmaxs = np.geomspace(2 * lmin, 100 * lmin, 7)
+            win = PseudoGap.window_grid(L, lmins, lmaxs, n_boot=min(opt.n_boot, 50), seed=opt.seed)
+            rep.tables["pseudogap_windows"] = win.table
+            fig, axes = _fig(3)
+            pg.plot(axes[0])
+            win.plot(axes[1])
+            win.plot_windows(axes[2])
+            rep.figures["pseudogap"] = fig
+            ok = win.table[np.isfinite(win.table.theta)]
+            rep.choices["theta_window_spread"] = float(np.std(ok.theta)) if len(ok) > 1 else math.nan
+        except caught as e:
+            rep.skipped["pseudogap"] = str(e)
+    else:
+        rep.skipped["pseudogap"] = "no bond lengths in the steady state" if not bls else "no l_T1 and no --lmin"
+
+    # ---- flow curve -----------------------------------------------------------------
+    rows = []
+    for (n, v), g in sorted(groups.items()):
+        ms = [block_mean(s["F"]) for s in g]
+        means = np.array([m for m, _ in ms])
+        errs = np.array([e for _, e in ms])
+        if len(g) >= 3:
+            err = float(np.std(means, ddof=1) / math.sqrt(len(g)))
+        else:
+            err = float(np.sqrt(np.nansum(errs**2)) / len(g))
+        rows.append(dict(n_cells=n, v=v, n_runs=len(g), F_mean=float(np.mean(means)), F_err=err))
+    flow = pd.DataFrame(rows)
+    rep.tables["flow_points"] = flow
+    n_sizes = flow.n_cells.nunique()
+    if flow.groupby("n_cells").v.nunique().max() >= 3 and len(flow) >= n_sizes + 3 \
+            and np.all(flow.F_err > 0):
+        try:
+            fc = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, d=opt.d, seed=opt.seed).run()
+            c = fc.results
+            rep.add("beta", c.beta, c.beta_err, "Herschel-Bulkley, covariance", len(flow))
+            for n, val in c.F_c.items():
+                rep.add(f"F_c(N={n})", val, c.F_c_err[n], "Herschel-Bulkley", None)
+            if hasattr(c, "nu"):
+                rep.add("nu", c.nu, c.nu_err, "F_c(N) - F_c(inf) ~ N^(-1/(d nu))", n_sizes,
+                        f"Monte Carlo err {c.nu_err_mc:.3g}")
+                rep.add("F_c_inf", c.F_c_inf, c.F_c_inf_err, "finite-size extrapolation", n_sizes)
+            rep.objects["flow_curve"] = fc
+            fig, axes = _fig(2)
+            fc.plot(axes[0])
+            fc.plot_fss(axes[1])
+            rep.figures["flow_curve"] = fig
+        except caught as e:
+            rep.skipped["flow_curve"] = str(e)
+    else:
+        rep.skipped["flow_curve"] = "needs three or more v at one N (with errors)"
+
+    # ---- scaling relations ----------------------------------------------------------
+    try:
+        kw = {k: rep.get(k) for k in ("tau", "theta", "d_f", "z_over_df", "beta", "nu")}
+        if sum(x is not None for x in kw.values()) >= 1 and kw["d_f"] is not None:
+            sr = ScalingRelations(**kw, d=opt.d, seed=opt.seed).run()
+            rep.tables["scaling_relations"] = sr.results.table
+            rep.relations_markdown = sr.to_markdown()
+            rep.objects["relations"] = sr
+            fig, ax = _fig()
+            sr.plot(ax)
+            rep.figures["relations"] = fig
+            # beta fixed to its scaling-relation value
+            t = sr.results.table.set_index("quantity")
+            if "flow_curve" in rep.objects and "beta" in t.index:
+                b = float(t.loc["beta", "predicted"])
+                if 0.2 < b < 10:
+                    fcf = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, beta=b,
+                                    d=opt.d).run()
+                    rep.tables["flow_fixed_beta"] = fcf.results.F_c_table
+                    if hasattr(fcf.results, "nu"):
+                        rep.add("nu_beta_fixed", fcf.results.nu, fcf.results.nu_err,
+                                f"flow curve with beta fixed to {b:.4g}", n_sizes)
+        else:
+            rep.skipped["scaling_relations"] = "d_f not measured"
+    except caught as e:
+        rep.skipped["scaling_relations"] = str(e)
+    rep.choices["groups"] = [dict(n_cells=n, v=v, n_runs=len(g)) for (n, v), g in sorted(groups.items())]
+    return rep
+
+
+def summary_markdown(rep: Report) -> str:
+    """The exponents table as Markdown."""
+    rows = [[r["name"], r["value"], r["err"], r["method"], r["n"], r["notes"]] for r in rep.exponents_rows]
+    return to_markdown_table(rows, ["name", "value", "err", "method", "n", "notes"],
+                             align=["l", "r", "r", "l", "r", "l"])
