@@ -198,3 +198,7 @@ from vertexflow.viz.cli import show as _show, movie as _movie, export as _export
 app.command("show")(_show)
 app.command("movie")(_movie)
 app.command("export")(_export)
+
+from vertexflow.analysis.cli import analyze as _analyze  # noqa: E402
+
+app.command("analyze")(_analyze)
