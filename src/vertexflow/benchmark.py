@@ -1,0 +1,114 @@
+"""Speed of the compiled time loop: microseconds per active step against the number of cells.
+
+``bench()`` builds a random spherical tissue per size (tractions 0, as at the start of a run), warms the loop up, then times
+``Simulation.advance`` (active: traction on, springs loading, T1s on) and reports the best
+of a few repeats. The first call in the process also measures the JIT warm-up: compile
+time, or the load of the on-disk cache (``cache=True``) when it hits.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import dynamics as dyn
+from .mesh import sphere_tissue
+from .errors import UnstableError
+from .simulation import Simulation
+
+DEFAULT_SIZES = (100, 200, 400, 800, 3200, 12800)
+
+#: Time step and T1 length of the benchmark protocol: stable on fresh random Voronoi tissues
+#: (their shortest bonds are tiny); kappa = 0.01, v = 0.01 as in MODEL.md.
+BENCH_DT = 0.005
+BENCH_LT1 = 0.04
+
+
+#: A fresh random Voronoi tissue can fold a cell while it relaxes (seed 1 at N = 400 does
+#: near t = 5.5 whatever dt): the benchmark then moves on to seed + SEED_STRIDE.
+MAX_ATTEMPTS = 5
+SEED_STRIDE = 1000
+
+
+def _simulation(n_cells: int, seed: int) -> Simulation:
+    tissue = sphere_tissue(n_cells, seed)  # f_alpha = 0: the springs load from rest
+    return Simulation(tissue, kappa=0.01, v=0.01, dt=BENCH_DT, l_T1=BENCH_LT1, record_stride=100)
+
+
+def _cache_hits() -> int:
+    return int(sum(dyn.advance.stats.cache_hits.values()))
+
+
+def _steps_for(n_cells: int) -> int:
+    """About 0.4 s of stepping per repeat at ~100 ns per cell and step."""
+    return int(np.clip(4_000_000 // n_cells, 50, 20_000))
+
+
+def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> list[dict]:
+    """Time the active step for each number of cells in ``sizes``.
+
+    Parameters
+    ----------
+    sizes : numbers of cells N (sphere).
+    steps : steps per timed repeat (default: about 4e6 / N, between 50 and 20000).
+    seed : seed of the tissues.
+    repeats : timed repeats per size; the fastest is reported.
+
+    Returns
+    -------
+    One dict per size: ``n_cells``, ``n_vertices``, ``seed`` (the tissue's), ``steps``, ``us_per_step``,
+    ``ns_per_cell_step``, ``steps_per_second``, and, the same on every row, ``jit_warmup_s``
+    (the first ``advance`` call of this process: compilation, or loading the on-disk cache)
+    and ``cache_hit`` (whether that first call loaded the compiled loop from the cache; None
+    when the loop was already loaded in this process before ``bench`` ran).
+    """
+    rows = []
+    warmup = None
+    cache_hit = None
+    for n in sizes:
+        n_steps = int(steps) if steps is not None else _steps_for(int(n))
+        for attempt in range(MAX_ATTEMPTS):
+            s = seed + SEED_STRIDE * attempt
+            sim = _simulation(int(n), s)
+            if warmup is None:
+                loaded = bool(dyn.advance.signatures)
+                hits = _cache_hits()
+                t0 = time.perf_counter()
+                sim.advance(1)
+                warmup = time.perf_counter() - t0
+                cache_hit = None if loaded else _cache_hits() > hits
+            try:
+                sim.advance(min(n_steps, 200))  # warm caches and branch predictors
+                best = np.inf
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    sim.advance(n_steps)
+                    best = min(best, time.perf_counter() - t0)
+                break
+            except UnstableError:
+                continue  # a cell of this random tissue folded: time another one
+        else:
+            raise UnstableError(f"no stable benchmark tissue of {n} cells in {MAX_ATTEMPTS} seeds")
+        us = best / n_steps * 1e6
+        rows.append(dict(n_cells=int(n), n_vertices=sim.tissue.n_vertices, seed=s, steps=n_steps,
+                         us_per_step=us, ns_per_cell_step=us * 1e3 / n,
+                         steps_per_second=1e6 / us))
+    for r in rows:
+        r["jit_warmup_s"] = warmup
+        r["cache_hit"] = cache_hit
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    """A plain-text table of ``bench`` rows."""
+    lines = [f"{'N':>7} {'V':>7} {'steps':>7} {'us/step':>10} {'ns/cell':>9} {'steps/s':>10}"]
+    for r in rows:
+        lines.append(f"{r['n_cells']:>7} {r['n_vertices']:>7} {r['steps']:>7} "
+                     f"{r['us_per_step']:>10.2f} {r['ns_per_cell_step']:>9.1f} "
+                     f"{r['steps_per_second']:>10.0f}")
+    if rows:
+        hit = rows[0]["cache_hit"]
+        how = "already loaded" if hit is None else ("cache hit" if hit else "compiled")
+        lines.append(f"JIT warm-up (first call): {rows[0]['jit_warmup_s']:.2f} s ({how})")
+    return "\n".join(lines)
