@@ -1,11 +1,9 @@
-import os
 
 import matplotlib
 import numpy as np
 import pytest
 
 matplotlib.use("Agg")
-os.environ.setdefault("NUMBA_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".numba_cache"))
 
 
 @pytest.fixture(scope="session")

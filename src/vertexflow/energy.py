@@ -2,9 +2,18 @@
 
     W = sum_cells 1/2 K (A - A0)^2 + sum_cells 1/2 Lambda L
 
-with the centroid-triangulation area ``A = 1/2 sum_i |a_i x a_{i+1}|``, ``a_i = X_i - Xc``,
-``Xc`` the vertex mean. Writing ``t_i = |a_i x a_{i+1}|/2`` and ``n_i`` the unit normal of
-triangle i, ``dt_i/da_i = (a_{i+1} x n_i)/2`` and ``dt_i/da_{i+1} = (n_i x a_i)/2``. Vertex k
+with the centroid-triangulation area ``A = 1/2 sum_i s_i |a_i x a_{i+1}|``, ``a_i = X_i - Xc``,
+``Xc`` the vertex mean, and ``s_i = sign((a_i x a_{i+1}) . n)`` the orientation of triangle i
+about the tissue normal ``n`` at ``Xc``. For every cell whose centroid triangles are all
+positively oriented (every cell of a relaxed tissue) this is exactly MODEL.md's
+``1/2 sum_i |a_i x a_{i+1}|``. It differs only once a triangle inverts: MODEL.md's form then
+still counts it positively, so a cell can fold onto itself at no cost in energy (seen in the
+passive relaxation of ``sphere_tissue(100, 3)`` at t = 3.2, at every dt from 0.02 to 0.002),
+whereas the oriented area resists folding like the true area of a planar polygon
+(docs/model.md records this decision).
+
+Writing ``t_i = s_i |a_i x a_{i+1}|/2`` and ``n_i = s_i (a_i x a_{i+1})/|a_i x a_{i+1}|``,
+``dt_i/da_i = (a_{i+1} x n_i)/2`` and ``dt_i/da_{i+1} = (n_i x a_i)/2``. Vertex k
 enters as ``a_k`` directly and, through ``Xc``, in every ``a_i`` with weight ``-1/M``, so
 
     dA/dX_k = g_k - mean_i(g_i),   g_k = (a_{k+1} x n_k + n_{k-1} x a_{k-1}) / 2.
@@ -97,9 +106,13 @@ def energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, La
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+            cdn = cx * nx + cy * ny + cz * nz
+            sarea += 0.5 * cdn
+            if cdn < 0.0:
+                # An inverted triangle counts negatively (oriented area; see the module doc).
+                cn = -cn
             area += 0.5 * cn
-            sarea += 0.5 * (cx * nx + cy * ny + cz * nz)
-            if cn > 0.0:
+            if cn != 0.0:
                 ic = 1.0 / cn
                 tn[k, 0] = cx * ic
                 tn[k, 1] = cy * ic

@@ -83,6 +83,40 @@ def tangent_on(kind, params, x, y, z, vx, vy, vz):
 
 
 @kernel
+def inv_sqrt_near_one(s):
+    """``1/sqrt(s)``; for ``|s - 1| < 1e-4`` by its series to order 4 (exact in double precision).
+
+    A unit vector that was rotated and re-projected has ``|p|^2 = 1 - (p.n)^2``, within about
+    1e-8 of 1, and a point moved by one small step is as close to the sphere, so the series
+    saves a square root and a division.
+    """
+    e = s - 1.0
+    if abs(e) < 1e-4:
+        return 1.0 - e * (0.5 - e * (0.375 - e * (0.3125 - e * 0.2734375)))
+    return 1.0 / np.sqrt(s)
+
+
+@kernel
+def put_back_point(kind, params, x, y, z):
+    """``put_back`` of one point, returned: the point (x, y, z) brought back onto the manifold.
+
+    On the sphere the scale ``R/|X| = (|X|^2/R^2)^(-1/2)`` goes through ``inv_sqrt_near_one``
+    (a point moved by one small step lies within about 1e-8 of the sphere).
+    """
+    if len(params) == 1:  # sphere (folded at compile time)
+        R = params[0]
+        s = inv_sqrt_near_one((x * x + y * y + z * z) / (R * R))
+        return x * s, y * s, z * s
+    lx = params[0]
+    ly = params[1]
+    ny = np.floor(y / ly)
+    y -= ny * ly
+    x -= ny * params[2]
+    x -= lx * np.floor(x / lx)
+    return x, y, 0.0
+
+
+@kernel
 def put_back(kind, params, X, m):
     """Put vertex ``m`` of ``X`` (V, 3) back on the manifold, in place."""
     if len(params) == 1:  # sphere (folded at compile time)
@@ -139,7 +173,7 @@ class Sphere:
 
     def cell_area(self, x: np.ndarray) -> float:
         """Centroid-triangulation area of one polygon ``x`` (M, 3), vertices in cyclic order."""
-        return _polygon_area(self.displacement(x[0], x))
+        return _polygon_area(self.displacement(x[0], x), self.normal(np.mean(x, axis=0)))
 
 
 @dataclass(frozen=True)
@@ -193,14 +227,18 @@ class PeriodicBox:
         return x
 
     def cell_area(self, x: np.ndarray) -> float:
-        return _polygon_area(self.displacement(x[0], x))
+        return _polygon_area(self.displacement(x[0], x), np.array([0.0, 0.0, 1.0]))
 
 
-def _polygon_area(y: np.ndarray) -> float:
-    """MODEL.md area ``1/2 sum |(y_i - yc) x (y_{i+1} - yc)|`` of unwrapped vertices y (M, 3)."""
+def _polygon_area(y: np.ndarray, n: np.ndarray) -> float:
+    """Centroid-triangulation area ``1/2 sum s_i |(y_i - yc) x (y_{i+1} - yc)|`` of vertices y (M, 3).
+
+    ``s_i`` is the sign of triangle i about the normal ``n`` (3,): +1 for every triangle of an
+    unfolded cell, where this is MODEL.md's area exactly (see ``energy``).
+    """
     a = y - y.mean(axis=0)
     c = np.cross(a, np.roll(a, -1, axis=0))
-    return 0.5 * float(np.linalg.norm(c, axis=1).sum())
+    return 0.5 * float(np.sum(np.sign(c @ n) * np.linalg.norm(c, axis=1)))
 
 
 def geometry_from_config(name: str, n_cells: int, A0: float = 1.0):

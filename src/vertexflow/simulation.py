@@ -133,8 +133,8 @@ class Simulation:
                 raise UnstableError(
                     f"cell {info} inverted or folded (non-positive signed area) at step {self.step} "
                     f"(t = {self.time:.6g}). If it happens within a few steps of the start, dt = {self.dt:g} "
-                    "is too large; if it persists at smaller dt, the cell folded under strong traction "
-                    "(the centroid-triangulation area does not resist folding): lower v or kappa")
+                    "is too large; if it persists at smaller dt, the cell was crushed or folded by strong "
+                    "traction (the model has no cell extrusion): lower v or kappa")
             if status == dyn.STATUS_TOPOLOGY:
                 raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
         chunks.append(self.drain())
