@@ -94,10 +94,13 @@ def test_run_adapter(fake_run_arrays):
     np.testing.assert_array_equal(rd.vt, d["vt"])
 
 
-def test_cli_writes_plots_and_tables(fake_run_arrays, tmp_path, monkeypatch):
+def test_cli_writes_plots_and_tables(tmp_path, monkeypatch):
     from vertexflow.analysis import cli
 
-    objs = {f"run{i}": _fake_run_object(d) for i, d in enumerate(fake_run_arrays[:3])}  # N=100
+    from conftest import make_fake_run
+
+    objs = {f"run{i}": _fake_run_object(make_fake_run(100, v, seed=i, n_events=300))
+            for i, v in enumerate((0.001, 0.004, 0.016))}
     monkeypatch.setattr(cli, "_open_run", lambda p: objs[p.name])
     out = tmp_path / "out"
     cli.analyze([tmp_path / k for k in objs], out, steady_from=None, dt_sample=None, xmin=2.0,
@@ -118,20 +121,22 @@ def test_cli_writes_plots_and_tables(fake_run_arrays, tmp_path, monkeypatch):
     assert (out / "avalanche_scan.csv").exists()
 
 
-def test_cli_registered_with_typer(tmp_path, monkeypatch, fake_run_arrays):
+def test_cli_registered_with_typer(tmp_path, monkeypatch):
     typer_testing = pytest.importorskip("typer.testing")
     import typer
 
     from vertexflow.analysis import cli
 
+    from conftest import make_fake_run
+
     app = typer.Typer()
     app.command("analyze")(cli.analyze)
     app.command("noop")(lambda: None)
-    obj = _fake_run_object(fake_run_arrays[0])
+    obj = _fake_run_object(make_fake_run(100, 0.004, seed=5, n_events=200))
     monkeypatch.setattr(cli, "_open_run", lambda p: obj)
     res = typer_testing.CliRunner().invoke(
         app, ["analyze", str(tmp_path / "a"), "--out", str(tmp_path / "o"), "--dt-sample", "1.0",
-              "--n-boot", "10", "--steady-from", "50", "--formats", "png"])
+              "--n-boot", "10", "--steady-from", "15", "--formats", "png"])
     assert res.exit_code == 0, res.output
     assert "tau" in res.output
     payload = json.loads((tmp_path / "o" / "exponents.json").read_text())

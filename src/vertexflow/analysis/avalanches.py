@@ -368,7 +368,7 @@ def plot_scan(table: pd.DataFrame, axes=None):
         e = None if err is None else table[err].to_numpy(float)
         ax.errorbar(dt, y, yerr=e, fmt="o-", ms=3)
         ax.set_xscale("log")
-        if col in ("n_avalanches", "mean_size"):
+        if col in ("n_avalanches", "mean_size") and np.any(np.nan_to_num(y) > 0):
             ax.set_yscale("log")
         ax.set_ylabel(lab)
         if np.isfinite(sl):
