@@ -83,40 +83,6 @@ def tangent_on(kind, params, x, y, z, vx, vy, vz):
 
 
 @kernel
-def inv_sqrt_near_one(s):
-    """``1/sqrt(s)``; for ``|s - 1| < 1e-4`` by its series to order 4 (exact in double precision).
-
-    A unit vector that was rotated and re-projected has ``|p|^2 = 1 - (p.n)^2``, within about
-    1e-8 of 1, and a point moved by one small step is as close to the sphere, so the series
-    saves a square root and a division.
-    """
-    e = s - 1.0
-    if abs(e) < 1e-4:
-        return 1.0 - e * (0.5 - e * (0.375 - e * (0.3125 - e * 0.2734375)))
-    return 1.0 / np.sqrt(s)
-
-
-@kernel
-def put_back_point(kind, params, x, y, z):
-    """``put_back`` of one point, returned: the point (x, y, z) brought back onto the manifold.
-
-    On the sphere the scale ``R/|X| = (|X|^2/R^2)^(-1/2)`` goes through ``inv_sqrt_near_one``
-    (a point moved by one small step lies within about 1e-8 of the sphere).
-    """
-    if len(params) == 1:  # sphere (folded at compile time)
-        R = params[0]
-        s = inv_sqrt_near_one((x * x + y * y + z * z) / (R * R))
-        return x * s, y * s, z * s
-    lx = params[0]
-    ly = params[1]
-    ny = np.floor(y / ly)
-    y -= ny * ly
-    x -= ny * params[2]
-    x -= lx * np.floor(x / lx)
-    return x, y, 0.0
-
-
-@kernel
 def put_back(kind, params, X, m):
     """Put vertex ``m`` of ``X`` (V, 3) back on the manifold, in place."""
     if len(params) == 1:  # sphere (folded at compile time)

@@ -32,7 +32,7 @@ import numpy as np
 
 from ._jit import kernel
 from .active import rotate, solve3
-from .geometry import disp, inv_sqrt_near_one, normal_dir, put_back_point, tangent_on
+from .geometry import disp, normal_dir, put_back, tangent_on
 
 # Columns of the per-cell work array ``cellw`` (N, CELLW_COLS) filled by ``cell_pass``.
 CW_CX, CW_CY, CW_CZ, CW_I00, CW_I01, CW_I02, CW_I11, CW_I12, CW_I22 = range(9)
@@ -303,11 +303,11 @@ def vertex_pass(X, F, U, X_old, kind, params, dt):
         X_old[m, 0] = x
         X_old[m, 1] = y
         X_old[m, 2] = z
-        xn, yn, zn = put_back_point(kind, prm, x + ux * dt, y + uy * dt, z + uz * dt)
-        X[m, 0] = xn
-        X[m, 1] = yn
-        X[m, 2] = zn
-        dx, dy, dz = disp(kind, prm, x, y, z, xn, yn, zn)
+        X[m, 0] = x + ux * dt
+        X[m, 1] = y + uy * dt
+        X[m, 2] = z + uz * dt
+        put_back(kind, prm, X, m)
+        dx, dy, dz = disp(kind, prm, x, y, z, X[m, 0], X[m, 1], X[m, 2])
         U[m, 0] = dx * inv_dt
         U[m, 1] = dy * inv_dt
         U[m, 2] = dz * inv_dt
@@ -366,7 +366,7 @@ def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, po
         px -= pn * nx
         py -= pn * ny
         pz -= pn * nz
-        ip = inv_sqrt_near_one(px * px + py * py + pz * pz)
+        ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
         polarity[c, 0] = px * ip
         polarity[c, 1] = py * ip
         polarity[c, 2] = pz * ip
