@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import vertexflow as vf
+from vertexflow.cli import app
+
+runner = CliRunner()
+SMALL = ["--cells", "40", "--seed", "3", "--v", "0.01", "--until", "0.05", "--relax", "2", "--dt", "0.02", "-q"]
+
+
+def test_run_then_open_run_round_trip(tmp_path):
+    out = tmp_path / "x"
+    res = runner.invoke(app, ["run", "--out", str(out), "--snapshot-every", "2.5", *SMALL])
+    assert res.exit_code == 0, res.output
+    run = vf.open_run(out)
+    assert run.config["n_cells"] == 40 and run.config["seed"] == 3 and run.config["dt"] == 0.02
+    assert run.provenance["vertexflow"] == vf.__version__
+    assert run.status["status"]["finished"] is True
+    s = run.series
+    assert s["F"].dtype == np.float64 and {"F", "vt", "W", "n_t1", "mean_speed"} <= set(s.data_vars)
+    assert s["time"].values[0] == 0.0 and s["vt"].values[-1] == pytest.approx(0.05)
+    assert run.relax["time"].values[0] == pytest.approx(-2.0) and run.relax["time"].values[-1] == 0.0
+    assert run.n_snapshots == 3  # start, t = 2.5, end
+    first, last = run.state(0), run.state(-1)
+    vf.validate(first)
+    vf.validate(last)
+    assert last.vertices.shape == (76, 3) and len(last.cells) == 40
+    np.testing.assert_allclose(last.traction.mean(), s["F"].values[-1])
+    assert list(run.events.columns) == ["time", "step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B", "phase"]
+
+
+def test_same_config_and_seed_reproduce_the_run(tmp_path):
+    for name in ("a", "b"):
+        assert runner.invoke(app, ["run", "--out", str(tmp_path / name), *SMALL]).exit_code == 0
+    a, b = vf.open_run(tmp_path / "a"), vf.open_run(tmp_path / "b")
+    np.testing.assert_array_equal(a.series["F"].values, b.series["F"].values)
+    np.testing.assert_array_equal(a.state(-1).vertices, b.state(-1).vertices)
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--cells", "-4"], "n_cells"), (["--kappa", "0"], "kappa"), (["--dt", "1.0"], "dt"),
+    (["--l-t1", "-1"], "l_T1"),
+])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, words):
+    out = tmp_path / "bad"
+    res = runner.invoke(app, ["run", "--out", str(out), *args])
+    assert res.exit_code == 2
+    assert words in res.output
+    assert not out.exists()
+
+
+def test_unknown_key_in_config_file(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("n_cells = 40\nspeed = 3\n")
+    res = runner.invoke(app, ["run", "--out", str(tmp_path / "r"), "--config", str(cfg)])
+    assert res.exit_code == 2 and "unknown parameter 'speed'" in res.output
+    assert not (tmp_path / "r").exists()
+
+
+def test_flags_override_the_config_file(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("n_cells = 30\nkappa = 0.05\n")
+    out = tmp_path / "r"
+    res = runner.invoke(app, ["run", "--out", str(out), "--config", str(cfg), *SMALL])
+    assert res.exit_code == 0, res.output
+    assert vf.open_run(out).config["n_cells"] == 40 and vf.open_run(out).config["kappa"] == 0.05
+
+
+def test_existing_run_is_not_overwritten(tmp_path):
+    out = tmp_path / "x"
+    assert runner.invoke(app, ["run", "--out", str(out), *SMALL]).exit_code == 0
+    before = (out / "config.toml").read_text()
+    res = runner.invoke(app, ["run", "--out", str(out), *SMALL])
+    assert res.exit_code == 2 and "--force" in res.output
+    assert (out / "config.toml").read_text() == before
+    assert runner.invoke(app, ["run", "--out", str(out), "--force", *SMALL]).exit_code == 0

@@ -1,0 +1,51 @@
+import pytest
+
+from vertexflow.config import RunConfig, dt_max, load_config_file, make_config
+from vertexflow.errors import ConfigError
+
+
+def test_defaults_are_valid_and_resolved():
+    cfg = make_config().resolved()
+    assert cfg.n_cells == 200 and cfg.Lambda == 0.1 and cfg.kappa == 0.01
+    assert cfg.record_every == pytest.approx(1.0)  # min(1, (2 / 1e-3) / 1000)
+    assert cfg.duration == pytest.approx(2000.0)
+
+
+@pytest.mark.parametrize("key,value,words", [
+    ("n_cells", -5, "n_cells"), ("n_cells", 3, "n_cells"), ("kappa", 0.0, "kappa"),
+    ("kappa", -1.0, "kappa"), ("dt", 0.5, "dt"), ("v", 0.0, "v"), ("l_T1", 0.0, "l_T1"),
+    ("t1_ratio", 0.9, "t1_ratio"), ("until", -1.0, "until"), ("seed", -1, "seed"),
+])
+def test_bad_values_name_the_parameter(key, value, words):
+    with pytest.raises(ConfigError) as e:
+        make_config(**{key: value})
+    msg = str(e.value)
+    assert words in msg and "\n" not in msg
+
+
+def test_dt_bound_is_explained():
+    with pytest.raises(ConfigError, match=r"dt = 0.5 is too large for stability.*<= "):
+        make_config(dt=0.5)
+    assert make_config(dt=dt_max(0.1, 0.002)).dt == dt_max(0.1, 0.002)
+
+
+def test_unknown_key_is_refused_with_the_allowed_ones():
+    with pytest.raises(ConfigError, match="unknown parameter 'kapa'.*kappa"):
+        make_config(kapa=0.1)
+
+
+def test_config_file_round_trip(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("n_cells = 50\nkappa = 0.02\n")
+    assert make_config(**load_config_file(p)).kappa == 0.02
+    p.write_text("[config]\nn_cells = 60\n")
+    assert load_config_file(p) == {"n_cells": 60}
+    p.write_text("n_cells = \n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config_file(p)
+
+
+def test_config_is_frozen():
+    cfg = RunConfig()
+    with pytest.raises(Exception):
+        cfg.kappa = 1.0
