@@ -1,0 +1,684 @@
+"""Convergence of the loading curve F(v t) in the time step dt and the T1 threshold l_T1.
+
+The study behind ``docs/convergence.md``. Every run follows the reference protocol of
+``vertexflow.runner`` (Voronoi tissue from ``seed``, passive relaxation for ``relax`` time
+units with T1s on and springs frozen, then driving from v t = 0 with the clock, T1 count and
+avalanche tracker reset), driven here straight through ``Simulation`` so that runs stopped by
+an ``UnstableError`` (a cell folding) keep their series and the T1 events stay in memory.
+
+Studies (each an ensemble of ``--seeds`` seeds; the same seeds in every configuration, so the
+comparisons are paired: the quenched polarity field and the initial tissue are shared):
+
+* ``dt``    : the loading curve for each dt of ``--dt`` at l_T1 = ``--l-t1-ref``, at ``--v``;
+              and at ``--v-slow`` (0: skip) for each dt of ``--dt-slow``, until ``--until-slow``;
+* ``lt1``   : for each l_T1 of ``--l-t1`` at dt = ``--lt1-dt``;
+* ``relax`` : the mean vertex speed of the passive relaxation against time, to
+              ``--relax-study`` time units, for N = ``--n-cells`` and ``--n-big``, and the T1
+              count (with the repeated flips of one bond, "ping-pong") against dt;
+* ``big``   : an ensemble at N = ``--n-big`` at the reference dt, for the fold frequency and
+              the wall time per time unit.
+
+Each run is cached as ``OUT/runs/<tag>.npz`` (rerunning skips finished runs). The summary goes
+to ``OUT/summary.json`` and ``OUT/table.csv``; the figure to ``--figure``.
+
+    python benchmarks/convergence.py --out /tmp/conv --seeds 16 --workers 2
+    python benchmarks/convergence.py --out /tmp/conv --report-only      # figure and tables again
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Column of the series rows (``dynamics.SERIES_VARS``).
+S_TIME, S_VT, S_F, S_W, S_NT1, S_SPEED = range(6)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run: the parameters the study varies, the rest at the reference protocol's values."""
+
+    n_cells: int = 100
+    seed: int = 0
+    v: float = 1e-2
+    dt: float = 0.01
+    l_T1: float = 0.002
+    relax: float = 100.0
+    until: float = 20.0
+    record_every: float = 1.0
+    Lambda: float = 0.1
+    kappa: float = 0.01
+    t1_ratio: float = 1.25
+
+    @property
+    def tag(self) -> str:
+        return (f"N{self.n_cells}_v{self.v:g}_dt{self.dt:g}_l{self.l_T1:g}_r{self.relax:g}"
+                f"_u{self.until:g}_s{self.seed}")
+
+    @property
+    def cost(self) -> float:
+        """Relative cost (steps times cells), to schedule the longest runs first."""
+        return (self.relax + self.until / self.v) / self.dt * self.n_cells
+
+
+def run_case(case: Case, relax_only: bool = False, relax_record: float | None = None) -> dict:
+    """Run ``case`` (the runner's protocol); return its series, T1 events and how it ended.
+
+    Returns a dict of numpy arrays and scalars: ``relax`` and ``drive`` series rows
+    (time, vt, F, W, n_t1, mean_speed), ``relax_events`` / ``drive_events`` (step, bond),
+    ``status`` ('ok', 'fold' for an inverted cell, 'error' otherwise), ``stop_time``,
+    ``stop_cell`` and ``stop_sides`` (the cell that inverted and its number of sides),
+    ``message`` and the wall times of both phases.
+    """
+    from vertexflow.errors import UnstableError, VertexflowError
+    from vertexflow.mesh import sphere_tissue
+    from vertexflow.simulation import Simulation
+
+    tissue = sphere_tissue(case.n_cells, case.seed, Lambda=case.Lambda)
+    relax_steps = int(round(case.relax / case.dt))
+    rec_relax = relax_record if relax_record is not None else None
+    stride_relax = (max(1, int(round(rec_relax / case.dt))) if rec_relax
+                    else max(1, relax_steps // 200))
+    sim = Simulation(tissue, kappa=case.kappa, v=case.v, dt=case.dt, l_T1=case.l_T1,
+                     t1_ratio=case.t1_ratio, record_stride=stride_relax)
+    out: dict = {"status": "ok", "stop_time": np.nan, "stop_cell": -1, "stop_sides": -1, "message": ""}
+    relax_rows, drive_rows, rev, dev = [], [], [], []
+    phase = "relax"
+    w0 = time.perf_counter()
+    wall_relax = 0.0
+    try:
+        if relax_steps > 0:
+            sim.record(active=False)
+            c = sim.drain()
+            relax_rows.append(c.series)
+            done = 0
+            while done < relax_steps:
+                k = min(200 * sim.record_stride, relax_steps - done)
+                c = sim.advance(k, active=False)
+                relax_rows.append(c.series)
+                rev.append(c.events[:, :2])
+                done += k
+        wall_relax = time.perf_counter() - w0
+        out["relax_t1"] = int(sim.counters[0])
+        if not relax_only:
+            phase = "drive"
+            sim.step = 0
+            sim.counters[:] = 0
+            sim.tracker[:] = (0.0, 0.0, -1.0)
+            sim.record_stride = max(1, int(round(case.record_every / case.dt)))
+            sim.record(active=True)
+            drive_rows.append(sim.drain().series)
+            drive_steps = int(round(case.until / case.v / case.dt))
+            done = 0
+            chunk = 200 * sim.record_stride      # <= 200 samples per call: no internal flush
+            while done < drive_steps:
+                k = min(chunk, drive_steps - done)
+                c = sim.advance(k, active=True)
+                drive_rows.append(c.series)
+                dev.append(c.events[:, :2])
+                done += k
+    except VertexflowError as err:
+        # ``advance`` raises before returning its chunk: what it recorded is still in the buffers.
+        c = sim.drain()
+        (relax_rows if phase == "relax" else drive_rows).append(c.series)
+        (rev if phase == "relax" else dev).append(c.events[:, :2])
+        msg = str(err)
+        out["message"] = f"{type(err).__name__}: {msg}"
+        out["stop_time"] = sim.time
+        if isinstance(err, UnstableError) and "inverted" in msg:
+            out["status"] = "fold"
+            cell = int(msg.split("cell ")[1].split()[0])
+            out["stop_cell"] = cell
+            out["stop_sides"] = int(sim.tissue.cell_sides[cell])
+        else:
+            out["status"] = "error"
+        out.setdefault("relax_t1", int(sim.counters[0]) if phase == "relax" else out.get("relax_t1", 0))
+    out["phase_stopped"] = phase if out["status"] != "ok" else ""
+    out["wall_relax"] = wall_relax
+    out["wall_drive"] = time.perf_counter() - w0 - wall_relax
+    empty = np.zeros((0, 6))
+    out["relax"] = np.concatenate(relax_rows) if relax_rows else empty
+    out["drive"] = np.concatenate(drive_rows) if drive_rows else empty
+    out["relax_events"] = np.concatenate(rev) if rev else np.zeros((0, 2), np.int64)
+    out["drive_events"] = np.concatenate(dev) if dev else np.zeros((0, 2), np.int64)
+    return out
+
+
+def count_reversals(case: Case, drive_until: float | None = None) -> dict:
+    """Step ``case`` one step at a time and count the bonds that pass through zero length
+    within one step (missed T1s: the bond vector reverses, ``e_new . e_old < 0``, without a
+    T1 on it in that step), in the relaxation and in the driving (to ``drive_until`` in v t).
+
+    A bond that shrinks by more than ``l_T1`` in one step can jump over the T1 window; this
+    measures how often that happens for the (dt, l_T1) of ``case``. Slow (Python per step):
+    a diagnostic, not part of the reference protocol.
+    """
+    from vertexflow.errors import VertexflowError
+    from vertexflow.mesh import sphere_tissue
+    from vertexflow.simulation import Simulation
+
+    tissue = sphere_tissue(case.n_cells, case.seed, Lambda=case.Lambda)
+    sim = Simulation(tissue, kappa=case.kappa, v=case.v, dt=case.dt, l_T1=case.l_T1,
+                     t1_ratio=case.t1_ratio, record_stride=10**9)
+    t = sim.tissue
+    b = t.bonds
+
+    def vec():
+        return t.geometry.displacement(t.vertices[b[:, 0]], t.vertices[b[:, 1]])
+
+    out = {"relax_reversals": 0, "drive_reversals": 0, "relax_t1": 0, "drive_t1": 0, "status": "ok",
+           "drive_time": 0.0}
+    n_relax = int(round(case.relax / case.dt))
+    n_drive = int(round((case.until if drive_until is None else drive_until) / case.v / case.dt))
+    e_old = vec()
+    try:
+        for phase, n, active in (("relax", n_relax, False), ("drive", n_drive, True)):
+            if phase == "drive":
+                sim.step = 0
+                sim.counters[:] = 0
+            for _ in range(n):
+                c = sim.advance(1, active=active)
+                e_new = vec()
+                rev = np.einsum("ij,ij->i", e_new, e_old) < 0
+                if len(c.events):
+                    rev[c.events[:, 1]] = False
+                    out[f"{phase}_t1"] += len(c.events)
+                out[f"{phase}_reversals"] += int(rev.sum())
+                e_old = e_new
+            if phase == "drive":
+                out["drive_time"] = sim.time
+    except VertexflowError as err:
+        out["status"] = type(err).__name__
+        out["drive_time"] = sim.time
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Analysis helpers (also used by the tests).
+
+def on_grid(drive: np.ndarray, grid: np.ndarray, col: int = S_F) -> np.ndarray:
+    """Column ``col`` of a drive series at the v t values of ``grid`` (NaN past the run's end)."""
+    vt, y = drive[:, S_VT], drive[:, col]
+    res = np.interp(grid, vt, y) if len(vt) else np.full(len(grid), np.nan)
+    if len(vt):
+        res[grid > vt[-1] + 1e-12] = np.nan
+    else:
+        res[:] = np.nan
+    return res
+
+
+def ensemble(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, standard error and count over seeds (axis 0) of curves with NaN where absent."""
+    n = np.sum(np.isfinite(curves), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.nanmean(curves, axis=0) if curves.size else np.full(curves.shape[1:], np.nan)
+        sd = np.nanstd(curves, axis=0, ddof=1) if curves.size else mean
+        se = sd / np.sqrt(np.maximum(n, 1))
+    se = np.where(n > 1, se, np.nan)
+    return mean, se, n
+
+
+def window_means(curves: np.ndarray, grid: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Per-seed mean of each curve over lo <= v t <= hi (NaN for runs that do not cover it)."""
+    sel = (grid >= lo) & (grid <= hi)
+    part = curves[:, sel]
+    ok = np.all(np.isfinite(part), axis=1)
+    res = np.full(curves.shape[0], np.nan)
+    res[ok] = part[ok].mean(axis=1)
+    return res
+
+
+def compare(curves: np.ndarray, ref: np.ndarray, grid: np.ndarray, elastic: tuple[float, float],
+            late: tuple[float, float]) -> dict:
+    """Deviation of an ensemble from the reference ensemble (same seeds, rows aligned).
+
+    ``elastic_max_rel``: max over the elastic window of |<F> - <F>_ref| / <F>_ref.
+    ``late_*``: the late-window mean of F, its difference from the reference, the unpaired
+    standard error of that difference, and the paired one (seed by seed), with z = diff / se.
+    """
+    m, _, _ = ensemble(curves)
+    mr, _, _ = ensemble(ref)
+    sel = (grid >= elastic[0]) & (grid <= elastic[1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        el = np.nanmax(np.abs(m[sel] - mr[sel]) / np.abs(mr[sel]))
+    a = window_means(curves, grid, *late)
+    b = window_means(ref, grid, *late)
+    fa, fb = np.isfinite(a), np.isfinite(b)
+    both = fa & fb
+    mean_a, mean_b = np.mean(a[fa]), np.mean(b[fb])
+    se_a = np.std(a[fa], ddof=1) / np.sqrt(fa.sum()) if fa.sum() > 1 else np.nan
+    se_b = np.std(b[fb], ddof=1) / np.sqrt(fb.sum()) if fb.sum() > 1 else np.nan
+    d = a[both] - b[both]
+    diff_p = float(np.mean(d)) if both.sum() else np.nan
+    se_p = float(np.std(d, ddof=1) / np.sqrt(both.sum())) if both.sum() > 1 else np.nan
+    diff = float(mean_a - mean_b)
+    se_u = float(np.hypot(se_a, se_b))
+    return {"elastic_max_rel": float(el), "late_mean": float(mean_a), "late_se": float(se_a),
+            "late_ref": float(mean_b), "late_diff": diff, "late_se_unpaired": se_u,
+            "late_rel": diff / float(mean_b), "late_diff_paired": diff_p, "late_se_paired": se_p,
+            "late_z_paired": diff_p / se_p if se_p and np.isfinite(se_p) else np.nan,
+            "n_late": int(fa.sum()), "n_paired": int(both.sum())}
+
+
+def repeat_flips(events: np.ndarray, dt: float, within: float) -> int:
+    """Number of T1s on a bond that the same bond had already flipped less than ``within``
+    time units before (the 'ping-pong' of a bond at a near-fourfold vertex)."""
+    if len(events) == 0:
+        return 0
+    order = np.lexsort((events[:, 0], events[:, 1]))
+    e = events[order]
+    same = e[1:, 1] == e[:-1, 1]
+    gap = (e[1:, 0] - e[:-1, 0]) * dt
+    return int(np.sum(same & (gap < within)))
+
+
+# --------------------------------------------------------------------------------------------
+# Running the plan.
+
+def _nice_init(level: int) -> None:
+    try:
+        os.nice(level)
+    except OSError:
+        pass
+
+
+def _work(case: Case, path: str, mode: str, relax_record: float | None) -> tuple[str, float]:
+    t0 = time.perf_counter()
+    if mode == "reversals":
+        res = count_reversals(case)
+    else:
+        res = run_case(case, relax_only=mode == "relax", relax_record=relax_record)
+    meta = {k: v for k, v in res.items() if not isinstance(v, np.ndarray)}
+    meta["case"] = asdict(case)
+    arrays = {k: v for k, v in res.items() if isinstance(v, np.ndarray)}
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, meta=json.dumps(meta), **arrays)
+    os.replace(tmp, path)
+    return path, time.perf_counter() - t0
+
+
+def load(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files if k != "meta"}
+        d.update(json.loads(str(z["meta"])))
+    return d
+
+
+def execute(jobs: list[tuple[Case, str, float | None, str]], workers: int, nice: int) -> None:
+    todo = list({j[3]: j for j in jobs if not Path(j[3]).exists()}.values())
+    todo.sort(key=lambda j: -j[0].cost)
+    if not todo:
+        return
+    print(f"{len(todo)} runs to do ({len(jobs) - len(todo)} cached)", flush=True)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=workers, initializer=_nice_init, initargs=(nice,)) as ex:
+        futs = [ex.submit(_work, c, p, ro, rr) for c, ro, rr, p in todo]
+        for i, f in enumerate(as_completed(futs), 1):
+            path, wall = f.result()
+            print(f"[{i}/{len(todo)}] {Path(path).stem}  {wall:.1f} s  (elapsed {time.perf_counter() - t0:.0f} s)",
+                  flush=True)
+
+
+def floats(s: str) -> list[float]:
+    return [float(x) for x in s.split(",") if x.strip()]
+
+
+def build_plan(a) -> dict[str, list[tuple]]:
+    seeds = list(range(a.seed0, a.seed0 + a.seeds))
+    base = dict(n_cells=a.n_cells, relax=a.relax, Lambda=a.Lambda, kappa=a.kappa)
+    plan: dict[str, list] = {}
+    runs = a.out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+
+    def job(case, mode="run", rr=None):
+        suffix = {"run": "", "relax": "_relaxstudy", "reversals": "_reversals"}[mode]
+        return (case, mode, rr, str(runs / f"{case.tag}{suffix}.npz"))
+
+    plan["dt"] = [job(Case(seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until, **base))
+                  for dt in a.dt for s in seeds]
+    if a.v_slow > 0:
+        plan["dt_slow"] = [job(Case(seed=s, v=a.v_slow, dt=dt, l_T1=a.l_t1_ref, until=a.until_slow,
+                                    record_every=a.record_slow, **base))
+                           for dt in a.dt_slow for s in seeds[:a.seeds_slow]]
+    plan["lt1"] = [job(Case(seed=s, v=a.v, dt=a.lt1_dt, l_T1=l, until=a.until, **base))
+                   for l in a.l_t1 for s in seeds]
+    if a.relax_scan:
+        plan["relax_scan"] = [job(Case(seed=s, v=a.v, dt=a.dt_default, l_T1=a.l_t1_ref, until=a.until,
+                                       **{**base, "relax": r}))
+                              for r in a.relax_scan for s in seeds[:a.seeds_relax_scan]]
+    if a.relax_study > 0:
+        rs = []
+        for n in (a.n_cells, a.n_big):
+            for s in seeds[:a.relax_seeds]:
+                for dt in a.relax_dt:
+                    rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref,
+                                       relax=a.relax_study, Lambda=a.Lambda, kappa=a.kappa),
+                                  mode="relax", rr=a.relax_record))
+                for l in (min(a.l_t1), max(a.l_t1)):
+                    if l != a.l_t1_ref:
+                        rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=a.dt_default, l_T1=l,
+                                           relax=a.relax_study, Lambda=a.Lambda, kappa=a.kappa),
+                                      mode="relax", rr=a.relax_record))
+        plan["relax_study"] = rs
+    if a.stuck:
+        plan["stuck"] = [job(Case(seed=a.seed0, v=a.v, dt=dt, l_T1=l, until=a.until, **base), mode="reversals")
+                         for l, dt in (tuple(map(float, x.split(":"))) for x in a.stuck)]
+    if a.n_big > 0 and a.seeds_big > 0:
+        plan["big"] = [job(Case(n_cells=a.n_big, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until,
+                                relax=a.relax, Lambda=a.Lambda, kappa=a.kappa))
+                       for dt in a.big_dt for s in range(a.seed0, a.seed0 + a.seeds_big)]
+    return plan
+
+
+# --------------------------------------------------------------------------------------------
+# Report.
+
+def _stack(results: list[dict], grid: np.ndarray, col: int = S_F) -> np.ndarray:
+    return np.array([on_grid(r["drive"], grid, col) for r in results])
+
+
+def _t1_rate(results: list[dict], late: tuple[float, float], n_cells: int) -> tuple[float, float]:
+    """T1s per cell per unit of v t over the late window: ensemble mean and standard error."""
+    rates = []
+    for r in results:
+        d = r["drive"]
+        if len(d) == 0 or d[-1, S_VT] < late[1] - 1e-9:
+            continue
+        n0 = np.interp(late[0], d[:, S_VT], d[:, S_NT1])
+        n1 = np.interp(late[1], d[:, S_VT], d[:, S_NT1])
+        rates.append((n1 - n0) / n_cells / (late[1] - late[0]))
+    rates = np.array(rates)
+    if len(rates) < 2:
+        return (float(rates.mean()) if len(rates) else np.nan), np.nan
+    return float(rates.mean()), float(rates.std(ddof=1) / np.sqrt(len(rates)))
+
+
+def summarise_group(results: list[dict], ref: list[dict], grid, elastic, late, n_cells) -> dict:
+    curves, rcurves = _stack(results, grid), _stack(ref, grid)
+    # Pair runs by seed.
+    seeds = [r["case"]["seed"] for r in results]
+    rseeds = {r["case"]["seed"]: i for i, r in enumerate(ref)}
+    idx = [rseeds.get(s) for s in seeds]
+    aligned = np.array([rcurves[i] if i is not None else np.full(len(grid), np.nan) for i in idx])
+    out = compare(curves, aligned, grid, elastic, late)
+    wl = window_means(_stack(results, grid, S_W), grid, *late)
+    out["W_late"] = float(np.nanmean(wl)) / n_cells
+    out["W_late_se"] = float(np.nanstd(wl, ddof=1) / np.sqrt(np.isfinite(wl).sum())) / n_cells
+    out["t1_rate"], out["t1_rate_se"] = _t1_rate(results, late, n_cells)
+    out["n_runs"] = len(results)
+    out["n_fold"] = sum(r["status"] == "fold" for r in results)
+    out["n_error"] = sum(r["status"] == "error" for r in results)
+    out["fold_vt"] = [float(r["stop_time"] * r["case"]["v"]) for r in results if r["status"] == "fold"]
+    out["fold_sides"] = [int(r["stop_sides"]) for r in results if r["status"] == "fold"]
+    out["relax_t1_per_cell"] = float(np.mean([r["relax_t1"] for r in results])) / n_cells
+    dt = results[0]["case"]["dt"]
+    out["relax_pingpong_per_cell"] = float(np.mean([repeat_flips(r["relax_events"], dt, 1.0)
+                                                    for r in results])) / n_cells
+    out["drive_pingpong_per_cell"] = float(np.mean([repeat_flips(r["drive_events"], dt, 1.0)
+                                                    for r in results])) / n_cells
+    out["wall_per_time_unit"] = float(np.median([r["wall_drive"] / max(r["drive"][-1, S_TIME], 1e-9)
+                                                 for r in results if len(r["drive"])]))
+    return out
+
+
+def report(a, plan) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = {k: [load(Path(j[3])) for j in v if Path(j[3]).exists()] for k, v in plan.items()}
+    grid = np.arange(0.0, a.until + 1e-9, a.grid_step)
+    el, late = tuple(a.elastic), tuple(a.late)
+    summary: dict = {"settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
+                     "dt": {}, "lt1": {}, "dt_slow": {}, "relax_scan": {}, "big": {}}
+    rows = []
+
+    def group(results, key, val):
+        return [r for r in results if np.isclose(r["case"][key], val)]
+
+    ref_dt = group(res["dt"], "dt", a.dt_ref)
+    for dt in a.dt:
+        g = group(res["dt"], "dt", dt)
+        if g:
+            s = summarise_group(g, ref_dt, grid, el, late, a.n_cells)
+            summary["dt"][f"{dt:g}"] = s
+            rows.append({"study": "dt", "v": a.v, "dt": dt, "l_T1": a.l_t1_ref, **_flat(s)})
+    ref_l = group(res["lt1"], "l_T1", a.l_t1_ref)
+    for l in a.l_t1:
+        g = group(res["lt1"], "l_T1", l)
+        if g:
+            s = summarise_group(g, ref_l, grid, el, late, a.n_cells)
+            summary["lt1"][f"{l:g}"] = s
+            rows.append({"study": "lt1", "v": a.v, "dt": a.lt1_dt, "l_T1": l, **_flat(s)})
+    if "relax_scan" in res and res["relax_scan"]:
+        ref_r = group(res["relax_scan"], "relax", a.relax)
+        if not ref_r:
+            ref_r = ref_dt
+        for r_ in a.relax_scan:
+            g = group(res["relax_scan"], "relax", r_)
+            if g:
+                s = summarise_group(g, ref_r, grid, el, late, a.n_cells)
+                summary["relax_scan"][f"{r_:g}"] = s
+                rows.append({"study": "relax", "v": a.v, "dt": a.dt_default, "l_T1": a.l_t1_ref, "relax": r_,
+                             **_flat(s)})
+    grid_s = np.arange(0.0, a.until_slow + 1e-9, a.grid_step)
+    if "dt_slow" in res and res["dt_slow"]:
+        ref_s = group(res["dt_slow"], "dt", min(a.dt_slow))
+        for dt in a.dt_slow:
+            g = group(res["dt_slow"], "dt", dt)
+            if g and ref_s:
+                s = summarise_group(g, ref_s, grid_s, el, tuple(a.late_slow), a.n_cells)
+                summary["dt_slow"][f"{dt:g}"] = s
+                rows.append({"study": "dt_slow", "v": a.v_slow, "dt": dt, "l_T1": a.l_t1_ref, **_flat(s)})
+    if "big" in res and res["big"]:
+        ref_b = group(res["big"], "dt", a.big_dt[0])
+        for dt in a.big_dt:
+            g = group(res["big"], "dt", dt)
+            if g:
+                s = summarise_group(g, ref_b, grid, el, late, a.n_big)
+                summary["big"][f"{dt:g}"] = s
+                rows.append({"study": f"N{a.n_big}", "v": a.v, "dt": dt, "l_T1": a.l_t1_ref, **_flat(s)})
+
+    # Relaxation: speed against time, T1s and repeated flips against dt and l_T1.
+    relax_info = {}
+    if "relax_study" in res:
+        for r in res["relax_study"]:
+            c = r["case"]
+            key = f"N{c['n_cells']}_dt{c['dt']:g}_l{c['l_T1']:g}"
+            rel = r["relax"]
+            t = rel[:, S_TIME]
+            sp = rel[:, S_SPEED]
+            d = relax_info.setdefault(key, {"n_cells": c["n_cells"], "dt": c["dt"], "l_T1": c["l_T1"],
+                                            "t1": [], "pingpong": [], "pingpong_2steps": [], "drop": {},
+                                            "status": [], "t1_after": {}})
+            d["t1"].append(int(r["relax_t1"]))
+            d["pingpong"].append(repeat_flips(r["relax_events"], c["dt"], 1.0))
+            d["pingpong_2steps"].append(repeat_flips(r["relax_events"], c["dt"], 2.5 * c["dt"]))
+            d["status"].append(r["status"])
+            for tt in a.relax_marks:
+                if len(t) and t[-1] >= tt - 1e-9:
+                    d["drop"].setdefault(f"{tt:g}", []).append(float(sp[0] / np.interp(tt, t, sp)))
+                    ev = r["relax_events"]
+                    d["t1_after"].setdefault(f"{tt:g}", []).append(int(np.sum((ev[:, 0] + 1) * c["dt"] > tt)))
+        for d in relax_info.values():
+            d["drop_median"] = {k: float(np.median(v)) for k, v in d["drop"].items()}
+            d["drop_min"] = {k: float(np.min(v)) for k, v in d["drop"].items()}
+            d["t1_per_cell"] = float(np.mean(d["t1"])) / d["n_cells"]
+            d["pingpong_per_cell"] = float(np.mean(d["pingpong"])) / d["n_cells"]
+            d["pingpong_2steps_per_cell"] = float(np.mean(d["pingpong_2steps"])) / d["n_cells"]
+    summary["relax_study"] = relax_info
+
+    (a.out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    if rows:
+        keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
+        with open(a.out / "table.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(rows)
+
+    # Figure.
+    fig, axs = plt.subplots(2, 3, figsize=(14, 8.2))
+    cmap = plt.get_cmap("viridis")
+
+    def bands(ax, results_by, label_fmt, grid_, title, v):
+        n = len(results_by)
+        for i, (val, rs) in enumerate(results_by):
+            if not rs:
+                continue
+            m, se, _ = ensemble(_stack(rs, grid_))
+            col = cmap(i / max(n - 1, 1))
+            ax.plot(grid_, m, color=col, lw=1.3, label=label_fmt(val, rs))
+            ax.fill_between(grid_, m - 2 * se, m + 2 * se, color=col, alpha=0.18, lw=0)
+        ax.plot(grid_, a.kappa * grid_, "k:", lw=0.8, label=r"$\kappa v t$")
+        ax.set_ylim(0, None)
+        ax.set_xlabel("$v t$")
+        ax.set_ylabel(r"$\langle F \rangle$")
+        ax.set_title(title, fontsize=10)
+        ax.legend(fontsize=7, loc="upper left")
+
+    bands(axs[0, 0], [(dt, group(res["dt"], "dt", dt)) for dt in a.dt],
+          lambda v, rs: f"dt = {v:g} ({len(rs)})", grid,
+          f"N = {a.n_cells}, v = {a.v:g}, l_T1 = {a.l_t1_ref:g}; band: 2 s.e.", a.v)
+    bands(axs[0, 1], [(l, group(res["lt1"], "l_T1", l)) for l in a.l_t1],
+          lambda v, rs: f"l_T1 = {v:g} ({len(rs)})", grid,
+          f"N = {a.n_cells}, v = {a.v:g}, dt = {a.lt1_dt:g}", a.v)
+    if "dt_slow" in res and res["dt_slow"]:
+        bands(axs[0, 2], [(dt, group(res["dt_slow"], "dt", dt)) for dt in a.dt_slow],
+              lambda v, rs: f"dt = {v:g} ({len(rs)})", grid_s,
+              f"N = {a.n_cells}, v = {a.v_slow:g}, l_T1 = {a.l_t1_ref:g}", a.v_slow)
+
+    # Late-window deviation against dt and l_T1.
+    ax = axs[1, 0]
+    for key, xs, lab, mk in (("dt", a.dt, f"dt, v = {a.v:g}", "o"), ("dt_slow", a.dt_slow, f"dt, v = {a.v_slow:g}", "s")):
+        pts = [(float(x), summary[key][f"{x:g}"]) for x in xs if f"{x:g}" in summary.get(key, {})]
+        if pts:
+            x = np.array([p[0] for p in pts])
+            y = np.array([p[1]["late_diff_paired"] for p in pts])
+            e = np.array([p[1]["late_se_paired"] for p in pts])
+            ax.errorbar(x, y, yerr=2 * np.nan_to_num(e), fmt=mk + "-", ms=4, capsize=2, label=lab)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xscale("log")
+    ax.set_xlabel("dt")
+    ax.set_ylabel(r"$\Delta\langle F\rangle_{late}$ vs reference (paired, 2 s.e.)")
+    ax.set_title(f"late-window mean of F minus reference dt = {a.dt_ref:g}", fontsize=10)
+    ax.legend(fontsize=7)
+    ax = axs[1, 1]
+    pts = [(float(x), summary["lt1"][f"{x:g}"]) for x in a.l_t1 if f"{x:g}" in summary["lt1"]]
+    if pts:
+        x = np.array([p[0] for p in pts])
+        ax.errorbar(x, [p[1]["late_diff_paired"] for p in pts],
+                    yerr=[2 * np.nan_to_num(p[1]["late_se_paired"]) for p in pts], fmt="o-", ms=4, capsize=2,
+                    label=r"$\Delta\langle F\rangle_{late}$ (left)")
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xscale("log")
+        ax.set_xlabel("$l_{T1}$")
+        ax.set_ylabel(r"$\Delta\langle F\rangle_{late}$ vs $l_{T1}$ = " + f"{a.l_t1_ref:g}")
+        ax2 = ax.twinx()
+        ax2.plot(x, [p[1]["t1_rate"] for p in pts], "r^--", ms=4, label="T1 rate (right)")
+        ax2.set_ylabel("T1s per cell per unit v t (late)", color="r")
+        ax.set_title(f"l_T1 scan at dt = {a.lt1_dt:g}, late window v t in [{late[0]:g}, {late[1]:g}]", fontsize=10)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7)
+    # Relaxation speed.
+    ax = axs[1, 2]
+    shown = 0
+    for r in res.get("relax_study", []):
+        c = r["case"]
+        if np.isclose(c["dt"], a.dt_default) and np.isclose(c["l_T1"], a.l_t1_ref) and shown < 2 * a.relax_seeds:
+            rel = r["relax"]
+            col = "C0" if c["n_cells"] == a.n_cells else "C3"
+            ax.semilogy(rel[1:, S_TIME] + c["relax"], rel[1:, S_SPEED], color=col, lw=0.7, alpha=0.8,
+                        label=f"N = {c['n_cells']}" if c["seed"] == a.seed0 else None)
+            shown += 1
+    ax.set_xscale("log")
+    ax.set_xlabel("relaxation time t")
+    ax.set_ylabel("mean vertex speed")
+    ax.set_title(f"passive relaxation, dt = {a.dt_default:g}, l_T1 = {a.l_t1_ref:g}", fontsize=10)
+    for tt in a.relax_marks:
+        ax.axvline(tt, color="grey", lw=0.5, ls="--")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    a.figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(a.figure, dpi=a.dpi)
+    plt.close(fig)
+    print(f"wrote {a.out / 'summary.json'}, {a.out / 'table.csv'}, {a.figure}")
+    return summary
+
+
+def _flat(s: dict) -> dict:
+    return {k: (json.dumps(v) if isinstance(v, list) else v) for k, v in s.items()}
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="output folder (runs cached in OUT/runs)")
+    p.add_argument("--figure", type=Path, default=Path(__file__).resolve().parents[1] / "docs/img/convergence.png")
+    p.add_argument("--dpi", type=int, default=80)
+    p.add_argument("--n-cells", type=int, default=100)
+    p.add_argument("--v", type=float, default=1e-2)
+    p.add_argument("--until", type=float, default=20.0, help="end of driving in v t")
+    p.add_argument("--seeds", type=int, default=12)
+    p.add_argument("--seed0", type=int, default=1)
+    p.add_argument("--relax", type=float, default=100.0)
+    p.add_argument("--Lambda", type=float, default=0.1)
+    p.add_argument("--kappa", type=float, default=0.01)
+    p.add_argument("--dt", type=floats, default=floats("0.0025,0.005,0.01,0.02,0.04,0.1"))
+    p.add_argument("--dt-ref", type=float, default=0.0025, help="reference dt (smallest)")
+    p.add_argument("--dt-default", type=float, default=0.01,
+                   help="dt of the relax scan, the relaxation figure and the l_T1 extremes of the relaxation study")
+    p.add_argument("--l-t1", type=floats, default=floats("0.001,0.002,0.005,0.01,0.02,0.04"))
+    p.add_argument("--l-t1-ref", type=float, default=0.002)
+    p.add_argument("--lt1-dt", type=float, default=0.01, help="dt of the l_T1 scan")
+    p.add_argument("--v-slow", type=float, default=3e-3, help="second, slower v (0: skip)")
+    p.add_argument("--dt-slow", type=floats, default=floats("0.005,0.01,0.02"))
+    p.add_argument("--seeds-slow", type=int, default=4)
+    p.add_argument("--until-slow", type=float, default=20.0)
+    p.add_argument("--record-slow", type=float, default=2.0)
+    p.add_argument("--late-slow", type=floats, default=floats("14,20"))
+    p.add_argument("--relax-scan", type=floats, default=floats("0,50,100,300"),
+                   help="relaxation times whose loading curves are compared (empty: skip)")
+    p.add_argument("--seeds-relax-scan", type=int, default=8)
+    p.add_argument("--stuck", type=lambda s: s.split(","),
+                   default="0.002:0.01,0.002:0.02,0.002:0.04,0.002:0.1,0.001:0.005,0.001:0.01,0.001:0.02".split(","),
+                   help="l_T1:dt pairs of the missed-T1 (bond reversal) diagnostic, one seed each")
+    p.add_argument("--relax-study", type=float, default=500.0, help="length of the relaxation study (0: skip)")
+    p.add_argument("--relax-seeds", type=int, default=4)
+    p.add_argument("--relax-dt", type=floats, default=floats("0.0025,0.005,0.01,0.02,0.04"))
+    p.add_argument("--relax-record", type=float, default=0.5)
+    p.add_argument("--relax-marks", type=floats, default=floats("50,100,200,500"))
+    p.add_argument("--n-big", type=int, default=200)
+    p.add_argument("--seeds-big", type=int, default=12)
+    p.add_argument("--big-dt", type=floats, default=floats("0.01"))
+    p.add_argument("--grid-step", type=float, default=0.1)
+    p.add_argument("--elastic", type=floats, default=floats("0.5,6"), help="elastic window in v t")
+    p.add_argument("--late", type=floats, default=floats("14,20"), help="late window in v t")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--nice", type=int, default=10)
+    p.add_argument("--only", type=lambda s: s.split(","), default=None,
+                   help="run only these studies (dt,dt_slow,lt1,relax_scan,relax_study,big,stuck)")
+    p.add_argument("--report-only", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    a = parse(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    plan = build_plan(a)
+    if not a.report_only:
+        jobs = [j for k, v in plan.items() if a.only is None or k in a.only for j in v]
+        execute(jobs, a.workers, a.nice)
+    report(a, plan)
+
+
+if __name__ == "__main__":
+    main()
