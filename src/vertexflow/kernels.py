@@ -28,6 +28,8 @@ geometry primitives of ``geometry``, so the same code serves the sphere and the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._jit import kernel
@@ -215,8 +217,9 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
             cz = ax * by - ay * bx
             c2 = cx * cx + cy * cy + cz * cz
             ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
-            if cx * onx + cy * ony + cz * onz < 0.0:
-                ic = -ic  # inverted triangle: oriented area, as energy.energy_gradient_kernel
+            # An inverted triangle counts negatively (oriented area, as in
+            # energy.energy_gradient_kernel); copysign keeps the loop free of branches.
+            ic = math.copysign(ic, cx * onx + cy * ony + cz * onz)
             area += c2 * ic
             csx += cx
             csy += cy
