@@ -114,8 +114,9 @@ def demo(
     from .io import open_run
     from .runner import run_simulation
 
-    cfg = make_config(n_cells=100, seed=1, v=1e-2, kappa=0.01, until=3.0, relax=50.0, dt=0.01,
-                      record_every=0.5, snapshot_every=25.0)
+    # Elastic rise, yielding and flow of a small tissue, quickly: v is large (1e-2).
+    cfg = make_config(n_cells=100, seed=1, v=1e-2, kappa=0.01, until=30.0, relax=100.0,
+                      record_every=0.5, snapshot_every=250.0)
     progress, update = _progress_bar(quiet)
     if progress:
         with progress:
@@ -129,6 +130,7 @@ def demo(
 
 def _demo_figure(run, png: Path) -> None:
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -142,7 +144,11 @@ def _demo_figure(run, png: Path) -> None:
     if plot_state is not None:
         fig = plt.figure(figsize=(7.0, 3.2))
         ax0 = fig.add_subplot(1, 2, 1)
-        plot_state(run, -1, ax=ax0)
+        ev = run.events
+        t_end = float(run.series["time"].values[-1])
+        recent = ev[(ev["phase"] == "drive") & (ev["time"] > t_end - 10.0)]  # the last 10 time units
+        cells = np.unique(recent[["cell_P", "cell_Q", "cell_A", "cell_B"]].values)
+        plot_state(run, -1, ax=ax0, highlight_cells=cells)
         ax = fig.add_subplot(1, 2, 2)
     else:
         fig, ax = plt.subplots(figsize=(4.0, 3.0))
