@@ -57,8 +57,11 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
 
     Returns
     -------
-    One dict per size: ``n_cells``, ``n_vertices``, ``seed`` (the tissue's), ``steps``, ``us_per_step``,
-    ``ns_per_cell_step``, ``steps_per_second``, and, the same on every row, ``jit_warmup_s``
+    One dict per size: ``n_cells``, ``n_vertices``, ``seed`` (the tissue's), ``steps``,
+    ``us_per_step`` (CPU time of the stepping thread per step, so that other processes on a
+    shared machine do not inflate it; the loop is single-threaded), ``ns_per_cell_step``,
+    ``steps_per_second``, ``wall_us_per_step`` (wall clock; equal to ``us_per_step`` on an
+    idle machine), and, the same on every row, ``jit_warmup_s``
     (the first ``advance`` call of this process: compilation, or loading the on-disk cache)
     and ``cache_hit`` (whether that first call loaded the compiled loop from the cache; None
     when the loop was already loaded in this process before ``bench`` ran).
@@ -81,10 +84,13 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
             try:
                 sim.advance(min(n_steps, 200))  # warm caches and branch predictors
                 best = np.inf
+                best_wall = np.inf
                 for _ in range(repeats):
-                    t0 = time.perf_counter()
+                    w0 = time.perf_counter()
+                    t0 = time.thread_time()
                     sim.advance(n_steps)
-                    best = min(best, time.perf_counter() - t0)
+                    best = min(best, time.thread_time() - t0)
+                    best_wall = min(best_wall, time.perf_counter() - w0)
                 break
             except UnstableError:
                 continue  # a cell of this random tissue folded: time another one
@@ -93,7 +99,7 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
         us = best / n_steps * 1e6
         rows.append(dict(n_cells=int(n), n_vertices=sim.tissue.n_vertices, seed=s, steps=n_steps,
                          us_per_step=us, ns_per_cell_step=us * 1e3 / n,
-                         steps_per_second=1e6 / us))
+                         steps_per_second=1e6 / us, wall_us_per_step=best_wall / n_steps * 1e6))
     for r in rows:
         r["jit_warmup_s"] = warmup
         r["cache_hit"] = cache_hit
@@ -102,11 +108,12 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
 
 def format_table(rows: list[dict]) -> str:
     """A plain-text table of ``bench`` rows."""
-    lines = [f"{'N':>7} {'V':>7} {'steps':>7} {'us/step':>10} {'ns/cell':>9} {'steps/s':>10}"]
+    lines = [f"{'N':>7} {'V':>7} {'steps':>7} {'us/step':>10} {'ns/cell':>9} {'steps/s':>10} "
+             f"{'wall us':>10}"]
     for r in rows:
         lines.append(f"{r['n_cells']:>7} {r['n_vertices']:>7} {r['steps']:>7} "
                      f"{r['us_per_step']:>10.2f} {r['ns_per_cell_step']:>9.1f} "
-                     f"{r['steps_per_second']:>10.0f}")
+                     f"{r['steps_per_second']:>10.0f} {r['wall_us_per_step']:>10.2f}")
     if rows:
         hit = rows[0]["cache_hit"]
         how = "already loaded" if hit is None else ("cache hit" if hit else "compiled")

@@ -46,8 +46,8 @@ SMALL_ANGLE_SQ = 1e-4
 
 
 def fast_buffers(n_vertices: int, n_cells: int, max_sides: int) -> tuple[np.ndarray, ...]:
-    """Work arrays of the fast path: corners (N, MS, 3), cellw (N, CELLW_COLS), scratch (2, MS, 3)."""
-    return (np.zeros((n_cells, max_sides, 3)), np.zeros((n_cells, CELLW_COLS)),
+    """Work arrays of the fast path: corners (3V, 3), cellw (N, CELLW_COLS), scratch (2, MS, 3)."""
+    return (np.zeros((3 * n_vertices, 3)), np.zeros((n_cells, CELLW_COLS)),
             np.zeros((2, max_sides, 3)))
 
 
@@ -141,17 +141,19 @@ def cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
               F, corners, cellw, scratch):
     """Area forces and traction of every cell added to ``F`` (V, 3); corners and inertia kept.
 
-    ``F`` must already hold the perimeter forces (``bond_pass``). Writes ``corners``
-    (N, MAX_SIDES, 3) with each cell's ``a_k = X_k - Xc`` and ``cellw`` (N, CELLW_COLS) with
+    ``F`` must already hold the perimeter forces (``bond_pass``). Writes ``corners`` (3V, 3)
+    with each cell's ``a_k = X_k - Xc`` (cells one after the other: ``sum M = 3V``) and ``cellw`` (N, CELLW_COLS) with
     the centre and the inertia tensor ``sum(|a|^2 Id - a a^T)``. ``scratch`` is
     (2, MAX_SIDES, 3). Returns the first cell whose signed area is not positive, or -1.
     """
     prm = params  # a tuple: already in registers
     G = scratch[0]
     bad = -1
+    off = 0
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
-        a = corners[c]
+        a = corners[off:off + m]
+        off += m
         v0 = np.uint32(cell_vertices[c, 0])
         x0 = X[v0, 0]
         y0 = X[v0, 1]
@@ -327,9 +329,11 @@ def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, po
                   kappa, v, dt, load):
     """``active.corotate_and_load`` from the corners and inertia kept by ``cell_pass``."""
     prm = params  # a tuple: already in registers
+    off = 0
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
-        a = corners[c]
+        a = corners[off:off + m]
+        off += m
         ux = 0.0
         uy = 0.0
         uz = 0.0
