@@ -21,4 +21,6 @@ from .io import Run, open_run
 from .config import RunConfig, make_config
 from .runner import run_simulation
 
-__all__ += ["Run", "RunConfig", "energy", "energy_gradient", "make_config", "open_run", "run_simulation"]
+from .collapse import CollapseTension
+
+__all__ += ["CollapseTension", "Run", "RunConfig", "energy", "energy_gradient", "make_config", "open_run", "run_simulation"]
