@@ -10,7 +10,7 @@ import xarray as xr
 from vertexflow.analysis.report import (AnalysisOptions, RunData, analyze_runs, block_mean,
                                         run_data_from_run, steady_state_start)
 
-from conftest import FAKE
+from tests.analysis.conftest import FAKE
 
 
 def _rundata(d):
@@ -97,7 +97,7 @@ def test_run_adapter(fake_run_arrays):
 def test_cli_writes_plots_and_tables(tmp_path, monkeypatch):
     from vertexflow.analysis import cli
 
-    from conftest import make_fake_run
+    from tests.analysis.conftest import make_fake_run
 
     objs = {f"run{i}": _fake_run_object(make_fake_run(100, v, seed=i, n_events=300))
             for i, v in enumerate((0.001, 0.004, 0.016))}
@@ -127,7 +127,7 @@ def test_cli_registered_with_typer(tmp_path, monkeypatch):
 
     from vertexflow.analysis import cli
 
-    from conftest import make_fake_run
+    from tests.analysis.conftest import make_fake_run
 
     app = typer.Typer()
     app.command("analyze")(cli.analyze)
