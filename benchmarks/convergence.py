@@ -343,7 +343,7 @@ def build_plan(a) -> dict[str, list[tuple]]:
         return (case, mode, rr, str(runs / f"{case.tag}{suffix}.npz"))
 
     plan["dt"] = [job(Case(seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until, **base))
-                  for dt in a.dt for s in seeds]
+                  for dt in a.dt for s in (seeds[:a.seeds_fine] if a.seeds_fine and dt < a.dt_ref else seeds)]
     if a.v_slow > 0:
         plan["dt_slow"] = [job(Case(seed=s, v=a.v_slow, dt=dt, l_T1=a.l_t1_ref, until=a.until_slow,
                                     record_every=a.record_slow, **base))
@@ -385,20 +385,24 @@ def _stack(results: list[dict], grid: np.ndarray, col: int = S_F) -> np.ndarray:
     return np.array([on_grid(r["drive"], grid, col) for r in results])
 
 
-def _t1_rate(results: list[dict], late: tuple[float, float], n_cells: int) -> tuple[float, float]:
-    """T1s per cell per unit of v t over the late window: ensemble mean and standard error."""
-    rates = []
-    for r in results:
+def t1_rates(results: list[dict], late: tuple[float, float], n_cells: int) -> np.ndarray:
+    """Per run: T1s per cell per unit of v t over the late window (NaN if the run stopped)."""
+    rates = np.full(len(results), np.nan)
+    for k, r in enumerate(results):
         d = r["drive"]
         if len(d) == 0 or d[-1, S_VT] < late[1] - 1e-9:
             continue
         n0 = np.interp(late[0], d[:, S_VT], d[:, S_NT1])
         n1 = np.interp(late[1], d[:, S_VT], d[:, S_NT1])
-        rates.append((n1 - n0) / n_cells / (late[1] - late[0]))
-    rates = np.array(rates)
-    if len(rates) < 2:
-        return (float(rates.mean()) if len(rates) else np.nan), np.nan
-    return float(rates.mean()), float(rates.std(ddof=1) / np.sqrt(len(rates)))
+        rates[k] = (n1 - n0) / n_cells / (late[1] - late[0])
+    return rates
+
+
+def _mean_se(x: np.ndarray) -> tuple[float, float]:
+    x = x[np.isfinite(x)]
+    if len(x) < 2:
+        return (float(x.mean()) if len(x) else np.nan), np.nan
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x)))
 
 
 def summarise_group(results: list[dict], ref: list[dict], grid, elastic, late, n_cells) -> dict:
@@ -412,7 +416,12 @@ def summarise_group(results: list[dict], ref: list[dict], grid, elastic, late, n
     wl = window_means(_stack(results, grid, S_W), grid, *late)
     out["W_late"] = float(np.nanmean(wl)) / n_cells
     out["W_late_se"] = float(np.nanstd(wl, ddof=1) / np.sqrt(np.isfinite(wl).sum())) / n_cells
-    out["t1_rate"], out["t1_rate_se"] = _t1_rate(results, late, n_cells)
+    ra = t1_rates(results, late, n_cells)
+    rb = t1_rates([ref[i] if i is not None else {"drive": np.zeros((0, 6))} for i in idx], late, n_cells)
+    out["t1_rate"], out["t1_rate_se"] = _mean_se(ra)
+    out["t1_rate_ref"], _ = _mean_se(rb)
+    out["t1_rate_diff_paired"], out["t1_rate_se_paired"] = _mean_se(ra - rb)
+    out["t1_rate_rel"] = out["t1_rate_diff_paired"] / out["t1_rate_ref"]
     out["n_runs"] = len(results)
     out["n_fold"] = sum(r["status"] == "fold" for r in results)
     out["n_error"] = sum(r["status"] == "error" for r in results)
@@ -627,13 +636,14 @@ def parse(argv=None):
     p.add_argument("--n-cells", type=int, default=100)
     p.add_argument("--v", type=float, default=1e-2)
     p.add_argument("--until", type=float, default=20.0, help="end of driving in v t")
-    p.add_argument("--seeds", type=int, default=12)
+    p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--seed0", type=int, default=1)
     p.add_argument("--relax", type=float, default=100.0)
     p.add_argument("--Lambda", type=float, default=0.1)
     p.add_argument("--kappa", type=float, default=0.01)
     p.add_argument("--dt", type=floats, default=floats("0.0025,0.005,0.01,0.02,0.04,0.1"))
-    p.add_argument("--dt-ref", type=float, default=0.0025, help="reference dt (smallest)")
+    p.add_argument("--dt-ref", type=float, default=0.0025, help="reference dt of the comparisons")
+    p.add_argument("--seeds-fine", type=int, default=None, help="fewer seeds for the dt below --dt-ref")
     p.add_argument("--dt-default", type=float, default=0.01,
                    help="dt of the relax scan, the relaxation figure and the l_T1 extremes of the relaxation study")
     p.add_argument("--l-t1", type=floats, default=floats("0.001,0.002,0.005,0.01,0.02,0.04"))
@@ -647,17 +657,17 @@ def parse(argv=None):
     p.add_argument("--late-slow", type=floats, default=floats("14,20"))
     p.add_argument("--relax-scan", type=floats, default=floats("0,50,100,300"),
                    help="relaxation times whose loading curves are compared (empty: skip)")
-    p.add_argument("--seeds-relax-scan", type=int, default=8)
+    p.add_argument("--seeds-relax-scan", type=int, default=6)
     p.add_argument("--stuck", type=lambda s: s.split(","),
-                   default="0.002:0.01,0.002:0.02,0.002:0.04,0.002:0.1,0.001:0.005,0.001:0.01,0.001:0.02".split(","),
+                   default="0.002:0.01,0.002:0.02,0.002:0.04,0.001:0.01".split(","),
                    help="l_T1:dt pairs of the missed-T1 (bond reversal) diagnostic, one seed each")
-    p.add_argument("--relax-study", type=float, default=500.0, help="length of the relaxation study (0: skip)")
-    p.add_argument("--relax-seeds", type=int, default=4)
-    p.add_argument("--relax-dt", type=floats, default=floats("0.0025,0.005,0.01,0.02,0.04"))
+    p.add_argument("--relax-study", type=float, default=300.0, help="length of the relaxation study (0: skip)")
+    p.add_argument("--relax-seeds", type=int, default=3)
+    p.add_argument("--relax-dt", type=floats, default=floats("0.0025,0.005,0.01,0.02"))
     p.add_argument("--relax-record", type=float, default=0.5)
-    p.add_argument("--relax-marks", type=floats, default=floats("50,100,200,500"))
+    p.add_argument("--relax-marks", type=floats, default=floats("20,50,100,200,300"))
     p.add_argument("--n-big", type=int, default=200)
-    p.add_argument("--seeds-big", type=int, default=12)
+    p.add_argument("--seeds-big", type=int, default=8)
     p.add_argument("--big-dt", type=floats, default=floats("0.01"))
     p.add_argument("--grid-step", type=float, default=0.1)
     p.add_argument("--elastic", type=floats, default=floats("0.5,6"), help="elastic window in v t")
