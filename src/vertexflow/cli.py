@@ -1,6 +1,7 @@
 """Command line: a thin shell over the Python API.
 
     vertexflow run --cells 200 --seed 1 --v 1e-3 --kappa 0.01 --until 2 --out runs/x
+    vertexflow resume runs/x            (or: vertexflow run --resume runs/x)
     vertexflow demo
     vertexflow bench
 """
@@ -60,9 +61,71 @@ def _build_config(config_file: Optional[Path], overrides: dict):
     return make_config(**values)
 
 
+def _run_options(checkpoint_every, check_every):
+    from .runner import _check_options
+
+    try:
+        _check_options(checkpoint_every, check_every)
+    except ConfigError as e:
+        _fail(str(e))
+
+
+def _report_stop(out: Path) -> None:
+    from .io import read_status
+
+    st = read_status(out)
+    if st.get("finished"):
+        err_console.print(f"run written to [bold]{out}[/]")
+    else:
+        err_console.print(st.get("reason") or f"run in [bold]{out}[/] stopped ({st.get('state')})", highlight=False)
+
+
+def _execute(start, out: Path, quiet: bool) -> None:
+    """Run ``start(progress)``; turn the package's errors into one line and an exit code."""
+    from .errors import RunInterrupted, RunLockedError, RunStoreError
+    from .runner import RunExistsError
+
+    progress, update = _progress_bar(quiet)
+    try:
+        if progress:
+            with progress:
+                start(update)
+        else:
+            start(None)
+    except (RunExistsError, RunLockedError, ConfigError) as e:
+        _fail(str(e))
+    except RunInterrupted as e:
+        err_console.print(str(e), highlight=False)
+        raise typer.Exit(128 + int(e.signal))
+    except RunStoreError as e:
+        _fail(str(e), code=1)
+    except VertexflowError as e:
+        _fail(f"{type(e).__name__}: {e}", code=1)
+    _report_stop(out)
+
+
+def _resume(run_dir: Path, checkpoint_every: float, check_every: Optional[int], stop_at: Optional[float],
+            quiet: bool) -> None:
+    from .runner import describe_run_dir, is_finished, resume_run
+
+    _run_options(checkpoint_every, check_every)
+    if not run_dir.is_dir():
+        _fail(f"{run_dir} does not exist; nothing to resume")
+    if is_finished(run_dir):
+        err_console.print(f"{run_dir} holds {describe_run_dir(run_dir)}; nothing to do")
+        return
+    _execute(lambda update: resume_run(run_dir, progress=update, checkpoint_every=checkpoint_every,
+                                       check_every=check_every, stop_at=stop_at), run_dir, quiet)
+
+
+CHECKPOINT_HELP = "Wall-clock seconds between checkpoints."
+CHECK_HELP = "Run the full mesh validator every K steps [off]."
+STOP_HELP = "Checkpoint and stop when the run clock reaches T (negative: during the relaxation); resume later."
+
+
 @app.command()
 def run(
-    out: Path = typer.Option(..., "--out", "-o", help="Run directory to create."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory to create."),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of parameters; flags override it."),
     cells: Optional[int] = typer.Option(None, "--cells", help="Number of cells N [default 200]."),
     lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [0.1]."),
@@ -77,30 +140,50 @@ def run(
     record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [min(1, run/1000)]."),
     snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [start and end only]."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
+    checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),
+    check_every: Optional[int] = typer.Option(None, "--check-every", help=CHECK_HELP),
+    stop_at: Optional[float] = typer.Option(None, "--stop-at", help=STOP_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Run the reference protocol: relax, then drive the traction springs until v t = UNTIL."""
-    from .runner import RunExistsError, run_simulation
+    from .runner import run_simulation
 
     params = {k: v_ for k, v_ in locals().items() if k in FLAGS}
+    if resume is not None:
+        given = [f"--{k.rstrip('_').replace('_', '-')}" for k, v_ in params.items() if v_ is not None]
+        if config is not None:
+            given.insert(0, "--config")
+        if force:
+            given.append("--force")
+        if out is not None and out != resume:
+            given.append("--out")
+        if given:
+            _fail(f"--resume continues a run with the configuration it started with; drop {', '.join(given)}")
+        _resume(resume, checkpoint_every, check_every, stop_at, quiet)
+        return
+    if out is None:
+        _fail("give the run directory to create with --out (or --resume DIR to continue one)")
     try:
         cfg = _build_config(config, params)
     except ConfigError as e:
         _fail(str(e))
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        _fail(f"{out} already exists and is not empty; choose another --out or pass --force to overwrite it")
-    progress, update = _progress_bar(quiet)
-    try:
-        if progress:
-            with progress:
-                run_simulation(cfg, out, force=force, progress=update)
-        else:
-            run_simulation(cfg, out, force=force)
-    except RunExistsError as e:
-        _fail(str(e))
-    except VertexflowError as e:
-        _fail(f"{type(e).__name__}: {e}", code=1)
-    err_console.print(f"run written to [bold]{out}[/]")
+    _run_options(checkpoint_every, check_every)
+    _execute(lambda update: run_simulation(cfg, out, force=force, progress=update,
+                                           checkpoint_every=checkpoint_every, check_every=check_every,
+                                           stop_at=stop_at), out, quiet)
+
+
+@app.command("resume")
+def resume_cmd(
+    run_dir: Path = typer.Argument(..., help="Run directory to continue from its last checkpoint."),
+    checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),
+    check_every: Optional[int] = typer.Option(None, "--check-every", help=CHECK_HELP),
+    stop_at: Optional[float] = typer.Option(None, "--stop-at", help=STOP_HELP),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+):
+    """Continue a run from its last checkpoint (bit-identical to an uninterrupted run)."""
+    _resume(run_dir, checkpoint_every, check_every, stop_at, quiet)
 
 
 @app.command()
@@ -179,16 +262,17 @@ def bench(
     except ValueError:
         _fail(f"--sizes must be comma-separated integers, got {sizes!r}")
     rows = run_bench(sizes=tuple(ns))
-    table = Table(title="active step, sphere, one core")
-    for col in ("N", "µs/step", "steps/s"):
+    table = Table(title="active step, sphere, one core (CPU time of the stepping thread)")
+    for col in ("N", "µs/step", "ns/cell/step", "steps/s", "wall µs/step"):
         table.add_column(col, justify="right")
     for r in rows:
-        table.add_row(str(r["n_cells"]), f"{r['us_per_step']:.1f}", f"{r['steps_per_second']:.0f}")
+        table.add_row(str(r["n_cells"]), f"{r['us_per_step']:.1f}", f"{r['ns_per_cell_step']:.0f}",
+                      f"{r['steps_per_second']:.0f}", f"{r['wall_us_per_step']:.1f}")
     Console().print(table)
-    warm = rows[0].get("jit_seconds") if rows else None
-    if warm is not None:
-        Console().print(f"JIT warm-up (first call in this process): {warm:.2f} s"
-                        f"{' (from the on-disk cache)' if rows[0].get('cache_hit') else ''}")
+    if rows:
+        hit = rows[0]["cache_hit"]
+        how = "already loaded" if hit is None else ("from the on-disk cache" if hit else "compiled")
+        Console().print(f"JIT warm-up (first call in this process): {rows[0]['jit_warmup_s']:.2f} s ({how})")
 
 
 def main() -> None:  # pragma: no cover

@@ -2,6 +2,10 @@
 
 Every field has a MODEL.md name. Bad input raises ``ConfigError`` with one line naming the
 parameter and its allowed range, before any work starts.
+
+A run's ``config.toml`` carries ``format_version`` (``FORMAT_VERSION``). Version 1, the
+layout before the field existed, has the same parameters and loads unchanged; a file from a
+newer vertexflow, or with a version this one never wrote, is refused with the reason.
 """
 
 from __future__ import annotations
@@ -20,6 +24,13 @@ from .errors import ConfigError
 #: ~Lambda / l, are cut off by the T1s). The bound keeps a margin below that.
 DT_STABLE = 0.15
 
+#: Version of the layout of a run's config.toml; 1 is the layout without ``format_version``.
+FORMAT_VERSION = 2
+#: Side of a regular hexagon of area A0 = 1: the typical bond length of a relaxed tissue.
+TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
+
+_INT_FIELDS = ("n_cells", "seed")
+
 
 def dt_max(Lambda: float, l_T1: float, K: float = 1.0) -> float:
     """Largest time step the engine accepts (time units zeta/(K A0)); see ``DT_STABLE``."""
@@ -37,7 +48,7 @@ class RunConfig(BaseModel):
     and the end of driving).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     geometry: Literal["sphere"] = "sphere"
     n_cells: int = Field(200, ge=4, le=1_000_000)
@@ -53,6 +64,22 @@ class RunConfig(BaseModel):
     record_every: float | None = Field(None, gt=0.0)
     snapshot_every: float | None = Field(None, gt=0.0)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _check_types(cls, data: Any) -> Any:
+        # Lax coercion would take True for 1 and "40" for 40; a config file never means that.
+        if not isinstance(data, dict):
+            return data
+        for key, value in data.items():
+            if key not in cls.model_fields or key == "geometry" or value is None:
+                continue
+            if isinstance(value, (bool, str)) or not hasattr(value, "__float__"):
+                kind = "an integer" if key in _INT_FIELDS else "a number"
+                raise ValueError(f"{key}: must be {kind} (got {value!r})")
+            if key in _INT_FIELDS and float(value) != int(value):
+                raise ValueError(f"{key}: must be an integer (got {value!r})")
+        return data
+
     @model_validator(mode="after")
     def _check_combinations(self) -> "RunConfig":
         bound = dt_max(self.Lambda, self.l_T1)
@@ -61,7 +88,16 @@ class RunConfig(BaseModel):
                              f"and l_T1 = {self.l_T1:g} it must be <= {bound:.4g}")
         if self.t1_ratio * self.l_T1 >= 0.5:
             raise ValueError(f"t1_ratio * l_T1 = {self.t1_ratio * self.l_T1:g} must stay well below the typical "
-                             f"bond length (~0.6): use t1_ratio * l_T1 < 0.5")
+                             f"bond length (~{TYPICAL_BOND:.2f}): use t1_ratio * l_T1 < 0.5")
+        if self.duration < self.dt:
+            raise ValueError(f"the driving time until / v = {self.duration:g} is shorter than one step "
+                             f"(dt = {self.dt:g}): raise until or lower v")
+        if self.record_every is not None and self.record_every > self.duration:
+            raise ValueError(f"record_every = {self.record_every:g} is longer than the driving time "
+                             f"until / v = {self.duration:g}: no sample would be recorded")
+        if 0 < self.relax < self.dt:
+            raise ValueError(f"relax = {self.relax:g} is shorter than one step (dt = {self.dt:g}): "
+                             "use relax = 0 or at least dt")
         return self
 
     @property
@@ -106,13 +142,49 @@ def make_config(**values: Any) -> RunConfig:
 
 
 def load_config_file(path: Path) -> dict[str, Any]:
-    """Read a TOML config (a flat table, or the ``[config]`` table of a run's config.toml)."""
+    """Read a TOML config (a flat table, or the ``[config]`` table of a run's config.toml).
+
+    An optional top-level ``format_version`` is checked (``check_format_version``) and removed.
+    """
     try:
         data = tomllib.loads(Path(path).read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as err:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
-    if "config" in data and isinstance(data["config"], dict):
+    run_file = "config" in data and isinstance(data["config"], dict)
+    # A run directory's config.toml without format_version was written by format 1.
+    version = data.pop("format_version", 1 if run_file else FORMAT_VERSION)
+    check_format_version(version, path)
+    if run_file:
         data = data["config"]
-    return data
+    return _migrate(dict(data), int(version))
+
+
+def check_format_version(version: Any, path: Path | str = "config") -> None:
+    """Raise ``ConfigError`` unless ``version`` is a config format this vertexflow reads."""
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ConfigError(f"{path}: format_version must be an integer, got {version!r}")
+    if version > FORMAT_VERSION:
+        raise ConfigError(f"{path} has config format_version {version}, written by a newer vertexflow; this "
+                          f"version reads formats 1 to {FORMAT_VERSION}: upgrade vertexflow to use it")
+    if version < 1:
+        raise ConfigError(f"{path} has config format_version {version}, which no vertexflow wrote "
+                          f"(known formats: 1 to {FORMAT_VERSION})")
+
+
+def _migrate(values: dict[str, Any], version: int) -> dict[str, Any]:
+    """Bring parameters of config format ``version`` to the current one.
+
+    Format 1 -> 2 added ``format_version`` only: the parameters are unchanged.
+    """
+    return values
+
+
+def read_run_config(path: Path) -> RunConfig:
+    """The ``RunConfig`` of a run's config.toml, any supported format; ``ConfigError`` says why not."""
+    values = load_config_file(path)
+    try:
+        return RunConfig(**values)
+    except ValidationError as err:
+        raise ConfigError(f"{path} cannot be used by this vertexflow: {_explain(err)}") from None

@@ -15,3 +15,19 @@ class UnstableError(VertexflowError):
 
 class ConfigError(VertexflowError, ValueError):
     """A parameter is outside its allowed range or a configuration key is unknown."""
+
+
+class RunStoreError(VertexflowError):
+    """A run directory is missing, incomplete or corrupt (its store, checkpoint or metadata)."""
+
+
+class RunLockedError(VertexflowError):
+    """Another live process is writing the run directory."""
+
+
+class RunInterrupted(VertexflowError):
+    """A run was stopped by SIGINT or SIGTERM after writing a checkpoint; ``signal`` is its number."""
+
+    def __init__(self, message: str, signal: int):
+        super().__init__(message)
+        self.signal = signal

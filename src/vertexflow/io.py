@@ -4,8 +4,13 @@ A run directory holds
 
 * ``config.toml``: ``[config]`` the fully resolved ``RunConfig``; ``[provenance]`` the package
   version, seed, library versions and creation time;
-* ``status.toml``: written when the run ends (finished or not), with step counts, T1 and
-  refusal totals and wall time;
+* ``status.toml``: rewritten at every checkpoint and when the run stops: ``finished``,
+  ``state`` ('running', 'finished', 'stopped', 'interrupted', 'unstable', 'failed'),
+  ``reason`` (why it stopped), phase, step counts, T1 and refusal totals, wall time, the
+  checkpoint's time and ``[status.rows]``, the rows of each store group that belong to the run
+  (a killed process may have appended more; readers and resume ignore those);
+* ``checkpoint.npz`` (and ``checkpoint.prev.npz``): the full state, see ``vertexflow.checkpoint``;
+* ``run.lock``: present while a process writes the directory (its PID and host);
 * ``run.zarr``: a Zarr store with the xarray groups
   ``series`` (coord ``time``; float64 ``vt``, ``F``, ``W``, ``n_t1``, ``mean_speed``),
   ``relax`` (the same for the passive relaxation, ``time`` from ``-relax`` to 0),
@@ -19,8 +24,13 @@ A run directory holds
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
+import socket
 import tomllib
 import warnings
+from datetime import datetime, timezone
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,13 +39,18 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from .errors import VertexflowError
+from .errors import RunLockedError, RunStoreError
 from .geometry import geometry_from_config
 from .mesh import Tissue
 
 STORE = "run.zarr"
 CONFIG_FILE = "config.toml"
 STATUS_FILE = "status.toml"
+LOCK_FILE = "run.lock"
+
+#: Store groups and the dimension each grows along.
+GROUPS = {"relax": "time", "series": "time", "events": "event", "bond_lengths": "sample",
+          "snapshots": "snapshot"}
 
 SNAPSHOT_FIELDS = {
     "vertices": ("vertex", "xyz"),
@@ -49,28 +64,203 @@ SNAPSHOT_FIELDS = {
 }
 
 
-class RunStoreError(VertexflowError):
-    """A run directory is missing, incomplete or corrupt."""
+__all__ = ["Run", "RunStoreError", "StoreWriter", "open_run"]
 
 
 class StoreWriter:
-    """Appends xarray datasets to the groups of a run's Zarr store."""
+    """Appends xarray datasets to the groups of a run's Zarr store, counting the rows.
+
+    ``rows[group]`` is the number of rows (along the group's dimension in ``GROUPS``) written.
+    """
 
     def __init__(self, run_dir: Path):
         self.path = Path(run_dir) / STORE
-        self._started: set[str] = set()
+        self.rows: dict[str, int] = {g: 0 for g in GROUPS}
 
     def append(self, group: str, ds: xr.Dataset, dim: str) -> None:
         """Append ``ds`` along ``dim`` to ``group`` (created on first use)."""
-        if ds.sizes.get(dim, 0) == 0:
+        n = ds.sizes.get(dim, 0)
+        if n == 0:
             return
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            if group in self._started:
+            if self.rows[group] > 0:
                 ds.to_zarr(self.path, group=group, mode="a", append_dim=dim, consolidated=False)
             else:
                 ds.to_zarr(self.path, group=group, mode="w", consolidated=False)
-                self._started.add(group)
+        self.rows[group] += n
+
+    def restore(self, rows: dict[str, int]) -> None:
+        """Cut every group back to ``rows`` (what a checkpoint saw), for appending after it.
+
+        Rows a killed process appended after its last checkpoint are dropped; a group with 0
+        rows is removed. Raises ``RunStoreError`` if a group has fewer rows than asked for or
+        cannot be opened.
+        """
+        import zarr
+
+        for group in GROUPS:
+            want = int(rows.get(group, 0))
+            gpath = self.path / group
+            if want == 0:
+                if gpath.exists():
+                    shutil.rmtree(gpath)
+                self.rows[group] = 0
+                continue
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    zg = zarr.open_group(str(self.path), mode="r+", path=group)
+                    arrays = list(zg.arrays())
+                    dim = GROUPS[group]
+                    for name, arr in arrays:
+                        dims = _dims(arr)
+                        if not dims or dims[0] != dim:
+                            continue
+                        have = arr.shape[0]
+                        if have < want:
+                            raise RunStoreError(f"group '{group}' of {self.path} holds {have} rows of '{name}' but "
+                                                f"the checkpoint counts {want}: the store is truncated")
+                        if have > want:
+                            arr.resize((want,) + tuple(arr.shape[1:]))
+            except RunStoreError:
+                raise
+            except Exception as err:  # zarr raises several types for a damaged store
+                raise RunStoreError(f"group '{group}' of {self.path} cannot be opened for resuming "
+                                    f"({type(err).__name__}: {err}); the store is corrupt") from None
+            if not arrays:
+                raise RunStoreError(f"group '{group}' of {self.path} is empty but the checkpoint counts {want} "
+                                    "rows: the store is truncated")
+            self.rows[group] = want
+
+
+def _dims(arr) -> tuple:
+    names = getattr(arr.metadata, "dimension_names", None)
+    if names:
+        return tuple(names)
+    return tuple(arr.attrs.get("_ARRAY_DIMENSIONS", ()))
+
+
+class RunLock:
+    """Exclusive right to write a run directory: ``run.lock``, held with ``flock``.
+
+    The file records the PID, host and start time of the writer. The operating system drops
+    the ``flock`` when the process dies (``kill -9`` included), so a lock left by a dead
+    process is taken over; ``stale`` then describes the dead writer. ``release()`` removes it.
+    """
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / LOCK_FILE
+        self.stale: str | None = None
+        self._fd: int | None = None
+
+    def acquire(self) -> "RunLock":
+        import fcntl
+
+        for _ in range(20):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as err:
+                os.close(fd)
+                if err.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                    raise RunLockedError(f"{self.path.parent} is being written by another process "
+                                         f"({_describe_lock(self.path)}); wait for it to finish or stop it") from None
+                # No flock on this file system: fall back to the recorded PID.
+                return self._acquire_by_pid()
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the previous holder removed the file between our open and flock
+                os.close(fd)
+                continue
+            self._fd = fd
+            previous = os.read(fd, 4096).decode(errors="replace").strip()
+            if previous:
+                self.stale = f"a stale lock ({_describe_lock(self.path, previous)}) whose process is gone"
+            self._write(fd)
+            return self
+        raise RunLockedError(f"could not lock {self.path}: it keeps changing under us")
+
+    def _acquire_by_pid(self) -> "RunLock":
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            info = _lock_info(self.path.read_text(errors="replace"))
+            if info.get("host") == socket.gethostname() and not _pid_alive(info.get("pid")):
+                self.stale = f"a stale lock ({_describe_lock(self.path)}) whose process is gone"
+                self.path.unlink(missing_ok=True)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            else:
+                raise RunLockedError(f"{self.path.parent} is locked ({_describe_lock(self.path)}); if that "
+                                     f"process is gone, delete {self.path}") from None
+        self._fd = fd
+        self._write(fd)
+        return self
+
+    def _write(self, fd: int) -> None:
+        text = (f"pid = {os.getpid()}\nhost = \"{socket.gethostname()}\"\n"
+                f"started = \"{datetime.now(timezone.utc).isoformat(timespec='seconds')}\"\n")
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, text.encode())
+        os.fsync(fd)
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _lock_info(text: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        return {}
+
+
+def _describe_lock(path: Path, text: str | None = None) -> str:
+    if text is None:
+        try:
+            text = path.read_text(errors="replace")
+        except OSError:
+            text = ""
+    info = _lock_info(text)
+    if not info:
+        return f"lock file {path.name}"
+    return f"PID {info.get('pid', '?')} on host {info.get('host', '?')}, since {info.get('started', '?')}"
+
+
+def _pid_alive(pid) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def read_status(path: Path) -> dict:
+    """The ``[status]`` table of ``path/status.toml`` ({} if absent or unreadable)."""
+    f = Path(path) / STATUS_FILE
+    try:
+        return tomllib.loads(f.read_text()).get("status", {})
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return {}
 
 
 def series_dataset(rows: np.ndarray) -> xr.Dataset:
@@ -114,7 +304,10 @@ def write_toml(path: Path, data: dict[str, Any]) -> None:
         return {k: (clean(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
 
     tmp = Path(str(path) + ".tmp")
-    tmp.write_text(tomli_w.dumps(clean(data)))
+    with open(tmp, "w") as f:
+        f.write(tomli_w.dumps(clean(data)))
+        f.flush()
+        os.fsync(f.fileno())
     tmp.replace(path)
 
 
@@ -123,7 +316,8 @@ class Run:
     """A run read back from its directory (see the module docstring for the layout).
 
     Attributes: ``path``, ``config`` (dict of the resolved configuration), ``provenance``,
-    ``status`` (dict; empty while running), ``series`` (xarray.Dataset of the driving phase),
+    ``status`` (dict: the whole status.toml, ``status["status"]["state"]`` says whether the run
+    is running, finished or why it stopped), ``series`` (xarray.Dataset of the driving phase),
     ``relax`` (the relaxation's series), ``events`` (pandas.DataFrame of T1s),
     ``bond_lengths`` (xarray.DataArray (sample, bond) float32), ``n_snapshots`` and
     ``snapshot_times``. ``state(i)`` returns snapshot i as a ``Tissue``.
@@ -201,18 +395,33 @@ def open_run(path: str | Path) -> Run:
         meta = tomllib.loads(cfg_path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise RunStoreError(f"{cfg_path} is not valid TOML: {err}") from None
+    if not isinstance(meta.get("config"), dict) or "n_cells" not in meta["config"]:
+        raise RunStoreError(f"{cfg_path} has no [config] table with n_cells; it is not a run's config.toml")
     status = {}
     if (path / STATUS_FILE).is_file():
         try:
             status = tomllib.loads((path / STATUS_FILE).read_text())
-        except tomllib.TOMLDecodeError:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError):
             status = {}
+    rows = status.get("status", {}).get("rows", {})
     store = path / STORE
-    series = _read_group(store, "series")
-    relax = _read_group(store, "relax")
-    events = _read_group(store, "events")
-    bl = _read_group(store, "bond_lengths")
-    snaps = _read_group(store, "snapshots")
+    groups = {}
+    for group, dim in GROUPS.items():
+        ds = _read_group(store, group)
+        want = int(rows.get(group, 0)) if isinstance(rows, dict) else 0
+        have = 0 if ds is None else int(ds.sizes.get(dim, 0))
+        if have < want:
+            raise RunStoreError(f"group '{group}' of {store} holds {have} rows but status.toml records {want}: "
+                                "the store is truncated or corrupt")
+        if ds is not None and rows and have > want:
+            # Rows appended after the last checkpoint by a process that was killed.
+            ds = ds.isel({dim: slice(0, want)}) if want else None
+        if ds is not None and "time" in ds.variables and not np.all(np.isfinite(ds["time"].values)):
+            raise RunStoreError(f"group '{group}' of {store} has missing times (unwritten chunks): the store "
+                                "is truncated or corrupt")
+        groups[group] = ds
+    series, relax, events, bl, snaps = (groups[g] for g in ("series", "relax", "events", "bond_lengths",
+                                                            "snapshots"))
     if series is None:
         series = series_dataset(np.zeros((0, 6)))
     if relax is None:

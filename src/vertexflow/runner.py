@@ -5,31 +5,51 @@
     t = 0   : snapshot 0, first sample
     drive   : until v t = `until`, sample every `record_every`, snapshot every `snapshot_every`
     end     : last snapshot, status.toml
+
+Runs that survive. Every ``checkpoint_every`` seconds of wall clock the runner flushes its
+buffered output to the store and then writes a checkpoint (``vertexflow.checkpoint``), so
+the two always agree. ``resume_run`` continues from the last checkpoint, first cutting each
+store group back to the checkpoint's rows; because ``Simulation.advance`` gives the same
+result however the steps are chunked, the resumed run is bit-identical to an uninterrupted
+one. SIGINT and SIGTERM write a checkpoint and raise ``RunInterrupted``. ``UnstableError``
+and ``TopologyError`` stop the run, keep the last good checkpoint and record the reason in
+status.toml. One process at a time writes a run directory (``io.RunLock``).
 """
 
 from __future__ import annotations
 
 import platform
 import shutil
+import signal
+import threading
 import time as _time
 from collections.abc import Callable
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .config import RunConfig
-from .errors import VertexflowError
-from .io import (CONFIG_FILE, STATUS_FILE, StoreWriter, bond_length_dataset, events_dataset,
-                 series_dataset, snapshot_dataset, write_toml)
-from .mesh import sphere_tissue
+from . import checkpoint as ckpt_mod
+from .checkpoint import Checkpoint
+from .config import FORMAT_VERSION, RunConfig, read_run_config
+from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
+                     VertexflowError)
+from .geometry import Sphere, geometry_from_config
+from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, bond_length_dataset,
+                 events_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
+from .mesh import sphere_tissue, validate
 from .simulation import Simulation
 
 #: Samples recorded during the relaxation (its own grid; it is not analysed for avalanches).
 RELAX_SAMPLES = 200
 #: Wall-clock seconds between writes of the buffered output to the store.
 FLUSH_SECONDS = 10.0
+#: Default wall-clock seconds between checkpoints.
+CHECKPOINT_EVERY = 300.0
+
+_PHASES = ("relax", "drive", "done")
 
 
 class RunExistsError(VertexflowError, FileExistsError):
@@ -47,28 +67,68 @@ def provenance(config: RunConfig) -> dict:
     }
 
 
-def prepare_run_dir(out: Path, force: bool) -> None:
-    """Create ``out``; refuse (``RunExistsError``) if it exists and is not empty, unless ``force``."""
+def resume_command(out: Path) -> str:
+    return f"vertexflow resume {out}"
+
+
+def describe_run_dir(out: Path) -> str:
+    """What ``out`` holds, in a few words, for messages ('a finished run', 'a partial run ...')."""
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if not (out / CONFIG_FILE).is_file():
+        return "files that are not a run"
+    st = read_status(out)
+    if st.get("finished"):
+        return "a finished run"
+    state = st.get("state", "no status")
+    when = f" at t = {st['time']:.6g}" if isinstance(st.get("time"), (int, float)) else ""
+    return f"a partial run ({state}{when}; continue it with '{resume_command(out)}')"
+
+
+def prepare_run_dir(out: Path, force: bool) -> RunLock:
+    """Create and lock ``out``; refuse (``RunExistsError``) if it is not empty, unless ``force``.
+
+    Returns the held ``RunLock``; a directory another live process writes is refused
+    (``RunLockedError``) even with ``force``.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
         if not force:
-            raise RunExistsError(f"{out} already exists and is not empty; choose another --out or pass --force "
+            raise RunExistsError(f"{out} already exists and is a file; choose another --out or pass --force "
                                  "to overwrite it")
-        if out.is_dir():
-            shutil.rmtree(out)
-        else:
-            out.unlink()
+        out.unlink()
+    if out.is_dir() and any(p.name != LOCK_FILE for p in out.iterdir()) and not force:
+        raise RunExistsError(f"{out} already exists and is not empty (it holds {describe_run_dir(out)}); "
+                             "choose another --out or pass --force to overwrite it")
     out.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(out).acquire()
+    try:
+        contents = [p for p in out.iterdir() if p.name != LOCK_FILE]
+        if contents and not force:  # appeared since the check above
+            raise RunExistsError(f"{out} already exists and is not empty; choose another --out or pass "
+                                 "--force to overwrite it")
+        for p in contents:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 class _Recorder:
     """Buffers the output of the phases and appends it to the store now and then."""
 
-    def __init__(self, out: Path, dt: float):
+    def __init__(self, out: Path, dt: float, rows: dict[str, int] | None = None):
         self.writer = StoreWriter(out)
+        if rows is not None:
+            self.writer.restore(rows)
         self.dt = dt
         self.pending: dict[str, list] = {"series": [], "relax": [], "events": [], "bond_lengths": []}
         self.last_flush = _time.monotonic()
+
+    @property
+    def rows(self) -> dict[str, int]:
+        """Rows of each group in the store (pending output not counted)."""
+        return dict(self.writer.rows)
 
     def add(self, chunk, phase: str, time_offset: float) -> None:
         series = chunk.series.copy()
@@ -105,81 +165,390 @@ class _Recorder:
 ProgressFn = Callable[[str, int, int, dict], None]
 
 
-def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
-                   progress: ProgressFn | None = None) -> Path:
-    """Run the reference protocol for ``config``, writing the run directory ``out``.
+def check_state(sim: Simulation) -> None:
+    """The full validator (``--check-every``): finite state, vertices on the sphere, topology
+    invariants (``mesh.validate``), every cell positively oriented and not self-intersecting.
 
-    ``progress(phase, steps_done, steps_total, info)`` is called now and then with ``info``
-    holding the current ``vt``, ``F`` and ``n_t1``. Returns the run directory.
+    Raises ``UnstableError`` (geometry) or ``TopologyError`` (tables) naming the step and the
+    vertex, cell or invariant.
     """
-    cfg = config.resolved()
-    out = Path(out)
-    prepare_run_dir(out, force)
-    write_toml(out / CONFIG_FILE, {"config": cfg.model_dump(), "provenance": provenance(cfg)})
-    t_wall = _time.monotonic()
-    rec = _Recorder(out, cfg.dt)
-    tissue = sphere_tissue(cfg.n_cells, cfg.seed, Lambda=cfg.Lambda)
-    relax_steps = cfg.steps(cfg.relax)
-    sim = Simulation(tissue, kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
-                     t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES))
-    status = {"finished": False, "phase": "relax"}
+    t, step, dt = sim.tissue, sim.step, sim.dt
+    where = f"at step {step} (t = {sim.time:.6g})"
+    cause = f"the time step dt = {dt:g} is probably too large"
+    for name in ("vertices", "polarity", "traction"):
+        a = getattr(t, name)
+        bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+        if bad.any():
+            what = "vertex" if name == "vertices" else "cell"
+            raise UnstableError(f"non-finite {name} of {what} {int(np.flatnonzero(bad)[0])} {where}: {cause}")
+    if isinstance(t.geometry, Sphere):
+        dev = np.abs(np.linalg.norm(t.vertices, axis=1) / t.geometry.radius - 1.0)
+        if dev.max() > 1e-9:
+            m = int(np.argmax(dev))
+            raise UnstableError(f"vertex {m} left the sphere (relative distance {dev[m]:.3g}) {where}")
     try:
-        if relax_steps > 0:
-            sim.record(active=False)
-            _advance(sim, relax_steps, False, rec, "relax", -cfg.relax, progress)
-        relax_t1 = int(sim.counters[0])
+        validate(t, geometry=False)
+    except TopologyError as err:
+        raise TopologyError(f"{err} {where}") from None
+    sa = t.signed_areas()
+    if np.any(sa <= 0):
+        c = int(np.argmin(sa))
+        raise UnstableError(f"cell {c} inverted (signed area {sa[c]:.3g}) {where}: {cause}, or the cell was "
+                            "crushed by strong traction (lower v or kappa)")
+    bad = _self_intersecting(t)
+    if len(bad):
+        raise UnstableError(f"cell {int(bad[0])} self-intersects {where}: {cause}, or the cell was crushed "
+                            "by strong traction (lower v or kappa)")
+
+
+def _self_intersecting(t) -> np.ndarray:
+    """Cells (sorted) two of whose non-adjacent sides cross, in the tangent plane at the centre."""
+    cv, m = t.cell_vertices, t.cell_sides.astype(np.int64)
+    N, ms = cv.shape
+    ms = int(m.max())
+    cv = cv[:, :ms]
+    valid = np.arange(ms)[None, :] < m[:, None]
+    x = t.vertices[np.where(valid, cv, cv[:, :1])]                      # (N, ms, 3)
+    y = t.geometry.displacement(x[:, :1], x)
+    mean = (y * valid[..., None]).sum(axis=1) / m[:, None]
+    y = y - mean[:, None, :]
+    n = t.geometry.normal(x[:, 0] + mean)
+    e1 = y[:, 0] - (y[:, 0] * n).sum(axis=1, keepdims=True) * n
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    p = np.stack([(y * e1[:, None]).sum(axis=2), (y * e2[:, None]).sum(axis=2)], axis=2)  # (N, ms, 2)
+    idx = np.arange(N)
+    bad = np.zeros(N, dtype=bool)
+
+    def point(k):
+        return p[idx, k % m]
+
+    def cross(o, a, b):
+        return (a[:, 0] - o[:, 0]) * (b[:, 1] - o[:, 1]) - (a[:, 1] - o[:, 1]) * (b[:, 0] - o[:, 0])
+
+    for a in range(ms):
+        for b in range(a + 2, ms):
+            use = (b < m) & ~((a == 0) & (b == m - 1))
+            if not use.any():
+                continue
+            p1, p2, q1, q2 = point(a), point(np.full(N, a + 1)), point(np.full(N, b)), point(np.full(N, b) + 1)
+            d1, d2 = cross(q1, q2, p1), cross(q1, q2, p2)
+            d3, d4 = cross(p1, p2, q1), cross(p1, p2, q2)
+            bad |= use & (d1 * d2 < 0) & (d3 * d4 < 0)
+    return np.flatnonzero(bad)
+
+
+def _check_options(checkpoint_every: float, check_every: int | None) -> None:
+    if not (isinstance(checkpoint_every, (int, float)) and np.isfinite(checkpoint_every) and checkpoint_every > 0):
+        raise ConfigError(f"checkpoint_every: must be a positive number of seconds (got {checkpoint_every!r})")
+    if check_every is not None and (isinstance(check_every, bool) or not isinstance(check_every, (int, np.integer))
+                                    or check_every < 1):
+        raise ConfigError(f"check_every: must be a whole number of steps >= 1 (got {check_every!r})")
+
+
+class _Protocol:
+    """The protocol as a resumable loop over (phase, steps done in the phase)."""
+
+    def __init__(self, cfg: RunConfig, out: Path, sim: Simulation, rec: _Recorder, *, phase: str, done: int,
+                 relax_t1: int, wall_before: float, checkpoint_every: float, check_every: int | None,
+                 stop_at: float | None, progress: ProgressFn | None, resumes: int = 0):
+        self.cfg, self.out, self.sim, self.rec = cfg, out, sim, rec
+        self.phase, self.done, self.relax_t1 = phase, done, relax_t1
+        self.wall_before = wall_before
+        self.t_wall = _time.monotonic()
+        self.checkpoint_every, self.check_every = checkpoint_every, check_every
+        self.progress, self.resumes = progress, resumes
+        self.relax_steps = cfg.steps(cfg.relax)
+        self.drive_steps = cfg.steps(cfg.duration)
+        self.snap_stride = cfg.steps(cfg.snapshot_every) if cfg.snapshot_every else 0
+        self.stop_key = None
+        if stop_at is not None:
+            self.stop_key = ((0, max(0, cfg.steps(stop_at + cfg.relax))) if stop_at < 0
+                             else (1, cfg.steps(stop_at)))
+        self.chunk = 200
+        self.last_checkpoint = _time.monotonic()
+        self.checkpoint_time: float | None = None
+        self._signal: int | None = None
+
+    # -- state ---------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Run clock: -relax .. 0 while relaxing, then the driving time."""
+        if self.phase == "relax":
+            return -self.cfg.relax + self.sim.step * self.cfg.dt
+        return self.sim.time
+
+    def wall(self) -> float:
+        return self.wall_before + _time.monotonic() - self.t_wall
+
+    def write_status(self, state: str, reason: str | None = None) -> None:
+        c, sim = self.sim.counters, self.sim
+        relaxing = self.phase == "relax"
+        status = {
+            "finished": state == "finished", "state": state, "reason": reason, "phase": self.phase,
+            "steps": int(sim.step), "time": float(self.time),
+            "t1_drive": 0 if relaxing else int(c[0]),
+            "t1_relax": int(c[0]) if relaxing else int(self.relax_t1),
+            "refused_three_sided": int(c[1]), "refused_neighbours": int(c[2]),
+            "refused_max_sides": int(c[3]), "deferred": int(c[4]),
+            "wall_seconds": round(self.wall(), 3), "resumes": self.resumes,
+            "checkpoint_time": self.checkpoint_time, "rows": self.rec.rows,
+        }
+        write_toml(self.out / STATUS_FILE, {"status": status})
+
+    def checkpoint(self, state: str = "running", reason: str | None = None) -> None:
+        """Flush the output, then write the checkpoint and the status (in that order)."""
+        self.rec.flush(force=True)
+        ck = Checkpoint(self.sim.get_state(), self.phase, self.done, self.relax_t1, self.rec.rows,
+                        self.cfg.model_dump(), self.wall(), __version__)
+        ckpt_mod.save(self.out, ck)
+        self.checkpoint_time = ck.time
+        self.write_status(state, reason)
+        self.last_checkpoint = _time.monotonic()
+
+    # -- phases ----------------------------------------------------------------------------------
+    def begin(self) -> None:
+        """Start of a fresh run: first relaxation sample (or straight to driving), checkpoint."""
+        if self.relax_steps > 0:
+            self.sim.record(active=False)
+            self.rec.add(self.sim.drain(), "relax", -self.cfg.relax)
+        else:
+            self._start_drive()
+        self.checkpoint()
+
+    def _start_drive(self) -> None:
+        sim, cfg = self.sim, self.cfg
+        self.relax_t1 = int(sim.counters[0])
         # Driving starts the clock, the T1 count and the avalanche tracker afresh.
         sim.step = 0
         sim.counters[:] = 0
         sim.tracker[:] = (0.0, 0.0, -1.0)
         sim.record_stride = cfg.steps(cfg.record_every)
-        status["phase"] = "drive"
-        rec.snapshot(sim.tissue, 0.0)
+        self.phase, self.done = "drive", 0
+        self.rec.snapshot(sim.tissue, 0.0)
         sim.record(active=True)
-        drive_steps = cfg.steps(cfg.duration)
-        snap_stride = cfg.steps(cfg.snapshot_every) if cfg.snapshot_every else 0
-        done = 0
-        while done < drive_steps:
-            target = drive_steps
-            if snap_stride:
-                target = min(drive_steps, (done // snap_stride + 1) * snap_stride)
-            _advance(sim, target - done, True, rec, "drive", 0.0, progress, done, drive_steps)
-            done = target
-            if done < drive_steps:
-                rec.snapshot(sim.tissue, sim.time)
-        rec.snapshot(sim.tissue, sim.time)
-        status.update(finished=True, phase="done")
+        self.rec.add(sim.drain(), "drive", 0.0)
+        if self.drive_steps == 0:
+            self._finish_drive()
+
+    def _finish_drive(self) -> None:
+        self.rec.snapshot(self.sim.tissue, self.sim.time)
+        self.phase, self.done = "done", 0
+
+    def run(self) -> None:
+        try:
+            with self._signals():
+                self._loop()
+        except (UnstableError, TopologyError) as err:
+            self._stopped_by_error("unstable", err)
+            raise
+        except RunInterrupted:
+            raise
+        except Exception as err:
+            self._stopped_by_error("failed", err)
+            raise
+
+    def _stopped_by_error(self, state: str, err: Exception) -> None:
+        """Keep the output up to the failure and say why in status.toml; the checkpoint stays."""
+        try:
+            self.rec.flush(force=True)
+        finally:
+            when = f" (last good checkpoint at t = {self.checkpoint_time:.6g})" if self.checkpoint_time is not None else ""
+            self.write_status(state, f"{type(err).__name__}: {err}{when}")
+
+    def _loop(self) -> None:
+        cfg, sim = self.cfg, self.sim
+        while self.phase != "done":
+            if self._signal is not None:
+                self._interrupt()
+            key = (_PHASES.index(self.phase), self.done)
+            if self.stop_key is not None and key >= self.stop_key:
+                self.checkpoint("stopped", f"stopped at t = {self.time:.6g} as asked; continue with "
+                                           f"'{resume_command(self.out)}'")
+                return
+            relax = self.phase == "relax"
+            total = self.relax_steps if relax else self.drive_steps
+            limit = total
+            if not relax and self.snap_stride:
+                limit = min(limit, (self.done // self.snap_stride + 1) * self.snap_stride)
+            if self.check_every:
+                limit = min(limit, (self.done // self.check_every + 1) * self.check_every)
+            if self.stop_key is not None and self.stop_key[0] == key[0]:
+                limit = min(limit, max(self.stop_key[1], self.done + 1))
+            k = min(self.chunk, limit - self.done)
+            t0 = _time.perf_counter()
+            out = sim.advance(k, active=not relax)
+            el = _time.perf_counter() - t0
+            self.done += k
+            self.rec.add(out, self.phase, -cfg.relax if relax else 0.0)
+            if el > 0:
+                self.chunk = int(np.clip(k * 0.25 / el, 50, 1_000_000))
+            if self.check_every and self.done % self.check_every == 0:
+                check_state(sim)
+            if self.progress is not None:
+                t = sim.tissue
+                self.progress(self.phase, self.done, total,
+                              {"vt": sim.fparams[4] * sim.time if not relax else 0.0,
+                               "F": float(t.traction.mean()), "n_t1": int(sim.counters[0])})
+            if relax and self.done == total:
+                self._start_drive()
+            elif not relax and self.done == total:
+                self._finish_drive()
+            elif not relax and self.snap_stride and self.done % self.snap_stride == 0:
+                self.rec.snapshot(sim.tissue, sim.time)
+            if _time.monotonic() - self.last_checkpoint >= self.checkpoint_every:
+                self.checkpoint()
+            else:
+                self.rec.flush()
+        self.checkpoint("finished")
+
+    # -- signals ---------------------------------------------------------------------------------
+    @contextmanager
+    def _signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum, frame):
+            if self._signal is not None:  # a second signal: stop now, the last checkpoint stays
+                raise KeyboardInterrupt
+            self._signal = signum
+
+        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _interrupt(self) -> None:
+        name = signal.Signals(self._signal).name
+        msg = (f"interrupted by {name} at t = {self.time:.6g} ({self.phase}); checkpoint written to "
+               f"{self.out / ckpt_mod.CHECKPOINT_FILE}. Resume with: {resume_command(self.out)}")
+        self.checkpoint("interrupted", msg)
+        raise RunInterrupted(msg, self._signal)
+
+
+def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
+                   progress: ProgressFn | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
+                   check_every: int | None = None, stop_at: float | None = None) -> Path:
+    """Run the reference protocol for ``config``, writing the run directory ``out``.
+
+    ``progress(phase, steps_done, steps_total, info)`` is called now and then with ``info``
+    holding the current ``vt``, ``F`` and ``n_t1``. ``checkpoint_every``: wall-clock seconds
+    between checkpoints; ``check_every``: run ``check_state`` every this many steps;
+    ``stop_at``: checkpoint and return once the run clock reaches this time (negative: during
+    the relaxation), to be continued by ``resume_run``. Returns the run directory.
+
+    Raises ``RunExistsError`` or ``RunLockedError`` before writing anything; ``UnstableError``
+    or ``TopologyError`` if the integration breaks (status.toml says why, the last good
+    checkpoint stays); ``RunInterrupted`` on SIGINT/SIGTERM after writing a checkpoint.
+    """
+    cfg = config.resolved()
+    _check_options(checkpoint_every, check_every)
+    out = Path(out)
+    lock = prepare_run_dir(out, force)
+    try:
+        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at)
     finally:
-        rec.flush(force=True)
-        c = sim.counters
-        status.update({
-            "steps": int(sim.step), "time": float(sim.time),
-            "t1_drive": int(c[0]) if status["phase"] != "relax" else 0,
-            "t1_relax": int(relax_t1) if status["phase"] != "relax" else int(c[0]),
-            "refused_three_sided": int(c[1]), "refused_neighbours": int(c[2]),
-            "refused_max_sides": int(c[3]), "deferred": int(c[4]),
-            "wall_seconds": round(_time.monotonic() - t_wall, 3),
-        })
-        write_toml(out / STATUS_FILE, {"status": status})
+        lock.release()
     return out
 
 
-def _advance(sim, n_steps, active, rec, phase, time_offset, progress, done0=0, total=None):
-    """Advance in chunks of about a quarter second, reporting progress between them."""
-    total = n_steps if total is None else total
-    chunk = 200
-    done = 0
-    while done < n_steps:
-        k = min(chunk, n_steps - done)
-        t0 = _time.perf_counter()
-        out = sim.advance(k, active=active)
-        el = _time.perf_counter() - t0
-        rec.add(out, phase, time_offset)
-        rec.flush()
-        done += k
-        if el > 0:
-            chunk = int(np.clip(k * 0.25 / el, 50, 1_000_000))
-        if progress is not None:
-            t = sim.tissue
-            progress(phase, done0 + done, total, {"vt": sim.fparams[4] * sim.time if active else 0.0,
-                                                  "F": float(t.traction.mean()), "n_t1": int(sim.counters[0])})
+def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0):
+    write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
+                                   "provenance": provenance(cfg)})
+    rec = _Recorder(out, cfg.dt)
+    tissue = sphere_tissue(cfg.n_cells, cfg.seed, Lambda=cfg.Lambda)
+    relax_steps = cfg.steps(cfg.relax)
+    sim = Simulation(tissue, kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
+                     t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES))
+    proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
+                      checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
+                      progress=progress, resumes=resumes)
+    try:
+        proto.begin()
+    except Exception as err:
+        proto._stopped_by_error("failed", err)
+        raise
+    proto.run()
+
+
+def is_finished(out: str | Path) -> bool:
+    """Whether the run directory ``out`` holds a finished run (status.toml says so)."""
+    return bool(read_status(Path(out)).get("finished"))
+
+
+def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
+               checkpoint_every: float = CHECKPOINT_EVERY, check_every: int | None = None,
+               stop_at: float | None = None) -> Path:
+    """Continue the run in ``out`` from its last checkpoint, with the configuration it was started with.
+
+    A finished run is left alone. Output a killed process appended after its last checkpoint
+    is dropped first; the result is bit-identical to the uninterrupted run. A run directory
+    killed before its first checkpoint starts again from its config.toml. Raises
+    ``RunStoreError`` (not a run, corrupt checkpoint or store), ``ConfigError`` (a config.toml
+    this version cannot use), ``RunLockedError``, and whatever ``run_simulation`` raises.
+    """
+    _check_options(checkpoint_every, check_every)
+    out = Path(out)
+    if not (out / CONFIG_FILE).is_file():
+        raise RunStoreError(f"{out} is not a run directory (no {CONFIG_FILE}); nothing to resume")
+    lock = RunLock(out).acquire()
+    try:
+        if is_finished(out):
+            return out
+        cfg = read_run_config(out / CONFIG_FILE).resolved()
+        ck = ckpt_mod.load(out)
+        resumes = int(read_status(out).get("resumes", 0)) + 1
+        if ck is None:  # killed before the first checkpoint: nothing of value was written
+            for p in (out / STORE, out / STATUS_FILE):
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+            _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes)
+            return out
+        _check_checkpoint_config(ck, cfg, out)
+        geometry = geometry_from_config(cfg.geometry, cfg.n_cells)
+        try:
+            sim = Simulation.from_state(ck.state, geometry, meta={"seed": cfg.seed})
+        except (KeyError, ValueError) as err:
+            raise ckpt_mod.CheckpointError(f"checkpoint {ck.path} does not hold a usable state ({err}); "
+                                           "the run cannot be resumed (start it again with --force)") from None
+        # Status first (its rows then never exceed the store's), then cut the store back.
+        proto = _Protocol(cfg, out, sim, _StatusRows(ck.rows), phase=ck.phase, done=ck.done,
+                          relax_t1=ck.relax_t1, wall_before=ck.wall_seconds,
+                          checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
+                          progress=progress, resumes=resumes)
+        proto.checkpoint_time = ck.time
+        if ck.phase == "done":  # killed between its last checkpoint and status.toml
+            proto.write_status("finished")
+            return out
+        proto.write_status("running", f"resumed from the checkpoint at t = {ck.time:.6g}")
+        try:
+            proto.rec = _Recorder(out, cfg.dt, rows=ck.rows)
+        except RunStoreError as err:
+            proto.write_status("failed", str(err))
+            raise
+        proto.run()
+    finally:
+        lock.release()
+    return out
+
+
+class _StatusRows:
+    """Stands in for the recorder while status.toml is written before the store is cut back."""
+
+    def __init__(self, rows):
+        self.rows = dict(rows)
+
+
+def _check_checkpoint_config(ck: Checkpoint, cfg: RunConfig, out: Path) -> None:
+    saved = ck.config
+    now = cfg.model_dump()
+    diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    if diff:
+        changes = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff)
+        raise RunStoreError(f"{out / CONFIG_FILE} no longer matches the checkpoint ({changes}); a run resumes "
+                            "only with the configuration it started with")

@@ -14,6 +14,11 @@ from .mesh import Tissue
 SERIES_CAPACITY = 4096
 BONDLENGTH_CAPACITY = 256
 
+#: The tissue arrays that, with ``STATE_SCALARS`` and the engine arrays, make up a state.
+TISSUE_ARRAYS = ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds",
+                 "polarity", "traction")
+ENGINE_ARRAYS = ("counters", "tracker", "bl_prev", "fparams")
+
 
 @dataclass
 class Chunk:
@@ -139,6 +144,62 @@ class Simulation:
                 raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
         chunks.append(self.drain())
         return _concat(chunks)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of every array the next steps depend on, by name (see ``from_state``).
+
+        ``tissue.<name>`` for ``TISSUE_ARRAYS``, the engine arrays ``counters``, ``tracker``,
+        ``bl_prev``, ``fparams``, and 0-d ``step``, ``record_stride`` and ``geometry_params``.
+        The output buffers must be empty (``drain()`` first): a state holds no pending output.
+        The engine draws no random numbers after the initial tissue, so this is the whole state.
+        """
+        if self._n_series[0] or self._n_bl[0] or self._n_events[0]:
+            raise RuntimeError("drain() the output buffers before taking the state")
+        t = self.tissue
+        out = {f"tissue.{k}": np.array(getattr(t, k), copy=True) for k in TISSUE_ARRAYS}
+        out.update({k: np.array(getattr(self, k), copy=True) for k in ENGINE_ARRAYS})
+        out["step"] = np.array(self.step, dtype=np.int64)
+        out["record_stride"] = np.array(self.record_stride, dtype=np.int64)
+        out["geometry_params"] = np.array(t.geometry.params, dtype=np.float64)
+        return out
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray], geometry, *, meta: dict | None = None) -> "Simulation":
+        """Rebuild the ``Simulation`` whose ``get_state()`` gave ``state``, on ``geometry``.
+
+        Continuing it is bit-identical to continuing the original: ``advance`` depends on the
+        state arrays alone (the work buffers are scratch). Raises ``ValueError`` if the arrays do
+        not fit together or the geometry differs.
+        """
+        fp = np.asarray(state["fparams"], dtype=np.float64)
+        if not np.array_equal(np.asarray(state["geometry_params"], dtype=np.float64), geometry.params):
+            raise ValueError("the state was taken on a different geometry")
+        arrays = {}
+        for k in TISSUE_ARRAYS:
+            a = np.asarray(state[f"tissue.{k}"])
+            want = np.float64 if k in ("vertices", "polarity", "traction") else np.int32
+            if a.dtype != want:
+                raise ValueError(f"tissue.{k} has dtype {a.dtype}, expected {np.dtype(want)}")
+            arrays[k] = np.ascontiguousarray(a)
+        tissue = Tissue(geometry=geometry, K=float(fp[dyn.P_K]), A0=float(fp[dyn.P_A0]),
+                        Lambda=float(fp[dyn.P_LAMBDA]), meta=dict(meta or {}), **arrays)
+        V, N, E = tissue.n_vertices, tissue.n_cells, tissue.n_bonds
+        shapes = {"vertices": (V, 3), "vertex_cells": (V, 3), "vertex_bonds": (V, 3), "bonds": (E, 2),
+                  "polarity": (N, 3), "traction": (N,), "cell_sides": (N,)}
+        for k, shape in shapes.items():
+            if arrays[k].shape != shape:
+                raise ValueError(f"tissue.{k} has shape {arrays[k].shape}, expected {shape}")
+        sim = cls(tissue, kappa=float(fp[dyn.P_KAPPA]), v=float(fp[dyn.P_V]), dt=float(fp[dyn.P_DT]),
+                  l_T1=float(fp[dyn.P_LT1]), record_stride=int(state["record_stride"]))
+        sim.fparams[:] = fp
+        sim.step = int(state["step"])
+        for k, shape, dtype in (("counters", (dyn.N_COUNTERS,), np.int64), ("tracker", (3,), np.float64),
+                                ("bl_prev", (E,), np.float64)):
+            a = np.asarray(state[k])
+            if a.shape != shape or a.dtype != dtype:
+                raise ValueError(f"{k} has shape {a.shape} and dtype {a.dtype}, expected {shape} {np.dtype(dtype)}")
+            setattr(sim, k, np.array(a, copy=True))
+        return sim
 
     def drain(self) -> Chunk:
         """Copy out and clear what the buffers hold."""
