@@ -209,7 +209,7 @@ def on_grid(drive: np.ndarray, grid: np.ndarray, col: int = S_F) -> np.ndarray:
     vt, y = drive[:, S_VT], drive[:, col]
     res = np.interp(grid, vt, y) if len(vt) else np.full(len(grid), np.nan)
     if len(vt):
-        res[grid > vt[-1] + 1e-12] = np.nan
+        res[grid > vt[-1] * (1 + 1e-3) + 1e-12] = np.nan      # the last sample may fall just short
     else:
         res[:] = np.nan
     return res
@@ -390,7 +390,7 @@ def t1_rates(results: list[dict], late: tuple[float, float], n_cells: int) -> np
     rates = np.full(len(results), np.nan)
     for k, r in enumerate(results):
         d = r["drive"]
-        if len(d) == 0 or d[-1, S_VT] < late[1] - 1e-9:
+        if len(d) == 0 or d[-1, S_VT] < late[1] * (1 - 1e-3) - 1e-9:
             continue
         n0 = np.interp(late[0], d[:, S_VT], d[:, S_NT1])
         n1 = np.interp(late[1], d[:, S_VT], d[:, S_NT1])
@@ -527,6 +527,7 @@ def report(a, plan) -> dict:
     summary["relax_study"] = relax_info
 
     (a.out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    (a.out / "table.md").write_text(markdown_table(summary))
     if rows:
         keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
         with open(a.out / "table.csv", "w", newline="") as f:
@@ -534,79 +535,109 @@ def report(a, plan) -> dict:
             w.writeheader()
             w.writerows(rows)
 
-    # Figure.
-    fig, axs = plt.subplots(2, 3, figsize=(14, 8.2))
+    # Figure: loading curves (row 0), their paired differences from the reference (row 1),
+    # late-window summaries and the relaxation (row 2).
+    fig, axs = plt.subplots(3, 3, figsize=(14, 12))
     cmap = plt.get_cmap("viridis")
 
-    def bands(ax, results_by, label_fmt, grid_, title, v):
+    def bands(ax, axd, results_by, ref, label_fmt, grid_, title):
         n = len(results_by)
+        rseed = {r["case"]["seed"]: r for r in ref}
         for i, (val, rs) in enumerate(results_by):
             if not rs:
                 continue
-            m, se, _ = ensemble(_stack(rs, grid_))
+            cur = _stack(rs, grid_)
+            m, se, _ = ensemble(cur)
             col = cmap(i / max(n - 1, 1))
-            ax.plot(grid_, m, color=col, lw=1.3, label=label_fmt(val, rs))
-            ax.fill_between(grid_, m - 2 * se, m + 2 * se, color=col, alpha=0.18, lw=0)
+            ax.plot(grid_, m, color=col, lw=1.2, label=label_fmt(val, rs))
+            ax.fill_between(grid_, m - 2 * se, m + 2 * se, color=col, alpha=0.15, lw=0)
+            paired = [k for k, r in enumerate(rs) if r["case"]["seed"] in rseed]
+            if paired:
+                refc = _stack([rseed[rs[k]["case"]["seed"]] for k in paired], grid_)
+                dm, dse, _ = ensemble(cur[paired] - refc)
+                axd.plot(grid_, dm, color=col, lw=1.2)
+                axd.fill_between(grid_, dm - 2 * np.nan_to_num(dse), dm + 2 * np.nan_to_num(dse),
+                                 color=col, alpha=0.15, lw=0)
         ax.plot(grid_, a.kappa * grid_, "k:", lw=0.8, label=r"$\kappa v t$")
         ax.set_ylim(0, None)
         ax.set_xlabel("$v t$")
         ax.set_ylabel(r"$\langle F \rangle$")
         ax.set_title(title, fontsize=10)
         ax.legend(fontsize=7, loc="upper left")
+        axd.axhline(0, color="k", lw=0.6)
+        for lo, hi in (el, late):
+            axd.axvspan(lo, hi, color="grey", alpha=0.08, lw=0)
+        axd.set_xlabel("$v t$")
+        axd.set_ylabel(r"$\langle F - F_{ref} \rangle$ (same seeds), band 2 s.e.")
 
-    bands(axs[0, 0], [(dt, group(res["dt"], "dt", dt)) for dt in a.dt],
-          lambda v, rs: f"dt = {v:g} ({len(rs)})", grid,
-          f"N = {a.n_cells}, v = {a.v:g}, l_T1 = {a.l_t1_ref:g}; band: 2 s.e.", a.v)
-    bands(axs[0, 1], [(l, group(res["lt1"], "l_T1", l)) for l in a.l_t1],
-          lambda v, rs: f"l_T1 = {v:g} ({len(rs)})", grid,
-          f"N = {a.n_cells}, v = {a.v:g}, dt = {a.lt1_dt:g}", a.v)
+    bands(axs[0, 0], axs[1, 0], [(dt, group(res["dt"], "dt", dt)) for dt in a.dt], ref_dt,
+          lambda v, rs: f"dt = {v:g} ({len(rs)} seeds)", grid,
+          f"N = {a.n_cells}, v = {a.v:g}, l_T1 = {a.l_t1_ref:g}; band: 2 s.e.")
+    axs[1, 0].set_title(f"minus dt = {a.dt_ref:g}; shaded: elastic and late windows", fontsize=10)
+    bands(axs[0, 1], axs[1, 1], [(l, group(res["lt1"], "l_T1", l)) for l in a.l_t1], ref_l,
+          lambda v, rs: f"l_T1 = {v:g} ({len(rs)} seeds)", grid,
+          f"N = {a.n_cells}, v = {a.v:g}, dt = {a.lt1_dt:g}")
+    axs[1, 1].set_title(f"minus l_T1 = {a.l_t1_ref:g}", fontsize=10)
     if "dt_slow" in res and res["dt_slow"]:
-        bands(axs[0, 2], [(dt, group(res["dt_slow"], "dt", dt)) for dt in a.dt_slow],
-              lambda v, rs: f"dt = {v:g} ({len(rs)})", grid_s,
-              f"N = {a.n_cells}, v = {a.v_slow:g}, l_T1 = {a.l_t1_ref:g}", a.v_slow)
+        bands(axs[0, 2], axs[1, 2], [(dt, group(res["dt_slow"], "dt", dt)) for dt in a.dt_slow],
+              group(res["dt_slow"], "dt", min(a.dt_slow)),
+              lambda v, rs: f"dt = {v:g} ({len(rs)} seeds)", grid_s,
+              f"N = {a.n_cells}, v = {a.v_slow:g}, l_T1 = {a.l_t1_ref:g}")
+        axs[1, 2].set_title(f"minus dt = {min(a.dt_slow):g}", fontsize=10)
 
     # Late-window deviation against dt and l_T1.
-    ax = axs[1, 0]
-    for key, xs, lab, mk in (("dt", a.dt, f"dt, v = {a.v:g}", "o"), ("dt_slow", a.dt_slow, f"dt, v = {a.v_slow:g}", "s")):
+    ax = axs[2, 0]
+    ax2 = ax.twinx()
+    for key, xs, lab, mk in (("dt", a.dt, f"v = {a.v:g}", "o"), ("dt_slow", a.dt_slow, f"v = {a.v_slow:g}", "s")):
         pts = [(float(x), summary[key][f"{x:g}"]) for x in xs if f"{x:g}" in summary.get(key, {})]
         if pts:
             x = np.array([p[0] for p in pts])
-            y = np.array([p[1]["late_diff_paired"] for p in pts])
-            e = np.array([p[1]["late_se_paired"] for p in pts])
-            ax.errorbar(x, y, yerr=2 * np.nan_to_num(e), fmt=mk + "-", ms=4, capsize=2, label=lab)
+            ref = np.array([p[1]["late_ref"] for p in pts])
+            y = 100 * np.array([p[1]["late_diff_paired"] for p in pts]) / ref
+            e = 100 * np.nan_to_num(np.array([p[1]["late_se_paired"] for p in pts])) / ref
+            ax.errorbar(x, y, yerr=2 * e, fmt=mk + "-", ms=4, capsize=2, label=f"F, {lab}")
+            y2 = 100 * np.array([p[1]["t1_rate_rel"] for p in pts])
+            e2 = 100 * np.nan_to_num(np.array([p[1]["t1_rate_se_paired"] / p[1]["t1_rate_ref"] for p in pts]))
+            ax2.errorbar(x * 1.04, y2, yerr=2 * e2, fmt=mk + "--", color="r", ms=3, capsize=2, alpha=0.7,
+                         label=f"T1 rate, {lab}")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_xscale("log")
     ax.set_xlabel("dt")
-    ax.set_ylabel(r"$\Delta\langle F\rangle_{late}$ vs reference (paired, 2 s.e.)")
-    ax.set_title(f"late-window mean of F minus reference dt = {a.dt_ref:g}", fontsize=10)
-    ax.legend(fontsize=7)
-    ax = axs[1, 1]
+    ax.set_ylabel(r"late $\langle F\rangle$ minus smallest dt (%), 2 s.e.")
+    ax2.set_ylabel("late T1 rate minus smallest dt (%)", color="r")
+    ax.set_title(f"late window v t in [{late[0]:g}, {late[1]:g}] (v = {a.v:g}), "
+                 f"[{a.late_slow[0]:g}, {a.late_slow[1]:g}] (v = {a.v_slow:g})", fontsize=9)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
+    ax = axs[2, 1]
     pts = [(float(x), summary["lt1"][f"{x:g}"]) for x in a.l_t1 if f"{x:g}" in summary["lt1"]]
     if pts:
         x = np.array([p[0] for p in pts])
-        ax.errorbar(x, [p[1]["late_diff_paired"] for p in pts],
-                    yerr=[2 * np.nan_to_num(p[1]["late_se_paired"]) for p in pts], fmt="o-", ms=4, capsize=2,
-                    label=r"$\Delta\langle F\rangle_{late}$ (left)")
+        ref = np.array([p[1]["late_ref"] for p in pts])
+        ax.errorbar(x, 100 * np.array([p[1]["late_diff_paired"] for p in pts]) / ref,
+                    yerr=200 * np.nan_to_num(np.array([p[1]["late_se_paired"] for p in pts])) / ref,
+                    fmt="o-", ms=4, capsize=2, label=r"late $\langle F\rangle$ (left)")
         ax.axhline(0, color="k", lw=0.6)
         ax.set_xscale("log")
         ax.set_xlabel("$l_{T1}$")
-        ax.set_ylabel(r"$\Delta\langle F\rangle_{late}$ vs $l_{T1}$ = " + f"{a.l_t1_ref:g}")
+        ax.set_ylabel(r"late $\langle F\rangle$ minus $l_{T1}$ = " + f"{a.l_t1_ref:g} (%), 2 s.e.")
         ax2 = ax.twinx()
-        ax2.plot(x, [p[1]["t1_rate"] for p in pts], "r^--", ms=4, label="T1 rate (right)")
+        ax2.errorbar(x * 1.04, [p[1]["t1_rate"] for p in pts], yerr=[2 * p[1]["t1_rate_se"] for p in pts],
+                     fmt="r^--", ms=4, capsize=2, alpha=0.7, label="T1 rate (right)")
         ax2.set_ylabel("T1s per cell per unit v t (late)", color="r")
         ax.set_title(f"l_T1 scan at dt = {a.lt1_dt:g}, late window v t in [{late[0]:g}, {late[1]:g}]", fontsize=10)
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7)
-    # Relaxation speed.
-    ax = axs[1, 2]
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower left")
+    ax = axs[2, 2]
     shown = 0
     for r in res.get("relax_study", []):
         c = r["case"]
         if np.isclose(c["dt"], a.dt_default) and np.isclose(c["l_T1"], a.l_t1_ref) and shown < 2 * a.relax_seeds:
             rel = r["relax"]
             col = "C0" if c["n_cells"] == a.n_cells else "C3"
-            ax.semilogy(rel[1:, S_TIME] + c["relax"], rel[1:, S_SPEED], color=col, lw=0.7, alpha=0.8,
+            ax.semilogy(rel[1:, S_TIME], rel[1:, S_SPEED], color=col, lw=0.7, alpha=0.8,
                         label=f"N = {c['n_cells']}" if c["seed"] == a.seed0 else None)
             shown += 1
     ax.set_xscale("log")
@@ -622,6 +653,26 @@ def report(a, plan) -> dict:
     plt.close(fig)
     print(f"wrote {a.out / 'summary.json'}, {a.out / 'table.csv'}, {a.figure}")
     return summary
+
+
+def markdown_table(summary: dict) -> str:
+    """The comparison table of docs/convergence.md (one row per configuration)."""
+    head = ("| scan | value | runs (folds) | elastic max dev. | late <F> | late dF (paired) | z "
+            "| late T1 rate | dT1 (paired) | W / cell | relax T1 / cell | relax repeats / cell |\n"
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n")
+    lines = []
+    names = {"dt": "dt", "lt1": "l_T1", "relax_scan": "relax", "dt_slow": "dt (v slow)", "big": "N = big, dt"}
+    for key, label in names.items():
+        for val, r in summary.get(key, {}).items():
+            ref = r["late_diff_paired"] == 0 and r["late_se_paired"] == 0
+            dF = "reference" if ref else f"{100 * r['late_diff_paired'] / r['late_ref']:+.2f} ± {100 * r['late_se_paired'] / r['late_ref']:.2f} %"
+            dT = "reference" if ref else f"{100 * r['t1_rate_rel']:+.0f} ± {100 * r['t1_rate_se_paired'] / r['t1_rate_ref']:.0f} %"
+            z = "" if ref else f"{r['late_z_paired']:+.1f}"
+            el = "" if ref else f"{100 * r['elastic_max_rel']:.2f} %"
+            lines.append(f"| {label} | {val} | {r['n_runs']} ({r['n_fold']}) | {el} | {r['late_mean']:.4f} ± {r['late_se']:.4f} "
+                         f"| {dF} | {z} | {r['t1_rate']:.3f} ± {r['t1_rate_se']:.3f} | {dT} | {r['W_late']:.4f} "
+                         f"| {r['relax_t1_per_cell']:.2f} | {r['relax_pingpong_per_cell']:.3f} |")
+    return head + "\n".join(lines) + "\n"
 
 
 def _flat(s: dict) -> dict:
