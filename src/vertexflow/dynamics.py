@@ -26,7 +26,8 @@ from ._jit import kernel
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
-from .kernels import bond_pass, cell_pass, corotate_pass, is_finite, perimeter_pass, vertex_pass
+from .kernels import (batch_buffers, bond_pass, build_batches, cell_pass_batched, corotate_pass,
+                      is_finite, perimeter_pass, vertex_pass)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -149,7 +150,9 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     Work arrays: the rest; ``corners``, ``cellw``, ``fscratch`` are ``kernels.fast_buffers``.
 
     The step runs the fused kernels of ``kernels`` (the optimised twin of the reference
-    kernels): the force accumulator ``grad`` holds ``-dW/dX + f^a``, starting each step with
+    kernels; the cell pass over cells batched by side number, ``kernels.cell_pass_batched``,
+    whose batch tables are built at the start of the call and after steps with T1 flips;
+    ``fscratch`` is unused): the force accumulator ``grad`` holds ``-dW/dX + f^a``, starting each step with
     the perimeter forces that the previous step's bond pass left there.
 
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
@@ -168,14 +171,18 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     U = force
     F[:, :] = 0.0
     perimeter_pass(X, bonds, kind, params, Lam, F)
+    # Cells batched by side number for the cell pass (rebuilt after T1 flips).
+    order, batches, cell_off, gv, ca, gbuf, acc = batch_buffers(X.shape[0], cell_sides.shape[0],
+                                                                cell_vertices.shape[1])
+    n_batches = build_batches(cell_vertices, cell_sides, order, batches, cell_off, gv)
     for s in range(n_steps):
         step = step0 + s
         if (n_series[0] + 1 > series.shape[0] or n_bl[0] + 1 > bl_buf.shape[0]
                 or n_events[0] + E > events.shape[0]):
             return s, STATUS_FLUSH, -1
         # 1-2. area forces and traction (F already holds the perimeter forces).
-        bad = cell_pass(X, cell_vertices, cell_sides, polarity, traction, kind, params, K, A0,
-                        active, F, corners, cellw, fscratch)
+        bad = cell_pass_batched(X, order, batches, n_batches, cell_off, gv, polarity, traction,
+                                kind, params, K, A0, active, F, corners, cellw, ca, gbuf, acc)
         if bad >= 0:
             return s, STATUS_INVERTED, bad
         # 3-4. velocities, move, chord velocities (X is left unmoved when not finite).
@@ -222,6 +229,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                    touched_cells, n_touched)
                 for q in range(n_touched):
                     touched[touched_cells[q]] = False
+                n_batches = build_batches(cell_vertices, cell_sides, order, batches, cell_off, gv)
                 # Flipped vertices moved: redo the perimeter forces.
                 F[:, :] = 0.0
                 perimeter_pass(X, bonds, kind, params, Lam, F)

@@ -377,3 +377,244 @@ def corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, po
         polarity[c, 0] = px * ip
         polarity[c, 1] = py * ip
         polarity[c, 2] = pz * ip
+
+
+# --- Cell pass over batches of cells with the same side number (SIMD layout) -----------------
+#
+# Cells are grouped by side number M and cut into batches of at most BATCH cells. A batch's
+# corners are stored as structure of arrays with a fixed row stride BATCH: coordinate d of
+# corner k of lane j at ``base + (3 k + d) * BATCH + j``. The passes below loop over the lanes
+# innermost, so that the arithmetic of BATCH cells runs in vector registers; with the row
+# stride a compile-time constant, LLVM sees that the rows do not overlap and needs only a few
+# run-time alias checks between the arrays.
+
+#: Lanes per batch (the row stride of the batch layout).
+BATCH = 32
+#: Rows of the per-lane accumulator array ``acc`` (ACC_ROWS, BATCH).
+ACC_ROWS = 25
+
+
+@kernel
+def batch_buffers(n_vertices, n_cells, max_sides):
+    """Work arrays of the batched cell pass, sized for any side numbers up to ``max_sides``.
+
+    order (N,) int32, batch table (N + max_sides, 4) int32 (M, lanes, first cell in ``order``,
+    corner base), cell_off (N,) int64, gv (bound,) int32, ca (bound,) float64, G (3 max_sides
+    BATCH,) float64, acc (ACC_ROWS BATCH,) float64.
+    """
+    bound = 3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
+    return (np.zeros(n_cells, dtype=np.int32), np.zeros((n_cells + max_sides, 4), dtype=np.int32),
+            np.zeros(n_cells, dtype=np.int64), np.zeros(bound, dtype=np.int32),
+            np.zeros(3 * bound), np.zeros(3 * max_sides * BATCH), np.zeros(ACC_ROWS * BATCH))
+
+
+@kernel
+def build_batches(cell_vertices, cell_sides, order, batches, cell_off, gv):
+    """Group the cells by side number into batches; returns the number of batches.
+
+    ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base):
+    lane j is cell ``order[first + j]``, its corner k's vertex is ``gv[base/3 + k BATCH + j]``
+    and its coordinates are at ``ca[base + (3 k + d) BATCH + j]``. ``cell_off`` gets each
+    cell's first row in the compact corner array (cells one after the other).
+    """
+    N = cell_sides.shape[0]
+    ms = cell_vertices.shape[1]
+    off = 0
+    for c in range(N):
+        cell_off[c] = off
+        off += cell_sides[c]
+    n = 0
+    nb = 0
+    base = 0
+    for M in range(3, ms + 1):
+        start = n
+        for c in range(N):
+            if cell_sides[c] == M:
+                order[n] = c
+                n += 1
+        s = start
+        while s < n:
+            cnt = min(BATCH, n - s)
+            batches[nb, 0] = M
+            batches[nb, 1] = cnt
+            batches[nb, 2] = s
+            batches[nb, 3] = base
+            g0 = base // 3
+            for k in range(M):
+                for j in range(cnt):
+                    gv[g0 + k * BATCH + j] = cell_vertices[order[s + j], k]
+            base += 3 * M * BATCH
+            nb += 1
+            s += cnt
+    return nb
+
+
+@kernel
+def cell_pass_batched(X, order, batches, n_batches, cell_off, gv, polarity, traction, kind,
+                      params, K, A0, active, F, corners, cellw, ca, G, acc):
+    """``cell_pass`` over the batches of ``build_batches``: the same outputs, to rounding.
+
+    Adds the area forces and traction to ``F``, writes ``corners`` (compact, cells one after
+    the other) and ``cellw``. Returns the lowest-numbered cell whose signed area is not
+    positive, or -1.
+    """
+    prm = params  # a tuple: already in registers
+    B = BATCH
+    bad = -1
+    for b in range(n_batches):
+        M = batches[b, 0]
+        n = batches[b, 1]
+        c0 = batches[b, 2]
+        base = batches[b, 3]
+        w = ca[base:base + 3 * M * B]
+        vv = gv[base // 3:base // 3 + M * B]
+        # Gather the positions.
+        for k in range(M):
+            for j in range(n):
+                v = np.uint32(vv[k * B + j])
+                w[3 * k * B + j] = X[v, 0]
+                w[(3 * k + 1) * B + j] = X[v, 1]
+                w[(3 * k + 2) * B + j] = X[v, 2]
+        # Rows of acc: 0-2 first corner, 3-5 mean offset, 6 area, 7-9 summed cross products,
+        # 10-12 summed gradient, 13-15 normal, 16-18 rolling q, 19-24 second moments.
+        for j in range(n):
+            acc[j] = w[j]
+            acc[B + j] = w[B + j]
+            acc[2 * B + j] = w[2 * B + j]
+            acc[3 * B + j] = 0.0
+            acc[4 * B + j] = 0.0
+            acc[5 * B + j] = 0.0
+        for k in range(M):
+            for j in range(n):
+                dx, dy, dz = disp(kind, prm, acc[j], acc[B + j], acc[2 * B + j],
+                                  w[3 * k * B + j], w[(3 * k + 1) * B + j], w[(3 * k + 2) * B + j])
+                w[3 * k * B + j] = dx
+                w[(3 * k + 1) * B + j] = dy
+                w[(3 * k + 2) * B + j] = dz
+                acc[3 * B + j] += dx
+                acc[4 * B + j] += dy
+                acc[5 * B + j] += dz
+        inv_m = 1.0 / M
+        for j in range(n):
+            sx = acc[3 * B + j] * inv_m
+            sy = acc[4 * B + j] * inv_m
+            sz = acc[5 * B + j] * inv_m
+            acc[3 * B + j] = sx
+            acc[4 * B + j] = sy
+            acc[5 * B + j] = sz
+            cx0 = acc[j] + sx
+            cy0 = acc[B + j] + sy
+            cz0 = acc[2 * B + j] + sz
+            acc[j] = cx0
+            acc[B + j] = cy0
+            acc[2 * B + j] = cz0
+            nx, ny, nz = normal_dir(kind, prm, cx0, cy0, cz0)
+            acc[13 * B + j] = nx
+            acc[14 * B + j] = ny
+            acc[15 * B + j] = nz
+            for r in range(6, 13):
+                acc[r * B + j] = 0.0
+            for r in range(16, 25):
+                acc[r * B + j] = 0.0
+        for k in range(M):
+            for j in range(n):
+                w[3 * k * B + j] -= acc[3 * B + j]
+                w[(3 * k + 1) * B + j] -= acc[4 * B + j]
+                w[(3 * k + 2) * B + j] -= acc[5 * B + j]
+        # Triangles (a_k, a_{k+1}); G_k = p_k + q_{k-1} as in cell_pass.
+        for k in range(M):
+            kp = k + 1 if k + 1 < M else 0
+            for j in range(n):
+                ax = w[3 * k * B + j]
+                ay = w[(3 * k + 1) * B + j]
+                az = w[(3 * k + 2) * B + j]
+                bx = w[3 * kp * B + j]
+                by = w[(3 * kp + 1) * B + j]
+                bz = w[(3 * kp + 2) * B + j]
+                cx = ay * bz - az * by
+                cy = az * bx - ax * bz
+                cz = ax * by - ay * bx
+                c2 = cx * cx + cy * cy + cz * cz
+                ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
+                ic = math.copysign(ic, cx * acc[13 * B + j] + cy * acc[14 * B + j]
+                                   + cz * acc[15 * B + j])
+                acc[6 * B + j] += c2 * ic
+                acc[7 * B + j] += cx
+                acc[8 * B + j] += cy
+                acc[9 * B + j] += cz
+                tx = cx * ic
+                ty = cy * ic
+                tz = cz * ic
+                px = by * tz - bz * ty
+                py = bz * tx - bx * tz
+                pz = bx * ty - by * tx
+                G[3 * k * B + j] = px + acc[16 * B + j]
+                G[(3 * k + 1) * B + j] = py + acc[17 * B + j]
+                G[(3 * k + 2) * B + j] = pz + acc[18 * B + j]
+                qx = ty * az - tz * ay
+                qy = tz * ax - tx * az
+                qz = tx * ay - ty * ax
+                acc[16 * B + j] = qx
+                acc[17 * B + j] = qy
+                acc[18 * B + j] = qz
+                acc[10 * B + j] += px + qx
+                acc[11 * B + j] += py + qy
+                acc[12 * B + j] += pz + qz
+                acc[19 * B + j] += ax * ax
+                acc[20 * B + j] += ay * ay
+                acc[21 * B + j] += az * az
+                acc[22 * B + j] += ax * ay
+                acc[23 * B + j] += ax * az
+                acc[24 * B + j] += ay * az
+        for j in range(n):
+            G[j] += acc[16 * B + j]
+            G[B + j] += acc[17 * B + j]
+            G[2 * B + j] += acc[18 * B + j]
+        # Per cell: inversion check, force coefficients, centre and inertia.
+        for j in range(n):
+            c = order[c0 + j]
+            if not (acc[7 * B + j] * acc[13 * B + j] + acc[8 * B + j] * acc[14 * B + j]
+                    + acc[9 * B + j] * acc[15 * B + j]) > 0.0 and (bad < 0 or c < bad):
+                bad = c
+            pref = K * (0.5 * acc[6 * B + j] - A0)
+            kx = 0.5 * pref * inv_m * acc[10 * B + j]
+            ky = 0.5 * pref * inv_m * acc[11 * B + j]
+            kz = 0.5 * pref * inv_m * acc[12 * B + j]
+            if active:
+                s = traction[c] * inv_m
+                kx += s * polarity[c, 0]
+                ky += s * polarity[c, 1]
+                kz += s * polarity[c, 2]
+            acc[6 * B + j] = -0.5 * pref
+            acc[10 * B + j] = kx
+            acc[11 * B + j] = ky
+            acc[12 * B + j] = kz
+            sxx = acc[19 * B + j]
+            syy = acc[20 * B + j]
+            szz = acc[21 * B + j]
+            cellw[c, CW_CX] = acc[j]
+            cellw[c, CW_CY] = acc[B + j]
+            cellw[c, CW_CZ] = acc[2 * B + j]
+            cellw[c, CW_I00] = syy + szz
+            cellw[c, CW_I01] = -acc[22 * B + j]
+            cellw[c, CW_I02] = -acc[23 * B + j]
+            cellw[c, CW_I11] = sxx + szz
+            cellw[c, CW_I12] = -acc[24 * B + j]
+            cellw[c, CW_I22] = sxx + syy
+        # Scatter the forces; keep the corners in the compact cell order.
+        for j in range(n):
+            c = order[c0 + j]
+            h = acc[6 * B + j]
+            kx = acc[10 * B + j]
+            ky = acc[11 * B + j]
+            kz = acc[12 * B + j]
+            o = cell_off[c]
+            for k in range(M):
+                v = np.uint32(vv[k * B + j])
+                F[v, 0] += h * G[3 * k * B + j] + kx
+                F[v, 1] += h * G[(3 * k + 1) * B + j] + ky
+                F[v, 2] += h * G[(3 * k + 2) * B + j] + kz
+                corners[o + k, 0] = w[3 * k * B + j]
+                corners[o + k, 1] = w[(3 * k + 1) * B + j]
+                corners[o + k, 2] = w[(3 * k + 2) * B + j]
+    return bad
