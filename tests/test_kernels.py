@@ -217,3 +217,31 @@ def test_inverted_cell_is_reported():
     with pytest.raises(UnstableError, match="cell 7 inverted"):
         sim.advance(3)
     assert sim.step == 0
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
+def test_batched_cell_pass_matches_the_scalar_one(tissues, which):
+    t = tissues[which].copy()
+    rng = np.random.default_rng(4)
+    t.traction[:] = rng.normal(0.05, 0.02, t.n_cells)
+    # Cells of several side numbers, some batches partly filled: flip a few short bonds.
+    for b in np.argsort(t.bond_lengths())[:3]:
+        out4 = np.zeros(4, dtype=np.int32)
+        t1_flip(int(b), t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds,
+                t.vertex_bonds, t.geometry.kind, t.geometry.params, 0.05, out4)
+    g = t.geometry
+    V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
+    corners_a, cellw_a, fs = kn.fast_buffers(V, N, ms)
+    corners_b, cellw_b, _ = kn.fast_buffers(V, N, ms)
+    Fa, Fb = np.zeros((V, 3)), np.zeros((V, 3))
+    bad_a = kn.cell_pass(t.vertices, t.cell_vertices, t.cell_sides, t.polarity, t.traction, g.kind,
+                         g.params, t.K, t.A0, True, Fa, corners_a, cellw_a, fs)
+    order, batches, cell_off, gv, ca, gbuf, acc = kn.batch_buffers(V, N, ms)
+    nb = kn.build_batches(t.cell_vertices, t.cell_sides, order, batches, cell_off, gv)
+    assert len(set(batches[:nb, 0])) >= 3  # several side numbers
+    bad_b = kn.cell_pass_batched(t.vertices, order, batches, nb, cell_off, gv, t.polarity, t.traction,
+                                 g.kind, g.params, t.K, t.A0, True, Fb, corners_b, cellw_b, ca, gbuf, acc)
+    assert bad_a == bad_b
+    assert np.abs(Fa - Fb).max() <= 1e-13 * np.abs(Fa).max()
+    np.testing.assert_allclose(cellw_b, cellw_a, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(corners_b, corners_a, rtol=1e-12, atol=1e-14)
