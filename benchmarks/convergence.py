@@ -356,7 +356,7 @@ def build_plan(a) -> dict[str, list[tuple]]:
                               for r in a.relax_scan for s in seeds[:a.seeds_relax_scan]]
     if a.relax_study > 0:
         rs = []
-        for n in (a.n_cells, a.n_big):
+        for n in (a.n_cells, a.n_big) if a.n_big > 0 else (a.n_cells,):
             for s in seeds[:a.relax_seeds]:
                 for dt in a.relax_dt:
                     rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref,
@@ -421,7 +421,7 @@ def summarise_group(results: list[dict], ref: list[dict], grid, elastic, late, n
     out["t1_rate"], out["t1_rate_se"] = _mean_se(ra)
     out["t1_rate_ref"], _ = _mean_se(rb)
     out["t1_rate_diff_paired"], out["t1_rate_se_paired"] = _mean_se(ra - rb)
-    out["t1_rate_rel"] = out["t1_rate_diff_paired"] / out["t1_rate_ref"]
+    out["t1_rate_rel"] = (out["t1_rate_diff_paired"] / out["t1_rate_ref"] if out["t1_rate_ref"] else np.nan)
     out["n_runs"] = len(results)
     out["n_fold"] = sum(r["status"] == "fold" for r in results)
     out["n_error"] = sum(r["status"] == "error" for r in results)
@@ -525,6 +525,11 @@ def report(a, plan) -> dict:
             d["pingpong_per_cell"] = float(np.mean(d["pingpong"])) / d["n_cells"]
             d["pingpong_2steps_per_cell"] = float(np.mean(d["pingpong_2steps"])) / d["n_cells"]
     summary["relax_study"] = relax_info
+    summary["stuck"] = [{"l_T1": r["case"]["l_T1"], "dt": r["case"]["dt"], "seed": r["case"]["seed"],
+                         "Lambda_dt_over_l_T1": r["case"]["Lambda"] * r["case"]["dt"] / r["case"]["l_T1"],
+                         **{k: r[k] for k in ("relax_reversals", "drive_reversals", "relax_t1", "drive_t1",
+                                              "status", "drive_time")}}
+                        for r in res.get("stuck", [])]
 
     (a.out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     (a.out / "table.md").write_text(markdown_table(summary))
@@ -597,7 +602,8 @@ def report(a, plan) -> dict:
             e = 100 * np.nan_to_num(np.array([p[1]["late_se_paired"] for p in pts])) / ref
             ax.errorbar(x, y, yerr=2 * e, fmt=mk + "-", ms=4, capsize=2, label=f"F, {lab}")
             y2 = 100 * np.array([p[1]["t1_rate_rel"] for p in pts])
-            e2 = 100 * np.nan_to_num(np.array([p[1]["t1_rate_se_paired"] / p[1]["t1_rate_ref"] for p in pts]))
+            e2 = 100 * np.nan_to_num(np.array([p[1]["t1_rate_se_paired"] / p[1]["t1_rate_ref"]
+                                               if p[1]["t1_rate_ref"] else np.nan for p in pts]))
             ax2.errorbar(x * 1.04, y2, yerr=2 * e2, fmt=mk + "--", color="r", ms=3, capsize=2, alpha=0.7,
                          label=f"T1 rate, {lab}")
     ax.axhline(0, color="k", lw=0.6)
@@ -666,7 +672,8 @@ def markdown_table(summary: dict) -> str:
         for val, r in summary.get(key, {}).items():
             ref = r["late_diff_paired"] == 0 and r["late_se_paired"] == 0
             dF = "reference" if ref else f"{100 * r['late_diff_paired'] / r['late_ref']:+.2f} ± {100 * r['late_se_paired'] / r['late_ref']:.2f} %"
-            dT = "reference" if ref else f"{100 * r['t1_rate_rel']:+.0f} ± {100 * r['t1_rate_se_paired'] / r['t1_rate_ref']:.0f} %"
+            t1se = r["t1_rate_se_paired"] / r["t1_rate_ref"] if r["t1_rate_ref"] else np.nan
+            dT = "reference" if ref else f"{100 * r['t1_rate_rel']:+.0f} ± {100 * t1se:.0f} %"
             z = "" if ref else f"{r['late_z_paired']:+.1f}"
             el = "" if ref else f"{100 * r['elastic_max_rel']:.2f} %"
             lines.append(f"| {label} | {val} | {r['n_runs']} ({r['n_fold']}) | {el} | {r['late_mean']:.4f} ± {r['late_se']:.4f} "
@@ -709,7 +716,7 @@ def parse(argv=None):
     p.add_argument("--relax-scan", type=floats, default=floats("0,50,100,300"),
                    help="relaxation times whose loading curves are compared (empty: skip)")
     p.add_argument("--seeds-relax-scan", type=int, default=6)
-    p.add_argument("--stuck", type=lambda s: s.split(","),
+    p.add_argument("--stuck", type=lambda s: [x for x in s.split(",") if x.strip()],
                    default="0.002:0.01,0.002:0.02,0.002:0.04,0.001:0.01".split(","),
                    help="l_T1:dt pairs of the missed-T1 (bond reversal) diagnostic, one seed each")
     p.add_argument("--relax-study", type=float, default=300.0, help="length of the relaxation study (0: skip)")
