@@ -21,8 +21,8 @@ comparisons are paired: the quenched polarity field and the initial tissue are s
 Each run is cached as ``OUT/runs/<tag>.npz`` (rerunning skips finished runs). The summary goes
 to ``OUT/summary.json`` and ``OUT/table.csv``; the figure to ``--figure``.
 
-    python benchmarks/convergence.py --out /tmp/conv --seeds 16 --workers 2
-    python benchmarks/convergence.py --out /tmp/conv --report-only      # figure and tables again
+    python benchmarks/convergence.py --out runs/convergence --seeds 16 --workers 2
+    python benchmarks/convergence.py --out runs/convergence --report-only      # figure and tables again
 """
 
 from __future__ import annotations
