@@ -21,7 +21,7 @@ comparisons are paired: the quenched polarity field and the initial tissue are s
 Each run is cached as ``OUT/runs/<tag>.npz`` (rerunning skips finished runs). The summary goes
 to ``OUT/summary.json`` and ``OUT/table.csv``; the figure to ``--figure``.
 
-    python benchmarks/convergence.py --out runs/convergence --seeds 16 --workers 2
+    python benchmarks/convergence.py --out runs/convergence --workers 2
     python benchmarks/convergence.py --out runs/convergence --report-only      # figure and tables again
 """
 
