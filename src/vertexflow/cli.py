@@ -20,7 +20,7 @@ from .errors import ConfigError, VertexflowError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Vertex-model simulations of epithelial tissues driven by random cell traction.")
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)
 
 #: CLI flag name -> RunConfig field.
 FLAGS = {

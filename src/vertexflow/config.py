@@ -23,6 +23,10 @@ from .errors import ConfigError
 #: dt = 0.25, for l_T1 = 0.002 and 0.04 alike (the short-bond transverse modes, stiffness
 #: ~Lambda / l, are cut off by the T1s). The bound keeps a margin below that.
 DT_STABLE = 0.15
+#: The traction springs add a mode of rate ~kappa (f_alpha relaxes through the cell's own
+#: motion): an N = 40 tissue at v = 1e-3 runs at dt = 0.05 and blows up at 0.1 for kappa = 100,
+#: runs at 0.005 and blows up at 0.01 for kappa = 1000. The bound is dt <= DT_SPRING / kappa.
+DT_SPRING = 3.0
 
 #: Version of the layout of a run's config.toml; 1 is the layout without ``format_version``.
 FORMAT_VERSION = 2
@@ -32,9 +36,12 @@ TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
 _INT_FIELDS = ("n_cells", "seed")
 
 
-def dt_max(Lambda: float, l_T1: float, K: float = 1.0) -> float:
-    """Largest time step the engine accepts (time units zeta/(K A0)); see ``DT_STABLE``."""
-    return DT_STABLE / (K + Lambda)
+def dt_max(Lambda: float, l_T1: float, K: float = 1.0, kappa: float = 0.0) -> float:
+    """Largest time step the engine accepts (time units zeta/(K A0)); see ``DT_STABLE``, ``DT_SPRING``."""
+    bound = DT_STABLE / (K + Lambda)
+    if kappa > 0:
+        bound = min(bound, DT_SPRING / kappa)
+    return bound
 
 
 class RunConfig(BaseModel):
@@ -82,10 +89,10 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_combinations(self) -> "RunConfig":
-        bound = dt_max(self.Lambda, self.l_T1)
+        bound = dt_max(self.Lambda, self.l_T1, kappa=self.kappa)
         if self.dt > bound:
-            raise ValueError(f"dt = {self.dt:g} is too large for stability: with Lambda = {self.Lambda:g} "
-                             f"and l_T1 = {self.l_T1:g} it must be <= {bound:.4g}")
+            raise ValueError(f"dt = {self.dt:g} is too large for stability: with Lambda = {self.Lambda:g}, "
+                             f"kappa = {self.kappa:g} and l_T1 = {self.l_T1:g} it must be <= {bound:.4g}")
         if self.t1_ratio * self.l_T1 >= 0.5:
             raise ValueError(f"t1_ratio * l_T1 = {self.t1_ratio * self.l_T1:g} must stay well below the typical "
                              f"bond length (~{TYPICAL_BOND:.2f}): use t1_ratio * l_T1 < 0.5")

@@ -51,6 +51,8 @@ LOCK_FILE = "run.lock"
 #: Store groups and the dimension each grows along.
 GROUPS = {"relax": "time", "series": "time", "events": "event", "bond_lengths": "sample",
           "snapshots": "snapshot"}
+#: Bytes per chunk aimed at along a group's growing dimension (snapshots: one per chunk).
+CHUNK_BYTES = 1 << 19
 
 SNAPSHOT_FIELDS = {
     "vertices": ("vertex", "xyz"),
@@ -82,12 +84,18 @@ class StoreWriter:
         n = ds.sizes.get(dim, 0)
         if n == 0:
             return
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            if self.rows[group] > 0:
-                ds.to_zarr(self.path, group=group, mode="a", append_dim=dim, consolidated=False)
-            else:
-                ds.to_zarr(self.path, group=group, mode="w", consolidated=False)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                if self.rows[group] > 0:
+                    ds.to_zarr(self.path, group=group, mode="a", append_dim=dim, consolidated=False)
+                else:
+                    # Chunks sized once for the whole run (appends inherit them), not by the first write.
+                    ds.to_zarr(self.path, group=group, mode="w", consolidated=False,
+                               encoding={k: {"chunks": _chunks(ds[k], dim)} for k in ds.variables})
+        except Exception as err:  # zarr and the file system raise many types
+            raise RunStoreError(f"cannot append to group '{group}' of {self.path} ({type(err).__name__}: "
+                                f"{err}); the store is corrupt or the disk is full") from None
         self.rows[group] += n
 
     def restore(self, rows: dict[str, int]) -> None:
@@ -123,6 +131,7 @@ class StoreWriter:
                                                 f"the checkpoint counts {want}: the store is truncated")
                         if have > want:
                             arr.resize((want,) + tuple(arr.shape[1:]))
+                        _verify(arr)
             except RunStoreError:
                 raise
             except Exception as err:  # zarr raises several types for a damaged store
@@ -132,6 +141,23 @@ class StoreWriter:
                 raise RunStoreError(f"group '{group}' of {self.path} is empty but the checkpoint counts {want} "
                                     "rows: the store is truncated")
             self.rows[group] = want
+
+
+def _verify(arr) -> None:
+    """Read ``arr`` chunk row by chunk row, so that a damaged chunk raises here, not later."""
+    step = arr.chunks[0] if arr.ndim else 1
+    for start in range(0, arr.shape[0] if arr.ndim else 1, max(1, step)):
+        arr[start:start + step] if arr.ndim else arr[()]
+
+
+def _chunks(da: xr.DataArray, dim: str) -> tuple:
+    shape = tuple(da.shape)
+    if not shape or da.dims[0] != dim:
+        return shape
+    if dim == "snapshot":
+        return (1,) + shape[1:]
+    row = max(1, int(np.prod(shape[1:], dtype=np.int64)) * da.dtype.itemsize)
+    return (max(1, CHUNK_BYTES // row),) + shape[1:]
 
 
 def _dims(arr) -> tuple:
