@@ -24,8 +24,8 @@ def test_bad_values_name_the_parameter(key, value, words):
 
 
 def test_dt_bound_is_explained():
-    with pytest.raises(ConfigError, match=r"dt = 0.5 is too large for stability.*<= "):
-        make_config(dt=0.5)
+    with pytest.raises(ConfigError, match=r"dt = 0.5 is too large \(stability\).*<= "):
+        make_config(dt=0.5, l_T1=0.1)
     assert make_config(dt=dt_max(0.1, 0.002)).dt == dt_max(0.1, 0.002)
 
 
@@ -49,3 +49,10 @@ def test_config_is_frozen():
     cfg = RunConfig()
     with pytest.raises(Exception):
         cfg.kappa = 1.0
+
+
+def test_dt_beyond_the_t1_bound_is_refused():
+    # Lambda dt > l_T1: a collapsing bond can step over the T1 window.
+    with pytest.raises(ConfigError, match=r"T1 threshold.*<= 0.02"):
+        make_config(dt=0.03, l_T1=0.002)
+    assert make_config(dt=0.03, l_T1=0.04).dt == 0.03

@@ -8,6 +8,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from typer.testing import CliRunner
 
 import vertexflow as vf
+from vertexflow.config import dt_max
 from vertexflow.cli import app
 from vertexflow.errors import TopologyError
 from vertexflow.runner import check_state, run_simulation
@@ -74,6 +75,8 @@ _VALID = dict(
 @settings(FAST, max_examples=12)
 @given(values=st.fixed_dictionaries(_VALID), steps=st.integers(2, 60))
 def test_random_valid_configs_run_a_few_steps(tmp_path_factory, values, steps):
+    # dt drawn as a fraction of the largest step the configuration allows.
+    values["dt"] = min(values["dt"], dt_max(values["Lambda"], values["l_T1"], kappa=values["kappa"]))
     values["until"] = values["v"] * values["dt"] * steps
     cfg = vf.make_config(**values)
     out = tmp_path_factory.mktemp("fuzz") / "r"

@@ -54,7 +54,7 @@ def test_two_writers_are_refused_and_a_stale_lock_is_taken_over(tmp_path):
 
 def test_an_unstable_run_stops_keeps_its_checkpoint_and_exits_1(tmp_path):
     out = tmp_path / "x"
-    args = ["--cells", "40", "--seed", "1", "--v", "3", "--kappa", "10", "--dt", "0.1", "--relax", "1",
+    args = ["--cells", "40", "--seed", "1", "--v", "3", "--kappa", "10", "--dt", "0.1", "--l-t1", "0.04", "--relax", "1",
             "--until", "30", "-q", "--out", str(out)]
     res = cli.invoke(app, ["run", *args])
     assert res.exit_code == 1
@@ -173,8 +173,8 @@ def test_resume_flags_are_checked(tmp_path):
 
 def test_stricter_types_and_the_spring_bound():
     for bad, words in ((dict(n_cells=True), "must be an integer"), (dict(kappa="0.1"), "must be a number"),
-                       (dict(v=float("nan")), "finite"), (dict(kappa=100.0, dt=0.1), "kappa = 100"),
+                       (dict(v=float("nan")), "finite"), (dict(kappa=100.0, dt=0.1, l_T1=0.04), "kappa = 100"),
                        (dict(record_every=5000.0), "no sample"), (dict(until=1e-6), "shorter than one step")):
         with pytest.raises(ConfigError, match=words):
             vf.make_config(**bad)
-    assert vf.make_config(kappa=100.0, dt=0.03).dt == 0.03
+    assert vf.make_config(kappa=100.0, dt=0.03, l_T1=0.04).dt == 0.03

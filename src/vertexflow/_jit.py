@@ -8,6 +8,7 @@ disk so a second start skips the JIT.
 Numba invalidates a cached kernel only when *its own* source file changes, not when a kernel
 it calls (in another module) does, so a stale cache could silently run old physics. The
 cache therefore lives in a directory named after a hash of all the package's kernel sources
+(the modules that define ``@kernel`` functions)
 (``~/.cache/vertexflow/numba/<hash>``, or under ``$XDG_CACHE_HOME``); any change to any
 of them starts a fresh cache. Setting ``NUMBA_CACHE_DIR`` overrides this.
 """
@@ -26,8 +27,11 @@ def _sources_digest() -> str:
     h = hashlib.sha256()
     here = Path(__file__).parent
     for p in sorted(here.glob("*.py")):
+        src = p.read_bytes()
+        if b"@kernel" not in src:
+            continue  # no compiled code here: editing it must not recompile the kernels
         h.update(p.name.encode())
-        h.update(p.read_bytes())
+        h.update(src)
     return h.hexdigest()[:16]
 
 

@@ -36,11 +36,25 @@ TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
 _INT_FIELDS = ("n_cells", "seed")
 
 
+#: A collapsing short bond closes at about 2 Lambda per time unit. Once ``Lambda dt > l_T1`` it
+#: can step through zero length and stall, flipping sign every step without ever being shorter
+#: than l_T1 at the end of a step, so its T1 is missed (40 735 such reversals during one
+#: driven N = 100 run at dt = 0.04, l_T1 = 0.002; none at dt <= 0.02; docs/convergence.md).
+#: The engine refuses ``dt > l_T1 / Lambda``; ``dt <= l_T1 / (2 Lambda)`` is the safe choice.
+DT_T1 = 1.0
+
+
 def dt_max(Lambda: float, l_T1: float, K: float = 1.0, kappa: float = 0.0) -> float:
-    """Largest time step the engine accepts (time units zeta/(K A0)); see ``DT_STABLE``, ``DT_SPRING``."""
+    """Largest time step the engine accepts (time units zeta/(K A0)).
+
+    The smallest of the area-elastic stability bound ``DT_STABLE / (K + Lambda)``, the spring
+    bound ``DT_SPRING / kappa`` and the T1 bound ``DT_T1 * l_T1 / Lambda`` (see each constant).
+    """
     bound = DT_STABLE / (K + Lambda)
     if kappa > 0:
         bound = min(bound, DT_SPRING / kappa)
+    if Lambda > 0:
+        bound = min(bound, DT_T1 * l_T1 / Lambda)
     return bound
 
 
@@ -91,7 +105,9 @@ class RunConfig(BaseModel):
     def _check_combinations(self) -> "RunConfig":
         bound = dt_max(self.Lambda, self.l_T1, kappa=self.kappa)
         if self.dt > bound:
-            raise ValueError(f"dt = {self.dt:g} is too large for stability: with Lambda = {self.Lambda:g}, "
+            why = ("collapsing bonds would step over the T1 threshold" if self.Lambda > 0
+                   and bound == DT_T1 * self.l_T1 / self.Lambda else "stability")
+            raise ValueError(f"dt = {self.dt:g} is too large ({why}): with Lambda = {self.Lambda:g}, "
                              f"kappa = {self.kappa:g} and l_T1 = {self.l_T1:g} it must be <= {bound:.4g}")
         if self.t1_ratio * self.l_T1 >= 0.5:
             raise ValueError(f"t1_ratio * l_T1 = {self.t1_ratio * self.l_T1:g} must stay well below the typical "
