@@ -70,6 +70,19 @@ def solve3(i00, i01, i02, i11, i12, i22, bx, by, bz):
 
 
 @kernel
+def set_tangent_unit(polarity, c, px, py, pz, nx, ny, nz):
+    """``polarity[c]`` <- (p - (p.n) n) / |p - (p.n) n|: tangent to the unit normal n, unit length."""
+    pn = px * nx + py * ny + pz * nz
+    px -= pn * nx
+    py -= pn * ny
+    pz -= pn * nz
+    ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
+    polarity[c, 0] = px * ip
+    polarity[c, 1] = py * ip
+    polarity[c, 2] = pz * ip
+
+
+@kernel
 def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params,
                       polarity, traction, kappa, v, dt, load):
     """Polarity co-rotation and spring update for one step, in place.
@@ -136,14 +149,7 @@ def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params
             traction[c] -= kappa * (px * ux + py * uy + pz * uz - v) * dt
         px, py, pz = rotate(px, py, pz, ox * dt, oy * dt, oz * dt)
         nx, ny, nz = normal(kind, params, cx + ux * dt, cy + uy * dt, cz + uz * dt)
-        pn = px * nx + py * ny + pz * nz
-        px -= pn * nx
-        py -= pn * ny
-        pz -= pn * nz
-        ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
-        polarity[c, 0] = px * ip
-        polarity[c, 1] = py * ip
-        polarity[c, 2] = pz * ip
+        set_tangent_unit(polarity, c, px, py, pz, nx, ny, nz)
 
 
 @kernel
@@ -163,14 +169,4 @@ def reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity, cel
             sy += dy
             sz += dz
         nx, ny, nz = normal(kind, params, X[v0, 0] + sx / m, X[v0, 1] + sy / m, X[v0, 2] + sz / m)
-        px = polarity[c, 0]
-        py = polarity[c, 1]
-        pz = polarity[c, 2]
-        pn = px * nx + py * ny + pz * nz
-        px -= pn * nx
-        py -= pn * ny
-        pz -= pn * nz
-        ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
-        polarity[c, 0] = px * ip
-        polarity[c, 1] = py * ip
-        polarity[c, 2] = pz * ip
+        set_tangent_unit(polarity, c, polarity[c, 0], polarity[c, 1], polarity[c, 2], nx, ny, nz)

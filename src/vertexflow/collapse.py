@@ -26,7 +26,8 @@ import numpy as np
 import pandas as pd
 
 from ._jit import kernel
-from .active import add_traction, solve3
+from .active import solve3
+from .dynamics import velocities
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
 
@@ -53,31 +54,23 @@ def relax_with_bond_tension(X, cell_vertices, cell_sides, bonds, polarity, tract
     for s in range(max_steps):
         energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, Lam, grad,
                                centres, sarea, scratch)
-        for m in range(V):
-            force[m, 0] = -grad[m, 0]
-            force[m, 1] = -grad[m, 1]
-            force[m, 2] = -grad[m, 2]
-        add_traction(cell_vertices, cell_sides, polarity, traction, force)
+        velocities(X, grad, force, cell_vertices, cell_sides, polarity, traction, kind, params, True)
+        # The extra bond tension, projected like every other force (the projection is linear).
         i = bonds[bond, 0]
         j = bonds[bond, 1]
         ex, ey, ez = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
-        le = np.sqrt(ex * ex + ey * ey + ez * ez)
-        force[i, 0] += df * ex / le
-        force[i, 1] += df * ey / le
-        force[i, 2] += df * ez / le
-        force[j, 0] -= df * ex / le
-        force[j, 1] -= df * ey / le
-        force[j, 2] -= df * ez / le
-        # Tangent projection, then the rigid rotation omega = I^-1 sum X x u removed (sphere).
+        s_ = df / np.sqrt(ex * ex + ey * ey + ez * ez)
+        for m, sg in ((i, s_), (j, -s_)):
+            nx, ny, nz = normal(kind, params, X[m, 0], X[m, 1], X[m, 2])
+            en = ex * nx + ey * ny + ez * nz
+            force[m, 0] += sg * (ex - en * nx)
+            force[m, 1] += sg * (ey - en * ny)
+            force[m, 2] += sg * (ez - en * nz)
+        # The rigid rotation omega = I^-1 sum X x u removed (sphere).
         lx = 0.0
         ly = 0.0
         lz = 0.0
         for m in range(V):
-            nx, ny, nz = normal(kind, params, X[m, 0], X[m, 1], X[m, 2])
-            fn = force[m, 0] * nx + force[m, 1] * ny + force[m, 2] * nz
-            force[m, 0] -= fn * nx
-            force[m, 1] -= fn * ny
-            force[m, 2] -= fn * nz
             lx += X[m, 1] * force[m, 2] - X[m, 2] * force[m, 1]
             ly += X[m, 2] * force[m, 0] - X[m, 0] * force[m, 2]
             lz += X[m, 0] * force[m, 1] - X[m, 1] * force[m, 0]
