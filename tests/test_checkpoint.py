@@ -109,6 +109,21 @@ def test_resume_in_a_new_process_is_identical_to_the_uninterrupted_run(tmp_path,
     assert_same_run(reference["small"], run)
 
 
+def test_an_append_cut_short_by_a_kill_is_read_and_resumed(tmp_path, reference):
+    """kill -9 in the middle of an append: one variable of a group longer than the others."""
+    import zarr
+
+    out = tmp_path / "x"
+    run_simulation(vf.make_config(**SMALL), out, stop_at=50.0)
+    rows = vf.open_run(out).status["status"]["rows"]["series"]
+    g = zarr.open_group(str(out / "run.zarr"), mode="r+", path="series")
+    g["n_t1"].resize((rows + 13,))  # written past the checkpoint, the other variables not
+    run = vf.open_run(out)
+    assert run.series.sizes["time"] == rows
+    resume_run(out)
+    assert_same_run(reference["small"], vf.open_run(out))
+
+
 def test_resume_from_the_relaxation_and_twice(tmp_path, reference):
     out = tmp_path / "x"
     run_simulation(vf.make_config(**SMALL), out, stop_at=-1.0)   # half-way through the relaxation

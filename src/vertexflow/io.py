@@ -393,7 +393,13 @@ class Run:
         return plot_state(self, i, ax=ax, **kw)
 
 
-def _read_group(store: Path, group: str):
+def _read_group(store: Path, group: str, rows: int | None = None):
+    """The group as a loaded Dataset (None if absent); ``rows``: rows known to be complete.
+
+    A process killed in the middle of an append can leave the variables of a group with
+    different lengths, which xarray refuses to open; the complete ``rows`` rows are then read
+    array by array.
+    """
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -403,8 +409,35 @@ def _read_group(store: Path, group: str):
     except Exception as err:  # zarr raises several types for a damaged store
         if "not found" in str(err).lower() or "nothing found" in str(err).lower():
             return None
+        if rows and "conflicting sizes" in str(err):
+            partial = _read_rows(store, group, rows)
+            if partial is not None:
+                return partial
         raise RunStoreError(f"group '{group}' of {store} cannot be read ({type(err).__name__}: {err}); "
                             "the store is truncated or corrupt") from None
+
+
+def _read_rows(store: Path, group: str, rows: int):
+    """The first ``rows`` rows of every array of ``group``, read with zarr; None if impossible."""
+    import zarr
+
+    dim = GROUPS[group]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            zg = zarr.open_group(str(store), mode="r", path=group)
+            data, coords = {}, {}
+            for name, arr in zg.arrays():
+                dims = _dims(arr)
+                if not dims:
+                    return None
+                values = arr[:rows] if dims[0] == dim else arr[...]
+                if dims[0] == dim and values.shape[0] < rows:
+                    return None
+                (coords if name in dims or name == "time" else data)[name] = (dims, np.asarray(values))
+            return xr.Dataset(data, coords=coords)
+    except Exception:  # the caller reports the store as corrupt
+        return None
 
 
 def open_run(path: str | Path) -> Run:
@@ -433,8 +466,8 @@ def open_run(path: str | Path) -> Run:
     store = path / STORE
     groups = {}
     for group, dim in GROUPS.items():
-        ds = _read_group(store, group)
         want = int(rows.get(group, 0)) if isinstance(rows, dict) else 0
+        ds = _read_group(store, group, want)
         have = 0 if ds is None else int(ds.sizes.get(dim, 0))
         if have < want:
             raise RunStoreError(f"group '{group}' of {store} holds {have} rows but status.toml records {want}: "
