@@ -75,3 +75,17 @@ def test_existing_run_is_not_overwritten(tmp_path):
     assert res.exit_code == 2 and "--force" in res.output
     assert (out / "config.toml").read_text() == before
     assert runner.invoke(app, ["run", "--out", str(out), "--force", *SMALL]).exit_code == 0
+
+
+def test_a_flat_periodic_run(tmp_path):
+    out = tmp_path / "flat"
+    res = runner.invoke(app, ["run", "--out", str(out), "--geometry", "periodic",
+                              *[a if a != "40" else "36" for a in SMALL]])
+    assert res.exit_code == 0, res.output
+    run = vf.open_run(out)
+    assert run.config["geometry"] == "periodic"
+    last = run.state(-1)
+    assert isinstance(last.geometry, vf.PeriodicBox) and last.vertices.shape == (72, 3)
+    vf.validate(last)
+    res = runner.invoke(app, ["run", "--out", str(tmp_path / "bad"), "--geometry", "periodic", "--cells", "9"])
+    assert res.exit_code == 2 and "16" in res.output

@@ -8,54 +8,20 @@ follow a step-by-step reference loop, T1 events included.
 
 import numpy as np
 import pytest
-from scipy.spatial import Voronoi
 
 from vertexflow import kernels as kn
 from vertexflow.active import corotate_and_load, reproject_polarity, rotate
 from vertexflow.dynamics import velocities
 from vertexflow.energy import energy_gradient_kernel
 from vertexflow.errors import UnstableError
-from vertexflow.geometry import PeriodicBox
-from vertexflow.mesh import Tissue, build_topology, sphere_tissue, validate
+from vertexflow.mesh import Tissue, periodic_tissue, sphere_tissue, validate
 from vertexflow.simulation import Simulation
 from vertexflow.topology import T1_DONE, bond_cells, t1_flip
 
 
 def periodic_voronoi(n_cells: int, seed: int = 0) -> Tissue:
     """Voronoi cells of ``n_cells`` random points in the periodic square box of area N."""
-    rng = np.random.default_rng(seed)
-    box = PeriodicBox.for_cells(n_cells)
-    L = box.Lx
-    pts = rng.uniform(0, L, size=(n_cells, 2))
-    shifts = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], float) * L
-    tiled = np.concatenate([pts + s for s in shifts])  # shift (0, 0) is block 4
-    vor = Voronoi(tiled)
-    keys: dict[tuple[int, int], int] = {}
-    verts = []
-    cells = []
-    for c in range(n_cells):
-        region = vor.regions[vor.point_region[4 * n_cells + c]]
-        cell = []
-        for r in region:
-            p = box.put_back(np.array([*vor.vertices[r], 0.0]))
-            key = tuple(np.round(p[:2] / 1e-7).astype(np.int64) % np.round(L / 1e-7).astype(np.int64))
-            if key not in keys:
-                keys[key] = len(verts)
-                verts.append(p)
-            cell.append(keys[key])
-        y = box.displacement(vor.vertices[region[0]].tolist() + [0.0],
-                             np.array([[*vor.vertices[r], 0.0] for r in region]))
-        a = y - y.mean(axis=0)
-        if np.cross(a, np.roll(a, -1, axis=0))[:, 2].sum() < 0:
-            cell = cell[::-1]
-        cells.append(np.array(cell))
-    X = np.array(verts)
-    cv, cs, vc, bonds, vb = build_topology(cells, len(X))
-    phi = rng.uniform(0, 2 * np.pi, n_cells)
-    pol = np.stack([np.cos(phi), np.sin(phi), np.zeros(n_cells)], axis=1)
-    t = Tissue(X, cv, cs, vc, bonds, vb, pol, np.zeros(n_cells), box)
-    validate(t)
-    return t
+    return periodic_tissue(n_cells, seed)
 
 
 @pytest.fixture(scope="module")

@@ -85,3 +85,21 @@ def test_validate_rejects_broken_networks(tissue200):
 def test_bad_cell_count_is_refused():
     with pytest.raises(ValueError, match="n_cells"):
         vf.sphere_tissue(2, 0)
+
+
+@pytest.mark.parametrize("n_cells,seed", [(16, 0), (100, 3), (500, 2)])
+def test_periodic_tissue_invariants(n_cells, seed):
+    from vertexflow.mesh import periodic_tissue
+
+    t = periodic_tissue(n_cells, seed)
+    assert t.n_vertices == 2 * n_cells and t.n_bonds == 3 * n_cells
+    assert t.cell_sides.sum() == 6 * n_cells  # mean number of sides exactly 6 on the torus
+    assert t.cell_sides.min() >= 3 and np.all(t.signed_areas() > 0)
+    assert t.areas().sum() == pytest.approx(n_cells, rel=1e-9)  # the cells tile the box exactly
+    assert np.all(t.vertices[:, 2] == 0) and np.all(t.polarity[:, 2] == 0)
+    np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, rtol=1e-12)
+    L = t.geometry.Lx
+    assert np.all((t.vertices[:, :2] >= 0) & (t.vertices[:, :2] < L))
+    vf.validate(t)
+    with pytest.raises(ValueError, match="at least 16|>= 16"):
+        periodic_tissue(9, 0)

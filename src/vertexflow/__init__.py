@@ -9,11 +9,11 @@ except PackageNotFoundError:  # running from a source tree
 
 from .errors import ConfigError, TopologyError, UnstableError, VertexflowError
 from .geometry import PeriodicBox, Sphere
-from .mesh import Tissue, sphere_tissue, validate
+from .mesh import Tissue, make_tissue, periodic_tissue, sphere_tissue, validate
 
 __all__ = [
     "ConfigError", "PeriodicBox", "Sphere", "Tissue", "TopologyError", "UnstableError",
-    "VertexflowError", "__version__", "sphere_tissue", "validate",
+    "VertexflowError", "__version__", "make_tissue", "periodic_tissue", "sphere_tissue", "validate",
 ]
 
 from .energy import energy, energy_gradient

@@ -26,7 +26,7 @@ err_console = Console(stderr=True, soft_wrap=True)
 FLAGS = {
     "cells": "n_cells", "lambda_": "Lambda", "kappa": "kappa", "v": "v", "dt": "dt", "l_t1": "l_T1",
     "t1_ratio": "t1_ratio", "seed": "seed", "until": "until", "relax": "relax",
-    "record_every": "record_every", "snapshot_every": "snapshot_every",
+    "record_every": "record_every", "snapshot_every": "snapshot_every", "geometry": "geometry",
 }
 
 
@@ -127,6 +127,7 @@ STOP_HELP = "Checkpoint and stop when the run clock reaches T (negative: during 
 def run(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory to create."),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of parameters; flags override it."),
+    geometry: Optional[str] = typer.Option(None, "--geometry", help="'sphere' or 'periodic' (flat bi-periodic box) [sphere]."),
     cells: Optional[int] = typer.Option(None, "--cells", help="Number of cells N [default 200]."),
     lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [0.1]."),
     kappa: Optional[float] = typer.Option(None, "--kappa", help="Traction spring stiffness kappa [0.01]."),

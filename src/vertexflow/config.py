@@ -71,7 +71,7 @@ class RunConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    geometry: Literal["sphere"] = "sphere"
+    geometry: Literal["sphere", "periodic"] = "sphere"
     n_cells: int = Field(200, ge=4, le=1_000_000)
     Lambda: float = Field(0.1, ge=0.0, le=10.0)
     kappa: float = Field(0.01, gt=0.0, le=1e3)
@@ -103,6 +103,8 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_combinations(self) -> "RunConfig":
+        if self.geometry == "periodic" and self.n_cells < 16:
+            raise ValueError(f"n_cells: a periodic box needs at least 16 cells (got {self.n_cells})")
         bound = dt_max(self.Lambda, self.l_T1, kappa=self.kappa)
         if self.dt > bound:
             why = ("collapsing bonds would step over the T1 threshold" if self.Lambda > 0

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import SphericalVoronoi
+from scipy.spatial import SphericalVoronoi, Voronoi
 
 from .errors import TopologyError
 from .geometry import PeriodicBox, Sphere
@@ -292,3 +292,62 @@ def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float 
     tissue.polarity = _tangent_unit(geometry, tissue.centres(), streams[STREAM_POLARITY])
     validate(tissue)
     return tissue
+
+
+def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
+                    A0: float = 1.0) -> Tissue:
+    """A random flat tissue: periodic Voronoi cells of ``n_cells`` uniform random points.
+
+    The box is the square of area ``n_cells * A0``; the periodic Voronoi diagram is taken from
+    the 3 x 3 tiling of the points, keeping the cells of the central copy and identifying
+    vertices modulo the box. Polarities are uniform unit vectors in the plane (independent
+    stream), tractions 0. Same random streams as ``sphere_tissue``.
+
+    >>> t = periodic_tissue(50, seed=1)
+    >>> t.vertices.shape, t.bonds.shape
+    ((100, 3), (150, 2))
+    """
+    if int(n_cells) != n_cells or n_cells < 16:
+        raise ValueError(f"n_cells must be an integer >= 16 for a periodic box, got {n_cells}")
+    n_cells = int(n_cells)
+    box = PeriodicBox.for_cells(n_cells, A0)
+    L = box.Lx
+    streams = random_streams(seed)
+    pts = streams[STREAM_CENTRES].uniform(0.0, L, size=(n_cells, 2))
+    shifts = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], float) * L
+    vor = Voronoi(np.concatenate([pts + sh for sh in shifts]))  # shift (0, 0) is block 4
+    grid = 1e-7 * L
+    n_grid = int(round(L / grid))
+    keys: dict[tuple[int, int], int] = {}
+    verts: list[np.ndarray] = []
+    cells = []
+    for c in range(n_cells):
+        region = vor.regions[vor.point_region[4 * n_cells + c]]
+        raw = np.array([[*vor.vertices[r], 0.0] for r in region])
+        cell = []
+        for p in box.put_back(raw):
+            key = tuple(int(k) % n_grid for k in np.round(p[:2] / grid).astype(np.int64))
+            if key not in keys:
+                keys[key] = len(verts)
+                verts.append(p)
+            cell.append(keys[key])
+        a = raw - raw.mean(axis=0)
+        if np.cross(a, np.roll(a, -1, axis=0))[:, 2].sum() < 0:
+            cell = cell[::-1]
+        cells.append(np.array(cell))
+    X = np.array(verts)
+    cv, cs, vc, bonds, vb = build_topology(cells, X.shape[0])
+    tissue = Tissue(X, cv, cs, vc, bonds, vb, np.zeros((n_cells, 3)), np.zeros(n_cells), box,
+                    K=K, A0=A0, Lambda=Lambda, meta={"seed": int(seed)})
+    tissue.polarity = _tangent_unit(box, tissue.centres(), streams[STREAM_POLARITY])
+    validate(tissue)
+    return tissue
+
+
+def make_tissue(geometry: str, n_cells: int, seed: int = 0, **kw) -> Tissue:
+    """``sphere_tissue`` or ``periodic_tissue`` by the name of the geometry."""
+    if geometry == "sphere":
+        return sphere_tissue(n_cells, seed, **kw)
+    if geometry == "periodic":
+        return periodic_tissue(n_cells, seed, **kw)
+    raise ValueError(f"geometry must be 'sphere' or 'periodic', got {geometry!r}")

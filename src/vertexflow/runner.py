@@ -1,6 +1,6 @@
 """The reference protocol: build a tissue, relax it passively, drive it, record everything.
 
-    tissue  = sphere_tissue(N, seed)              # Voronoi cells, random polarities, f = 0
+    tissue  = make_tissue(geometry, N, seed)      # Voronoi cells, random polarities, f = 0
     relax   : `relax` time units, no traction, springs frozen, T1s on  -> group 'relax'
     t = 0   : snapshot 0, first sample
     drive   : until v t = `until`, sample every `record_every`, snapshot every `snapshot_every`
@@ -39,7 +39,7 @@ from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, 
 from .geometry import Sphere, geometry_from_config
 from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, bond_length_dataset,
                  events_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
-from .mesh import sphere_tissue, validate
+from .mesh import make_tissue, validate
 from .simulation import Simulation
 
 #: Samples recorded during the relaxation (its own grid; it is not analysed for avalanches).
@@ -459,7 +459,7 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
                                    "provenance": provenance(cfg)})
     rec = _Recorder(out, cfg.dt)
-    tissue = sphere_tissue(cfg.n_cells, cfg.seed, Lambda=cfg.Lambda)
+    tissue = make_tissue(cfg.geometry, cfg.n_cells, cfg.seed, Lambda=cfg.Lambda)
     relax_steps = cfg.steps(cfg.relax)
     sim = Simulation(tissue, kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
                      t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES))
