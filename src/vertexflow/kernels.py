@@ -86,20 +86,11 @@ def rotate_fast(px, py, pz, wx, wy, wz):
 
 @kernel
 def perimeter_pass(X, bonds, kind, params, Lam, F):
-    """Add the perimeter force of every bond to ``F`` (V, 3): ``+Lambda e_hat`` on its first vertex."""
-    prm = params  # a tuple: already in registers
-    for b in range(bonds.shape[0]):
-        i = bonds[b, 0]
-        j = bonds[b, 1]
-        dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
-        l2 = dx * dx + dy * dy + dz * dz
-        s = Lam / np.sqrt(l2) if l2 > 0.0 else 0.0
-        F[i, 0] += s * dx
-        F[i, 1] += s * dy
-        F[i, 2] += s * dz
-        F[j, 0] -= s * dx
-        F[j, 1] -= s * dy
-        F[j, 2] -= s * dz
+    """Add the perimeter force of every bond to ``F`` (V, 3): ``+Lambda e_hat`` on its first vertex.
+
+    ``bond_pass`` without looking for T1 candidates (no bond is shorter than 0).
+    """
+    bond_pass(X, bonds, kind, params, Lam, F, 0.0, np.empty(0, np.int64), np.empty(0))
 
 
 @kernel
