@@ -172,7 +172,7 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         largest ``|f_alpha|`` gives an arrow 0.8 typical cell widths long.
     previous, dt : the snapshot before this one and the time between them (for ``"speed"``).
     figsize : size of the new figure (inches) when ``ax`` is None.
-    time : if given, written as ``t = ...`` in the top-left corner.
+    time : if given, written as ``t = ...`` in the top-left corner (on a white box).
     cax : axis to draw the colour bar in (default: a new one beside ``ax``).
 
     The colour mappable is the first ``PolyCollection`` of ``ax.collections`` whose array is
@@ -238,7 +238,8 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         ax.set_aspect("equal")
         ax.set_axis_off()
         if time is not None:
-            ax.text(0.0, 1.0, f"$t = {_fmt(time)}$", transform=ax.transAxes, ha="left", va="top")
+            ax.text(0.01, 0.99, f"$t = {_fmt(time)}$", transform=ax.transAxes, ha="left", va="top", zorder=10,
+                    bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=1.5))
         if colorbar:
             if cax is not None:
                 cb = ax.figure.colorbar(coll, cax=cax, ticks=ticks)
