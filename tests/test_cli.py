@@ -89,3 +89,24 @@ def test_a_flat_periodic_run(tmp_path):
     vf.validate(last)
     res = runner.invoke(app, ["run", "--out", str(tmp_path / "bad"), "--geometry", "periodic", "--cells", "9"])
     assert res.exit_code == 2 and "16" in res.output
+
+
+def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
+    import vertexflow.cli as cli_mod
+
+    calls = []
+
+    def fake_run(cfg, out, force=False, progress=None):
+        out.mkdir(parents=True)
+        (out / "config.toml").write_text("x")
+        calls.append((out, force))
+
+    monkeypatch.setattr("vertexflow.runner.run_simulation", fake_run)
+    monkeypatch.setattr(cli_mod, "_demo_figure", lambda run, png: None)
+    monkeypatch.setattr("vertexflow.io.open_run", lambda out: None)
+    monkeypatch.chdir(tmp_path)
+    for _ in range(3):
+        assert runner.invoke(app, ["demo", "-q"]).exit_code == 0
+    assert [str(o) for o, _ in calls] == ["demo-run", "demo-run-2", "demo-run-3"]
+    res = runner.invoke(app, ["demo", "-q", "--out", "demo-run"])
+    assert res.exit_code == 2 and "--force" in res.output

@@ -189,8 +189,9 @@ def resume_cmd(
 
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("demo-run"), "--out", "-o", help="Run directory for the demo."),
-    force: bool = typer.Option(True, "--force/--no-force", help="Overwrite the demo directory if it exists."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                       help="Run directory [demo-run, or demo-run-2, -3, ... if taken]."),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ):
     """A small, quick run (N = 100, about a minute) and a PNG of F against v t."""
@@ -201,6 +202,14 @@ def demo(
     # Elastic rise, yielding and flow of a small tissue, quickly: v is large (1e-2).
     cfg = make_config(n_cells=100, seed=1, v=1e-2, kappa=0.01, until=30.0, relax=100.0,
                       record_every=0.5, snapshot_every=250.0)
+    if out is None:
+        # A demo run of earlier is never overwritten: the next free name is taken.
+        out, k = Path("demo-run"), 1
+        while out.exists():
+            k += 1
+            out = Path(f"demo-run-{k}")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+        _fail(f"{out} already exists and is not empty; choose another --out or pass --force to overwrite it")
     progress, update = _progress_bar(quiet)
     if progress:
         with progress:
