@@ -104,9 +104,12 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
     monkeypatch.setattr("vertexflow.runner.run_simulation", fake_run)
     monkeypatch.setattr(cli_mod, "_demo_figure", lambda run, png: None)
     monkeypatch.setattr("vertexflow.io.open_run", lambda out: None)
+    monkeypatch.setattr(cli_mod, "_report_stop", lambda out: None)
     monkeypatch.chdir(tmp_path)
     for _ in range(3):
         assert runner.invoke(app, ["demo", "-q"]).exit_code == 0
     assert [str(o) for o, _ in calls] == ["demo-run", "demo-run-2", "demo-run-3"]
+    monkeypatch.undo()  # the real runner refuses an existing --out before doing any work
+    monkeypatch.chdir(tmp_path)
     res = runner.invoke(app, ["demo", "-q", "--out", "demo-run"])
     assert res.exit_code == 2 and "--force" in res.output

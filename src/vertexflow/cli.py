@@ -208,17 +208,11 @@ def demo(
         while out.exists():
             k += 1
             out = Path(f"demo-run-{k}")
-    elif out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        _fail(f"{out} already exists and is not empty; choose another --out or pass --force to overwrite it")
-    progress, update = _progress_bar(quiet)
-    if progress:
-        with progress:
-            run_simulation(cfg, out, force=force, progress=update)
-    else:
-        run_simulation(cfg, out, force=force)
+    # The same refusals, interruptions and messages as `run` (an existing --out needs --force).
+    _execute(lambda update: run_simulation(cfg, out, force=force, progress=update), out, quiet)
     png = out / "loading.png"
     _demo_figure(open_run(out), png)
-    err_console.print(f"run written to [bold]{out}[/]; loading curve in [bold]{png}[/]")
+    err_console.print(f"loading curve in [bold]{png}[/]")
 
 
 def _demo_figure(run, png: Path) -> None:
