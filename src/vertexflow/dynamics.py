@@ -26,8 +26,7 @@ from ._jit import kernel
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
-from .kernels import (batch_buffers, bond_pass, build_batches, cell_pass_batched, corotate_pass,
-                      is_finite, perimeter_pass, vertex_pass)
+from .kernels import batch_buffers, build_batches, is_finite, move_pass, short_bonds, step_pass
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -139,7 +138,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             counters, tracker, bl_prev,
             series, n_series, bl_buf, bl_step, n_bl, events, n_events,
             grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-            cells4, touched_cells, corners, cellw, fscratch):
+            cells4, touched_cells):
     """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
 
     State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
@@ -147,13 +146,16 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     Outputs appended: series (cap, N_SERIES) float64 with counter n_series (1,); bl_buf
     (cap, E) float32 with bl_step (cap,) int64 and counter n_bl (1,); events (cap, 6) int64
     with counter n_events (1,). The loop returns before a buffer could overflow.
-    Work arrays: the rest; ``corners``, ``cellw``, ``fscratch`` are ``kernels.fast_buffers``.
+    Work arrays: the rest.
 
     The step runs the fused kernels of ``kernels`` (the optimised twin of the reference
-    kernels; the cell pass over cells batched by side number, ``kernels.cell_pass_batched``,
-    whose batch tables are built at the start of the call and after steps with T1 flips;
-    ``fscratch`` is unused): the force accumulator ``grad`` holds ``-dW/dX + f^a``, starting each step with
-    the perimeter forces that the previous step's bond pass left there.
+    kernels). The cell pass at the positions of step t + 1 also finishes step t (springs and
+    polarity, steps 5-6), so each iteration is: move (3-4), cell pass (5-6 of this step, then
+    1-2 of the next), T1 (7) when the cell pass saw a bond shorter than l_T1, after which the
+    forces are redone for the new network, record (8). A call starts with a cell pass at
+    step0 (forces only), so the state between calls (and at every return) is complete and a
+    run is the same however it is cut into calls. The batch tables of the cell pass are built
+    at the start of the call and after steps with T1 flips.
 
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
@@ -165,36 +167,37 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     kappa = fparams[P_KAPPA]
     v = fparams[P_V]
     lt1_sq = fparams[P_LT1] ** 2
+    # The cell pass measures bonds from the centred corners, a rounding away from the bond
+    # search's l^2: the margin makes sure it never misses a bond the search would take.
+    lt1_flag = lt1_sq * (1.0 + 1e-9)
     l_new = fparams[P_LNEW]
     E = bonds.shape[0]
     F = grad
-    U = force
+    order, batches, gv, ca, cs, w, gbuf, ebuf, acc = batch_buffers(
+        X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
+    n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv)
     F[:, :] = 0.0
-    perimeter_pass(X, bonds, kind, params, Lam, F)
-    # Cells batched by side number for the cell pass (rebuilt after T1 flips).
-    order, batches, cell_off, gv, ca, gbuf, acc = batch_buffers(X.shape[0], cell_sides.shape[0],
-                                                                cell_vertices.shape[1])
-    n_batches = build_batches(cell_vertices, cell_sides, order, batches, cell_off, gv)
+    bad, min_l2 = step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction, kind,
+                            params, K, A0, Lam, kappa, v, dt, active, False, F, w, gbuf, ebuf, acc)
     for s in range(n_steps):
         step = step0 + s
         if (n_series[0] + 1 > series.shape[0] or n_bl[0] + 1 > bl_buf.shape[0]
                 or n_events[0] + E > events.shape[0]):
             return s, STATUS_FLUSH, -1
-        # 1-2. area forces and traction (F already holds the perimeter forces).
-        bad = cell_pass_batched(X, order, batches, n_batches, cell_off, gv, polarity, traction,
-                                kind, params, K, A0, active, F, corners, cellw, ca, gbuf, acc)
+        # 1-2 were done by the last cell pass: F holds -dW/dX + f^a at step.
         if bad >= 0:
             return s, STATUS_INVERTED, bad
-        # 3-4. velocities, move, chord velocities (X is left unmoved when not finite).
-        s2 = vertex_pass(X, F, U, X_old, kind, params, dt)
+        # 3-4. velocities and move (X is left unmoved when not finite).
+        s2 = move_pass(X, F, X_old, kind, params, dt)
         if not is_finite(s2):
             return s, STATUS_NONFINITE, -1
-        # 5-6. springs and polarity.
-        corotate_pass(U, cell_vertices, cell_sides, corners, cellw, kind, params, polarity,
-                      traction, kappa, v, dt, active)
-        # 7. T1 candidates on the new positions, with the next step's perimeter forces.
-        n_cand = bond_pass(X, bonds, kind, params, Lam, F, lt1_sq, cand, cand_len)
-        if n_cand > 0:
+        # 5-6 of this step, then 1-2 of the next.
+        bad, min_l2 = step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction,
+                                kind, params, K, A0, Lam, kappa, v, dt, active, True, F, w, gbuf,
+                                ebuf, acc)
+        # 7. T1 on the new positions.
+        if min_l2 < lt1_flag:
+            n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
             n_touched = 0
             for idx in range(n_cand):
                 b = cand[idx]
@@ -229,14 +232,16 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                    touched_cells, n_touched)
                 for q in range(n_touched):
                     touched[touched_cells[q]] = False
-                n_batches = build_batches(cell_vertices, cell_sides, order, batches, cell_off, gv)
-                # Flipped vertices moved: redo the perimeter forces.
+                # New network: redo the forces of the next step.
+                n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv)
                 F[:, :] = 0.0
-                perimeter_pass(X, bonds, kind, params, Lam, F)
+                bad, min_l2 = step_pass(X, order, batches, n_batches, gv, ca, cs, polarity,
+                                        traction, kind, params, K, A0, Lam, kappa, v, dt, active,
+                                        False, F, w, gbuf, ebuf, acc)
 
-        # 8. record (X_old and U are free here: F keeps the perimeter forces).
+        # 8. record (X_old and force are free here: F keeps the next step's forces).
         if (step + 1) % record_stride == 0:
             record_sample(step + 1, X, cell_vertices, cell_sides, bonds, polarity, traction, kind,
                           params, fparams, active, counters, tracker, bl_prev, series, n_series,
-                          bl_buf, bl_step, n_bl, X_old, U, centres, sarea, scratch, lengths)
+                          bl_buf, bl_step, n_bl, X_old, force, centres, sarea, scratch, lengths)
     return n_steps, STATUS_DONE, -1

@@ -8,7 +8,6 @@ import numpy as np
 
 from . import dynamics as dyn
 from .errors import TopologyError, UnstableError
-from .kernels import fast_buffers
 from .mesh import Tissue
 
 SERIES_CAPACITY = 4096
@@ -82,8 +81,7 @@ class Simulation:
         self._work = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((N, 3)), np.zeros(N),
                       np.zeros((4, ms, 3)), np.zeros((V, 3)), np.zeros(E),
                       np.zeros(E, dtype=np.int64), np.zeros(E), np.zeros(N, dtype=np.bool_),
-                      np.zeros(4, dtype=np.int32), np.zeros(4 * E, dtype=np.int32),
-                      *fast_buffers(V, N, ms))
+                      np.zeros(4, dtype=np.int32), np.zeros(4 * E, dtype=np.int32))
 
     @property
     def dt(self) -> float:
