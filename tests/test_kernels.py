@@ -60,23 +60,46 @@ def _reference_step(t, dt, kappa, v, active):
     return F, X_new, U, pol, tr
 
 
+class FastPath:
+    """The fast kernels of one tissue: batch tables and work arrays, as ``advance`` sets them up."""
+
+    def __init__(self, t, dt=0.01, kappa=0.01, v=0.05, l2_short=0.0):
+        self.t, self.g = t, t.geometry
+        self.dt, self.kappa, self.v, self.l2_short = dt, kappa, v, l2_short
+        V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
+        (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.w,
+         self.lr, self.G, self.E, self.acc) = kn.batch_buffers(V, N, ms)
+        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, self.order, self.batches,
+                                   self.gv, self.vslot)
+
+    def cell_pass(self, X, pol, tr, active, corotate):
+        t = self.t
+        return kn.step_pass(X, self.order, self.batches, self.nb, self.gv, self.ca, self.cs,
+                            self.fo, pol, tr, self.g.kind, self.g.params, t.K, t.A0, t.Lambda,
+                            self.kappa, self.v, self.dt, self.l2_short, active, corotate, self.w,
+                            self.lr, self.G, self.E, self.acc)
+
+    def forces(self):
+        """The (V, 3) force gathered from the corner forces, as ``move_pass`` sums them."""
+        B = kn.BATCH
+        s = self.vslot
+        return np.stack([self.fo[s + d * B].sum(axis=1) for d in range(3)], axis=1)
+
+
 def _fast_step(t, dt, kappa, v, active):
-    g = t.geometry
     X = t.vertices.copy()
-    V, N = t.n_vertices, t.n_cells
-    F, U, X_old = np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((V, 3))
-    corners, cellw, fs = kn.fast_buffers(V, N, t.cell_vertices.shape[1])
-    kn.perimeter_pass(X, t.bonds, g.kind, g.params, t.Lambda, F)
-    bad = kn.cell_pass(X, t.cell_vertices, t.cell_sides, t.polarity, t.traction, g.kind, g.params,
-                       t.K, t.A0, active, F, corners, cellw, fs)
-    assert bad == -1
-    F_copy = F.copy()
-    s2 = kn.vertex_pass(X, F, U, X_old, g.kind, g.params, dt)
-    assert np.isfinite(s2)
+    V = t.n_vertices
+    fp = FastPath(t, dt, kappa, v)
     pol, tr = t.polarity.copy(), t.traction.copy()
-    kn.corotate_pass(U, t.cell_vertices, t.cell_sides, corners, cellw, g.kind, g.params, pol, tr,
-                     kappa, v, dt, active)
-    return F_copy, X, U, pol, tr
+    bad, _ = fp.cell_pass(X, pol, tr, active, False)
+    assert bad == -1
+    F = fp.forces()
+    X_old = np.zeros((V, 3))
+    s2 = kn.move_pass(X, fp.fo, fp.vslot, X_old, t.geometry.kind, t.geometry.params, dt)
+    assert np.isfinite(s2)
+    U = t.geometry.displacement(X_old, X) / dt
+    fp.cell_pass(X, pol, tr, active, True)
+    return F, X, U, pol, tr
 
 
 @pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
@@ -185,29 +208,64 @@ def test_inverted_cell_is_reported():
     assert sim.step == 0
 
 
-@pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
-def test_batched_cell_pass_matches_the_scalar_one(tissues, which):
-    t = tissues[which].copy()
+def _flipped(t):
+    """A copy of ``t`` with its three shortest bonds flipped: several side numbers."""
+    t = t.copy()
     rng = np.random.default_rng(4)
     t.traction[:] = rng.normal(0.05, 0.02, t.n_cells)
-    # Cells of several side numbers, some batches partly filled: flip a few short bonds.
     for b in np.argsort(t.bond_lengths())[:3]:
         out4 = np.zeros(4, dtype=np.int32)
         t1_flip(int(b), t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds,
                 t.vertex_bonds, t.geometry.kind, t.geometry.params, 0.05, out4)
-    g = t.geometry
-    V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
-    corners_a, cellw_a, fs = kn.fast_buffers(V, N, ms)
-    corners_b, cellw_b, _ = kn.fast_buffers(V, N, ms)
-    Fa, Fb = np.zeros((V, 3)), np.zeros((V, 3))
-    bad_a = kn.cell_pass(t.vertices, t.cell_vertices, t.cell_sides, t.polarity, t.traction, g.kind,
-                         g.params, t.K, t.A0, True, Fa, corners_a, cellw_a, fs)
-    order, batches, cell_off, gv, ca, gbuf, acc = kn.batch_buffers(V, N, ms)
-    nb = kn.build_batches(t.cell_vertices, t.cell_sides, order, batches, cell_off, gv)
-    assert len(set(batches[:nb, 0])) >= 3  # several side numbers
-    bad_b = kn.cell_pass_batched(t.vertices, order, batches, nb, cell_off, gv, t.polarity, t.traction,
-                                 g.kind, g.params, t.K, t.A0, True, Fb, corners_b, cellw_b, ca, gbuf, acc)
-    assert bad_a == bad_b
-    assert np.abs(Fa - Fb).max() <= 1e-13 * np.abs(Fa).max()
-    np.testing.assert_allclose(cellw_b, cellw_a, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(corners_b, corners_a, rtol=1e-12, atol=1e-14)
+    return t
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
+def test_cell_pass_forces_and_short_bonds_after_flips(tissues, which):
+    t = _flipped(tissues[which])
+    ref = _reference_step(t, 0.01, 0.01, 0.05, True)[0]
+    lengths = t.bond_lengths()
+    l_short = np.sort(lengths)[5]
+    fp = FastPath(t, l2_short=l_short ** 2)
+    sides = fp.batches[:fp.nb, 0]
+    assert len(set(sides)) >= 3 and (fp.batches[:fp.nb, 1] < kn.BATCH).any()
+    # Every vertex has three corners, each corner of a real lane belongs to one vertex.
+    assert len(np.unique(fp.vslot)) == 3 * t.n_vertices
+    bad, n_short = fp.cell_pass(t.vertices.copy(), t.polarity.copy(), t.traction.copy(), True,
+                                False)
+    assert bad == -1
+    assert n_short == 2 * np.count_nonzero(lengths < l_short)  # each bond seen by two cells
+    F = fp.forces()
+    assert np.abs(F - ref).max() <= 1e-12 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("angle", [3e-3, 0.05, 0.4])
+def test_large_rotations_use_the_exact_formula(tissues, angle):
+    """A rigid rotation by ``angle`` in one step: beyond 1e-2 the series is not used."""
+    t = tissues[0]
+    X0 = t.vertices.copy()
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + np.sin(angle) * Kx + (1 - np.cos(angle)) * Kx @ Kx
+    X1 = X0 @ R.T
+    dt = 0.01
+    # Reference: corotate_and_load with the chord velocities of that motion.
+    V, N = t.n_vertices, t.n_cells
+    centres, sa, grad = np.zeros((N, 3)), np.zeros(N), np.zeros((V, 3))
+    energy_gradient_kernel(X0, t.cell_vertices, t.cell_sides, t.geometry.kind, t.geometry.params,
+                           t.K, t.A0, t.Lambda, grad, centres, sa,
+                           np.zeros((4, t.cell_vertices.shape[1], 3)))
+    pol_r, tr_r = t.polarity.copy(), t.traction.copy()
+    corotate_and_load(X0, (X1 - X0) / dt, t.cell_vertices, t.cell_sides, centres, t.geometry.kind,
+                      t.geometry.params, pol_r, tr_r, 0.01, 0.05, dt, True)
+    fp = FastPath(t, dt, 0.01, 0.05)
+    pol, tr = t.polarity.copy(), t.traction.copy()
+    fp.cell_pass(X0.copy(), pol, tr, True, False)
+    fp.cell_pass(X1.copy(), pol, tr, True, True)
+    assert np.abs(pol - pol_r).max() <= 1e-12
+    assert np.abs(tr - tr_r).max() <= 1e-12 * np.abs(tr_r).max()
+    # The traction in the forces uses the exactly rotated polarity too.
+    t1 = t.copy()
+    t1.vertices[:], t1.polarity[:], t1.traction[:] = X1, pol_r, tr_r
+    ref = _reference_step(t1, dt, 0.01, 0.05, True)[0]
+    assert np.abs(fp.forces() - ref).max() <= 1e-12 * np.abs(ref).max()

@@ -172,31 +172,30 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     lt1_flag = lt1_sq * (1.0 + 1e-9)
     l_new = fparams[P_LNEW]
     E = bonds.shape[0]
-    F = grad
-    order, batches, gv, ca, cs, w, gbuf, ebuf, acc = batch_buffers(
+    order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
         X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
-    n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv)
-    F[:, :] = 0.0
-    bad, min_l2 = step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction, kind,
-                            params, K, A0, Lam, kappa, v, dt, active, False, F, w, gbuf, ebuf, acc)
+    n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
+    bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
+                             kind, params, K, A0, Lam, kappa, v, dt, lt1_flag, active, False, w,
+                             lr, gbuf, ebuf, acc)
     for s in range(n_steps):
         step = step0 + s
         if (n_series[0] + 1 > series.shape[0] or n_bl[0] + 1 > bl_buf.shape[0]
                 or n_events[0] + E > events.shape[0]):
             return s, STATUS_FLUSH, -1
-        # 1-2 were done by the last cell pass: F holds -dW/dX + f^a at step.
+        # 1-2 were done by the last cell pass: fo holds the corner forces at step.
         if bad >= 0:
             return s, STATUS_INVERTED, bad
         # 3-4. velocities and move (X is left unmoved when not finite).
-        s2 = move_pass(X, F, X_old, kind, params, dt)
+        s2 = move_pass(X, fo, vslot, X_old, kind, params, dt)
         if not is_finite(s2):
             return s, STATUS_NONFINITE, -1
         # 5-6 of this step, then 1-2 of the next.
-        bad, min_l2 = step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction,
-                                kind, params, K, A0, Lam, kappa, v, dt, active, True, F, w, gbuf,
-                                ebuf, acc)
+        bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
+                                 traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
+                                 active, True, w, lr, gbuf, ebuf, acc)
         # 7. T1 on the new positions.
-        if min_l2 < lt1_flag:
+        if n_short > 0:
             n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
             n_touched = 0
             for idx in range(n_cand):
@@ -233,15 +232,14 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                 for q in range(n_touched):
                     touched[touched_cells[q]] = False
                 # New network: redo the forces of the next step.
-                n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv)
-                F[:, :] = 0.0
-                bad, min_l2 = step_pass(X, order, batches, n_batches, gv, ca, cs, polarity,
-                                        traction, kind, params, K, A0, Lam, kappa, v, dt, active,
-                                        False, F, w, gbuf, ebuf, acc)
+                n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
+                bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
+                                         traction, kind, params, K, A0, Lam, kappa, v, dt,
+                                         lt1_flag, active, False, w, lr, gbuf, ebuf, acc)
 
-        # 8. record (X_old and force are free here: F keeps the next step's forces).
+        # 8. record (grad, force and X_old are free here).
         if (step + 1) % record_stride == 0:
             record_sample(step + 1, X, cell_vertices, cell_sides, bonds, polarity, traction, kind,
                           params, fparams, active, counters, tracker, bl_prev, series, n_series,
-                          bl_buf, bl_step, n_bl, X_old, force, centres, sarea, scratch, lengths)
+                          bl_buf, bl_step, n_bl, grad, force, centres, sarea, scratch, lengths)
     return n_steps, STATUS_DONE, -1

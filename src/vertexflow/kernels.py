@@ -36,11 +36,8 @@ import numpy as np
 from ._jit import kernel
 from .active import rotate, solve3
 from .geometry import disp, normal_dir, put_back, tangent_on
-
-#: Below this squared angle the rotation uses the Taylor series (|theta| < 1e-2: the
-#: series to theta^6 is exact in double precision).
-SMALL_ANGLE_SQ = 1e-4
-
+from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
+                     SMALL_ANGLE_SQ, rotate_series, rsqrt)
 
 @kernel
 def is_finite(x):
@@ -54,22 +51,6 @@ def is_finite(x):
 
 
 @kernel
-def rotate_series(px, py, pz, wx, wy, wz, th2):
-    """``active.rotate`` by its series to order th^6, ``th2 = |w|^2``: exact in double
-    precision for |th| < 1e-2 (``cos th``, ``sin th / th`` and ``(1 - cos th)/th2``)."""
-    c = 1.0 - th2 * (0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0)))
-    sc = 1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 * (1.0 / 5040.0)))
-    oc = 0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 * (1.0 / 40320.0)))
-    wdp = (wx * px + wy * py + wz * pz) * oc
-    cx = wy * pz - wz * py
-    cy = wz * px - wx * pz
-    cz = wx * py - wy * px
-    return (px * c + cx * sc + wx * wdp,
-            py * c + cy * sc + wy * wdp,
-            pz * c + cz * sc + wz * wdp)
-
-
-@kernel
 def rotate_fast(px, py, pz, wx, wy, wz):
     """``active.rotate`` (Rodrigues, angle |w| about w/|w|) with the series for small angles."""
     th2 = wx * wx + wy * wy + wz * wz
@@ -78,25 +59,18 @@ def rotate_fast(px, py, pz, wx, wy, wz):
     return rotate_series(px, py, pz, wx, wy, wz, th2)
 
 
-# --- The fused step over batches of cells with the same side number (SIMD layout) -----------
+# --- The cell pass over batches of cells with the same side number (SIMD layout) ------------
 #
-# Cells are grouped by side number M and cut into batches of BATCH lanes (the last batch of a
-# side number padded with copies of its first cell, whose results are never written out). A
-# batch's per-corner arrays are structures of arrays with the fixed row stride BATCH:
-# coordinate d of corner k of lane j at ``base + (3 k + d) * BATCH + j``. Every lane loop runs
-# over all BATCH lanes, a compile-time trip count, so LLVM turns it into straight vector code
-# with no scalar remainder.
+# The layout is that of ``_lanes``; the last batch of a side number is padded with copies of
+# its first cell, whose results are never written out. Every lane loop runs over all BATCH
+# lanes, a compile-time trip count, so that LLVM turns it into straight vector code.
 
-#: Lanes per batch (the row stride of the batch layout).
-BATCH = 16
-
-# Rows of the per-lane accumulator array ``acc`` (ACC_ROWS, BATCH).
-(R_X0, R_S, R_AREA, R_CS, R_GS, R_N, R_Q, R_MOM, R_GAM, R_MIN, R_P, R_F, R_PR, R_TH, R_K,
- R_H) = (0, 3, 6, 7, 10, 13, 16, 19, 25, 28, 29, 32, 33, 36, 37, 40)
-ACC_ROWS = 41
-# Rows of the per-batch persistent lane state ``cs``: the centre and the inertia at t.
-(S_XC, S_I) = (0, 3)
-CS_ROWS = 9
+# Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_generic``: mean offset,
+# centre, area, summed c.n, summed gradient, normal, rolling q, second moments, torque,
+# force coefficients.
+(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H) = (0, 3, 6, 7, 8, 11, 14, 17,
+                                                                    23, 26, 29)
+ACC_ROWS = 30
 
 
 @kernel
@@ -106,26 +80,33 @@ def batch_buffers(n_vertices, n_cells, max_sides):
     order (N + BATCH,) int32, batch table (N + max_sides, 4) int32 (M, lanes, first cell in
     ``order``, corner base), gv (bound,) int32, ca (3 bound,) float64 (each batch's corners
     ``a_k = X_k - Xc``, kept from one step to the next), cs ((N + max_sides) CS_ROWS BATCH,)
-    float64, w, G, E (3 max_sides BATCH,) float64 scratch, acc (ACC_ROWS BATCH,) float64.
+    float64 (their centres and inertia, kept too), fo (3 bound,) float64 (the force on each
+    corner, same layout as ca), vslot (V, 3) int32 (each vertex's corners in fo); scratch:
+    w, G, E (3 max_sides BATCH,), Lr (LR_ROWS BATCH,), acc (ACC_ROWS BATCH,) float64.
     """
     nb = n_cells + max_sides
     bound = 3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
     ms = 3 * max_sides * BATCH
     return (np.zeros(n_cells + BATCH, dtype=np.int32), np.zeros((nb, 4), dtype=np.int32),
             np.zeros(bound, dtype=np.int32), np.zeros(3 * bound), np.zeros(nb * CS_ROWS * BATCH),
-            np.zeros(ms), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH))
+            np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
+            np.zeros(LR_ROWS * BATCH), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH))
 
 
 @kernel
-def build_batches(cell_vertices, cell_sides, order, batches, gv):
+def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
     """Group the cells by side number into batches of BATCH lanes; returns the number of batches.
 
     ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base):
     lane j < lanes is cell ``order[first + j]``, its corner k's vertex is
-    ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0.
+    ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0. ``vslot``
+    (V, 3) gets, for each vertex, the positions ``base + 3 k BATCH + j`` of its three corners
+    in the batch layout (coordinate d at ``+ d BATCH``), so that the move pass can gather the
+    corner forces instead of the cell pass scattering them.
     """
     N = cell_sides.shape[0]
     ms = cell_vertices.shape[1]
+    seen = np.zeros(vslot.shape[0], dtype=np.int32)
     n = 0
     nb = 0
     base = 0
@@ -146,7 +127,11 @@ def build_batches(cell_vertices, cell_sides, order, batches, gv):
             for k in range(M):
                 for j in range(BATCH):
                     c = order[s + j] if j < cnt else order[s]
-                    gv[g0 + k * BATCH + j] = cell_vertices[c, k]
+                    q = cell_vertices[c, k]
+                    gv[g0 + k * BATCH + j] = q
+                    if j < cnt:
+                        vslot[q, seen[q]] = base + 3 * k * BATCH + j
+                        seen[q] += 1
             base += 3 * M * BATCH
             nb += 1
             s += cnt
@@ -154,8 +139,210 @@ def build_batches(cell_vertices, cell_sides, order, batches, gv):
 
 
 @kernel
-def step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction, kind, params, K, A0,
-              Lam, kappa, v, dt, active, corotate, F, w, G, E, acc):
+def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short, active,
+                  corotate, G, E, acc):
+    """The cell pass of one batch of BATCH cells with M sides (the first ``n`` lanes real).
+
+    ``w`` (3 M BATCH) holds the lanes' vertex positions, ``A`` (3 M BATCH) their corners
+    ``a_k(t)`` from the last call (replaced by the new ones), ``C`` (CS_ROWS BATCH) their centres
+    and inertia (replaced), ``Lr`` (LR_ROWS BATCH) polarity and traction in and out. With
+    ``corotate`` the last step is finished first: springs (when ``active``) and the rotation
+    ``Omega dt = I^-1 sum_k a_k(t) x a_k(t + dt)`` by its series (``L_TH`` and ``L_W`` keep the
+    angle^2 and Omega dt for the exact formula where the series does not hold), then the
+    projection on the tangent plane at the new centre. Writes the force on each corner
+    (area, perimeter and traction) to ``Fo`` (3 M BATCH) and the summed ``c.n`` (twice the
+    signed area) to ``L_CN``; returns the number of the lanes' edges with a squared length
+    below ``l2_short``. ``G``, ``E`` (3 M BATCH) and ``acc`` (ACC_ROWS BATCH) are scratch.
+    """
+    B = BATCH
+    inv_m = 1.0 / M
+    n_short = 0
+    for j in range(B):
+        acc[R_S * B + j] = 0.0
+        acc[(R_S + 1) * B + j] = 0.0
+        acc[(R_S + 2) * B + j] = 0.0
+    for k in range(1, M):
+        for j in range(B):
+            dx, dy, dz = disp(kind, prm, w[j], w[B + j], w[2 * B + j], w[3 * k * B + j],
+                              w[(3 * k + 1) * B + j], w[(3 * k + 2) * B + j])
+            acc[R_S * B + j] += dx
+            acc[(R_S + 1) * B + j] += dy
+            acc[(R_S + 2) * B + j] += dz
+    for j in range(B):
+        sx = acc[R_S * B + j] * inv_m
+        sy = acc[(R_S + 1) * B + j] * inv_m
+        sz = acc[(R_S + 2) * B + j] * inv_m
+        acc[R_S * B + j] = sx
+        acc[(R_S + 1) * B + j] = sy
+        acc[(R_S + 2) * B + j] = sz
+        cx0 = w[j] + sx
+        cy0 = w[B + j] + sy
+        cz0 = w[2 * B + j] + sz
+        acc[R_XC * B + j] = cx0
+        acc[(R_XC + 1) * B + j] = cy0
+        acc[(R_XC + 2) * B + j] = cz0
+        nx, ny, nz = normal_dir(kind, prm, cx0, cy0, cz0)
+        acc[R_N * B + j] = nx
+        acc[(R_N + 1) * B + j] = ny
+        acc[(R_N + 2) * B + j] = nz
+        for r in range(R_AREA, R_N):
+            acc[r * B + j] = 0.0
+        for r in range(R_Q, ACC_ROWS):
+            acc[r * B + j] = 0.0
+    # Triangle k = (a_k, a_{k+1}) with unit normal t_k gives a_{k+1} x t_k / 2 to corner k
+    # and t_k x a_k / 2 to corner k+1 (dA/da); G_k = p_k + q_{k-1} sums both (times 2).
+    # Bond k runs from corner k to k+1: its unit vector goes to E_k.
+    for k in range(M):
+        kp = k + 1 if k + 1 < M else 0
+        for j in range(B):
+            x0 = w[j]
+            y0 = w[B + j]
+            z0 = w[2 * B + j]
+            ax, ay, az = disp(kind, prm, x0, y0, z0, w[3 * k * B + j], w[(3 * k + 1) * B + j],
+                              w[(3 * k + 2) * B + j])
+            ax -= acc[R_S * B + j]
+            ay -= acc[(R_S + 1) * B + j]
+            az -= acc[(R_S + 2) * B + j]
+            bx, by, bz = disp(kind, prm, x0, y0, z0, w[3 * kp * B + j], w[(3 * kp + 1) * B + j],
+                              w[(3 * kp + 2) * B + j])
+            bx -= acc[R_S * B + j]
+            by -= acc[(R_S + 1) * B + j]
+            bz -= acc[(R_S + 2) * B + j]
+            cx = ay * bz - az * by
+            cy = az * bx - ax * bz
+            cz = ax * by - ay * bx
+            c2 = cx * cx + cy * cy + cz * cz
+            cn = cx * acc[R_N * B + j] + cy * acc[(R_N + 1) * B + j] + cz * acc[(R_N + 2) * B + j]
+            # An inverted triangle counts negatively (oriented area, as in
+            # energy.energy_gradient_kernel); copysign keeps the loop free of branches.
+            ic = math.copysign(1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0, cn)
+            acc[R_AREA * B + j] += c2 * ic
+            acc[R_CN * B + j] += cn
+            tx = cx * ic
+            ty = cy * ic
+            tz = cz * ic
+            px = by * tz - bz * ty
+            py = bz * tx - bx * tz
+            pz = bx * ty - by * tx
+            G[3 * k * B + j] = px + acc[R_Q * B + j]
+            G[(3 * k + 1) * B + j] = py + acc[(R_Q + 1) * B + j]
+            G[(3 * k + 2) * B + j] = pz + acc[(R_Q + 2) * B + j]
+            qx = ty * az - tz * ay
+            qy = tz * ax - tx * az
+            qz = tx * ay - ty * ax
+            acc[R_Q * B + j] = qx
+            acc[(R_Q + 1) * B + j] = qy
+            acc[(R_Q + 2) * B + j] = qz
+            acc[R_GS * B + j] += px + qx
+            acc[(R_GS + 1) * B + j] += py + qy
+            acc[(R_GS + 2) * B + j] += pz + qz
+            acc[R_MOM * B + j] += ax * ax
+            acc[(R_MOM + 1) * B + j] += ay * ay
+            acc[(R_MOM + 2) * B + j] += az * az
+            acc[(R_MOM + 3) * B + j] += ax * ay
+            acc[(R_MOM + 4) * B + j] += ax * az
+            acc[(R_MOM + 5) * B + j] += ay * az
+            ex = bx - ax
+            ey = by - ay
+            ez = bz - az
+            l2 = ex * ex + ey * ey + ez * ez
+            # An integer sum (it vectorises) over the real lanes (copies would count twice).
+            n_short += np.int64(l2 < l2_short) * np.int64(j < n)
+            il = rsqrt(l2)
+            E[3 * k * B + j] = ex * il
+            E[(3 * k + 1) * B + j] = ey * il
+            E[(3 * k + 2) * B + j] = ez * il
+            # Torque of the last step, a_k(t) x a_k(t + dt); then keep a_k(t + dt).
+            ox = A[3 * k * B + j]
+            oy = A[(3 * k + 1) * B + j]
+            oz = A[(3 * k + 2) * B + j]
+            acc[R_GAM * B + j] += oy * az - oz * ay
+            acc[(R_GAM + 1) * B + j] += oz * ax - ox * az
+            acc[(R_GAM + 2) * B + j] += ox * ay - oy * ax
+            A[3 * k * B + j] = ax
+            A[(3 * k + 1) * B + j] = ay
+            A[(3 * k + 2) * B + j] = az
+    for j in range(B):
+        G[j] += acc[R_Q * B + j]
+        G[B + j] += acc[(R_Q + 1) * B + j]
+        G[2 * B + j] += acc[(R_Q + 2) * B + j]
+    for j in range(B):
+        px = Lr[L_P * B + j]
+        py = Lr[(L_P + 1) * B + j]
+        pz = Lr[(L_P + 2) * B + j]
+        f = Lr[L_F * B + j]
+        cx0 = acc[R_XC * B + j]
+        cy0 = acc[(R_XC + 1) * B + j]
+        cz0 = acc[(R_XC + 2) * B + j]
+        if corotate:
+            wx, wy, wz = solve3(C[S_I * B + j], C[(S_I + 1) * B + j], C[(S_I + 2) * B + j],
+                                C[(S_I + 3) * B + j], C[(S_I + 4) * B + j],
+                                C[(S_I + 5) * B + j], acc[R_GAM * B + j],
+                                acc[(R_GAM + 1) * B + j], acc[(R_GAM + 2) * B + j])
+            if active:
+                dcx, dcy, dcz = disp(kind, prm, C[S_XC * B + j], C[(S_XC + 1) * B + j],
+                                     C[(S_XC + 2) * B + j], cx0, cy0, cz0)
+                f -= kappa * (px * dcx + py * dcy + pz * dcz - vdt)
+            th2 = wx * wx + wy * wy + wz * wz
+            Lr[L_TH * B + j] = th2
+            Lr[L_W * B + j] = wx
+            Lr[(L_W + 1) * B + j] = wy
+            Lr[(L_W + 2) * B + j] = wz
+            px, py, pz = rotate_series(px, py, pz, wx, wy, wz, th2)
+            nx = acc[R_N * B + j]
+            ny = acc[(R_N + 1) * B + j]
+            nz = acc[(R_N + 2) * B + j]
+            pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
+            px -= pn * nx
+            py -= pn * ny
+            pz -= pn * nz
+            ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
+            px *= ip
+            py *= ip
+            pz *= ip
+        Lr[L_PN * B + j] = px
+        Lr[(L_PN + 1) * B + j] = py
+        Lr[(L_PN + 2) * B + j] = pz
+        Lr[L_FN * B + j] = f
+        Lr[L_CN * B + j] = acc[R_CN * B + j]
+        pref = K * (0.5 * acc[R_AREA * B + j] - A0)
+        acc[R_H * B + j] = -0.5 * pref
+        kx = 0.5 * pref * inv_m * acc[R_GS * B + j]
+        ky = 0.5 * pref * inv_m * acc[(R_GS + 1) * B + j]
+        kz = 0.5 * pref * inv_m * acc[(R_GS + 2) * B + j]
+        if active:
+            s = f * inv_m
+            kx += s * px
+            ky += s * py
+            kz += s * pz
+        acc[R_K * B + j] = kx
+        acc[(R_K + 1) * B + j] = ky
+        acc[(R_K + 2) * B + j] = kz
+        sxx = acc[R_MOM * B + j]
+        syy = acc[(R_MOM + 1) * B + j]
+        szz = acc[(R_MOM + 2) * B + j]
+        C[S_XC * B + j] = cx0
+        C[(S_XC + 1) * B + j] = cy0
+        C[(S_XC + 2) * B + j] = cz0
+        C[S_I * B + j] = syy + szz
+        C[(S_I + 1) * B + j] = -acc[(R_MOM + 3) * B + j]
+        C[(S_I + 2) * B + j] = -acc[(R_MOM + 4) * B + j]
+        C[(S_I + 3) * B + j] = sxx + szz
+        C[(S_I + 4) * B + j] = -acc[(R_MOM + 5) * B + j]
+        C[(S_I + 5) * B + j] = sxx + syy
+    for k in range(M):
+        km = k - 1 if k > 0 else M - 1
+        for d in range(3):
+            for j in range(B):
+                Fo[(3 * k + d) * B + j] = (acc[R_H * B + j] * G[(3 * k + d) * B + j]
+                                           + acc[(R_K + d) * B + j]
+                                           + hl * (E[(3 * k + d) * B + j] - E[(3 * km + d) * B + j]))
+    return n_short
+
+
+@kernel
+def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K,
+              A0, Lam, kappa, v, dt, l2_short, active, corotate, w, Lr, G, E, acc):
     """Every cell's forces at the positions ``X``, and (``corotate``) the end of the last step.
 
     With ``corotate`` it first finishes the step that moved the vertices from the corners
@@ -163,24 +350,27 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction, kind
     ``active``) and the polarity rotation ``Rot(Omega dt)`` with
     ``Omega dt = I^-1 sum_k a_k(t) x a_k(t + dt)`` (the chord-velocity torque times dt: the
     ``u_alpha`` and ``a_k(t)`` parts vanish by ``sum a_k = 0``), then the tangent
-    re-projection at the new centre. Then it adds to ``F`` (V, 3) the area and perimeter forces
-    and the traction ``f p / M`` of every cell, and keeps the corners, centres and inertia
-    of these positions for the next call.
+    re-projection at the new centre. Then it writes to ``fo`` (batch layout) each cell's area,
+    perimeter and traction forces on its corners, for ``move_pass`` to gather, and keeps the
+    corners, centres and inertia of these positions (``ca``, ``cs``) for the next call
+    (``batch_cells`` per batch).
 
-    Returns (first cell with a non-positive signed area or -1, the smallest squared bond
-    length seen).
+    Returns (first cell with a non-positive signed area or -1, the number of cell edges with
+    a squared length below ``l2_short``: each short bond counts twice).
     """
     prm = params  # a tuple: already in registers
     B = BATCH
     hl = 0.5 * Lam  # each bond is in two cells, Lambda/2 each
+    vdt = v * dt
     bad = -1
-    min_l2 = np.inf
+    n_short = 0
     for b in range(n_batches):
         M = batches[b, 0]
         n = batches[b, 1]
         c0 = batches[b, 2]
         base = batches[b, 3]
         A = ca[base:base + 3 * M * B]
+        Fo = fo[base:base + 3 * M * B]
         vv = gv[base // 3:base // 3 + M * B]
         C = cs[b * CS_ROWS * B:(b + 1) * CS_ROWS * B]
         for k in range(M):
@@ -191,248 +381,77 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, polarity, traction, kind
                 w[(3 * k + 2) * B + j] = X[q, 2]
         for j in range(B):
             c = order[c0 + j] if j < n else order[c0]
-            acc[R_P * B + j] = polarity[c, 0]
-            acc[(R_P + 1) * B + j] = polarity[c, 1]
-            acc[(R_P + 2) * B + j] = polarity[c, 2]
-            acc[R_F * B + j] = traction[c]
-            acc[R_X0 * B + j] = w[j]
-            acc[(R_X0 + 1) * B + j] = w[B + j]
-            acc[(R_X0 + 2) * B + j] = w[2 * B + j]
-            acc[R_S * B + j] = 0.0
-            acc[(R_S + 1) * B + j] = 0.0
-            acc[(R_S + 2) * B + j] = 0.0
-        for k in range(M):
-            for j in range(B):
-                dx, dy, dz = disp(kind, prm, acc[R_X0 * B + j], acc[(R_X0 + 1) * B + j],
-                                  acc[(R_X0 + 2) * B + j], w[3 * k * B + j], w[(3 * k + 1) * B + j],
-                                  w[(3 * k + 2) * B + j])
-                w[3 * k * B + j] = dx
-                w[(3 * k + 1) * B + j] = dy
-                w[(3 * k + 2) * B + j] = dz
-                acc[R_S * B + j] += dx
-                acc[(R_S + 1) * B + j] += dy
-                acc[(R_S + 2) * B + j] += dz
+            Lr[L_P * B + j] = polarity[c, 0]
+            Lr[(L_P + 1) * B + j] = polarity[c, 1]
+            Lr[(L_P + 2) * B + j] = polarity[c, 2]
+            Lr[L_F * B + j] = traction[c]
+        n_short += batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short,
+                               active, corotate, G, E, acc)
         inv_m = 1.0 / M
-        for j in range(B):
-            sx = acc[R_S * B + j] * inv_m
-            sy = acc[(R_S + 1) * B + j] * inv_m
-            sz = acc[(R_S + 2) * B + j] * inv_m
-            acc[R_S * B + j] = sx
-            acc[(R_S + 1) * B + j] = sy
-            acc[(R_S + 2) * B + j] = sz
-            cx0 = acc[R_X0 * B + j] + sx
-            cy0 = acc[(R_X0 + 1) * B + j] + sy
-            cz0 = acc[(R_X0 + 2) * B + j] + sz
-            acc[R_X0 * B + j] = cx0
-            acc[(R_X0 + 1) * B + j] = cy0
-            acc[(R_X0 + 2) * B + j] = cz0
-            nx, ny, nz = normal_dir(kind, prm, cx0, cy0, cz0)
-            acc[R_N * B + j] = nx
-            acc[(R_N + 1) * B + j] = ny
-            acc[(R_N + 2) * B + j] = nz
-            for r in range(R_AREA, R_N):
-                acc[r * B + j] = 0.0
-            for r in range(R_Q, R_MIN):
-                acc[r * B + j] = 0.0
-            acc[R_MIN * B + j] = np.inf
-        for k in range(M):
-            for j in range(B):
-                w[3 * k * B + j] -= acc[R_S * B + j]
-                w[(3 * k + 1) * B + j] -= acc[(R_S + 1) * B + j]
-                w[(3 * k + 2) * B + j] -= acc[(R_S + 2) * B + j]
-        # Triangle k = (a_k, a_{k+1}) with unit normal t_k gives a_{k+1} x t_k / 2 to corner k
-        # and t_k x a_k / 2 to corner k+1 (dA/da); G_k = p_k + q_{k-1} sums both (times 2).
-        # Bond k runs from corner k to k+1: its unit vector goes to E_k.
-        for k in range(M):
-            kp = k + 1 if k + 1 < M else 0
-            for j in range(B):
-                ax = w[3 * k * B + j]
-                ay = w[(3 * k + 1) * B + j]
-                az = w[(3 * k + 2) * B + j]
-                bx = w[3 * kp * B + j]
-                by = w[(3 * kp + 1) * B + j]
-                bz = w[(3 * kp + 2) * B + j]
-                cx = ay * bz - az * by
-                cy = az * bx - ax * bz
-                cz = ax * by - ay * bx
-                c2 = cx * cx + cy * cy + cz * cz
-                ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
-                # An inverted triangle counts negatively (oriented area, as in
-                # energy.energy_gradient_kernel); copysign keeps the loop free of branches.
-                ic = math.copysign(ic, cx * acc[R_N * B + j] + cy * acc[(R_N + 1) * B + j]
-                                   + cz * acc[(R_N + 2) * B + j])
-                acc[R_AREA * B + j] += c2 * ic
-                acc[R_CS * B + j] += cx
-                acc[(R_CS + 1) * B + j] += cy
-                acc[(R_CS + 2) * B + j] += cz
-                tx = cx * ic
-                ty = cy * ic
-                tz = cz * ic
-                px = by * tz - bz * ty
-                py = bz * tx - bx * tz
-                pz = bx * ty - by * tx
-                G[3 * k * B + j] = px + acc[R_Q * B + j]
-                G[(3 * k + 1) * B + j] = py + acc[(R_Q + 1) * B + j]
-                G[(3 * k + 2) * B + j] = pz + acc[(R_Q + 2) * B + j]
-                qx = ty * az - tz * ay
-                qy = tz * ax - tx * az
-                qz = tx * ay - ty * ax
-                acc[R_Q * B + j] = qx
-                acc[(R_Q + 1) * B + j] = qy
-                acc[(R_Q + 2) * B + j] = qz
-                acc[R_GS * B + j] += px + qx
-                acc[(R_GS + 1) * B + j] += py + qy
-                acc[(R_GS + 2) * B + j] += pz + qz
-                acc[R_MOM * B + j] += ax * ax
-                acc[(R_MOM + 1) * B + j] += ay * ay
-                acc[(R_MOM + 2) * B + j] += az * az
-                acc[(R_MOM + 3) * B + j] += ax * ay
-                acc[(R_MOM + 4) * B + j] += ax * az
-                acc[(R_MOM + 5) * B + j] += ay * az
-                ex = bx - ax
-                ey = by - ay
-                ez = bz - az
-                l2 = ex * ex + ey * ey + ez * ez
-                il = 1.0 / np.sqrt(l2) if l2 > 0.0 else 0.0
-                E[3 * k * B + j] = ex * il
-                E[(3 * k + 1) * B + j] = ey * il
-                E[(3 * k + 2) * B + j] = ez * il
-                acc[R_MIN * B + j] = min(acc[R_MIN * B + j], l2)
-                # Torque of the last step: a_k(t) x a_k(t + dt).
-                ox = A[3 * k * B + j]
-                oy = A[(3 * k + 1) * B + j]
-                oz = A[(3 * k + 2) * B + j]
-                acc[R_GAM * B + j] += oy * az - oz * ay
-                acc[(R_GAM + 1) * B + j] += oz * ax - ox * az
-                acc[(R_GAM + 2) * B + j] += ox * ay - oy * ax
-        for j in range(B):
-            G[j] += acc[R_Q * B + j]
-            G[B + j] += acc[(R_Q + 1) * B + j]
-            G[2 * B + j] += acc[(R_Q + 2) * B + j]
-        if corotate:
-            # Springs (p at t) and the rotation, by the series of rotate_fast for every lane.
-            for j in range(B):
-                wx, wy, wz = solve3(C[S_I * B + j], C[(S_I + 1) * B + j], C[(S_I + 2) * B + j],
-                                    C[(S_I + 3) * B + j], C[(S_I + 4) * B + j],
-                                    C[(S_I + 5) * B + j], acc[R_GAM * B + j],
-                                    acc[(R_GAM + 1) * B + j], acc[(R_GAM + 2) * B + j])
-                acc[R_GAM * B + j] = wx
-                acc[(R_GAM + 1) * B + j] = wy
-                acc[(R_GAM + 2) * B + j] = wz
-                px = acc[R_P * B + j]
-                py = acc[(R_P + 1) * B + j]
-                pz = acc[(R_P + 2) * B + j]
-                if active:
-                    dcx, dcy, dcz = disp(kind, prm, C[S_XC * B + j], C[(S_XC + 1) * B + j],
-                                         C[(S_XC + 2) * B + j], acc[R_X0 * B + j],
-                                         acc[(R_X0 + 1) * B + j], acc[(R_X0 + 2) * B + j])
-                    acc[R_F * B + j] -= kappa * (px * dcx + py * dcy + pz * dcz - v * dt)
-                th2 = wx * wx + wy * wy + wz * wz
-                acc[R_TH * B + j] = th2
-                rx, ry, rz = rotate_series(px, py, pz, wx, wy, wz, th2)
-                acc[R_PR * B + j] = rx
-                acc[(R_PR + 1) * B + j] = ry
-                acc[(R_PR + 2) * B + j] = rz
-            for j in range(n):
-                if acc[R_TH * B + j] >= SMALL_ANGLE_SQ:  # rare: the exact formula
-                    rx, ry, rz = rotate(acc[R_P * B + j], acc[(R_P + 1) * B + j],
-                                        acc[(R_P + 2) * B + j], acc[R_GAM * B + j],
-                                        acc[(R_GAM + 1) * B + j], acc[(R_GAM + 2) * B + j])
-                    acc[R_PR * B + j] = rx
-                    acc[(R_PR + 1) * B + j] = ry
-                    acc[(R_PR + 2) * B + j] = rz
-            for j in range(B):
-                nx = acc[R_N * B + j]
-                ny = acc[(R_N + 1) * B + j]
-                nz = acc[(R_N + 2) * B + j]
-                px = acc[R_PR * B + j]
-                py = acc[(R_PR + 1) * B + j]
-                pz = acc[(R_PR + 2) * B + j]
-                pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
-                px -= pn * nx
-                py -= pn * ny
-                pz -= pn * nz
-                ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
-                acc[R_P * B + j] = px * ip
-                acc[(R_P + 1) * B + j] = py * ip
-                acc[(R_P + 2) * B + j] = pz * ip
-        # Per lane: force coefficients, the centre and inertia kept for the next call.
-        for j in range(B):
-            pref = K * (0.5 * acc[R_AREA * B + j] - A0)
-            kx = 0.5 * pref * inv_m * acc[R_GS * B + j]
-            ky = 0.5 * pref * inv_m * acc[(R_GS + 1) * B + j]
-            kz = 0.5 * pref * inv_m * acc[(R_GS + 2) * B + j]
-            if active:
-                s = acc[R_F * B + j] * inv_m
-                kx += s * acc[R_P * B + j]
-                ky += s * acc[(R_P + 1) * B + j]
-                kz += s * acc[(R_P + 2) * B + j]
-            acc[R_H * B + j] = -0.5 * pref
-            acc[R_K * B + j] = kx
-            acc[(R_K + 1) * B + j] = ky
-            acc[(R_K + 2) * B + j] = kz
-            sxx = acc[R_MOM * B + j]
-            syy = acc[(R_MOM + 1) * B + j]
-            szz = acc[(R_MOM + 2) * B + j]
-            C[S_XC * B + j] = acc[R_X0 * B + j]
-            C[(S_XC + 1) * B + j] = acc[(R_X0 + 1) * B + j]
-            C[(S_XC + 2) * B + j] = acc[(R_X0 + 2) * B + j]
-            C[S_I * B + j] = syy + szz
-            C[(S_I + 1) * B + j] = -acc[(R_MOM + 3) * B + j]
-            C[(S_I + 2) * B + j] = -acc[(R_MOM + 4) * B + j]
-            C[(S_I + 3) * B + j] = sxx + szz
-            C[(S_I + 4) * B + j] = -acc[(R_MOM + 5) * B + j]
-            C[(S_I + 5) * B + j] = sxx + syy
-        for j in range(3 * M * B):
-            A[j] = w[j]
-        # Per real cell: the checks, the new polarity and traction, and the scatter of forces.
         for j in range(n):
             c = order[c0 + j]
-            if not (acc[R_CS * B + j] * acc[R_N * B + j] + acc[(R_CS + 1) * B + j]
-                    * acc[(R_N + 1) * B + j] + acc[(R_CS + 2) * B + j]
-                    * acc[(R_N + 2) * B + j]) > 0.0 and (bad < 0 or c < bad):
+            if not Lr[L_CN * B + j] > 0.0 and (bad < 0 or c < bad):
                 bad = c
-            min_l2 = min(min_l2, acc[R_MIN * B + j])
+            px = Lr[L_PN * B + j]
+            py = Lr[(L_PN + 1) * B + j]
+            pz = Lr[(L_PN + 2) * B + j]
+            f = Lr[L_FN * B + j]
+            if corotate and Lr[L_TH * B + j] >= SMALL_ANGLE_SQ:
+                # Rare: an angle beyond the series, the exact formula (and its traction).
+                rx, ry, rz = rotate(Lr[L_P * B + j], Lr[(L_P + 1) * B + j],
+                                    Lr[(L_P + 2) * B + j], Lr[L_W * B + j],
+                                    Lr[(L_W + 1) * B + j], Lr[(L_W + 2) * B + j])
+                nx, ny, nz = normal_dir(kind, prm, C[S_XC * B + j], C[(S_XC + 1) * B + j],
+                                        C[(S_XC + 2) * B + j])
+                pn = (rx * nx + ry * ny + rz * nz) / (nx * nx + ny * ny + nz * nz)
+                rx -= pn * nx
+                ry -= pn * ny
+                rz -= pn * nz
+                ip = 1.0 / np.sqrt(rx * rx + ry * ry + rz * rz)
+                rx *= ip
+                ry *= ip
+                rz *= ip
+                if active:
+                    s = f * inv_m
+                    for k in range(M):
+                        Fo[3 * k * B + j] += s * (rx - px)
+                        Fo[(3 * k + 1) * B + j] += s * (ry - py)
+                        Fo[(3 * k + 2) * B + j] += s * (rz - pz)
+                px = rx
+                py = ry
+                pz = rz
             if corotate:
-                polarity[c, 0] = acc[R_P * B + j]
-                polarity[c, 1] = acc[(R_P + 1) * B + j]
-                polarity[c, 2] = acc[(R_P + 2) * B + j]
-                traction[c] = acc[R_F * B + j]
-            h = acc[R_H * B + j]
-            kx = acc[R_K * B + j]
-            ky = acc[(R_K + 1) * B + j]
-            kz = acc[(R_K + 2) * B + j]
-            km = M - 1
-            for k in range(M):
-                q = np.uint32(vv[k * B + j])
-                F[q, 0] += h * G[3 * k * B + j] + kx + hl * (E[3 * k * B + j] - E[3 * km * B + j])
-                F[q, 1] += (h * G[(3 * k + 1) * B + j] + ky
-                            + hl * (E[(3 * k + 1) * B + j] - E[(3 * km + 1) * B + j]))
-                F[q, 2] += (h * G[(3 * k + 2) * B + j] + kz
-                            + hl * (E[(3 * k + 2) * B + j] - E[(3 * km + 2) * B + j]))
-                km = k
-    return bad, min_l2
+                polarity[c, 0] = px
+                polarity[c, 1] = py
+                polarity[c, 2] = pz
+                traction[c] = f
+    return bad, n_short
 
 
 @kernel
-def move_pass(X, F, X_old, kind, params, dt):
-    """Velocity and move of every vertex; ``F`` is read and zeroed.
+def move_pass(X, fo, vslot, X_old, kind, params, dt):
+    """Velocity and move of every vertex from the corner forces ``fo`` of ``step_pass``.
 
-    ``u = (I - n n^T) F`` (zeta = 1), ``X <- put_back(X + u dt)``; the old positions go to
-    ``X_old``. Returns ``sum |u|^2``; when it is not finite, ``X`` is restored from ``X_old``
-    before returning, so nothing has moved.
+    ``F_m`` is the sum of vertex m's three corner forces (``vslot``), ``u = (I - n n^T) F``
+    (zeta = 1), ``X <- put_back(X + u dt)``; the old positions go to ``X_old``. Returns
+    ``sum |u|^2``; when it is not finite, ``X`` is restored from ``X_old`` before returning,
+    so nothing has moved.
     """
     prm = params  # a tuple: already in registers
+    B = BATCH
     s2 = 0.0
     V = X.shape[0]
     for m in range(V):
+        s0 = np.uint32(vslot[m, 0])
+        s1 = np.uint32(vslot[m, 1])
+        s3 = np.uint32(vslot[m, 2])
+        fx = fo[s0] + fo[s1] + fo[s3]
+        fy = fo[s0 + B] + fo[s1 + B] + fo[s3 + B]
+        fz = fo[s0 + 2 * B] + fo[s1 + 2 * B] + fo[s3 + 2 * B]
         x = X[m, 0]
         y = X[m, 1]
         z = X[m, 2]
-        ux, uy, uz = tangent_on(kind, prm, x, y, z, F[m, 0], F[m, 1], F[m, 2])
-        F[m, 0] = 0.0
-        F[m, 1] = 0.0
-        F[m, 2] = 0.0
+        ux, uy, uz = tangent_on(kind, prm, x, y, z, fx, fy, fz)
         s2 += ux * ux + uy * uy + uz * uz
         X_old[m, 0] = x
         X_old[m, 1] = y
