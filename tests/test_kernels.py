@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from vertexflow import kernels as kn
+from vertexflow._lanes import rotate_series
 from vertexflow.active import corotate_and_load, reproject_polarity, rotate
 from vertexflow.dynamics import velocities
 from vertexflow.energy import energy_gradient_kernel
@@ -113,15 +114,16 @@ def test_fused_step_matches_reference(tissues, which, active):
         assert np.abs(a - b).max() <= 1e-12 * scale, name
 
 
-def test_rotate_fast_matches_rodrigues():
+def test_rotation_series_matches_rodrigues_below_its_limit():
     rng = np.random.default_rng(0)
-    for th in (0.0, 1e-9, 1e-5, 3e-3, 9.9e-3, 1.01e-2, 0.3, 2.0):
+    assert np.sqrt(kn.SMALL_ANGLE_SQ) == pytest.approx(1e-2)
+    for th in (0.0, 1e-9, 1e-5, 3e-3, 9.99e-3):
         for _ in range(20):
             p = rng.normal(size=3)
             w = rng.normal(size=3)
             w *= th / max(np.linalg.norm(w), 1e-300)
             a = np.array(rotate(*p, *w))
-            b = np.array(kn.rotate_fast(*p, *w))
+            b = np.array(rotate_series(*p, *w, float(w @ w)))
             assert np.abs(a - b).max() <= 2e-15 * np.linalg.norm(p)
 
 

@@ -37,7 +37,7 @@ from ._jit import kernel
 from .active import rotate, solve3
 from .geometry import disp, normal_dir, put_back, tangent_on
 from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
-                     SMALL_ANGLE_SQ, rotate_series, rsqrt)
+                     SMALL_ANGLE_SQ, rotate_series, rsqrt, tangent_unit)
 
 @kernel
 def is_finite(x):
@@ -48,15 +48,6 @@ def is_finite(x):
     comparison survives (no 'nnan'/'ninf' flag lets it assume the answer).
     """
     return abs(x) < np.inf
-
-
-@kernel
-def rotate_fast(px, py, pz, wx, wy, wz):
-    """``active.rotate`` (Rodrigues, angle |w| about w/|w|) with the series for small angles."""
-    th2 = wx * wx + wy * wy + wz * wz
-    if th2 >= SMALL_ANGLE_SQ:
-        return rotate(px, py, pz, wx, wy, wz)
-    return rotate_series(px, py, pz, wx, wy, wz, th2)
 
 
 # --- The cell pass over batches of cells with the same side number (SIMD layout) ------------
@@ -289,17 +280,8 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             Lr[(L_W + 1) * B + j] = wy
             Lr[(L_W + 2) * B + j] = wz
             px, py, pz = rotate_series(px, py, pz, wx, wy, wz, th2)
-            nx = acc[R_N * B + j]
-            ny = acc[(R_N + 1) * B + j]
-            nz = acc[(R_N + 2) * B + j]
-            pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
-            px -= pn * nx
-            py -= pn * ny
-            pz -= pn * nz
-            ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
-            px *= ip
-            py *= ip
-            pz *= ip
+            px, py, pz = tangent_unit(px, py, pz, acc[R_N * B + j], acc[(R_N + 1) * B + j],
+                                      acc[(R_N + 2) * B + j])
         Lr[L_PN * B + j] = px
         Lr[(L_PN + 1) * B + j] = py
         Lr[(L_PN + 2) * B + j] = pz
@@ -403,14 +385,7 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
                                     Lr[(L_W + 1) * B + j], Lr[(L_W + 2) * B + j])
                 nx, ny, nz = normal_dir(kind, prm, C[S_XC * B + j], C[(S_XC + 1) * B + j],
                                         C[(S_XC + 2) * B + j])
-                pn = (rx * nx + ry * ny + rz * nz) / (nx * nx + ny * ny + nz * nz)
-                rx -= pn * nx
-                ry -= pn * ny
-                rz -= pn * nz
-                ip = 1.0 / np.sqrt(rx * rx + ry * ry + rz * rz)
-                rx *= ip
-                ry *= ip
-                rz *= ip
+                rx, ry, rz = tangent_unit(rx, ry, rz, nx, ny, nz)
                 if active:
                     s = f * inv_m
                     for k in range(M):
