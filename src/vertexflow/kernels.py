@@ -10,11 +10,12 @@ that both give the same step to rounding. A step is two passes:
   BATCH cells runs in vector registers. Per cell it first finishes the previous step (springs,
   polarity rotation and tangent re-projection, from the corners ``a_k(t)`` it kept) and then
   computes the centre, area, area gradient, the perimeter forces (``Lambda/2`` per cell and
-  bond: each bond is in two cells) and the traction ``f_alpha p_alpha / M``, scattered into the
-  force. It also returns the shortest bond, so the T1 search over bonds (``short_bonds``) runs
-  only on steps that need it.
-* **Move pass** (``move_pass``): tangent projection, the move and ``put_back``, with
-  ``n = X/R`` on the sphere (``|X| = R`` there after ``put_back``).
+  bond: each bond is in two cells) and the traction ``f_alpha p_alpha / M``, and writes the
+  force on each corner. It also counts the edges shorter than ``l_T1``, so that the T1 search
+  over bonds (``short_bonds``) runs only on steps that need it.
+* **Move pass** (``move_pass``): each vertex's force as the sum of its three corner forces
+  (a gather, not a scatter), tangent projection, the move and ``put_back``, with ``n = X/R``
+  on the sphere (``|X| = R`` there after ``put_back``).
 
 The co-rotation needs no velocities: with ``a_k = X_k - Xc``, ``u_m = (X_m(t+dt) - X_m(t))/dt``
 and ``sum_k a_k = 0``, ``dt sum_k a_k(t) x (u_k - u_alpha) = sum_k a_k(t) x a_k(t + dt)``, and
@@ -39,6 +40,7 @@ from .geometry import disp, normal_dir, put_back, tangent_on
 from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
                      SMALL_ANGLE_SQ, rotate_series, rsqrt, tangent_unit)
 
+
 @kernel
 def is_finite(x):
     """``x`` is neither NaN nor infinite.
@@ -56,7 +58,7 @@ def is_finite(x):
 # its first cell, whose results are never written out. Every lane loop runs over all BATCH
 # lanes, a compile-time trip count, so that LLVM turns it into straight vector code.
 
-# Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_generic``: mean offset,
+# Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_cells``: mean offset,
 # centre, area, summed c.n, summed gradient, normal, rolling q, second moments, torque,
 # force coefficients.
 (R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H) = (0, 3, 6, 7, 8, 11, 14, 17,
