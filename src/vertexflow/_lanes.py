@@ -65,13 +65,3 @@ def rotate_series(px, py, pz, wx, wy, wz, th2):
             py * c + cy * sc + wy * wdp,
             pz * c + cz * sc + wz * wdp)
 
-
-@kernel
-def tangent_unit(px, py, pz, nx, ny, nz):
-    """``p - (p.n) n / |n|^2``, normalised: p projected on the plane normal to ``n`` (any length)."""
-    pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
-    px -= pn * nx
-    py -= pn * ny
-    pz -= pn * nz
-    ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
-    return px * ip, py * ip, pz * ip

@@ -70,16 +70,23 @@ def solve3(i00, i01, i02, i11, i12, i22, bx, by, bz):
 
 
 @kernel
-def set_tangent_unit(polarity, c, px, py, pz, nx, ny, nz):
-    """``polarity[c]`` <- (p - (p.n) n) / |p - (p.n) n|: tangent to the unit normal n, unit length."""
-    pn = px * nx + py * ny + pz * nz
+def tangent_unit(px, py, pz, nx, ny, nz):
+    """``p - (p.n) n / |n|^2``, normalised: p projected on the plane normal to ``n`` (any length)."""
+    pn = (px * nx + py * ny + pz * nz) / (nx * nx + ny * ny + nz * nz)
     px -= pn * nx
     py -= pn * ny
     pz -= pn * nz
     ip = 1.0 / np.sqrt(px * px + py * py + pz * pz)
-    polarity[c, 0] = px * ip
-    polarity[c, 1] = py * ip
-    polarity[c, 2] = pz * ip
+    return px * ip, py * ip, pz * ip
+
+
+@kernel
+def set_tangent_unit(polarity, c, px, py, pz, nx, ny, nz):
+    """``polarity[c]`` <- ``tangent_unit(p, n)``: tangent at the normal n, unit length."""
+    qx, qy, qz = tangent_unit(px, py, pz, nx, ny, nz)
+    polarity[c, 0] = qx
+    polarity[c, 1] = qy
+    polarity[c, 2] = qz
 
 
 @kernel

@@ -35,10 +35,10 @@ import math
 import numpy as np
 
 from ._jit import kernel
-from .active import rotate, solve3
+from .active import rotate, solve3, tangent_unit
 from .geometry import disp, normal_dir, put_back, tangent_on
 from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
-                     SMALL_ANGLE_SQ, rotate_series, rsqrt, tangent_unit)
+                     SMALL_ANGLE_SQ, rotate_series, rsqrt)
 
 
 @kernel
@@ -99,7 +99,7 @@ def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
     """
     N = cell_sides.shape[0]
     ms = cell_vertices.shape[1]
-    seen = np.zeros(vslot.shape[0], dtype=np.int32)
+    vslot[:, :] = -1
     n = 0
     nb = 0
     base = 0
@@ -123,8 +123,10 @@ def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
                     q = cell_vertices[c, k]
                     gv[g0 + k * BATCH + j] = q
                     if j < cnt:
-                        vslot[q, seen[q]] = base + 3 * k * BATCH + j
-                        seen[q] += 1
+                        r = 0
+                        while vslot[q, r] >= 0:
+                            r += 1
+                        vslot[q, r] = base + 3 * k * BATCH + j
             base += 3 * M * BATCH
             nb += 1
             s += cnt
