@@ -11,7 +11,7 @@ import vertexflow as vf
 from vertexflow.config import dt_max
 from vertexflow.cli import app
 from vertexflow.errors import TopologyError
-from vertexflow.runner import check_state, run_simulation
+from vertexflow.runner import run_simulation
 from vertexflow.topology import REFUSAL_REASONS, t1
 
 FAST = settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,

@@ -223,9 +223,9 @@ def _demo_figure(run, png: Path) -> None:
     import matplotlib.pyplot as plt
 
     try:
-        from .viz import plot_loading, plot_state
+        from .viz import plot_state
     except ImportError:
-        plot_loading = plot_state = None
+        plot_state = None
     s = run.series
     kappa = run.config["kappa"]
     if plot_state is not None:

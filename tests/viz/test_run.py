@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 
 import imageio.v2 as iio
 import matplotlib.pyplot as plt

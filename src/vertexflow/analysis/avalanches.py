@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, as_rng, get_axis
+from ._base import AnalysisBase, get_axis
 
 __all__ = ["Avalanches", "compare_velocities", "plot_scan", "plot_velocity_check"]
 

@@ -304,7 +304,7 @@ class FlowCurve(AnalysisBase):
             g = np.linspace(0, x.max() * 1.05, 50)
             ax.plot(g, r.F_c_inf + r.fss_amplitude * g, "k-",
                     label=rf"$\nu={r.nu:.3f}\pm{r.nu_err:.3f}$, $F_c(\infty)={r.F_c_inf:.5g}$")
-            ax.set_xlabel(rf"$N^{{-1/(d\nu)}}$")
+            ax.set_xlabel(r"$N^{-1/(d\nu)}$")
             ax.legend(fontsize="small")
         ax.set_ylabel(r"$F_c(N)$")
         return ax

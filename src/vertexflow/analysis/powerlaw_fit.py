@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy import optimize, special, stats
 
-from ._base import AnalysisBase, Results, as_rng, get_axis
+from ._base import AnalysisBase, as_rng, get_axis
 
 __all__ = ["PowerLawFit", "bounded_power_law_mle", "power_law_ks"]
 
