@@ -12,15 +12,16 @@ def rotation_matrix(axis, angle):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-def corotate(t, X_new, dt, kappa=0.0, v=0.0, load=False):
-    """One co-rotation step of ``t``'s polarities for prescribed new positions."""
+def corotate(t, X_new, dt, kappa=0.0, v=0.0, load=False, rot=1.0):
+    """One co-rotation step of ``t``'s polarities for prescribed new positions
+    (``rot = 0.0``: the ``project`` transport, re-projection only)."""
     _, _ = energy_and_gradient(t)
     centres = t.centres()
     U = (X_new - t.vertices) / dt
     pol, tr = t.polarity.copy(), t.traction.copy()
     g = t.geometry
     corotate_and_load(t.vertices, U, t.cell_vertices, t.cell_sides, centres, g.kind, g.params,
-                      pol, tr, kappa, v, dt, load)
+                      pol, tr, kappa, v, dt, load, rot)
     return pol, tr
 
 
@@ -42,6 +43,33 @@ def test_rigid_rotation_rotates_every_polarity_alike(omega):
     err = np.abs(work.polarity - pol).max()
     assert err < 20 * (omega * dt) ** 2 + 1e-12, err
     np.testing.assert_allclose(np.linalg.norm(work.polarity, axis=1), 1.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize("cell", [0, 17, 63])
+def test_project_leaves_polarity_under_a_rotation_about_the_cell_centre(cell):
+    """A rigid rotation about the axis through a cell's centre keeps that centre and its
+    tangent plane: ``project`` leaves the polarity exactly as it was, ``corotate`` turns it by
+    the rotation angle about the normal."""
+    t = vf.sphere_tissue(100, 4)
+    angle, dt = 0.02, 0.01
+    axis = t.centres()[cell]
+    Rm = rotation_matrix(axis, angle)
+    X_new = t.vertices @ Rm.T
+    proj, _ = corotate(t, X_new, dt, rot=0.0)
+    co, _ = corotate(t, X_new, dt, rot=1.0)
+    # The centre of the rotated cell is where it was: only a re-projection onto the same plane.
+    n = axis / np.linalg.norm(axis)
+    p = t.polarity[cell]
+    want = p - (p @ n) * n
+    np.testing.assert_allclose(proj[cell], want / np.linalg.norm(want), atol=1e-13)
+    np.testing.assert_allclose(co[cell], Rm @ p, atol=0.02 * angle ** 2)  # chord velocities: O(angle^3)
+    assert np.arccos(np.clip(co[cell] @ proj[cell], -1, 1)) == pytest.approx(angle, rel=1e-3)
+    # Every other cell: tangent at its new centre and unit, nothing more.
+    c_new = t.centres() @ Rm.T
+    for c in range(t.n_cells):
+        nc = c_new[c] / np.linalg.norm(c_new[c])
+        q = t.polarity[c] - (t.polarity[c] @ nc) * nc
+        np.testing.assert_allclose(proj[c], q / np.linalg.norm(q), atol=1e-12)
 
 
 def test_static_tissue_leaves_polarities_unchanged():

@@ -39,7 +39,10 @@ def test_config_file_round_trip(tmp_path):
     p.write_text("n_cells = 50\nkappa = 0.02\n")
     assert make_config(**load_config_file(p)).kappa == 0.02
     p.write_text("[config]\nn_cells = 60\n")
-    assert load_config_file(p) == {"n_cells": 60}
+    # A run's [config] table without format_version is format 1: it co-rotated its polarities
+    # and started from plain Voronoi cells, and loads so whatever today's defaults are.
+    assert load_config_file(p) == {"n_cells": 60, "polarity_transport": "corotate", "conventions": "model",
+                                   "initial_points": "voronoi"}
     p.write_text("n_cells = \n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config_file(p)

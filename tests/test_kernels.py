@@ -37,8 +37,10 @@ def tissues():
     return out
 
 
-def _reference_step(t, dt, kappa, v, active):
-    """One smooth step (no T1) by the reference kernels; returns (F, X, U, polarity, traction)."""
+def _reference_step(t, dt, kappa, v, active, rot=1.0):
+    """One smooth step (no T1) by the reference kernels; returns (F, X, U, polarity, traction).
+
+    ``rot``: 1.0 co-rotates the polarities, 0.0 only re-projects them (``project``)."""
     g = t.geometry
     X = t.vertices.copy()
     V, N = t.n_vertices, t.n_cells
@@ -57,7 +59,7 @@ def _reference_step(t, dt, kappa, v, active):
     U = g.displacement(X, X_new) / dt
     pol, tr = t.polarity.copy(), t.traction.copy()
     corotate_and_load(X, U, t.cell_vertices, t.cell_sides, centres, g.kind, g.params, pol, tr,
-                      kappa, v, dt, active)
+                      kappa, v, dt, active, rot)
     return F, X_new, U, pol, tr
 
 
@@ -73,11 +75,11 @@ class FastPath:
         self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, self.order, self.batches,
                                    self.gv, self.vslot)
 
-    def cell_pass(self, X, pol, tr, active, corotate):
+    def cell_pass(self, X, pol, tr, active, corotate, rot=1.0):
         t = self.t
         return kn.step_pass(X, self.order, self.batches, self.nb, self.gv, self.ca, self.cs,
                             self.fo, pol, tr, self.g.kind, self.g.params, t.K, t.A0, t.Lambda,
-                            self.kappa, self.v, self.dt, self.l2_short, active, corotate, self.w,
+                            self.kappa, self.v, self.dt, self.l2_short, active, corotate, rot, self.w,
                             self.lr, self.G, self.E, self.acc)
 
     def forces(self):
@@ -87,7 +89,7 @@ class FastPath:
         return np.stack([self.fo[s + d * B].sum(axis=1) for d in range(3)], axis=1)
 
 
-def _fast_step(t, dt, kappa, v, active):
+def _fast_step(t, dt, kappa, v, active, rot=1.0):
     X = t.vertices.copy()
     V = t.n_vertices
     fp = FastPath(t, dt, kappa, v)
@@ -99,16 +101,17 @@ def _fast_step(t, dt, kappa, v, active):
     s2 = kn.move_pass(X, fp.fo, fp.vslot, X_old, t.geometry.kind, t.geometry.params, dt)
     assert np.isfinite(s2)
     U = t.geometry.displacement(X_old, X) / dt
-    fp.cell_pass(X, pol, tr, active, True)
+    fp.cell_pass(X, pol, tr, active, True, rot)
     return F, X, U, pol, tr
 
 
+@pytest.mark.parametrize("rot", [1.0, 0.0], ids=["corotate", "project"])
 @pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
 @pytest.mark.parametrize("active", [True, False], ids=["active", "relax"])
-def test_fused_step_matches_reference(tissues, which, active):
+def test_fused_step_matches_reference(tissues, which, active, rot):
     t = tissues[which]
-    ref = _reference_step(t, 0.01, 0.01, 0.05, active)
-    fast = _fast_step(t, 0.01, 0.01, 0.05, active)
+    ref = _reference_step(t, 0.01, 0.01, 0.05, active, rot)
+    fast = _fast_step(t, 0.01, 0.01, 0.05, active, rot)
     for name, a, b in zip(("force", "X", "U", "polarity", "traction"), ref, fast):
         scale = max(np.abs(a).max(), 1e-300)
         assert np.abs(a - b).max() <= 1e-12 * scale, name
@@ -127,14 +130,14 @@ def test_rotation_series_matches_rodrigues_below_its_limit():
             assert np.abs(a - b).max() <= 2e-15 * np.linalg.norm(p)
 
 
-def _reference_run(t, n_steps, dt, kappa, v, l_T1, t1_ratio, active):
+def _reference_run(t, n_steps, dt, kappa, v, l_T1, t1_ratio, active, rot=1.0):
     """Step-by-step loop of the reference kernels with the T1 rules of ``dynamics``."""
     t = t.copy()
     g = t.geometry
     events = []
     out4 = np.zeros(4, dtype=np.int32)
     for step in range(n_steps):
-        _, X, _, pol, tr = _reference_step(t, dt, kappa, v, active)
+        _, X, _, pol, tr = _reference_step(t, dt, kappa, v, active, rot)
         t.vertices[:] = X
         t.polarity[:] = pol
         t.traction[:] = tr
@@ -176,6 +179,25 @@ def test_short_run_matches_reference_loop(active):
     validate(s)
 
 
+def test_project_transport_run_matches_reference_loop():
+    t = sphere_tissue(200, seed=1)
+    t.traction[:] = 0.05
+    kw = dict(dt=0.01, kappa=0.01, v=0.01, l_T1=0.04, t1_ratio=1.25)
+    ref, ref_events = _reference_run(t, 150, active=True, rot=0.0, **kw)
+    sim = Simulation(t, record_stride=50, polarity_transport="project", **kw)
+    assert sim.polarity_transport == "project"
+    chunk = sim.advance(150)
+    assert len(ref_events) > 0
+    np.testing.assert_array_equal(chunk.events, ref_events)
+    s = sim.tissue
+    for a, b in ((s.vertices, ref.vertices), (s.polarity, ref.polarity), (s.traction, ref.traction)):
+        assert np.abs(a - b).max() <= 1e-10 * max(np.abs(b).max(), 1e-300)
+    # The two transports part: co-rotation turns the polarities away from the projected ones.
+    co = Simulation(t, record_stride=50, **kw)
+    co.advance(150)
+    assert np.abs(co.tissue.polarity - s.polarity).max() > 1e-4
+
+
 def test_flat_run_matches_reference_loop():
     t = periodic_voronoi(64, seed=2)
     t.traction[:] = 0.05
@@ -205,7 +227,7 @@ def test_inverted_cell_is_reported():
     cell = t.cell_vertices[7, : t.cell_sides[7]]
     t.cell_vertices[7, : t.cell_sides[7]] = cell[::-1]  # clockwise: negative signed area
     sim = Simulation(t, dt=0.01, kappa=0.01, v=0.01, l_T1=0.002)
-    with pytest.raises(UnstableError, match="cell 7 inverted"):
+    with pytest.raises(UnstableError, match=r"cell 7 \(\d+ sides; area .*\) inverted"):
         sim.advance(3)
     assert sim.step == 0
 
@@ -259,7 +281,7 @@ def test_large_rotations_use_the_exact_formula(tissues, angle):
                            np.zeros((4, t.cell_vertices.shape[1], 3)))
     pol_r, tr_r = t.polarity.copy(), t.traction.copy()
     corotate_and_load(X0, (X1 - X0) / dt, t.cell_vertices, t.cell_sides, centres, t.geometry.kind,
-                      t.geometry.params, pol_r, tr_r, 0.01, 0.05, dt, True)
+                      t.geometry.params, pol_r, tr_r, 0.01, 0.05, dt, True, 1.0)
     fp = FastPath(t, dt, 0.01, 0.05)
     pol, tr = t.polarity.copy(), t.traction.copy()
     fp.cell_pass(X0.copy(), pol, tr, True, False)

@@ -4,7 +4,8 @@ Each cell alpha pulls with force ``f_alpha p_alpha`` spread evenly over its M ve
 Its traction magnitude follows a spring whose anchor moves at speed ``v`` along ``p_alpha``:
 ``d f_alpha/dt = -kappa (p_alpha . u_alpha - v)``. Polarities are carried by the cell's own
 rotation ``Omega = I_alpha^-1 Gamma0`` (a zero co-rotational derivative) and kept unit and
-tangent at the cell centre.
+tangent at the cell centre. The ``project`` polarity transport (the authors' code) drops the
+rotation and keeps only the re-projection onto the tangent plane and the normalisation.
 """
 
 from __future__ import annotations
@@ -91,7 +92,7 @@ def set_tangent_unit(polarity, c, px, py, pz, nx, ny, nz):
 
 @kernel
 def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params,
-                      polarity, traction, kappa, v, dt, load):
+                      polarity, traction, kappa, v, dt, load, rot):
     """Polarity co-rotation and spring update for one step, in place.
 
     Parameters
@@ -104,6 +105,8 @@ def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params
     traction : (N,) f_alpha, advanced by ``-kappa (p(t) . u_alpha - v) dt`` when ``load``.
     kappa, v, dt : spring stiffness, anchor speed, time step.
     load : bool, False during passive relaxation (springs frozen).
+    rot : float, factor of the rotation ``Omega dt``: 1.0 co-rotates (``corotate``), 0.0 keeps
+        only the re-projection and normalisation (``project``, the authors' transport).
     """
     for c in range(cell_sides.shape[0]):
         m = cell_sides[c]
@@ -154,7 +157,7 @@ def corotate_and_load(X_old, U, cell_vertices, cell_sides, centres, kind, params
         pz = polarity[c, 2]
         if load:
             traction[c] -= kappa * (px * ux + py * uy + pz * uz - v) * dt
-        px, py, pz = rotate(px, py, pz, ox * dt, oy * dt, oz * dt)
+        px, py, pz = rotate(px, py, pz, rot * ox * dt, rot * oy * dt, rot * oz * dt)
         nx, ny, nz = normal(kind, params, cx + ux * dt, cy + uy * dt, cz + uz * dt)
         set_tangent_unit(polarity, c, px, py, pz, nx, ny, nz)
 

@@ -27,7 +27,23 @@ FLAGS = {
     "cells": "n_cells", "lambda_": "Lambda", "kappa": "kappa", "v": "v", "dt": "dt", "l_t1": "l_T1",
     "t1_ratio": "t1_ratio", "seed": "seed", "until": "until", "relax": "relax",
     "record_every": "record_every", "snapshot_every": "snapshot_every", "geometry": "geometry",
+    "conventions": "conventions", "polarity_transport": "polarity_transport", "points": "initial_points",
+    "lloyd_steps": "lloyd_steps", "initial": "initial_file", "initial_format": "initial_format",
 }
+
+
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"vertexflow {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version that every run records, and exit.")):
+    """Vertex-model simulations of epithelial tissues driven by random cell traction."""
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -140,6 +156,14 @@ def run(
     relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [100]."),
     record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [min(1, run/1000)]."),
     snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [start and end only]."),
+    conventions: Optional[str] = typer.Option(None, "--conventions", help="'model' (MODEL.md) or 'authors' (Lambda 0.2, "
+                                              "project, l_T1 0.04, t1_ratio 1.25, relax 50); flags override [model]."),
+    polarity_transport: Optional[str] = typer.Option(None, "--polarity-transport",
+                                                     help="'corotate' (turn with the cell) or 'project' (re-project only) [corotate]."),
+    points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [voronoi]."),
+    lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [1]."),
+    initial: Optional[Path] = typer.Option(None, "--initial", help="Start from this tissue file (.txt: the authors' format, .vtu, .vtk)."),
+    initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [from the extension]."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ConfigError
+from .errors import ConfigError, VertexflowError
 
 #: Explicit Euler is limited by the area-elastic modes (stiffness ~K): at Lambda = 0.1 a
 #: relaxing N = 200 tissue integrates at dt = 0.16 and inverts cells within a few steps at
@@ -29,11 +29,23 @@ DT_STABLE = 0.15
 DT_SPRING = 3.0
 
 #: Version of the layout of a run's config.toml; 1 is the layout without ``format_version``.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 #: Side of a regular hexagon of area A0 = 1: the typical bond length of a relaxed tissue.
 TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
 
-_INT_FIELDS = ("n_cells", "seed")
+_INT_FIELDS = ("n_cells", "seed", "lloyd_steps")
+#: Fields that take a name or a path, not a number.
+_TEXT_FIELDS = ("geometry", "polarity_transport", "conventions", "initial_points", "initial_file",
+                "initial_format", "initial_sha256")
+
+#: Named sets of conventions. ``model`` is MODEL.md's text (the field defaults); ``authors``
+#: is what the authors' published code does, in vertexflow's units (MODEL.md, last section;
+#: docs/conventions.md gives the reason for each item). Explicit values override a preset.
+CONVENTIONS: dict[str, dict[str, Any]] = {
+    "model": {},
+    "authors": {"Lambda": 0.2, "polarity_transport": "project", "l_T1": 0.04, "t1_ratio": 1.25,
+                "relax": 50.0},
+}
 
 
 #: A collapsing short bond closes at about 2 Lambda per time unit. Once ``Lambda dt > l_T1`` it
@@ -67,6 +79,14 @@ class RunConfig(BaseModel):
     ``v t``), ``record_every`` (time units between samples; default ``min(1, duration/1000)``)
     and ``snapshot_every`` (time units between full-state snapshots; default: only the start
     and the end of driving).
+
+    Conventions: ``polarity_transport`` (``corotate``: polarities turn with the cell, MODEL.md;
+    ``project``: only re-projected onto the tangent plane, the authors' code) and
+    ``conventions``, the preset (``CONVENTIONS``) whose values fill the fields not given.
+    Initial tissue: ``initial_points`` (``voronoi``: Voronoi cells of uniform random centres;
+    ``lloyd``: the same after ``lloyd_steps`` Lloyd iterations, see ``mesh.sphere_tissue``),
+    or a tissue file ``initial_file`` (``initial_format`` from its extension when not given;
+    ``initial_sha256`` is filled in from the file and checked when the run starts).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -84,6 +104,13 @@ class RunConfig(BaseModel):
     relax: float = Field(100.0, ge=0.0)
     record_every: float | None = Field(None, gt=0.0)
     snapshot_every: float | None = Field(None, gt=0.0)
+    polarity_transport: Literal["corotate", "project"] = "corotate"
+    conventions: Literal["model", "authors"] = "model"
+    initial_points: Literal["voronoi", "lloyd"] = "voronoi"
+    lloyd_steps: int = Field(1, ge=1, le=100)
+    initial_file: str | None = None
+    initial_format: Literal["topospam", "vtu", "vtk"] | None = None
+    initial_sha256: str | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -91,14 +118,26 @@ class RunConfig(BaseModel):
         # Lax coercion would take True for 1 and "40" for 40; a config file never means that.
         if not isinstance(data, dict):
             return data
+        data = {k: (str(v) if isinstance(v, Path) else v) for k, v in data.items()}
+        for key in _TEXT_FIELDS:
+            value = data.get(key)
+            if value is not None and not isinstance(value, (str, Path)):
+                raise ValueError(f"{key}: must be a name or a path (got {value!r})")
         for key, value in data.items():
-            if key not in cls.model_fields or key == "geometry" or value is None:
+            if key not in cls.model_fields or key in _TEXT_FIELDS or value is None:
                 continue
             if isinstance(value, (bool, str)) or not hasattr(value, "__float__"):
                 kind = "an integer" if key in _INT_FIELDS else "a number"
                 raise ValueError(f"{key}: must be {kind} (got {value!r})")
             if key in _INT_FIELDS and float(value) != int(value):
                 raise ValueError(f"{key}: must be an integer (got {value!r})")
+        data = _apply_conventions(data)
+        resolved = all(data.get(k) is not None for k in ("initial_format", "initial_sha256", "n_cells", "geometry"))
+        if data.get("initial_file") is not None and not resolved:
+            # A configuration that records all of these (a run's config.toml) is taken as it
+            # is, so that a run resumes from its checkpoint even if the file has moved; the
+            # runner checks the file against the hash whenever it reads it.
+            data = _resolve_initial_file(data)
         return data
 
     @model_validator(mode="after")
@@ -123,6 +162,8 @@ class RunConfig(BaseModel):
         if 0 < self.relax < self.dt:
             raise ValueError(f"relax = {self.relax:g} is shorter than one step (dt = {self.dt:g}): "
                              "use relax = 0 or at least dt")
+        if self.initial_file is None and (self.initial_format is not None or self.initial_sha256 is not None):
+            raise ValueError("initial_format and initial_sha256 describe an initial_file, and none is given")
         return self
 
     @property
@@ -143,6 +184,44 @@ class RunConfig(BaseModel):
     def steps(self, time: float) -> int:
         """Number of whole steps covering ``time``."""
         return int(round(time / self.dt))
+
+
+def _apply_conventions(data: dict) -> dict:
+    name = data.get("conventions", "model")
+    if name not in CONVENTIONS:
+        return data  # the field's own check names the allowed values
+    return {**CONVENTIONS[name], **{k: v for k, v in data.items() if v is not None}}
+
+
+def _resolve_initial_file(data: dict) -> dict:
+    """Check the initial tissue file and fill in what it determines: its format (from the
+    extension), its SHA-256, ``n_cells`` and ``geometry`` (refused when given and different)."""
+    from .tissue_io import TissueFileError, file_sha256, format_of, read_tissue
+
+    data = dict(data)
+    path = Path(data["initial_file"]).expanduser()
+    if not path.is_file():
+        raise ValueError(f"initial_file: {path} does not exist or is not a file")
+    try:
+        fmt = data.get("initial_format") or format_of(path)
+    except ValueError as err:
+        raise ValueError(f"initial_format: {err}") from None
+    try:
+        tissue = read_tissue(path, fmt)
+    except (TissueFileError, VertexflowError, ValueError) as err:
+        raise ValueError(f"initial_file: {path} is not a usable tissue: {err}") from None
+    for key, have in (("n_cells", tissue.n_cells), ("geometry", tissue.geometry.name)):
+        given = data.get(key)
+        if given is not None and given != have:
+            raise ValueError(f"{key}: {given!r} was given, but initial_file {path} holds a tissue with "
+                             f"{key} = {have!r}")
+        data[key] = have
+    digest = file_sha256(path)
+    if data.get("initial_sha256") not in (None, digest):
+        raise ValueError(f"initial_file: {path} has changed since this configuration was written (its "
+                         f"SHA-256 is {digest}, the configuration records {data['initial_sha256']})")
+    data.update(initial_file=str(path.resolve()), initial_format=fmt, initial_sha256=digest)
+    return data
 
 
 def _explain(err: ValidationError) -> str:
@@ -201,8 +280,14 @@ def check_format_version(version: Any, path: Path | str = "config") -> None:
 def _migrate(values: dict[str, Any], version: int) -> dict[str, Any]:
     """Bring parameters of config format ``version`` to the current one.
 
-    Format 1 -> 2 added ``format_version`` only: the parameters are unchanged.
+    Format 1 -> 2 added ``format_version`` only: the parameters are unchanged. Format 3 added
+    the conventions and the initial tissue; a run of an earlier format co-rotated its
+    polarities and started from plain Voronoi cells, whatever today's defaults are.
     """
+    if version < 3:
+        values.setdefault("polarity_transport", "corotate")
+        values.setdefault("conventions", "model")
+        values.setdefault("initial_points", "voronoi")
     return values
 
 

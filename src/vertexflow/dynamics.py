@@ -8,6 +8,7 @@ One step, from the state at time t (positions X, polarities p, tractions f):
     4. move + project     : X <- put_back(X + u dt); u <- (X(t+dt) - X(t))/dt (chord velocity)
     5. springs            : f_alpha += -kappa (p_alpha . u_alpha - v) dt      (p at t)
     6. polarity           : p <- Rot(Omega dt) p, Omega = I_alpha^-1 Gamma0; tangent at new Xc, |p|=1
+                            (polarity_transport 'project': no rotation, only tangent and |p|=1)
     7. T1                 : bonds shorter than l_T1 flipped, shortest first, ties by index,
                             skipping bonds whose cells an earlier flip of the step touched;
                             polarities of the flipped cells re-projected
@@ -45,7 +46,10 @@ C_DEFERRED = 4
 N_COUNTERS = 5
 
 # Indices into the float64 ``fparams`` array.
-P_K, P_A0, P_LAMBDA, P_KAPPA, P_V, P_DT, P_LT1, P_LNEW = range(8)
+P_K, P_A0, P_LAMBDA, P_KAPPA, P_V, P_DT, P_LT1, P_LNEW, P_ROT = range(9)
+N_FPARAMS = 9
+#: ``fparams[P_ROT]`` for each polarity transport: the factor of the co-rotation ``Omega dt``.
+ROTATION_FACTOR = {"corotate": 1.0, "project": 0.0}
 
 # Columns of the series buffer.
 SERIES_VARS = ("time", "vt", "F", "W", "n_t1", "mean_speed")
@@ -171,12 +175,13 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     # search's l^2: the margin makes sure it never misses a bond the search would take.
     lt1_flag = lt1_sq * (1.0 + 1e-9)
     l_new = fparams[P_LNEW]
+    rot = fparams[P_ROT]
     E = bonds.shape[0]
     order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
         X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
     n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
     bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
-                             kind, params, K, A0, Lam, kappa, v, dt, lt1_flag, active, False, w,
+                             kind, params, K, A0, Lam, kappa, v, dt, lt1_flag, active, False, rot, w,
                              lr, gbuf, ebuf, acc)
     for s in range(n_steps):
         step = step0 + s
@@ -193,7 +198,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
         # 5-6 of this step, then 1-2 of the next.
         bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                  traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
-                                 active, True, w, lr, gbuf, ebuf, acc)
+                                 active, True, rot, w, lr, gbuf, ebuf, acc)
         # 7. T1 on the new positions.
         if n_short > 0:
             n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
@@ -235,7 +240,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                 n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
                 bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                          traction, kind, params, K, A0, Lam, kappa, v, dt,
-                                         lt1_flag, active, False, w, lr, gbuf, ebuf, acc)
+                                         lt1_flag, active, False, rot, w, lr, gbuf, ebuf, acc)
 
         # 8. record (grad, force and X_old are free here).
         if (step + 1) % record_stride == 0:

@@ -135,7 +135,7 @@ def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
 
 @kernel
 def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short, active,
-                  corotate, G, E, acc):
+                corotate, rot, G, E, acc):
     """The cell pass of one batch of BATCH cells with M sides (the first ``n`` lanes real).
 
     ``w`` (3 M BATCH) holds the lanes' vertex positions, ``A`` (3 M BATCH) their corners
@@ -144,7 +144,8 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
     ``corotate`` the last step is finished first: springs (when ``active``) and the rotation
     ``Omega dt = I^-1 sum_k a_k(t) x a_k(t + dt)`` by its series (``L_TH`` and ``L_W`` keep the
     angle^2 and Omega dt for the exact formula where the series does not hold), then the
-    projection on the tangent plane at the new centre. Writes the force on each corner
+    projection on the tangent plane at the new centre. ``rot`` (1.0 or 0.0) scales the
+    rotation: 0.0 is the ``project`` polarity transport (only the re-projection). Writes the force on each corner
     (area, perimeter and traction) to ``Fo`` (3 M BATCH) and the summed ``c.n`` (twice the
     signed area) to ``L_CN``; returns the number of the lanes' edges with a squared length
     below ``l2_short``. ``G``, ``E`` (3 M BATCH) and ``acc`` (ACC_ROWS BATCH) are scratch.
@@ -274,6 +275,10 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
                                 C[(S_I + 3) * B + j], C[(S_I + 4) * B + j],
                                 C[(S_I + 5) * B + j], acc[R_GAM * B + j],
                                 acc[(R_GAM + 1) * B + j], acc[(R_GAM + 2) * B + j])
+            # A factor, not a branch, so that the lane loop stays straight vector code.
+            wx *= rot
+            wy *= rot
+            wz *= rot
             if active:
                 dcx, dcy, dcz = disp(kind, prm, C[S_XC * B + j], C[(S_XC + 1) * B + j],
                                      C[(S_XC + 2) * B + j], cx0, cy0, cz0)
@@ -328,7 +333,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
 
 @kernel
 def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K,
-              A0, Lam, kappa, v, dt, l2_short, active, corotate, w, Lr, G, E, acc):
+              A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc):
     """Every cell's forces at the positions ``X``, and (``corotate``) the end of the last step.
 
     With ``corotate`` it first finishes the step that moved the vertices from the corners
@@ -336,7 +341,8 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
     ``active``) and the polarity rotation ``Rot(Omega dt)`` with
     ``Omega dt = I^-1 sum_k a_k(t) x a_k(t + dt)`` (the chord-velocity torque times dt: the
     ``u_alpha`` and ``a_k(t)`` parts vanish by ``sum a_k = 0``), then the tangent
-    re-projection at the new centre. Then it writes to ``fo`` (batch layout) each cell's area,
+    re-projection at the new centre (``rot`` = 0.0 drops the rotation and keeps the
+    re-projection: the ``project`` polarity transport). Then it writes to ``fo`` (batch layout) each cell's area,
     perimeter and traction forces on its corners, for ``move_pass`` to gather, and keeps the
     corners, centres and inertia of these positions (``ca``, ``cs``) for the next call
     (``batch_cells`` per batch).
@@ -372,7 +378,7 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
             Lr[(L_P + 2) * B + j] = polarity[c, 2]
             Lr[L_F * B + j] = traction[c]
         n_short += batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short,
-                               active, corotate, G, E, acc)
+                               active, corotate, rot, G, E, acc)
         inv_m = 1.0 / M
         for j in range(n):
             c = order[c0 + j]

@@ -256,25 +256,33 @@ def _tangent_unit(geometry, points: np.ndarray, rng: np.random.Generator) -> np.
     return p / np.linalg.norm(p, axis=1, keepdims=True)
 
 
-def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
-                  A0: float = 1.0) -> Tissue:
-    """A random spherical tissue: Voronoi cells of ``n_cells`` uniform random centres.
+#: Initial point processes of ``sphere_tissue`` and ``periodic_tissue``.
+POINT_PROCESSES = ("voronoi", "lloyd")
 
-    Centres are uniform on the sphere of radius ``R = sqrt(N A0 / (4 pi))``; the cells are their
-    spherical Voronoi diagram; polarities are uniform in the tangent plane at each cell's centre
-    (drawn from an independent stream); tractions are 0.
 
-    >>> t = sphere_tissue(50, seed=1)
-    >>> t.vertices.shape, t.bonds.shape
-    ((96, 3), (144, 2))
-    """
-    if int(n_cells) != n_cells or n_cells < 4:
-        raise ValueError(f"n_cells must be an integer >= 4 for a sphere, got {n_cells}")
-    n_cells = int(n_cells)
-    geometry = Sphere.for_cells(n_cells, A0)
-    streams = random_streams(seed)
-    pts = streams[STREAM_CENTRES].normal(size=(n_cells, 3))
-    pts *= geometry.radius / np.linalg.norm(pts, axis=1, keepdims=True)
+def _check_points(points: str, lloyd_steps: int) -> None:
+    if points not in POINT_PROCESSES:
+        raise ValueError(f"points must be one of {', '.join(POINT_PROCESSES)}, got {points!r}")
+    if isinstance(lloyd_steps, bool) or int(lloyd_steps) != lloyd_steps or not 1 <= lloyd_steps <= 100:
+        raise ValueError(f"lloyd_steps must be an integer from 1 to 100, got {lloyd_steps!r}")
+
+
+def _polygon_centroids(X: np.ndarray, cells: list[np.ndarray], geometry) -> np.ndarray:
+    """Area centroids (N, 3) of the polygons ``X[cell]``, by the fan of triangles about the
+    vertex mean (minimum image on the torus); on the sphere pushed back onto it."""
+    out = np.empty((len(cells), 3))
+    for c, cell in enumerate(cells):
+        x = X[cell]
+        y = x[0] + geometry.displacement(x[0], x)
+        m = y.mean(axis=0)
+        a, b = y - m, np.roll(y, -1, axis=0) - m
+        w = np.linalg.norm(np.cross(a, b), axis=1)
+        out[c] = m + ((a + b) / 3.0 * w[:, None]).sum(axis=0) / w.sum()
+    return geometry.put_back(out)
+
+
+def _sphere_cells(pts: np.ndarray, geometry: Sphere) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Vertices (V, 3) and counter-clockwise cells of the spherical Voronoi diagram of ``pts``."""
     sv = SphericalVoronoi(pts, radius=geometry.radius)
     sv.sort_vertices_of_regions()
     X = geometry.put_back(np.asarray(sv.vertices, float))
@@ -286,34 +294,14 @@ def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float 
         if np.sum(np.cross(a, np.roll(a, -1, axis=0)) @ x.mean(axis=0)) < 0:
             cell = cell[::-1]
         cells.append(cell)
-    cv, cs, vc, bonds, vb = build_topology(cells, X.shape[0])
-    tissue = Tissue(X, cv, cs, vc, bonds, vb, np.zeros((n_cells, 3)), np.zeros(n_cells), geometry,
-                    K=K, A0=A0, Lambda=Lambda, meta={"seed": int(seed)})
-    tissue.polarity = _tangent_unit(geometry, tissue.centres(), streams[STREAM_POLARITY])
-    validate(tissue)
-    return tissue
+    return X, cells
 
 
-def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
-                    A0: float = 1.0) -> Tissue:
-    """A random flat tissue: periodic Voronoi cells of ``n_cells`` uniform random points.
-
-    The box is the square of area ``n_cells * A0``; the periodic Voronoi diagram is taken from
-    the 3 x 3 tiling of the points, keeping the cells of the central copy and identifying
-    vertices modulo the box. Polarities are uniform unit vectors in the plane (independent
-    stream), tractions 0. Same random streams as ``sphere_tissue``.
-
-    >>> t = periodic_tissue(50, seed=1)
-    >>> t.vertices.shape, t.bonds.shape
-    ((100, 3), (150, 2))
-    """
-    if int(n_cells) != n_cells or n_cells < 16:
-        raise ValueError(f"n_cells must be an integer >= 16 for a periodic box, got {n_cells}")
-    n_cells = int(n_cells)
-    box = PeriodicBox.for_cells(n_cells, A0)
+def _periodic_cells(pts: np.ndarray, box: PeriodicBox) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Vertices (V, 3) and counter-clockwise cells of the periodic Voronoi diagram of ``pts``
+    (N, 2): the 3 x 3 tiling, the cells of the central copy, vertices identified modulo the box."""
+    n_cells = pts.shape[0]
     L = box.Lx
-    streams = random_streams(seed)
-    pts = streams[STREAM_CENTRES].uniform(0.0, L, size=(n_cells, 2))
     shifts = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], float) * L
     vor = Voronoi(np.concatenate([pts + sh for sh in shifts]))  # shift (0, 0) is block 4
     grid = 1e-7 * L
@@ -335,13 +323,80 @@ def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: floa
         if np.cross(a, np.roll(a, -1, axis=0))[:, 2].sum() < 0:
             cell = cell[::-1]
         cells.append(np.array(cell))
-    X = np.array(verts)
+    return np.array(verts), cells
+
+
+def _voronoi_tissue(pts, geometry, cells_of, points, lloyd_steps, seed, streams, K, A0, Lambda):
+    """The tissue of the Voronoi cells of ``pts``, after ``lloyd_steps`` Lloyd iterations
+    (each generator moved to its cell's centroid) when ``points == 'lloyd'``."""
+    X, cells = cells_of(pts)
+    if points == "lloyd":
+        for _ in range(int(lloyd_steps)):
+            c = _polygon_centroids(X, cells, geometry)
+            X, cells = cells_of(c if pts.shape[1] == 3 else c[:, :2])
+    n_cells = len(cells)
     cv, cs, vc, bonds, vb = build_topology(cells, X.shape[0])
-    tissue = Tissue(X, cv, cs, vc, bonds, vb, np.zeros((n_cells, 3)), np.zeros(n_cells), box,
-                    K=K, A0=A0, Lambda=Lambda, meta={"seed": int(seed)})
-    tissue.polarity = _tangent_unit(box, tissue.centres(), streams[STREAM_POLARITY])
+    meta = {"seed": int(seed), "points": points}
+    if points == "lloyd":
+        meta["lloyd_steps"] = int(lloyd_steps)
+    tissue = Tissue(X, cv, cs, vc, bonds, vb, np.zeros((n_cells, 3)), np.zeros(n_cells), geometry,
+                    K=K, A0=A0, Lambda=Lambda, meta=meta)
+    tissue.polarity = _tangent_unit(geometry, tissue.centres(), streams[STREAM_POLARITY])
     validate(tissue)
     return tissue
+
+
+def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
+                  A0: float = 1.0, points: str = "voronoi", lloyd_steps: int = 1) -> Tissue:
+    """A random spherical tissue: Voronoi cells of ``n_cells`` uniform random centres.
+
+    Centres are uniform on the sphere of radius ``R = sqrt(N A0 / (4 pi))``; the cells are their
+    spherical Voronoi diagram; polarities are uniform in the tangent plane at each cell's centre
+    (drawn from an independent stream); tractions are 0.
+
+    ``points = "lloyd"`` regularises the cells: ``lloyd_steps`` Lloyd iterations move each
+    centre to the area centroid of its cell before the final diagram is taken. One step removes
+    the tiny cells of a Poisson-Voronoi tissue (which collapse under line tension) while
+    keeping the centres random (docs/conventions.md has the study).
+
+    >>> t = sphere_tissue(50, seed=1)
+    >>> t.vertices.shape, t.bonds.shape
+    ((96, 3), (144, 2))
+    """
+    if int(n_cells) != n_cells or n_cells < 4:
+        raise ValueError(f"n_cells must be an integer >= 4 for a sphere, got {n_cells}")
+    _check_points(points, lloyd_steps)
+    n_cells = int(n_cells)
+    geometry = Sphere.for_cells(n_cells, A0)
+    streams = random_streams(seed)
+    pts = streams[STREAM_CENTRES].normal(size=(n_cells, 3))
+    pts *= geometry.radius / np.linalg.norm(pts, axis=1, keepdims=True)
+    return _voronoi_tissue(pts, geometry, lambda p: _sphere_cells(p, geometry), points, lloyd_steps,
+                           seed, streams, K, A0, Lambda)
+
+
+def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
+                    A0: float = 1.0, points: str = "voronoi", lloyd_steps: int = 1) -> Tissue:
+    """A random flat tissue: periodic Voronoi cells of ``n_cells`` uniform random points.
+
+    The box is the square of area ``n_cells * A0``; the periodic Voronoi diagram is taken from
+    the 3 x 3 tiling of the points, keeping the cells of the central copy and identifying
+    vertices modulo the box. Polarities are uniform unit vectors in the plane (independent
+    stream), tractions 0. Same random streams and ``points`` options as ``sphere_tissue``.
+
+    >>> t = periodic_tissue(50, seed=1)
+    >>> t.vertices.shape, t.bonds.shape
+    ((100, 3), (150, 2))
+    """
+    if int(n_cells) != n_cells or n_cells < 16:
+        raise ValueError(f"n_cells must be an integer >= 16 for a periodic box, got {n_cells}")
+    _check_points(points, lloyd_steps)
+    n_cells = int(n_cells)
+    box = PeriodicBox.for_cells(n_cells, A0)
+    streams = random_streams(seed)
+    pts = streams[STREAM_CENTRES].uniform(0.0, box.Lx, size=(n_cells, 2))
+    return _voronoi_tissue(pts, box, lambda p: _periodic_cells(p, box), points, lloyd_steps,
+                           seed, streams, K, A0, Lambda)
 
 
 def make_tissue(geometry: str, n_cells: int, seed: int = 0, **kw) -> Tissue:

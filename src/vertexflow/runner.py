@@ -1,6 +1,6 @@
 """The reference protocol: build a tissue, relax it passively, drive it, record everything.
 
-    tissue  = make_tissue(geometry, N, seed)      # Voronoi cells, random polarities, f = 0
+    tissue  = initial_tissue(config)              # Voronoi cells (or a file), random polarities, f = 0
     relax   : `relax` time units, no traction, springs frozen, T1s on  -> group 'relax'
     t = 0   : snapshot 0, first sample
     drive   : until v t = `until`, sample every `record_every`, snapshot every `snapshot_every`
@@ -446,6 +446,8 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     """
     cfg = config.resolved()
     _check_options(checkpoint_every, check_every)
+    if cfg.initial_file is not None:
+        initial_tissue(cfg)  # a missing, changed or broken file is refused before anything is written
     out = Path(out)
     lock = prepare_run_dir(out, force)
     try:
@@ -455,14 +457,74 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     return out
 
 
+def initial_tissue(cfg: RunConfig):
+    """The tissue a run of ``cfg`` starts from (before its relaxation).
+
+    Either ``make_tissue`` with the configured point process, or the tissue of
+    ``cfg.initial_file``: checked against ``cfg.initial_sha256`` (``ConfigError`` if it is
+    missing or has changed), rescaled to the geometry of ``n_cells`` cells of area A0 = 1 when
+    its size differs (the authors' files sit on a sphere of radius 100), tractions 0, and
+    polarities from the file when it holds them (all unit), else drawn from the seed's
+    polarity stream as for a random tissue.
+    """
+    if cfg.initial_file is None:
+        return make_tissue(cfg.geometry, cfg.n_cells, cfg.seed, Lambda=cfg.Lambda,
+                           points=cfg.initial_points, lloyd_steps=cfg.lloyd_steps)
+    from .mesh import STREAM_POLARITY, _tangent_unit, random_streams
+    from .tissue_io import TissueFileError, file_sha256, read_tissue
+
+    path = Path(cfg.initial_file)
+    if not path.is_file():
+        raise ConfigError(f"initial_file: {path} does not exist or is not a file (the run was configured "
+                          "with it)")
+    digest = file_sha256(path)
+    if cfg.initial_sha256 is not None and digest != cfg.initial_sha256:
+        raise ConfigError(f"initial_file: {path} has changed since the run was configured (SHA-256 "
+                          f"{digest}, the configuration records {cfg.initial_sha256})")
+    try:
+        tissue = read_tissue(path, cfg.initial_format)
+    except (TissueFileError, TopologyError, ValueError) as err:
+        raise ConfigError(f"initial_file: {path} is not a usable tissue: {err}") from None
+    geometry = geometry_from_config(cfg.geometry, cfg.n_cells)
+    if tissue.n_cells != cfg.n_cells or tissue.geometry.name != cfg.geometry:
+        raise ConfigError(f"initial_file: {path} holds {tissue.n_cells} cells ({tissue.geometry.name}), "
+                          f"the run asks for {cfg.n_cells} ({cfg.geometry})")
+    if tissue.geometry != geometry:
+        tissue = _rescaled(tissue, geometry)
+    tissue.Lambda = cfg.Lambda
+    tissue.traction = np.zeros(tissue.n_cells)
+    tissue.meta = {"seed": cfg.seed, "initial_file": str(path)}
+    p = tissue.polarity
+    if not (np.all(np.isfinite(p)) and np.allclose(np.linalg.norm(p, axis=1), 1.0, atol=1e-9)):
+        tissue.polarity = _tangent_unit(geometry, tissue.centres(), random_streams(cfg.seed)[STREAM_POLARITY])
+    validate(tissue)
+    return tissue
+
+
+def _rescaled(tissue, geometry):
+    """``tissue`` scaled to ``geometry`` (a sphere of another radius, or a box of other sides)."""
+    t = tissue.copy()
+    if isinstance(geometry, Sphere):
+        t.vertices = geometry.put_back(t.vertices * (geometry.radius / tissue.geometry.radius))
+    else:
+        old = tissue.geometry
+        if old.shear_offset != 0.0:
+            raise ConfigError("initial_file: a sheared periodic box cannot be rescaled to a run's box")
+        scale = np.array([geometry.Lx / old.Lx, geometry.Ly / old.Ly, 1.0])
+        t.vertices = geometry.put_back(t.vertices * scale)
+    t.geometry = geometry
+    return t
+
+
 def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0):
+    tissue = initial_tissue(cfg)
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
                                    "provenance": provenance(cfg)})
     rec = _Recorder(out, cfg.dt)
-    tissue = make_tissue(cfg.geometry, cfg.n_cells, cfg.seed, Lambda=cfg.Lambda)
     relax_steps = cfg.steps(cfg.relax)
     sim = Simulation(tissue, kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
-                     t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES))
+                     t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES),
+                     polarity_transport=cfg.polarity_transport)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
                       checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
                       progress=progress, resumes=resumes)

@@ -46,16 +46,21 @@ class Simulation:
     l_T1 : bond length below which a T1 is made.
     t1_ratio : length of the new bond after a T1, in units of ``l_T1``.
     record_stride : record a sample every this many steps.
+    polarity_transport : ``"corotate"`` (MODEL.md: polarities turn with the cell) or
+        ``"project"`` (the authors' code: only re-projected onto the tangent plane).
 
     The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``),
     so a run is reproducible from them alone.
     """
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
-                 t1_ratio: float = 1.25, record_stride: int = 100):
+                 t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate"):
+        if polarity_transport not in dyn.ROTATION_FACTOR:
+            raise ValueError(f"polarity_transport must be one of {sorted(dyn.ROTATION_FACTOR)}, "
+                             f"got {polarity_transport!r}")
         self.tissue = tissue.copy()
         t = self.tissue
-        self.fparams = np.zeros(8)
+        self.fparams = np.zeros(dyn.N_FPARAMS)
         self.fparams[dyn.P_K] = t.K
         self.fparams[dyn.P_A0] = t.A0
         self.fparams[dyn.P_LAMBDA] = t.Lambda
@@ -64,8 +69,11 @@ class Simulation:
         self.fparams[dyn.P_DT] = dt
         self.fparams[dyn.P_LT1] = l_T1
         self.fparams[dyn.P_LNEW] = t1_ratio * l_T1
+        self.fparams[dyn.P_ROT] = dyn.ROTATION_FACTOR[polarity_transport]
         self.record_stride = int(record_stride)
         self.step = 0
+        # Kept for messages only: how big a cell that turns over was when this started.
+        self._start = (0, t.vertices.copy(), t.cell_vertices.copy(), t.cell_sides.copy())
         self.counters = np.zeros(dyn.N_COUNTERS, dtype=np.int64)
         self.tracker = np.array([0.0, 0.0, -1.0])
         V, N, E = t.n_vertices, t.n_cells, t.n_bonds
@@ -86,6 +94,10 @@ class Simulation:
     @property
     def dt(self) -> float:
         return float(self.fparams[dyn.P_DT])
+
+    @property
+    def polarity_transport(self) -> str:
+        return "corotate" if self.fparams[dyn.P_ROT] == 1.0 else "project"
 
     @property
     def time(self) -> float:
@@ -133,15 +145,30 @@ class Simulation:
                 raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
                                     f"the time step dt = {self.dt:g} is probably too large")
             if status == dyn.STATUS_INVERTED:
-                raise UnstableError(
-                    f"cell {info} inverted or folded (non-positive signed area) at step {self.step} "
-                    f"(t = {self.time:.6g}). If it happens within a few steps of the start, dt = {self.dt:g} "
-                    "is too large; if it persists at smaller dt, the cell was crushed or folded by strong "
-                    "traction (the model has no cell extrusion): lower v or kappa")
+                raise UnstableError(self._inverted_message(int(info), active))
             if status == dyn.STATUS_TOPOLOGY:
                 raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
         chunks.append(self.drain())
         return _concat(chunks)
+
+    def _inverted_message(self, cell: int, active: bool) -> str:
+        """Why cell ``cell`` turned over, with the advice that fits the phase."""
+        t = self.tissue
+        m = int(t.cell_sides[cell])
+        step0, X0, cv0, cs0 = self._start
+        area0 = t.geometry.cell_area(X0[cv0[cell, :cs0[cell]]])
+        what = (f"cell {cell} ({m} sides; area {area0:.3g} at t = {step0 * self.dt:.6g}) inverted or folded "
+                f"(non-positive signed area) at step {self.step}")
+        if not active:
+            why = ("a triangle cannot lose a side, so its T1s are refused" if m == 3
+                   else "it shrank faster than its bonds could flip")
+            return (f"{what}, t = {self.time:.6g} into the passive relaxation, where no traction acts: the cell "
+                    f"collapsed under the line tension Lambda = {t.Lambda:g} ({why}). Start from a regularised "
+                    "initial tissue (initial_points = 'lloyd', --points lloyd) or use a smaller Lambda; "
+                    f"if it happens within a few steps of the start, dt = {self.dt:g} is too large")
+        return (f"{what} (t = {self.time:.6g}). If it happens within a few steps of the start, dt = {self.dt:g} "
+                "is too large; if it persists at smaller dt, the cell was crushed or folded by strong "
+                "traction (the model has no cell extrusion): lower v or kappa")
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of every array the next steps depend on, by name (see ``from_state``).
@@ -170,6 +197,10 @@ class Simulation:
         not fit together or the geometry differs.
         """
         fp = np.asarray(state["fparams"], dtype=np.float64)
+        if fp.shape == (dyn.P_ROT,):  # written before polarity_transport existed: co-rotation
+            fp = np.concatenate([fp, [dyn.ROTATION_FACTOR["corotate"]]])
+        if fp.shape != (dyn.N_FPARAMS,):
+            raise ValueError(f"fparams has shape {fp.shape}, expected ({dyn.N_FPARAMS},)")
         if not np.array_equal(np.asarray(state["geometry_params"], dtype=np.float64), geometry.params):
             raise ValueError("the state was taken on a different geometry")
         arrays = {}
@@ -188,9 +219,11 @@ class Simulation:
             if arrays[k].shape != shape:
                 raise ValueError(f"tissue.{k} has shape {arrays[k].shape}, expected {shape}")
         sim = cls(tissue, kappa=float(fp[dyn.P_KAPPA]), v=float(fp[dyn.P_V]), dt=float(fp[dyn.P_DT]),
-                  l_T1=float(fp[dyn.P_LT1]), record_stride=int(state["record_stride"]))
+                  l_T1=float(fp[dyn.P_LT1]), record_stride=int(state["record_stride"]),
+                  polarity_transport="corotate" if fp[dyn.P_ROT] == 1.0 else "project")
         sim.fparams[:] = fp
         sim.step = int(state["step"])
+        sim._start = (sim.step, *sim._start[1:])
         for k, shape, dtype in (("counters", (dyn.N_COUNTERS,), np.int64), ("tracker", (3,), np.float64),
                                 ("bl_prev", (E,), np.float64)):
             a = np.asarray(state[k])
