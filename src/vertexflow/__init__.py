@@ -22,5 +22,7 @@ from .config import RunConfig, make_config
 from .runner import run_simulation
 
 from .collapse import CollapseTension
+from .tissue_io import TissueFileError, read_tissue, tissue_from_arrays, write_tissue
 
+__all__ += ["TissueFileError", "read_tissue", "tissue_from_arrays", "write_tissue"]
 __all__ += ["CollapseTension", "Run", "RunConfig", "energy", "energy_gradient", "make_config", "open_run", "run_simulation"]

@@ -196,14 +196,14 @@ def _apply_conventions(data: dict) -> dict:
 def _resolve_initial_file(data: dict) -> dict:
     """Check the initial tissue file and fill in what it determines: its format (from the
     extension), its SHA-256, ``n_cells`` and ``geometry`` (refused when given and different)."""
-    from .tissue_io import TissueFileError, file_sha256, format_of, read_tissue
+    from .tissue_io import TissueFileError, _format_of, file_sha256, read_tissue
 
     data = dict(data)
     path = Path(data["initial_file"]).expanduser()
     if not path.is_file():
         raise ValueError(f"initial_file: {path} does not exist or is not a file")
     try:
-        fmt = data.get("initial_format") or format_of(path)
+        fmt = _format_of(path, data.get("initial_format"))
     except ValueError as err:
         raise ValueError(f"initial_format: {err}") from None
     try:
