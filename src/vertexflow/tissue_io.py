@@ -456,7 +456,7 @@ def _field_data(tissue: Tissue) -> dict[str, np.ndarray]:
 def _write_vtk(tissue: Tissue, path: Path, fmt: str) -> None:
     import meshio
 
-    from .viz.vtk import tissue_mesh
+    from .viz.vtk import as_double, tissue_mesh
 
     mesh = tissue_mesh(tissue)
     if "vertex_id" in mesh.point_data:
@@ -468,9 +468,7 @@ def _write_vtk(tissue: Tissue, path: Path, fmt: str) -> None:
     else:
         # VTK's legacy reader rejects meshio's integer type names (vtktypeint32, ...) and drops
         # all the data; meshio reads VTK's "int" as int64. Integers are stored as doubles.
-        for data in (mesh.point_data, mesh.cell_data):
-            for k, v in data.items():
-                data[k] = [np.asarray(b, float) for b in v] if isinstance(v, list) else np.asarray(v, float)
+        as_double(mesh)
         # The bare mesh (points, cells, types) is a prefix of the full file; the field data
         # goes between it and the point/cell data, where VTK and meshio read it as field data.
         meshio.Mesh(mesh.points, mesh.cells).write(path, file_format="vtk", binary=True)

@@ -12,7 +12,8 @@ copy of its vertices, unwrapped about its first vertex (minimum image) with the 
 in the box, so no polygon is stretched across the box; the point data ``vertex_id`` then gives
 the tissue vertex of each point.
 
-Cell data: ``sides`` (int32), ``area``, ``perimeter``, ``traction`` (``f_alpha``),
+Cell data: ``sides`` (int32; float64 in legacy ``.vtk``, whose integer types VTK's reader
+does not take from meshio), ``area``, ``perimeter``, ``traction`` (``f_alpha``),
 ``polarity`` (3 components, ``p_alpha``), ``speed`` (local speed since the previous snapshot
 of the run, whatever ``every`` is; NaN at the first; see ``vertexflow.viz.quantities``) and ``cell_id``.
 """
@@ -25,7 +26,6 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from .quantities import local_speed
-from .run import as_run
 
 __all__ = ["tissue_mesh", "write_tissue", "export_vtk", "read_cells", "CELL_DATA"]
 
@@ -97,8 +97,19 @@ def write_tissue(tissue, path, *, previous=None, dt=None, binary: bool = True) -
     path = Path(path)
     mesh = tissue_mesh(tissue, previous=previous, dt=dt)
     fmt = "vtu" if path.suffix.lower() == ".vtu" else "vtk"
+    if fmt == "vtk":
+        # VTK's legacy reader does not know meshio's integer type names (vtktypeint32, ...)
+        # and then drops every data array; doubles hold these small integers exactly.
+        as_double(mesh)
     mesh.write(path, file_format=fmt, binary=binary)
     return path
+
+
+def as_double(mesh) -> None:
+    """Store every point and cell data array of ``mesh`` as float64, in place (legacy VTK)."""
+    for data in (mesh.point_data, mesh.cell_data):
+        for k, v in data.items():
+            data[k] = [np.asarray(b, float) for b in v] if isinstance(v, list) else np.asarray(v, float)
 
 
 def read_cells(path) -> tuple[np.ndarray, list[np.ndarray], dict[str, np.ndarray]]:
@@ -123,6 +134,8 @@ def export_vtk(run_dir, out_dir=None, *, fmt: str = "vtk", every: int = 1, name:
     if key not in _FORMATS:
         raise ValueError(f"format must be one of {sorted(_FORMATS)}, got {fmt!r}")
     suffix, _ = _FORMATS[key]
+    from .run import as_run  # matplotlib comes with it: not needed to write one tissue
+
     run = as_run(run_dir)
     if out_dir is None:
         base = getattr(run, "path", None)
