@@ -303,6 +303,92 @@ def bench(
         Console().print(f"JIT warm-up (first call in this process): {rows[0]['jit_warmup_s']:.2f} s ({how})")
 
 
+@app.command()
+def sweep(
+    sweep_file: Path = typer.Argument(..., help="Sweep file (TOML): [base], [product], [zip], [[runs]]."),
+    out: Path = typer.Option(..., "--out", "-o", help="Study directory (study.toml and runs/)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes, one thread each [one per core]."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs and their estimated cost; run nothing."),
+    checkpoint_every: float = typer.Option(120.0, "--checkpoint-every", help=CHECKPOINT_HELP),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
+):
+    """Run every run of a sweep on Dask: finished runs are skipped, partial ones resumed."""
+    from . import sweep as sw
+
+    _run_options(checkpoint_every, None)
+    if workers is not None and workers < 1:
+        _fail(f"--workers must be >= 1 (got {workers})")
+    try:
+        spec = sw.Sweep.from_file(sweep_file)
+        rows = sw.plan(spec, out)
+    except ConfigError as e:
+        _fail(str(e))
+    if dry_run:
+        _print_plan(rows, out, workers, scheduler)
+        return
+    progress = None
+    bar = None
+    if not quiet:
+        bar = Progress(TextColumn("[bold]sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} runs"),
+                       TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=err_console)
+
+        def progress(info):
+            text = (f"running {info['running']}  failed {info['failed']}  pending {info['pending']}  "
+                    f"{info['core_hours']:.3g} core-h  eta {sw.format_duration(info['eta_seconds'])}")
+            if not bar.tasks:
+                bar.add_task("sweep", total=info["total"], info=text)
+            bar.update(bar.tasks[0].id, completed=info["done"] + info["failed"], total=info["total"], info=text)
+    try:
+        if bar is not None:
+            with bar:
+                res = sw.run_sweep(spec, out, workers=workers, scheduler=scheduler,
+                                   checkpoint_every=checkpoint_every, progress=progress)
+        else:
+            res = sw.run_sweep(spec, out, workers=workers, scheduler=scheduler, checkpoint_every=checkpoint_every)
+    except ConfigError as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        err_console.print(f"sweep interrupted; run the same command again to continue (finished runs are kept, "
+                          f"partial ones resume from their checkpoints)", highlight=False)
+        raise typer.Exit(130)
+    err_console.print(f"{len(res.finished)} runs finished, {len(res.skipped)} already done, "
+                      f"{len(res.failed) + len(res.invalid)} failed; {sw.format_duration(res.core_seconds)} of core time "
+                    f"({res.core_seconds / 3600:.3g} core-hours) in all, "
+                      f"{sw.format_duration(res.wall_seconds)} of wall time; index in {out / sw.INDEX_FILE}",
+                      highlight=False)
+    for name, why in {**res.invalid, **res.failed}.items():
+        err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
+    if not res.ok:
+        raise typer.Exit(1)
+
+
+def _print_plan(rows, out: Path, workers, scheduler) -> None:
+    import os
+
+    from rich.table import Table
+
+    from . import sweep as sw
+
+    table = Table(title=f"sweep into {out}")
+    for col in ("run", "state", "N", "v", "dt", "v t", "est. core-min"):
+        table.add_column(col, justify="left" if col in ("run", "state") else "right")
+    s = sw.calibrate()
+    for r in rows:
+        c = r.get("config")
+        table.add_row(r["name"], r["state"] if r["state"] != "invalid" else f"invalid: {r['reason']}",
+                      *(("", "", "", "") if c is None else (str(c.n_cells), f"{c.v:g}", f"{c.dt:g}", f"{c.until:g}")),
+                      f"{(r['cell_steps'] * s + sw.RUN_OVERHEAD_S) / 60:.2f}" if r["state"] != "invalid" else "")
+    Console().print(table)
+    n = workers or (None if scheduler else os.cpu_count() or 1)
+    est = sw.estimate(rows, n or 1, s)
+    where = f"{n} local workers" if n else f"the cluster at {scheduler} (wall time for 1 worker)"
+    Console().print(f"{est['runs']} runs to do: {sw.format_duration(est['core_hours'] * 3600)} of core time "
+                    f"({est['core_hours']:.3g} core-hours), about {sw.format_duration(est['wall_hours'] * 3600)} "
+                    f"of wall time on {where} (calibrated here: "
+                    f"{s * 1e9:.0f} ns per cell and step)", highlight=False)
+
+
 def main() -> None:  # pragma: no cover
     try:
         app()

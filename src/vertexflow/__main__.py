@@ -1,0 +1,5 @@
+"""``python -m vertexflow``: the command line."""
+
+from .cli import app
+
+app()

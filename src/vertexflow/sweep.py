@@ -1,0 +1,514 @@
+"""Sweeps: many independent runs of the reference protocol, executed on Dask.
+
+A sweep file (TOML) names the runs as the product of lists of any run parameters, plus
+lists varied together and explicit runs, over a common base::
+
+    name = "tiny"
+
+    [base]                 # every run: any RunConfig field
+    kappa = 0.01
+    until = 0.5
+
+    [product]              # every combination of these lists
+    n_cells = [40, 60]
+    v = [0.02, 0.05]
+    seed = [1, 2]
+
+    [zip]                  # (optional) lists of one length, varied together
+    dt = [0.01, 0.02]
+    relax = [2.0, 4.0]
+
+    [[runs]]               # (optional) explicit runs, over the base
+    n_cells = 100
+    v = 0.01
+
+``vertexflow sweep sweep.toml --out study/`` writes ``study/study.toml`` (the index: the sweep
+as given and every run with its varied parameters) and one normal run directory per run,
+``study/runs/<name>``, whose name says its parameters (``N40-v0.02-seed1``). Runs are
+independent tasks on a ``dask.distributed`` cluster: a ``LocalCluster`` of single-threaded
+worker processes (one per core by default, dashboard on localhost only) or an existing
+scheduler (``--scheduler ADDRESS``, e.g. one started by dask-jobqueue on SLURM or PBS; see
+docs/sweeps.md). The longest runs go first.
+
+A sweep is idempotent and resumable: a finished run is skipped, a partial one resumes from its
+last checkpoint (a worker killed mid-run loses at most one checkpoint interval), a run whose
+configuration is invalid is reported at once, and a run that fails is retried once (from its
+checkpoint) and then reported with its reason; the rest of the sweep goes on. Nothing is ever
+silently dropped or overwritten: ``study/sweep.log`` (JSON lines) keeps every attempt.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable
+
+from . import __version__
+from .config import RunConfig, make_config
+from .errors import ConfigError, VertexflowError
+
+INDEX_FILE = "study.toml"
+LOG_FILE = "sweep.log"
+RUNS_DIR = "runs"
+#: Seconds of wall clock between checkpoints of a run inside a sweep.
+CHECKPOINT_EVERY = 120.0
+
+#: Short names of parameters in run names (the rest keep their own name).
+SHORT = {"n_cells": "N", "Lambda": "Lambda", "polarity_transport": "", "conventions": "",
+         "initial_points": "", "geometry": ""}
+
+_SECTIONS = {"name", "description", "base", "product", "zip", "runs"}
+
+
+class SweepError(ConfigError):
+    """A sweep file or study directory that cannot be used; the message says why."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: its name, the parameters that vary in the sweep, its full values."""
+
+    name: str
+    varied: dict
+    values: dict
+
+    @property
+    def config(self) -> RunConfig:
+        return make_config(**self.values)
+
+
+@dataclass
+class Sweep:
+    """A sweep as read from its file: ``runs`` in the order of the file."""
+
+    name: str
+    spec: dict
+    runs: list[RunSpec] = field(default_factory=list)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Sweep":
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise SweepError(f"sweep file {path} does not exist") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise SweepError(f"sweep file {path} is not valid TOML: {err}") from None
+        return cls.from_dict(data, source=str(path))
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "sweep") -> "Sweep":
+        unknown = set(data) - _SECTIONS
+        if unknown:
+            raise SweepError(f"{source}: unknown section(s) {', '.join(sorted(unknown))}; a sweep has "
+                             f"{', '.join(sorted(_SECTIONS))}")
+        base = dict(data.get("base", {}))
+        product = dict(data.get("product", {}))
+        zipped = dict(data.get("zip", {}))
+        explicit = list(data.get("runs", []))
+        for sec, table in (("base", base), ("product", product), ("zip", zipped)):
+            if not isinstance(table, dict):
+                raise SweepError(f"{source}: [{sec}] must be a table")
+            bad = set(table) - set(RunConfig.model_fields)
+            if bad:
+                raise SweepError(f"{source}: [{sec}] has unknown parameter(s) {', '.join(sorted(bad))}; allowed: "
+                                 f"{', '.join(RunConfig.model_fields)}")
+        for sec, table in (("product", product), ("zip", zipped)):
+            for k, v in table.items():
+                if not isinstance(v, list) or not v:
+                    raise SweepError(f"{source}: [{sec}] {k} must be a non-empty list of values (got {v!r})")
+        lengths = {len(v) for v in zipped.values()}
+        if len(lengths) > 1:
+            raise SweepError(f"{source}: the lists of [zip] must have one length (got "
+                             f"{', '.join(f'{k}: {len(v)}' for k, v in zipped.items())})")
+        combos = []
+        n_zip = next(iter(lengths)) if lengths else 0
+        if product or zipped:
+            keys = list(product)
+            for values in itertools.product(*(product[k] for k in keys)):
+                point = dict(zip(keys, values))
+                if zipped:
+                    combos.extend({**point, **{k: v[i] for k, v in zipped.items()}} for i in range(n_zip))
+                else:
+                    combos.append(point)
+        for i, r in enumerate(explicit):
+            if not isinstance(r, dict):
+                raise SweepError(f"{source}: [[runs]] entry {i + 1} must be a table")
+            bad = set(r) - set(RunConfig.model_fields)
+            if bad:
+                raise SweepError(f"{source}: [[runs]] entry {i + 1} has unknown parameter(s) {', '.join(sorted(bad))}")
+            combos.append(dict(r))
+        if not combos:
+            raise SweepError(f"{source}: no runs (give [product], [zip] or [[runs]])")
+        # A run's name holds the parameters its own entry sets (the product and zip keys, or
+        # an explicit run's keys), so that adding runs to a sweep never renames the others.
+        runs, seen = [], {}
+        for c in combos:
+            values = {**base, **c}
+            name = run_name(c)
+            if name in seen:
+                raise SweepError(f"{source}: two runs have the same parameters ({name})")
+            seen[name] = True
+            runs.append(RunSpec(name, dict(c), values))
+        return cls(str(data.get("name", Path(source).stem)), data, runs)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, str) and ("/" in value or os.sep in value):
+        return Path(value).stem
+    return str(value)
+
+
+def run_name(varied: dict) -> str:
+    """A directory name that says the parameters: ``N40-v0.02-seed1`` (``-`` between them)."""
+    parts = []
+    for k, v in varied.items():
+        key = SHORT.get(k, k)
+        parts.append(f"{key}{'_' if key[-1:].isdigit() else ''}{_fmt(v)}")
+    name = "-".join(parts) or "run"
+    return "".join(ch if ch.isalnum() or ch in "-._+" else "_" for ch in name)
+
+
+# --- cost -------------------------------------------------------------------------------------
+
+def cell_steps(cfg: RunConfig) -> float:
+    """Cells times steps of a run (relaxation and driving): what its cost is proportional to."""
+    return cfg.n_cells * (cfg.relax + cfg.duration) / cfg.dt
+
+
+_CALIBRATION: dict[str, float] = {}
+
+
+def calibrate(n_cells: int = 200, steps: int = 3000) -> float:
+    """CPU seconds per cell and step of the time loop on this machine, measured once per
+    process on a short driven run (JIT warm-up excluded)."""
+    if "s_per_cell_step" in _CALIBRATION:
+        return _CALIBRATION["s_per_cell_step"]
+    from .mesh import sphere_tissue
+    from .simulation import Simulation
+
+    t = sphere_tissue(n_cells, seed=0)
+    sim = Simulation(t, kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002, record_stride=100)
+    sim.advance(50)
+    t0 = time.process_time()
+    sim.advance(steps)
+    el = time.process_time() - t0
+    _CALIBRATION["s_per_cell_step"] = el / (steps * n_cells)
+    return _CALIBRATION["s_per_cell_step"]
+
+
+# --- the study directory ----------------------------------------------------------------------
+
+def run_dir(out: Path, name: str) -> Path:
+    return Path(out) / RUNS_DIR / name
+
+
+def run_state(path: Path) -> str:
+    """``new`` (nothing there), ``finished``, ``partial`` (resumable) or ``failed`` (stopped
+    with an error: it will be resumed from its last good checkpoint once more)."""
+    from .io import CONFIG_FILE, read_status
+
+    if not (path / CONFIG_FILE).is_file():
+        return "new"
+    st = read_status(path)
+    if st.get("finished"):
+        return "finished"
+    if st.get("state") in ("unstable", "failed"):
+        return "failed"
+    return "partial"
+
+
+def write_index(sweep: Sweep, out: Path) -> None:
+    """``study.toml``: the sweep as given and its runs; an existing index must agree."""
+    from .io import write_toml
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    index = out / INDEX_FILE
+    runs = [{"name": r.name, "varied": r.varied} for r in sweep.runs]
+    for r in sweep.runs:
+        try:
+            want = r.config.resolved().model_dump()
+        except ConfigError:
+            continue  # reported as invalid by the sweep
+        have = _read_run_values(out, r.name)
+        if have is not None and have != want:
+            raise SweepError(f"run {r.name} in {out} was made with another configuration than this sweep gives "
+                             "it; use another --out or remove that run directory")
+    if index.is_file():
+        try:
+            old = tomllib.loads(index.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise SweepError(f"{index} is not valid TOML ({err}); move it away to start a new study there")
+        old_runs = {r["name"]: r for r in old.get("runs", [])}
+        merged = list(old.get("runs", [])) + [x for x in runs if x["name"] not in old_runs]
+        created = old.get("study", {}).get("created")
+    else:
+        merged, created = runs, None
+    write_toml(index, {"study": {"name": sweep.name, "vertexflow": __version__,
+                                 "created": created or _now(), "updated": _now()},
+                       "sweep": sweep.spec, "runs": merged})
+
+
+def _read_run_values(out: Path, name: str) -> dict | None:
+    from .config import read_run_config
+    from .io import CONFIG_FILE
+
+    p = run_dir(out, name) / CONFIG_FILE
+    if not p.is_file():
+        return None
+    try:
+        return read_run_config(p).resolved().model_dump()
+    except ConfigError:
+        return {"unreadable": True}
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _log(out: Path, **entry) -> None:
+    with open(Path(out) / LOG_FILE, "a") as f:
+        f.write(json.dumps({"time": _now(), **entry}) + "\n")
+
+
+# --- one task ---------------------------------------------------------------------------------
+
+def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY) -> dict:
+    """Run (or resume) one run of a sweep in ``path``; never raises: returns what happened.
+
+    Returns a dict: ``state`` ('finished', 'failed'), ``reason`` (when failed), ``cpu_seconds``
+    (of this attempt), ``wall_seconds`` (of the whole run, from its status).
+    """
+    from .io import read_status
+    from .runner import resume_run, run_simulation
+
+    path = Path(path)
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        cfg = make_config(**values)
+        state = run_state(path)
+        if state == "new":
+            run_simulation(cfg, path, checkpoint_every=checkpoint_every)
+        elif state != "finished":
+            resume_run(path, checkpoint_every=checkpoint_every)
+        result = {"state": "finished"}
+    except VertexflowError as err:
+        result = {"state": "failed", "reason": f"{type(err).__name__}: {err}"}
+    except Exception as err:  # a worker must report, not die: the sweep decides what is next
+        result = {"state": "failed", "reason": f"{type(err).__name__}: {err}"}
+    st = read_status(path)
+    result.update(cpu_seconds=time.process_time() - c0, seconds=time.perf_counter() - t0,
+                  wall_seconds=float(st.get("wall_seconds", 0.0)), pid=os.getpid())
+    return result
+
+
+# --- the sweep --------------------------------------------------------------------------------
+
+@dataclass
+class SweepResult:
+    """What a sweep did: run names by outcome, and the reason of each failure."""
+
+    finished: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    invalid: dict[str, str] = field(default_factory=dict)
+    core_seconds: float = 0.0
+    wall_seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.invalid
+
+
+def plan(sweep: Sweep, out: Path) -> list[dict]:
+    """Each run's name, state, validity and estimated cost (cell-steps), in the sweep's order."""
+    rows = []
+    for r in sweep.runs:
+        row = {"name": r.name, "varied": r.varied, "state": run_state(run_dir(out, r.name))}
+        try:
+            cfg = r.config
+            row["cell_steps"] = cell_steps(cfg)
+            row["config"] = cfg
+        except ConfigError as err:
+            row["state"], row["reason"], row["cell_steps"] = "invalid", str(err), 0.0
+        rows.append(row)
+    return rows
+
+
+ProgressFn = Callable[[dict], None]
+
+
+def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None = None,
+              scheduler: str | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
+              progress: ProgressFn | None = None) -> SweepResult:
+    """Execute every run of ``sweep`` under ``out`` on Dask; return what happened.
+
+    ``client``: a ``distributed.Client`` to use; else one of ``scheduler`` (an address); else a
+    new ``LocalCluster`` of ``workers`` single-threaded processes (default: one per core),
+    closed at the end. ``progress(info)`` is called after every event and about once a second
+    with ``info``: counts (``done``, ``running``, ``failed``, ``pending``, ``total``),
+    ``core_hours`` so far and ``eta_seconds``.
+    """
+    out = Path(out)
+    write_index(sweep, out)
+    rows = plan(sweep, out)
+    res = SweepResult()
+    todo = []
+    for row in rows:
+        if row["state"] == "invalid":
+            res.invalid[row["name"]] = row["reason"]
+            _log(out, run=row["name"], event="invalid", reason=row["reason"])
+        elif row["state"] == "finished":
+            res.skipped.append(row["name"])
+        else:
+            todo.append(row)
+    res.core_seconds = sum(_status_wall(out, n) for n in res.skipped)
+    own = client is None
+    cluster = None
+    if own:
+        client, cluster = _client(workers, scheduler)
+    t_start = time.perf_counter()
+    try:
+        _execute(client, out, todo, res, checkpoint_every, progress, t_start)
+    finally:
+        if own:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    res.wall_seconds = time.perf_counter() - t_start
+    return res
+
+
+def _status_wall(out: Path, name: str) -> float:
+    from .io import read_status
+
+    return float(read_status(run_dir(out, name)).get("wall_seconds", 0.0))
+
+
+def _client(workers: int | None, scheduler: str | None):
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError) as err:
+            raise SweepError(f"no Dask scheduler answers at {scheduler} ({err})") from None
+    n = workers or os.cpu_count() or 1
+    if n < 1:
+        raise SweepError(f"workers: must be >= 1 (got {workers})")
+    # One single-threaded process per core: the runs are compiled loops that hold the GIL.
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address="127.0.0.1:0", silence_logs=40)
+    return Client(cluster), cluster
+
+
+def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> None:
+    from distributed import as_completed
+
+    total_cost = sum(r["cell_steps"] for r in todo) or 1.0
+    done_cost = 0.0
+    attempts: dict[str, int] = {}
+    futures = {}
+    tag = uuid.uuid4().hex[:8]  # task keys unique to this call: never a cached result of another
+
+    def submit(row):
+        attempts[row["name"]] = attempts.get(row["name"], 0) + 1
+        _log(out, run=row["name"], event="submitted", attempt=attempts[row["name"]])
+        f = client.submit(run_task, row["config"].model_dump(), str(run_dir(out, row["name"])),
+                          checkpoint_every, key=f"{row['name']}-{attempts[row['name']]}-{tag}",
+                          priority=int(row["cell_steps"] // 1000), pure=False)
+        futures[f] = row
+        return f
+
+    # Longest first: Dask runs higher priorities first; submit in that order too.
+    ac = as_completed([submit(r) for r in sorted(todo, key=lambda r: -r["cell_steps"])], with_results=False)
+    last = 0.0
+
+    def report():
+        if progress is None:
+            return
+        elapsed = time.perf_counter() - t_start
+        rate = done_cost / elapsed if elapsed > 0 and done_cost > 0 else None
+        pending = len(todo) - len(res.finished) - len(res.failed)
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+        progress({"done": len(res.finished) + len(res.skipped), "running": min(pending, n_workers),
+                  "failed": len(res.failed) + len(res.invalid), "pending": max(0, pending - n_workers),
+                  "total": len(res.skipped) + len(todo) + len(res.invalid),
+                  "core_hours": res.core_seconds / 3600.0,
+                  "eta_seconds": (total_cost - done_cost) / rate if rate else None})
+
+    report()
+    while not ac.is_empty():
+        batch = ac.next_batch(block=False) if _wait_ready(ac, 1.0) else []
+        for f in batch:
+            row = futures.pop(f)
+            name = row["name"]
+            try:
+                r = f.result()
+            except Exception as err:  # the task never returned: a worker died too often, ...
+                r = {"state": "failed", "reason": f"{type(err).__name__}: {err}", "cpu_seconds": 0.0,
+                     "wall_seconds": _status_wall(out, name)}
+            _log(out, run=name, event=r["state"], attempt=attempts[name], reason=r.get("reason"),
+                 cpu_seconds=round(r.get("cpu_seconds", 0.0), 3))
+            if r["state"] == "finished":
+                res.finished.append(name)
+                res.core_seconds += r.get("wall_seconds", 0.0)
+                done_cost += row["cell_steps"]
+            elif attempts[name] < 2:
+                ac.add(submit(row))  # once more, from the last good checkpoint
+            else:
+                res.failed[name] = r.get("reason", "unknown")
+                res.core_seconds += r.get("wall_seconds", 0.0)
+                done_cost += row["cell_steps"]
+        if batch or time.perf_counter() - last > 1.0:
+            report()
+            last = time.perf_counter()
+    report()
+
+
+def _wait_ready(ac, timeout: float) -> bool:
+    """Wait up to ``timeout`` s for a future of ``ac`` to complete; True if one has."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout:
+        if ac.has_ready():
+            return True
+        time.sleep(0.05)
+    return ac.has_ready()
+
+
+#: Seconds of a run that do not scale with its steps: worker start-up, loading the compiled
+#: kernels, building the tissue, writing the store (about 1 s per run here).
+RUN_OVERHEAD_S = 1.0
+
+
+def estimate(rows: list[dict], workers: int, s_per_cell_step: float) -> dict:
+    """Core-hours and wall hours of the runs still to do (not finished, valid)."""
+    todo = [r for r in rows if r["state"] not in ("finished", "invalid")]
+    core = sum(r["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S for r in todo)
+    longest = max((r["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S for r in todo), default=0.0)
+    wall = max(core / max(1, workers), longest)
+    return {"runs": len(todo), "core_hours": core / 3600.0, "wall_hours": wall / 3600.0,
+            "longest_hours": longest / 3600.0, "s_per_cell_step": s_per_cell_step}
+
+
+def format_duration(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    if seconds < 9.5:
+        return f"{seconds:.1f} s"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
