@@ -235,3 +235,24 @@ def test_a_killed_worker_loses_at_most_a_checkpoint_and_the_sweep_completes(tmp_
         _same_run(sw.run_dir(ref, r.name), sw.run_dir(out, r.name))
     st = vf.open_run(busy[0]).status["status"]
     assert st["resumes"] >= 1
+
+
+@pytest.mark.parametrize("system, directive", [("slurm", "#SBATCH"), ("pbs", "#PBS")])
+def test_batch_system_recipe_gives_single_threaded_workers(system, directive, monkeypatch):
+    pytest.importorskip("dask_jobqueue")
+    submitted = []
+    import dask_jobqueue
+
+    cls = getattr(dask_jobqueue, sw.JOBQUEUE[system])
+    # No batch system here: record the scaling instead of submitting jobs.
+    monkeypatch.setattr(cls, "scale", lambda self, jobs=None, **kw: submitted.append(jobs))
+    cluster = sw.jobqueue_cluster(system, jobs=8, cores_per_job=4, memory_per_core="2GB", walltime="02:00:00",
+                                  queue="compute", scheduler_options={"host": "127.0.0.1"})
+    try:
+        script = cluster.job_script()
+        assert directive in script and "--nthreads 1" in script and "--nworkers 4" in script
+        assert submitted == [8]
+    finally:
+        cluster.close()
+    with pytest.raises(sw.SweepError, match="cluster: must be one of"):
+        sw.jobqueue_cluster("condor", jobs=1)

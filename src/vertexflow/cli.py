@@ -309,6 +309,11 @@ def sweep(
     out: Path = typer.Option(..., "--out", "-o", help="Study directory (study.toml and runs/)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes, one thread each [one per core]."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster)."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="Batch system to start workers on: slurm, pbs, sge, lsf (dask-jobqueue)."),
+    jobs: int = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs."),
+    cores_per_job: int = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job."),
+    walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
+    queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs and their estimated cost; run nothing."),
     checkpoint_every: float = typer.Option(120.0, "--checkpoint-every", help=CHECKPOINT_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
@@ -325,8 +330,22 @@ def sweep(
     except ConfigError as e:
         _fail(str(e))
     if dry_run:
-        _print_plan(rows, out, workers, scheduler)
+        _print_plan(rows, out, workers if not cluster else jobs * cores_per_job, scheduler)
         return
+    if cluster and scheduler:
+        _fail("give --cluster or --scheduler, not both")
+    client = None
+    if cluster:
+        from distributed import Client
+
+        try:
+            extra = {"queue": queue} if queue else {}
+            client = Client(sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job,
+                                                walltime=walltime, **extra))
+        except ConfigError as e:
+            _fail(str(e))
+        err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
+                          highlight=False)
     progress = None
     bar = None
     if not quiet:
@@ -342,10 +361,11 @@ def sweep(
     try:
         if bar is not None:
             with bar:
-                res = sw.run_sweep(spec, out, workers=workers, scheduler=scheduler,
+                res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
                                    checkpoint_every=checkpoint_every, progress=progress)
         else:
-            res = sw.run_sweep(spec, out, workers=workers, scheduler=scheduler, checkpoint_every=checkpoint_every)
+            res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
+                               checkpoint_every=checkpoint_every)
     except ConfigError as e:
         _fail(str(e))
     except KeyboardInterrupt:

@@ -477,6 +477,42 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
     report()
 
 
+#: Batch systems that ``jobqueue_cluster`` knows (dask-jobqueue classes).
+JOBQUEUE = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster", "lsf": "LSFCluster"}
+
+
+def jobqueue_cluster(system: str, *, jobs: int, cores_per_job: int = 1, memory_per_core: str = "2GB",
+                     walltime: str = "12:00:00", **kwargs):
+    """A dask-jobqueue cluster for a sweep on a batch system, scaled to ``jobs`` jobs.
+
+    Each job runs ``cores_per_job`` single-threaded worker processes (the runs are compiled
+    loops that hold the GIL, so threads would not help). ``walltime`` must exceed the longest
+    run only by a checkpoint interval: a run cut off by the batch system resumes from its last
+    checkpoint on another job. ``kwargs`` go to the dask-jobqueue class (``queue``,
+    ``account``, ``job_script_prologue=["source venv/bin/activate"]``, ...).
+
+    >>> cluster = jobqueue_cluster("slurm", jobs=64, queue="compute")   # doctest: +SKIP
+    >>> run_sweep(Sweep.from_file("paper.toml"), "study", client=Client(cluster))  # doctest: +SKIP
+    """
+    try:
+        import dask_jobqueue
+    except ImportError:
+        raise SweepError("a batch-system cluster needs dask-jobqueue: pip install dask-jobqueue") from None
+    if system not in JOBQUEUE:
+        raise SweepError(f"cluster: must be one of {', '.join(JOBQUEUE)} (got {system!r})")
+    if jobs < 1 or cores_per_job < 1:
+        raise SweepError(f"jobs and cores_per_job must be >= 1 (got {jobs}, {cores_per_job})")
+    unit = memory_per_core.rstrip("BbiIKMGTkmgt")
+    try:
+        memory = f"{float(unit) * cores_per_job:g}{memory_per_core[len(unit):]}"
+    except ValueError:
+        raise SweepError(f"memory_per_core: give a size such as '2GB' (got {memory_per_core!r})") from None
+    cls = getattr(dask_jobqueue, JOBQUEUE[system])
+    cluster = cls(cores=cores_per_job, processes=cores_per_job, memory=memory, walltime=walltime, **kwargs)
+    cluster.scale(jobs=jobs)
+    return cluster
+
+
 def _wait_ready(ac, timeout: float) -> bool:
     """Wait up to ``timeout`` s for a future of ``ac`` to complete; True if one has."""
     t0 = time.perf_counter()
