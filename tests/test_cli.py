@@ -113,3 +113,18 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = runner.invoke(app, ["demo", "-q", "--out", "demo-run"])
     assert res.exit_code == 2 and "--force" in res.output
+
+
+@pytest.mark.parametrize("args, code, words", [
+    (["analyze", "/nonexistent", "--out", "r"], 2, "does not exist"),
+    (["analyze", ".", "--out", "r", "--formats", "jpg"], 2, "--formats"),
+    (["sweep", "/nonexistent.toml", "--out", "s"], 2, "does not exist"),
+    (["show", "/nonexistent"], 2, "not a run directory"),
+    (["resume", "/nonexistent"], 2, "nothing to resume"),
+])
+def test_study_commands_answer_bad_input_in_one_line(tmp_path, monkeypatch, args, code, words):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, args)
+    assert res.exit_code == code, res.output
+    assert words in res.output and "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) <= 3

@@ -17,6 +17,13 @@ from .report import AnalysisOptions, analyze_runs, run_data_from_run, summary_ma
 __all__ = ["analyze"]
 
 
+def _fail(message: str, code: int = 2) -> None:
+    from rich.console import Console
+
+    Console(stderr=True, soft_wrap=True).print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
 def _open_run(path: Path):
     import vertexflow
 
@@ -43,12 +50,28 @@ def analyze(
     """Measure tau, d_f, z/d_f, theta, beta, nu and the scaling relations from runs."""
     import matplotlib
 
+    from ..errors import VertexflowError
+
     matplotlib.use("Agg")
-    runs = [run_data_from_run(_open_run(Path(p)), label=str(p)) for p in run_dirs]
-    options = AnalysisOptions(steady_from=steady_from, dt_sample=dt_sample, xmin=xmin, xmax=xmax,
-                              lmin=lmin, lmax=lmax, n_boot=n_boot, seed=seed)
-    report = analyze_runs(runs, options)
-    report.write(out, formats=tuple(f.strip() for f in formats.split(",") if f.strip()))
+    if n_boot < 1:
+        _fail(f"--n-boot must be >= 1 (got {n_boot})")
+    fmts = tuple(f.strip() for f in formats.split(",") if f.strip())
+    bad = [f for f in fmts if f not in ("png", "pdf", "svg")]
+    if bad or not fmts:
+        _fail(f"--formats takes png, pdf and svg (got {formats!r})")
+    for p in run_dirs:
+        if not Path(p).is_dir():
+            _fail(f"{p} does not exist or is not a run directory")
+    try:
+        runs = [run_data_from_run(_open_run(Path(p)), label=str(p)) for p in run_dirs]
+        options = AnalysisOptions(steady_from=steady_from, dt_sample=dt_sample, xmin=xmin, xmax=xmax,
+                                  lmin=lmin, lmax=lmax, n_boot=n_boot, seed=seed)
+        report = analyze_runs(runs, options)
+    except VertexflowError as err:
+        _fail(str(err), code=1)
+    except ValueError as err:  # options the analysis cannot use on these runs
+        _fail(str(err))
+    report.write(out, formats=fmts)
     if not quiet:
         typer.echo(summary_markdown(report))
         for section, why in report.skipped.items():
