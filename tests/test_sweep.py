@@ -33,17 +33,6 @@ seed = [1, 2]
 """
 
 
-@pytest.fixture(scope="module")
-def client():
-    distributed = pytest.importorskip("distributed")
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=50)
-    c = distributed.Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
-
-
 def _sweep(text: str, tmp_path: Path, name: str = "s.toml") -> sw.Sweep:
     p = tmp_path / name
     p.write_text(text)

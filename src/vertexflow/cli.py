@@ -383,6 +383,92 @@ def sweep(
         raise typer.Exit(1)
 
 
+@app.command()
+def reproduce(
+    preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
+    conventions: str = typer.Option("model", "--conventions", help="model (MODEL.md) or authors (their code)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes [one per core]."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler."),
+    yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
+):
+    """Run a preset of the study (a sweep) and write its report: figures and the table of exponents."""
+    import os
+
+    from . import study as st
+    from . import sweep as sw
+
+    try:
+        spec = st.preset_sweep(preset, conventions)
+        n = workers or (1 if scheduler else os.cpu_count() or 1)
+        est = st.cost(spec, out, n)
+    except ConfigError as e:
+        _fail(str(e))
+    err_console.print(f"preset {preset} under the {conventions} conventions: {len(spec.runs)} runs, {est['runs']} "
+                      f"to do; about {est['core_hours']:.3g} core-hours, {sw.format_duration(est['wall_hours'] * 3600)} "
+                      f"of wall time on {n} worker{'s' if n > 1 else ''} (calibrated here: "
+                      f"{est['s_per_cell_step'] * 1e9:.0f} ns per cell and step)", highlight=False)
+    if est["runs"] and not yes and not typer.confirm("start?", default=True, err=True):
+        raise typer.Exit(1)
+    if est["runs"]:
+        try:
+            res = sw.run_sweep(spec, out, workers=workers, scheduler=scheduler,
+                               progress=None if quiet else _sweep_progress_printer())
+        except ConfigError as e:
+            _fail(str(e))
+        except KeyboardInterrupt:
+            err_console.print("interrupted; run the same command again to continue", highlight=False)
+            raise typer.Exit(130)
+        for name, why in {**res.invalid, **res.failed}.items():
+            err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
+    _report(out, quiet)
+
+
+def _sweep_progress_printer():
+    from . import sweep as sw
+
+    state = {"last": 0.0}
+
+    def progress(info):
+        import time as _t
+
+        if _t.monotonic() - state["last"] < 5.0 and info["pending"] + info["running"] > 0:
+            return
+        state["last"] = _t.monotonic()
+        err_console.print(f"runs {info['done']}/{info['total']} done, {info['running']} running, {info['failed']} "
+                          f"failed; {info['core_hours']:.3g} core-h; eta {sw.format_duration(info['eta_seconds'])}",
+                          highlight=False)
+
+    return progress
+
+
+def _report(out: Path, quiet: bool) -> None:
+    from . import study as st
+
+    try:
+        summary = st.build_report(out)
+    except ConfigError as e:
+        _fail(str(e))
+    if not quiet:
+        for label, g in summary["groups"].items():
+            ex = ", ".join(f"{k} = {v[0]:.3g} ± {v[1]:.2g}" for k, v in g["exponents"].items()
+                           if k in ("tau", "d_f", "z_over_df", "theta", "beta", "nu"))
+            err_console.print(f"{label} ({g['runs']} runs): {ex or g.get('error') or 'no exponent'}", highlight=False)
+    err_console.print(f"report in [bold]{out / 'report.md'}[/] and {out / 'report.html'}")
+
+
+@app.command("report")
+def report_cmd(
+    study_dir: Path = typer.Argument(..., help="Study directory written by 'vertexflow sweep' or 'reproduce'."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+):
+    """Write a study's report (report.md, report.html, figures, exponents) from its runs, without simulating."""
+    if not study_dir.is_dir():
+        _fail(f"{study_dir} does not exist or is not a study directory")
+    _report(study_dir, quiet)
+
+
 def _print_plan(rows, out: Path, workers, scheduler) -> None:
     import os
 

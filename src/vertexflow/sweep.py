@@ -22,6 +22,8 @@ lists varied together and explicit runs, over a common base::
     n_cells = 100
     v = 0.01
 
+    name_keys = ["n_cells", "v", "seed"]   # (optional, at the top) what run names are made of
+
 ``vertexflow sweep sweep.toml --out study/`` writes ``study/study.toml`` (the index: the sweep
 as given and every run with its varied parameters) and one normal run directory per run,
 ``study/runs/<name>``, whose name says its parameters (``N40-v0.02-seed1``). Runs are
@@ -65,7 +67,7 @@ CHECKPOINT_EVERY = 120.0
 SHORT = {"n_cells": "N", "Lambda": "Lambda", "polarity_transport": "", "conventions": "",
          "initial_points": "", "geometry": ""}
 
-_SECTIONS = {"name", "description", "base", "product", "zip", "runs"}
+_SECTIONS = {"name", "description", "name_keys", "base", "product", "zip", "runs"}
 
 
 class SweepError(ConfigError):
@@ -150,10 +152,13 @@ class Sweep:
             raise SweepError(f"{source}: no runs (give [product], [zip] or [[runs]])")
         # A run's name holds the parameters its own entry sets (the product and zip keys, or
         # an explicit run's keys), so that adding runs to a sweep never renames the others.
+        name_keys = data.get("name_keys")
+        if name_keys is not None and (not isinstance(name_keys, list) or set(name_keys) - set(RunConfig.model_fields)):
+            raise SweepError(f"{source}: name_keys must be a list of run parameters (got {name_keys!r})")
         runs, seen = [], {}
         for c in combos:
             values = {**base, **c}
-            name = run_name(c)
+            name = run_name(c if name_keys is None else {k: values[k] for k in name_keys if k in values})
             if name in seen:
                 raise SweepError(f"{source}: two runs have the same parameters ({name})")
             seen[name] = True

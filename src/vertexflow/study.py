@@ -1,0 +1,323 @@
+"""The study as a product: presets of sweeps, and the report made from a study's runs.
+
+``vertexflow reproduce --preset quick --conventions model --out study/`` builds the preset's
+sweep (``preset_sweep``), prints its cost from a calibration on this machine, asks for
+confirmation, runs it (``vertexflow.sweep``) and writes the report (``build_report``):
+``study/report.md``, ``study/report.html`` (self-contained: the figures are embedded) and
+``study/report/`` (every figure as PNG and PDF, the exponents as CSV and JSON, the tables).
+``vertexflow report study/`` makes the report again from the runs, without simulating.
+
+The presets (``PRESETS``; their reasons are in docs/study.md):
+
+* ``quick``: N = 50 and 100, four speeds from 1e-2 to 1e-3, 4 seeds each: every figure and
+  every row of the table, with wide error bars, in minutes on a laptop.
+* ``paper``: the paper's protocol: N = 100, 200 and 400, six speeds log-spaced from 2e-4 to
+  1e-2, seeds enough for the avalanche statistics at the slowest speed.
+* ``paper+``: beyond the paper: N up to 800, longer steady windows, more seeds.
+
+Each preset runs under ``--conventions model`` (MODEL.md's text) or ``authors`` (the authors'
+code, docs/conventions.md).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import platform
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .errors import ConfigError
+from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, run_dir, run_state
+
+REPORT_DIR = "report"
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A preset: sizes, speeds with the ``v t`` each is driven to, seeds, and the rest."""
+
+    name: str
+    sizes: tuple[int, ...]
+    speeds: tuple[tuple[float, float], ...]  # (v, until)
+    seeds: int
+    base: dict
+    purpose: str
+
+
+#: Steady state needs the yield first: measured at N = 100, kappa = 0.01, the tissue yields
+#: near v t = 15-20 (Lambda = 0.1) and 22-28 (Lambda = 0.2) at v = 1e-3, and the analysis
+#: takes the steady state from v t = 2 <F>/kappa ~ 30. So every run goes well beyond 30, and
+#: slower runs further (their avalanches are rarer per unit v t).
+PRESETS: dict[str, Preset] = {
+    "quick": Preset("quick", (50, 100), ((1e-2, 50.0), (5e-3, 50.0), (2e-3, 50.0), (1e-3, 50.0)), 4,
+                    {"relax": 50.0, "snapshot_every_vt": 10.0},
+                    "every figure and every row of the table on a laptop, with wide error bars"),
+    "paper": Preset("paper", (100, 200, 400),
+                    tuple((float(f"{v:.2g}"), 60.0 if v > 1e-3 else 80.0)
+                          for v in np.geomspace(1e-2, 2e-4, 6)), 20,
+                    {"relax": 100.0, "snapshot_every_vt": 10.0},
+                    "the paper's protocol: N = 100, 200, 400; six speeds from 2e-4 to 1e-2"),
+    "paper+": Preset("paper+", (100, 200, 400, 800),
+                     tuple((float(f"{v:.2g}"), 80.0 if v > 1e-3 else 120.0)
+                           for v in np.geomspace(1e-2, 2e-4, 6)), 40,
+                     {"relax": 100.0, "snapshot_every_vt": 10.0},
+                     "error bars at least twice tighter than paper: N up to 800, longer windows, more seeds"),
+}
+CONVENTION_NAMES = ("model", "authors")
+
+
+def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
+    """The ``Sweep`` of a preset under ``conventions`` (``model`` or ``authors``)."""
+    p = PRESETS.get(preset) if isinstance(preset, str) else preset
+    if p is None:
+        raise SweepError(f"preset: must be one of {', '.join(PRESETS)} (got {preset!r})")
+    if conventions not in CONVENTION_NAMES:
+        raise SweepError(f"conventions: must be one of {', '.join(CONVENTION_NAMES)} (got {conventions!r})")
+    base = {k: v for k, v in p.base.items() if k != "snapshot_every_vt"}
+    base["conventions"] = conventions
+    runs = []
+    for v, until in p.speeds:
+        for n in p.sizes:
+            for seed in range(1, p.seeds + 1):
+                runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
+                             "snapshot_every": p.base.get("snapshot_every_vt", until) / v})
+    spec = {"name": f"{p.name}-{conventions}", "description": p.purpose, "name_keys": ["n_cells", "v", "seed"],
+            "base": base, "runs": runs}
+    return Sweep.from_dict(spec, source=f"preset {p.name}")
+
+
+# --- the report -------------------------------------------------------------------------------
+
+def _finished_runs(out: Path) -> tuple[list, list[str]]:
+    import vertexflow as vf
+
+    index = Path(out) / INDEX_FILE
+    if not index.is_file():
+        raise SweepError(f"{out} is not a study directory (no {INDEX_FILE}); make one with 'vertexflow sweep' "
+                         "or 'vertexflow reproduce'")
+    try:
+        names = [r["name"] for r in tomllib.loads(index.read_text()).get("runs", [])]
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, KeyError, TypeError) as err:
+        raise SweepError(f"{index} is not a usable study index ({err})") from None
+    runs, missing = [], []
+    for name in names:
+        path = run_dir(out, name)
+        if run_state(path) != "finished":
+            missing.append(name)
+            continue
+        runs.append(vf.open_run(path))
+    return runs, missing
+
+
+def group_label(config: dict) -> str:
+    """The conventions a run ran under, as a label: the preset name when it is one, with
+    whatever differs from it."""
+    from .config import CONVENTIONS
+
+    name = config.get("conventions", "model")
+    preset = {"Lambda": 0.1, "polarity_transport": "corotate", **CONVENTIONS.get(name, {})}
+    extra = [f"{k}={config.get(k)}" for k in ("Lambda", "polarity_transport") if config.get(k) != preset[k]]
+    return name + (" (" + ", ".join(extra) + ")" if extra else "")
+
+
+def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bool = True) -> dict:
+    """Analyse the finished runs of the study in ``out`` and write its report; return a summary.
+
+    One analysis (``vertexflow.analysis.analyze_runs``) per set of conventions in the study.
+    Writes ``out/report/<label>/`` (figures, exponents.csv/json, tables), ``out/report.md`` and
+    ``out/report.html``. Raises ``SweepError`` if ``out`` is not a study or has no finished run.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    runs, missing = _finished_runs(out)
+    if not runs:
+        raise SweepError(f"{out} has no finished run to report on ({len(missing)} not finished)")
+    groups: dict[str, list] = {}
+    for r in runs:
+        groups.setdefault(group_label(r.config), []).append(r)
+    sections = []
+    for label, rs in sorted(groups.items()):
+        data = [run_data_from_run(r, label=r.path.name) for r in rs]
+        lmin = min(float(r.config["l_T1"]) for r in rs) * 5.0
+        opts = AnalysisOptions(n_boot=n_boot, seed=seed, lmin=lmin)
+        folder = out / REPORT_DIR / _slug(label)
+        try:
+            rep = analyze_runs(data, opts)
+        except ValueError as err:
+            sections.append({"label": label, "runs": len(rs), "error": str(err), "folder": folder})
+            continue
+        snap = _snapshot_figure(rs)
+        if snap is not None:
+            rep.figures["tissue"] = snap
+        written = rep.write(folder)
+        sections.append({"label": label, "runs": len(rs), "report": rep, "folder": folder,
+                         "figures": sorted(p for p in written if p.suffix == ".png")})
+    meta = _study_meta(out, runs)
+    meta["report_seconds"] = time.perf_counter() - t0
+    md = _markdown(out, sections, missing, meta)
+    (out / "report.md").write_text(md)
+    (out / "report.html").write_text(_html(md, out))
+    summary = {"groups": {s["label"]: {"runs": s["runs"], "error": s.get("error"),
+                                       "exponents": _exponents(s.get("report"))} for s in sections},
+               "missing": missing, **meta}
+    (out / REPORT_DIR).mkdir(exist_ok=True)
+    (out / REPORT_DIR / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    return summary
+
+
+def _exponents(rep) -> dict:
+    if rep is None:
+        return {}
+    return {r["name"]: [r["value"], r["err"]] for r in rep.exponents_rows}
+
+
+def _slug(label: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in label).strip("_")
+
+
+def _snapshot_figure(runs):
+    """The last snapshot of the slowest, largest run, with traction arrows, and its F(v t)."""
+    import matplotlib.pyplot as plt
+
+    from .viz import plot_state
+
+    best = max(runs, key=lambda r: (-r.config["v"], r.config["n_cells"]))
+    fig = plt.figure(figsize=(8.0, 3.4))
+    ax0 = fig.add_subplot(1, 2, 1)
+    plot_state(best, -1, ax=ax0, arrows=True)
+    ax = fig.add_subplot(1, 2, 2)
+    s = best.series
+    ax.plot(s["vt"], s["F"], lw=0.7)
+    ax.set_xlabel("v t")
+    ax.set_ylabel("F")
+    ax.set_title(f"{best.path.name}", fontsize=8)
+    return fig
+
+
+def _study_meta(out: Path, runs) -> dict:
+    import numba
+    import scipy
+
+    wall = sum(float(r.status.get("status", {}).get("wall_seconds", 0.0)) for r in runs)
+    index = tomllib.loads((out / INDEX_FILE).read_text())
+    return {"vertexflow": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "numba": numba.__version__, "runs": len(runs),
+            "core_hours": wall / 3600.0, "study": index.get("study", {}), "sweep": index.get("sweep", {})}
+
+
+def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
+    from .analysis.report import summary_markdown
+
+    lines = [f"# Study report: {meta['study'].get('name', out.name)}", "",
+             f"{meta['runs']} finished runs, {meta['core_hours']:.3g} core-hours of simulation; "
+             f"vertexflow {meta['vertexflow']} (Python {meta['python']}, numpy {meta['numpy']}, scipy "
+             f"{meta['scipy']}, numba {meta['numba']}).", ""]
+    if missing:
+        lines += [f"**{len(missing)} runs are not finished** and are left out: {', '.join(missing[:20])}"
+                  + (" ..." if len(missing) > 20 else ""), ""]
+    for s in sections:
+        lines += [f"## Conventions: {s['label']} ({s['runs']} runs)", ""]
+        if "error" in s:
+            lines += [f"Not analysed: {s['error']}", ""]
+            continue
+        rep = s["report"]
+        lines += ["### Exponents", "", summary_markdown(rep), ""]
+        if rep.skipped:
+            lines += ["Not measured: " + "; ".join(f"{k}: {v}" for k, v in rep.skipped.items()), ""]
+        if rep.relations_markdown:
+            lines += ["### Scaling relations", "", rep.relations_markdown, ""]
+        lines += ["### Figures", ""]
+        for p in s["figures"]:
+            rel = p.relative_to(out)
+            lines += [f"![{p.stem}]({rel.as_posix()})", "", f"*{CAPTIONS.get(p.stem, p.stem)}*", ""]
+        lines += ["### Choices", "", "```json", json.dumps(rep.choices, indent=1, default=str)[:6000], "```", ""]
+    lines += ["## Configuration", "", "The sweep as run (`study.toml`):", "", "```json",
+              json.dumps(meta["sweep"], indent=1, default=str)[:20000], "```", ""]
+    return "\n".join(lines)
+
+
+CAPTIONS = {
+    "tissue": "The tissue at the end of the slowest, largest run, and its loading curve F(v t).",
+    "loading": "F against v t for every run; dotted: the start of the steady state of each run.",
+    "avalanche_scan": "Avalanche statistics against the sampling interval delta_t: too small splits avalanches, "
+                      "too large merges them.",
+    "size_distribution": "P(S) at the reference (N, v) with the maximum-likelihood power law.",
+    "durations": "Duration T against size S, with the fit of T ~ S^(z/d_f).",
+    "finite_size": "Cutoff S_c against N (d_f) and the collapse of P(S).",
+    "velocity_check": "Avalanche statistics at the speeds of the study.",
+    "pseudogap": "C(l) of bond lengths after avalanches, theta and its dependence on the fit window.",
+    "flow_curve": "Flow curves v against <F> with the Herschel-Bulkley fits per N.",
+    "relations": "The scaling relations, both sides with their uncertainties.",
+}
+
+
+def _html(markdown: str, out: Path) -> str:
+    """A self-contained HTML page of the report: the figures embedded as data URIs."""
+    body = []
+    in_code = False
+    table: list[str] = []
+
+    def flush_table():
+        if not table:
+            return
+        rows = [r.strip().strip("|").split("|") for r in table if not set(r.strip()) <= set("|-: ")]
+        body.append("<table>" + "".join(
+            "<tr>" + "".join(f"<{'th' if i == 0 else 'td'}>{html.escape(c.strip())}</{'th' if i == 0 else 'td'}>"
+                             for c in row) + "</tr>" for i, row in enumerate(rows)) + "</table>")
+        table.clear()
+
+    for line in markdown.splitlines():
+        if line.startswith("```"):
+            flush_table()
+            body.append("</pre>" if in_code else "<pre>")
+            in_code = not in_code
+            continue
+        if in_code:
+            body.append(html.escape(line))
+            continue
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush_table()
+        if line.startswith("!["):
+            alt, src = line[2:].split("](", 1)
+            data = base64.b64encode((out / src.rstrip(")")).read_bytes()).decode()
+            body.append(f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"/></figure>')
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{html.escape(line[level:].strip())}</h{level}>")
+        elif line.startswith("*") and line.endswith("*") and len(line) > 2:
+            body.append(f"<figcaption>{html.escape(line.strip('*'))}</figcaption>")
+        elif line.strip():
+            body.append(f"<p>{html.escape(line).replace('**', '')}</p>")
+    flush_table()
+    style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;padding:0 1em}"
+             "img{max-width:100%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;"
+             "font-size:90%}pre{background:#f6f6f6;padding:1em;overflow:auto;font-size:80%}")
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>vertexflow study report</title>"
+            f"<style>{style}</style></head><body>" + "\n".join(body) + "</body></html>\n")
+
+
+def cost(sweep: Sweep, out: Path, workers: int) -> dict:
+    """Estimated core-hours and wall hours of what is left of ``sweep`` in ``out``."""
+    from .sweep import calibrate, estimate, plan
+
+    return estimate(plan(sweep, out), workers, calibrate())
+
+
+def nan_to_none(x: Any) -> Any:
+    return None if isinstance(x, float) and math.isnan(x) else x

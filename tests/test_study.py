@@ -1,0 +1,82 @@
+"""Presets of the study and the report made from a study's runs."""
+
+import base64
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import vertexflow as vf
+from vertexflow import study as st
+from vertexflow import sweep as sw
+from vertexflow.cli import app
+
+TINY = st.Preset("tiny", (30, 40), ((0.05, 3.0), (0.02, 2.0)), 2,
+                 {"relax": 5.0, "dt": 0.02, "snapshot_every_vt": 1.0, "record_every": 0.5}, "test")
+
+
+@pytest.mark.parametrize("name", list(st.PRESETS))
+@pytest.mark.parametrize("conventions", ["model", "authors"])
+def test_presets_are_valid_sweeps(name, conventions):
+    s = st.preset_sweep(name, conventions)
+    p = st.PRESETS[name]
+    assert len(s.runs) == len(p.sizes) * len(p.speeds) * p.seeds
+    cfgs = [r.config for r in s.runs]
+    assert {c.conventions for c in cfgs} == {conventions}
+    assert all(re.fullmatch(r"N\d+-v[0-9.e-]+-seed\d+", r.name) for r in s.runs)
+    if conventions == "authors":
+        assert {c.Lambda for c in cfgs} == {0.2} and {c.polarity_transport for c in cfgs} == {"project"}
+    speeds = sorted({c.v for c in cfgs})
+    if name != "quick":
+        assert len(speeds) >= 6 and speeds[0] == pytest.approx(2e-4) and speeds[-1] == pytest.approx(1e-2)
+        assert 400 in {c.n_cells for c in cfgs}
+    # Every run reaches well beyond the start of the steady state (v t = 2 <F>/kappa ~ 30).
+    assert min(c.until for c in cfgs) >= 45
+    with pytest.raises(sw.SweepError, match="preset: must be one of"):
+        st.preset_sweep("full")
+
+
+def test_report_of_a_study_equals_the_analysis_of_its_runs(tmp_path, client):
+    from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
+
+    out = tmp_path / "study"
+    s = st.preset_sweep(TINY, "model")
+    assert sw.run_sweep(s, out, client=client).ok
+    summary = st.build_report(out, n_boot=20)
+    md = (out / "report.md").read_text()
+    page = (out / "report.html").read_text()
+    assert "Conventions: model (8 runs)" in md and "core-hours" in md and vf.__version__ in md
+    # The page is self-contained: every figure of the Markdown is embedded as a PNG.
+    figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    assert figures and len(images) == len(figures)
+    assert all(base64.b64decode(x)[:8] == b"\x89PNG\r\n\x1a\n" for x in images)
+    assert all((out / f).is_file() and (out / f).with_suffix(".pdf").is_file() for f in figures)
+    # The same numbers as the analysis objects on the same runs.
+    runs = [vf.open_run(sw.run_dir(out, r.name)) for r in s.runs]
+    rep = analyze_runs([run_data_from_run(r, label=r.path.name) for r in runs],
+                       AnalysisOptions(n_boot=20, seed=0, lmin=5 * 0.002))
+    assert summary["groups"]["model"]["exponents"] == {r["name"]: [r["value"], r["err"]] for r in rep.exponents_rows}
+    folder = out / st.REPORT_DIR / "model"
+    for name, table in rep.tables.items():
+        pd.testing.assert_frame_equal(pd.read_csv(folder / f"{name}.csv"), table.reset_index(drop=True),
+                                      check_dtype=False)
+    saved = json.loads((folder / "exponents.json").read_text())
+    assert set(saved["exponents"]) == {r["name"] for r in rep.exponents_rows}
+    # `vertexflow report` makes it again without simulating, with the same numbers.
+    res = CliRunner().invoke(app, ["report", str(out), "-q"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / st.REPORT_DIR / "summary.json").read_text())["groups"]["model"]["exponents"] == \
+        summary["groups"]["model"]["exponents"]
+
+
+def test_report_refuses_what_is_not_a_study(tmp_path):
+    res = CliRunner().invoke(app, ["report", str(tmp_path)])
+    assert res.exit_code == 2 and "not a study directory" in res.output
+    res = CliRunner().invoke(app, ["report", str(tmp_path / "none")])
+    assert res.exit_code == 2 and "does not exist" in res.output
+    res = CliRunner().invoke(app, ["reproduce", "--preset", "huge", "--out", str(tmp_path / "s"), "--yes"])
+    assert res.exit_code == 2 and "preset: must be one of" in res.output
