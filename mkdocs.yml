@@ -17,6 +17,7 @@ nav:
   - Conventions and initial tissues: conventions.md
   - Convergence in dt and l_T1: convergence.md
   - Sweeps: sweeps.md
+  - Reproducing the study: study.md
   - Analysis: analysis.md
   - Pictures and movies: visualisation.md
   - Command line: cli.md
