@@ -9,7 +9,7 @@ confirmation, runs it (``vertexflow.sweep``) and writes the report (``build_repo
 
 The presets (``PRESETS``; their reasons are in docs/study.md):
 
-* ``quick``: N = 50 and 100, four speeds from 1e-2 to 1e-3, 4 seeds each: every figure and
+* ``quick``: N = 100 and 200, four speeds from 1e-2 to 1e-3, 3 seeds each: every figure and
   every row of the table, with wide error bars, in minutes on a laptop.
 * ``paper``: the paper's protocol: N = 100, 200 and 400, six speeds log-spaced from 2e-4 to
   1e-2, seeds enough for the avalanche statistics at the slowest speed.
@@ -58,7 +58,9 @@ class Preset:
 #: takes the steady state from v t = 2 <F>/kappa ~ 30. So every run goes well beyond 30, and
 #: slower runs further (their avalanches are rarer per unit v t).
 PRESETS: dict[str, Preset] = {
-    "quick": Preset("quick", (50, 100), ((1e-2, 50.0), (5e-3, 50.0), (2e-3, 50.0), (1e-3, 50.0)), 4,
+    # N >= 100: small spheres (N = 30-50) crush cells under driving at kappa = 0.01 within a
+    # few thousand time units; N = 100 and 200 ran 162 convergence runs without a fold.
+    "quick": Preset("quick", (100, 200), ((1e-2, 50.0), (5e-3, 50.0), (2e-3, 50.0), (1e-3, 50.0)), 3,
                     {"relax": 50.0, "snapshot_every_vt": 10.0},
                     "every figure and every row of the table on a laptop, with wide error bars"),
     "paper": Preset("paper", (100, 200, 400),
