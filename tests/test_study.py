@@ -3,6 +3,7 @@
 import base64
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -39,13 +40,19 @@ def test_presets_are_valid_sweeps(name, conventions):
         st.preset_sweep("full")
 
 
-def test_report_of_a_study_equals_the_analysis_of_its_runs(tmp_path, client):
-    from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
-
-    out = tmp_path / "study"
+@pytest.fixture(scope="module")
+def study(tmp_path_factory, client):
+    """A tiny study, run and reported once: (sweep, directory, summary)."""
+    out = tmp_path_factory.mktemp("study") / "study"
     s = st.preset_sweep(TINY, "model")
     assert sw.run_sweep(s, out, client=client).ok
-    summary = st.build_report(out, n_boot=20)
+    return s, out, st.build_report(out, n_boot=20)
+
+
+def test_report_of_a_study_equals_the_analysis_of_its_runs(study):
+    from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
+
+    s, out, summary = study
     md = (out / "report.md").read_text()
     page = (out / "report.html").read_text()
     assert "Conventions: model (8 runs)" in md and "core-hours" in md and vf.__version__ in md
@@ -80,3 +87,35 @@ def test_report_refuses_what_is_not_a_study(tmp_path):
     assert res.exit_code == 2 and "does not exist" in res.output
     res = CliRunner().invoke(app, ["reproduce", "--preset", "huge", "--out", str(tmp_path / "s"), "--yes"])
     assert res.exit_code == 2 and "preset: must be one of" in res.output
+
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def test_report_page_opens_in_a_real_browser(study, tmp_path):
+    import os
+    import shutil
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.skip("no Chromium installed (Debian's chromium package; .ci/run installs it)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    _, out, _ = study
+    errors = []
+    shots = Path(os.environ.get("VERTEXFLOW_ARTIFACTS", tmp_path))
+    shots.mkdir(parents=True, exist_ok=True)
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_FLAGS)
+        page = browser.new_page(viewport={"width": 1100, "height": 900})
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto((out / "report.html").resolve().as_uri())
+        page.wait_for_load_state("load")
+        decoded = page.evaluate("Array.from(document.images).map(i => i.complete && i.naturalWidth > 0)")
+        title = page.title()
+        page.screenshot(path=str(shots / "report.png"), full_page=True)
+        browser.close()
+    assert decoded and all(decoded), decoded
+    assert errors == [] and "report" in title
+    assert (shots / "report.png").stat().st_size > 10_000
