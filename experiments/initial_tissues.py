@@ -202,7 +202,8 @@ def figure(relaxed: list[dict], path: Path) -> None:
         for ax, when in ((axes[1], "before"), (axes[2], "after")):
             ok = [r for r in rs if when in r]
             a = np.concatenate([r[when]["areas"] for r in ok])
-            ax.hist(a, bins=np.linspace(0, 2.5, 51), histtype="step", density=True, color=c, label=source)
+            bins = np.linspace(0, 2.5, 51) if when == "before" else np.linspace(0.8, 1.15, 36)
+            ax.hist(a, bins=bins, histtype="step", density=True, color=c, label=source)
     axes[0].set_xlim(2.5, 10.5)
     axes[0].set_xlabel("sides")
     axes[0].set_ylabel("fraction of cells")

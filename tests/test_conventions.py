@@ -26,6 +26,8 @@ def test_model_conventions_are_the_field_defaults():
     cfg = vf.make_config()
     assert cfg.conventions == "model" and CONVENTIONS["model"] == {}
     assert cfg.polarity_transport == "corotate" and cfg.Lambda == 0.1 and cfg.l_T1 == 0.002
+    # The one default that departs from MODEL.md's text, by the study of docs/conventions.md.
+    assert (cfg.initial_points, cfg.lloyd_steps) == ("lloyd", 1)
 
 
 def test_authors_preset_sets_every_item_and_explicit_values_win():
@@ -127,8 +129,9 @@ def test_lloyd_tissue_keeps_the_invariants_and_the_random_streams(make, n):
 
 
 def test_lloyd_tissues_survive_the_authors_relaxation():
-    """50 seeds at Lambda = 0.2, l_T1 = 0.04, 50 time units of relaxation: no stop (the plain
-    Voronoi tissues of the same seeds stop in 2 to 8 of 50, docs/conventions.md)."""
+    """50 seeds at Lambda = 0.2, l_T1 = 0.04, 50 time units of relaxation: no stop (plain
+    Voronoi tissues stop in 4 of seeds 0-99 at N = 100 and 3 of 30 at N = 200 under these
+    settings; one Lloyd step in none of 260; docs/conventions.md)."""
     stops = []
     for seed in range(50):
         t = vf.sphere_tissue(100, seed, Lambda=0.2, points="lloyd", lloyd_steps=1)

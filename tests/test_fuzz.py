@@ -142,7 +142,7 @@ def test_soak_tens_of_thousands_of_t1s_keep_the_invariants(tmp_path):
     cell becomes a bow tie of positive oriented area, which only the self-intersection test sees.
     """
     cfg = vf.make_config(n_cells=100, seed=2, kappa=0.05, v=3e-3, dt=0.005, l_T1=0.04, relax=100.0,
-                         until=10.5, record_every=1.0, snapshot_every=500.0)
+                         until=10.5, record_every=1.0, snapshot_every=500.0, initial_points="voronoi")
     out = tmp_path / "soak"
     run_simulation(cfg, out, checkpoint_every=30.0)
     run = vf.open_run(out)

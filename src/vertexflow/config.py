@@ -83,8 +83,9 @@ class RunConfig(BaseModel):
     Conventions: ``polarity_transport`` (``corotate``: polarities turn with the cell, MODEL.md;
     ``project``: only re-projected onto the tangent plane, the authors' code) and
     ``conventions``, the preset (``CONVENTIONS``) whose values fill the fields not given.
-    Initial tissue: ``initial_points`` (``voronoi``: Voronoi cells of uniform random centres;
-    ``lloyd``: the same after ``lloyd_steps`` Lloyd iterations, see ``mesh.sphere_tissue``),
+    Initial tissue: ``initial_points`` (``voronoi``: Voronoi cells of uniform random centres,
+    MODEL.md's text; ``lloyd``, the default: the same after ``lloyd_steps`` Lloyd iterations,
+    see ``mesh.sphere_tissue``; docs/conventions.md has the study behind the default),
     or a tissue file ``initial_file`` (``initial_format`` from its extension when not given;
     ``initial_sha256`` is filled in from the file and checked when the run starts).
     """
@@ -106,7 +107,8 @@ class RunConfig(BaseModel):
     snapshot_every: float | None = Field(None, gt=0.0)
     polarity_transport: Literal["corotate", "project"] = "corotate"
     conventions: Literal["model", "authors"] = "model"
-    initial_points: Literal["voronoi", "lloyd"] = "voronoi"
+    # One Lloyd step by default: no tiny cell collapses in the relaxation (docs/conventions.md).
+    initial_points: Literal["voronoi", "lloyd"] = "lloyd"
     lloyd_steps: int = Field(1, ge=1, le=100)
     initial_file: str | None = None
     initial_format: Literal["topospam", "vtu", "vtk"] | None = None
