@@ -5,11 +5,15 @@ the four combinations of the line tension ``Lambda`` (0.1: MODEL.md's text; 0.2:
 dynamics) and the polarity transport (``corotate``: MODEL.md; ``project``: the authors' code),
 everything else as the authors set it (``--conventions authors``: l_T1 = 0.04, new bond
 1.25 l_T1, 50 time units of passive relaxation), driven at ``v = 0.01`` to ``v t = 20`` and at
-``v = 1e-3`` to ``v t = 30``. Every run is a normal run directory,
-``OUT/runs/v<v>-L<Lambda>-<transport>-r<tissue>``, with a snapshot every unit of ``v t`` (for
-the polarity statistics of the mechanism). Finished runs are skipped, partial ones resumed.
+``v = 1e-3`` to ``v t = 30``, with a snapshot every unit of ``v t`` (for the polarity statistics
+of the mechanism).
 
-    python experiments/conventions.py --out runs/conventions --workers 2
+The runs are a sweep, ``experiments/conventions.toml`` (written by ``--write-sweep``; its tissue
+paths are relative to the repository root, beside which the specification's ``shared/`` lies),
+run by the sweep machinery like any other, and analysed here from the study directory:
+
+    vertexflow sweep experiments/conventions.toml --out runs/conventions
+    python experiments/conventions.py --out runs/conventions          # (runs the sweep if needed)
     python experiments/conventions.py --out runs/conventions --report-only
 
 Writes ``OUT/summary.json``, ``OUT/table.md`` and the figure ``--figure``.
@@ -20,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -37,40 +40,37 @@ DT = 0.02
 VT_TABLE = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
 
+SWEEP_FILE = HERE / "conventions.toml"
+AUTHORS_REL = "../shared/data/topospam-initial"
+
+
 def tag(v: float, lam: float, transport: str, r: int) -> str:
-    return f"v{v:g}-L{lam:g}-{transport}-r{r}"
+    """The sweep's name of a run (name_keys v, Lambda, polarity_transport, initial_file)."""
+    return f"v{v:g}-Lambda{lam:g}-{transport}-random100v{r}"
 
 
-def cases(authors: Path, tissues: list[int]) -> list[dict]:
+def sweep_dict(tissues: list[int], authors: str = AUTHORS_REL) -> dict:
+    return {
+        "name": "conventions",
+        "description": "MODEL.md's conventions against the authors' on their 41 N = 100 tissues",
+        "name_keys": ["v", "Lambda", "polarity_transport", "initial_file"],
+        "base": {"conventions": "authors", "dt": DT},
+        "product": {"Lambda": list(LAMBDAS), "polarity_transport": list(TRANSPORTS)},
+        # Each tissue draws its polarities from its own seed (the files hold none).
+        "zip": [{"initial_file": [f"{authors}/random100v{r}.txt" for r in tissues], "seed": list(tissues)},
+                {"v": [s[0] for s in SPEEDS], "until": [s[1] for s in SPEEDS],
+                 "record_every": [s[2] for s in SPEEDS], "snapshot_every": [1.0 / s[0] for s in SPEEDS]}],
+    }
+
+
+def cases(sweep) -> list[dict]:
     out = []
-    for v, until, rec in SPEEDS:
-        for lam in LAMBDAS:
-            for tr in TRANSPORTS:
-                for r in tissues:
-                    out.append({"tag": tag(v, lam, tr, r), "r": r, "v": v, "Lambda": lam, "transport": tr,
-                                "config": {"conventions": "authors", "Lambda": lam, "polarity_transport": tr,
-                                           "initial_file": str(authors / f"random100v{r}.txt"), "v": v,
-                                           "until": until, "record_every": rec, "dt": DT,
-                                           "snapshot_every": 1.0 / v, "seed": r}})
+    for r in sweep.runs:
+        v, lam, tr = r.values["v"], r.values["Lambda"], r.values["polarity_transport"]
+        k = int(Path(r.values["initial_file"]).stem.split("v")[-1])
+        out.append({"tag": tag(v, lam, tr, k), "r": k, "v": v, "Lambda": lam, "transport": tr,
+                    "config": {**r.values, "until": r.values["until"]}})
     return out
-
-
-def run_case(case: dict, root: Path) -> dict:
-    import vertexflow as vf
-    from vertexflow.runner import is_finished, resume_run
-
-    out = root / "runs" / case["tag"]
-    t0 = time.perf_counter()
-    try:
-        if (out / "config.toml").is_file():
-            if not is_finished(out):
-                resume_run(out, checkpoint_every=120.0)
-        else:
-            vf.run_simulation(vf.make_config(**case["config"]), out, checkpoint_every=120.0)
-        return {"tag": case["tag"], "ok": True, "seconds": time.perf_counter() - t0}
-    except vf.VertexflowError as err:
-        return {"tag": case["tag"], "ok": False, "reason": f"{type(err).__name__}: {err}",
-                "seconds": time.perf_counter() - t0}
 
 
 def _polarity_stats(run) -> dict:
@@ -97,10 +97,11 @@ def _polarity_stats(run) -> dict:
 
 def collect(root: Path, all_cases: list[dict]) -> dict:
     import vertexflow as vf
+    from vertexflow.sweep import run_dir
 
     data = {}
     for case in all_cases:
-        out = root / "runs" / case["tag"]
+        out = run_dir(root, case["tag"])
         try:
             run = vf.open_run(out)
         except vf.VertexflowError:
@@ -225,31 +226,31 @@ def figure(data: dict, tissues: list[int], path: Path) -> None:
 
 
 def main() -> None:
+    import tomli_w
+
+    from vertexflow.sweep import Sweep, run_sweep
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/conventions"))
-    ap.add_argument("--authors", type=Path, default=DEFAULT_AUTHORS)
     ap.add_argument("--tissues", type=int, default=41, help="use random100v0 ... v(n-1)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--figure", type=Path, default=HERE.parent / "docs" / "img" / "conventions.png")
+    ap.add_argument("--write-sweep", action="store_true", help=f"write {SWEEP_FILE.name} and stop")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     tissues = list(range(args.tissues))
-    all_cases = cases(args.authors, tissues)
-    args.out.mkdir(parents=True, exist_ok=True)
+    spec = sweep_dict(tissues)
+    if args.write_sweep:
+        SWEEP_FILE.write_text("# Written by experiments/conventions.py --write-sweep; run from the repository root.\n"
+                              + tomli_w.dumps(spec))
+        return
+    sweep = Sweep.from_dict(spec, source="conventions")
+    all_cases = cases(sweep)
     if not args.report_only:
-        # Longest first: the slow runs are 15 times longer than the fast ones.
-        todo = sorted(all_cases, key=lambda c: -c["config"]["until"] / c["v"])
         t0 = time.perf_counter()
-        log = []
-        with ProcessPoolExecutor(args.workers) as ex:
-            futures = [ex.submit(run_case, c, args.out) for c in todo]
-            for k, f in enumerate(as_completed(futures), 1):
-                r = f.result()
-                log.append(r)
-                print(f"[{k}/{len(todo)}] {r['tag']} {'ok' if r['ok'] else r['reason']} ({r['seconds']:.0f} s)",
-                      flush=True)
-        (args.out / "log.json").write_text(json.dumps({"runs": log, "wall_seconds": time.perf_counter() - t0,
-                                                       "workers": args.workers}, indent=1))
+        res = run_sweep(sweep, args.out, workers=args.workers)
+        print(f"{len(res.finished)} runs made, {len(res.skipped)} already there, failed: {res.failed or 'none'} "
+              f"({time.perf_counter() - t0:.0f} s)")
     data = collect(args.out, all_cases)
     (args.out / "data.json").write_text(json.dumps(data))
     summary = summarise(data, tissues)

@@ -49,6 +49,14 @@ def _same_run(a: Path, b: Path) -> None:
 
 # --- the sweep file -----------------------------------------------------------------------------
 
+def test_several_zip_groups_multiply(tmp_path):
+    s = _sweep("[product]\nn_cells = [40, 50]\n[[zip]]\nv = [0.1, 0.2]\nuntil = [1.0, 2.0]\n"
+               "[[zip]]\nseed = [3, 4, 5]\nrelax = [1.0, 2.0, 3.0]\n", tmp_path)
+    assert len(s.runs) == 2 * 2 * 3
+    pairs = {(r.values["v"], r.values["until"], r.values["seed"], r.values["relax"]) for r in s.runs}
+    assert (0.2, 2.0, 4, 2.0) in pairs and (0.2, 1.0, 4, 2.0) not in pairs
+
+
 def test_product_zip_and_explicit_runs_with_names_that_say_their_parameters(tmp_path):
     s = _sweep(TINY + "[zip]\nLambda = [0.1, 0.2]\nrelax = [1.0, 3.0]\n[[runs]]\nn_cells = 100\nv = 0.01\n", tmp_path)
     assert len(s.runs) == 2 * 2 * 2 * 2 + 1
@@ -63,6 +71,7 @@ def test_product_zip_and_explicit_runs_with_names_that_say_their_parameters(tmp_
 @pytest.mark.parametrize("text, words", [
     ("[product]\nkapa = [1]\n", "unknown parameter.*kapa"),
     ("[zip]\nv = [0.1, 0.2]\nseed = [1]\n", "one length"),
+    ("[[zip]]\nv = [0.1]\n[[zip]]\nseed = [1, 2]\ndt = [0.01]\n", "one length"),
     ("[product]\nv = 0.1\n", "non-empty list"),
     ("[base]\nv = 0.1\n", "no runs"),
     ("[product]\nv = [0.1, 0.1]\n", "same parameters"),

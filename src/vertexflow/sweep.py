@@ -14,8 +14,8 @@ lists varied together and explicit runs, over a common base::
     v = [0.02, 0.05]
     seed = [1, 2]
 
-    [zip]                  # (optional) lists of one length, varied together
-    dt = [0.01, 0.02]
+    [zip]                  # (optional) lists of one length, varied together; several
+    dt = [0.01, 0.02]      # groups as [[zip]] tables, each a factor of the product
     relax = [2.0, 4.0]
 
     [[runs]]               # (optional) explicit runs, over the base
@@ -65,7 +65,7 @@ CHECKPOINT_EVERY = 120.0
 
 #: Short names of parameters in run names (the rest keep their own name).
 SHORT = {"n_cells": "N", "Lambda": "Lambda", "polarity_transport": "", "conventions": "",
-         "initial_points": "", "geometry": ""}
+         "initial_points": "", "geometry": "", "initial_file": ""}
 
 _SECTIONS = {"name", "description", "name_keys", "base", "product", "zip", "runs"}
 
@@ -112,35 +112,40 @@ class Sweep:
         if unknown:
             raise SweepError(f"{source}: unknown section(s) {', '.join(sorted(unknown))}; a sweep has "
                              f"{', '.join(sorted(_SECTIONS))}")
-        base = dict(data.get("base", {}))
-        product = dict(data.get("product", {}))
-        zipped = dict(data.get("zip", {}))
-        explicit = list(data.get("runs", []))
-        for sec, table in (("base", base), ("product", product), ("zip", zipped)):
+        base, product = data.get("base", {}), data.get("product", {})
+        groups = data.get("zip", [])
+        groups = [groups] if isinstance(groups, dict) else groups
+        explicit = data.get("runs", [])
+        if not isinstance(groups, list) or not isinstance(explicit, list):
+            raise SweepError(f"{source}: [zip] must be a table or tables ([[zip]]), [[runs]] tables")
+        for sec, table in [("base", base), ("product", product)] + [("zip", g) for g in groups]:
             if not isinstance(table, dict):
                 raise SweepError(f"{source}: [{sec}] must be a table")
             bad = set(table) - set(RunConfig.model_fields)
             if bad:
                 raise SweepError(f"{source}: [{sec}] has unknown parameter(s) {', '.join(sorted(bad))}; allowed: "
                                  f"{', '.join(RunConfig.model_fields)}")
-        for sec, table in (("product", product), ("zip", zipped)):
+        for sec, table in [("product", product)] + [("zip", g) for g in groups]:
             for k, v in table.items():
                 if not isinstance(v, list) or not v:
                     raise SweepError(f"{source}: [{sec}] {k} must be a non-empty list of values (got {v!r})")
-        lengths = {len(v) for v in zipped.values()}
-        if len(lengths) > 1:
-            raise SweepError(f"{source}: the lists of [zip] must have one length (got "
-                             f"{', '.join(f'{k}: {len(v)}' for k, v in zipped.items())})")
+        # Each [zip] group is a list of rows (its lists varied together); the runs are the
+        # product of the [product] lists and of the groups' rows.
+        axes = [[{k: v} for v in vals] for k, vals in product.items()]
+        for g in groups:
+            lengths = {len(v) for v in g.values()}
+            if len(lengths) > 1:
+                raise SweepError(f"{source}: the lists of a [zip] group must have one length (got "
+                                 f"{', '.join(f'{k}: {len(v)}' for k, v in g.items())})")
+            n_zip = next(iter(lengths)) if lengths else 0
+            axes.append([{k: v[i] for k, v in g.items()} for i in range(n_zip)])
         combos = []
-        n_zip = next(iter(lengths)) if lengths else 0
-        if product or zipped:
-            keys = list(product)
-            for values in itertools.product(*(product[k] for k in keys)):
-                point = dict(zip(keys, values))
-                if zipped:
-                    combos.extend({**point, **{k: v[i] for k, v in zipped.items()}} for i in range(n_zip))
-                else:
-                    combos.append(point)
+        if axes:
+            for parts in itertools.product(*axes):
+                point = {}
+                for part in parts:
+                    point.update(part)
+                combos.append(point)
         for i, r in enumerate(explicit):
             if not isinstance(r, dict):
                 raise SweepError(f"{source}: [[runs]] entry {i + 1} must be a table")
