@@ -116,7 +116,7 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("args, code, words", [
-    (["analyze", "/nonexistent", "--out", "r"], 2, "does not exist"),
+    (["analyze", "/nonexistent", "--out", "r"], 2, "not a run directory"),
     (["analyze", ".", "--out", "r", "--formats", "jpg"], 2, "--formats"),
     (["sweep", "/nonexistent.toml", "--out", "s"], 2, "does not exist"),
     (["show", "/nonexistent"], 2, "not a run directory"),

@@ -42,7 +42,8 @@ def test_study_driver_reproduces_the_runner(tmp_path):
     from vertexflow.config import make_config
     from vertexflow.runner import run_simulation
 
-    cfg = make_config(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5)
+    # The study's tissues are plain Voronoi tissues (its runs predate the Lloyd default).
+    cfg = make_config(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5, initial_points="voronoi")
     run = open_run(run_simulation(cfg, tmp_path / "run"))
     res = conv.run_case(Case(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5,
                              record_every=cfg.resolved().record_every))

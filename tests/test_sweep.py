@@ -121,8 +121,9 @@ def test_a_sweep_runs_everything_then_nothing_then_only_what_was_deleted(tmp_pat
 
 
 def test_failures_are_retried_once_reported_and_the_rest_completes(tmp_path, client):
-    # Seed 104 under Lambda = 0.2: a triangle collapses in the relaxation (deterministic).
+    # Seed 104 under Lambda = 0.2: a triangle of its Voronoi tissue collapses in the relaxation.
     s = _sweep(TINY.replace("[30, 40]", "[30]") + "[[runs]]\nn_cells = 100\nseed = 104\nLambda = 0.2\nl_T1 = 0.04\n"
+               "initial_points = 'voronoi'\n"
                "v = 0.02\n[[runs]]\nn_cells = 40\nv = 0.02\ndt = 0.5\n", tmp_path)
     out = tmp_path / "study"
     res = sw.run_sweep(s, out, client=client)

@@ -59,11 +59,11 @@ def analyze(
     bad = [f for f in fmts if f not in ("png", "pdf", "svg")]
     if bad or not fmts:
         _fail(f"--formats takes png, pdf and svg (got {formats!r})")
-    for p in run_dirs:
-        if not Path(p).is_dir():
-            _fail(f"{p} does not exist or is not a run directory")
     try:
         runs = [run_data_from_run(_open_run(Path(p)), label=str(p)) for p in run_dirs]
+    except VertexflowError as err:  # not a run, or a damaged one: the input is wrong
+        _fail(str(err))
+    try:
         options = AnalysisOptions(steady_from=steady_from, dt_sample=dt_sample, xmin=xmin, xmax=xmax,
                                   lmin=lmin, lmax=lmax, n_boot=n_boot, seed=seed)
         report = analyze_runs(runs, options)
