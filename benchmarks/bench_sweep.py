@@ -1,0 +1,89 @@
+"""Throughput of the sweep machinery: runs per hour on 1 and 2 workers, and its overhead.
+
+The same sweep of ``--runs`` runs (N = 100, v = 1e-2, to v t = ``--until``) three times on the
+same machine in one invocation:
+
+* ``serial``: each run by ``run_simulation`` in this process, one after the other (the
+  baseline: no Dask at all);
+* ``1 worker`` and ``2 workers``: ``run_sweep`` on a ``LocalCluster`` of that many
+  single-threaded worker processes (each sweep into a fresh directory; the cluster is started
+  before the clock starts and its start-up time reported apart).
+
+Reported: wall time and runs per hour of each, the speed-up of 2 workers over 1, and the
+overhead of the sweep, ``1 - (CPU seconds inside the runs) / (workers x wall time)``: what the
+scheduling, the index and log writing and the idle tail cost per core.
+
+    python benchmarks/bench_sweep.py --runs 8 --until 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def sweep_spec(n_runs: int, until: float) -> dict:
+    return {"name": "bench", "base": {"n_cells": 100, "v": 1e-2, "until": until, "relax": 10.0},
+            "product": {"seed": list(range(1, n_runs + 1))}}
+
+
+def main() -> None:
+    from distributed import Client, LocalCluster
+
+    import vertexflow as vf
+    from vertexflow.sweep import LOG_FILE, Sweep, run_sweep
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=8)
+    ap.add_argument("--until", type=float, default=20.0)
+    ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    args = ap.parse_args()
+    sweep = Sweep.from_dict(sweep_spec(args.runs, args.until), source="bench")
+    root = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
+    out = {"runs": args.runs, "until": args.until, "n_cells": 100}
+    try:
+        # Warm the compiled kernels in this process (and the on-disk cache for the workers).
+        vf.run_simulation(vf.make_config(n_cells=100, v=1e-2, until=0.1, relax=1.0), root / "warm")
+        t0, c0 = time.perf_counter(), time.process_time()
+        for r in sweep.runs:
+            vf.run_simulation(r.config, root / "serial" / r.name, checkpoint_every=1e9)
+        out["serial"] = {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0}
+        for n in (1, 2):
+            t_start = time.perf_counter()
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=50)
+            client = Client(cluster)
+            startup = time.perf_counter() - t_start
+            study = root / f"w{n}"
+            t0 = time.perf_counter()
+            res = run_sweep(sweep, study, client=client, checkpoint_every=1e9)
+            wall = time.perf_counter() - t0
+            client.close()
+            cluster.close()
+            assert res.ok, res.failed
+            cpu = sum(json.loads(x).get("cpu_seconds", 0.0)
+                      for x in (study / LOG_FILE).read_text().splitlines() if '"finished"' in x)
+            out[f"workers_{n}"] = {"wall": wall, "startup": startup, "cpu_in_runs": cpu,
+                                   "runs_per_hour": 3600.0 * args.runs / wall,
+                                   "overhead": 1.0 - cpu / (n * wall)}
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    w1, w2 = out["workers_1"], out["workers_2"]
+    out["speedup_2_over_1"] = w1["wall"] / w2["wall"]
+    print(f"{args.runs} runs of N = 100 to v t = {args.until:g} (one machine, one invocation)")
+    print(f"  serial, no Dask : {out['serial']['wall']:7.1f} s wall, "
+          f"{3600 * args.runs / out['serial']['wall']:6.0f} runs/h")
+    for n, w in ((1, w1), (2, w2)):
+        print(f"  {n} worker{'s' if n > 1 else ' '}      : {w['wall']:7.1f} s wall, {w['runs_per_hour']:6.0f} runs/h, "
+              f"overhead {100 * w['overhead']:4.1f} % (cluster start-up {w['startup']:.1f} s, not counted)")
+    print(f"  2 workers / 1 worker: {out['speedup_2_over_1']:.2f}x")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
