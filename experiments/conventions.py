@@ -115,11 +115,13 @@ def collect(root: Path, all_cases: list[dict]) -> dict:
         late = vt >= until - 5.0
         rate = (nt1[late][-1] - nt1[late][0]) / (run.config["n_cells"] * (vt[late][-1] - vt[late][0]))
         i_max = int(np.argmax(F))
-        data[case["tag"]] = dict(case, finished=True, vt=vt[::max(1, len(vt) // 600)].tolist(),
+        ps = _polarity_stats(run)
+        data[case["tag"]] = dict(case, finished=True, rot5=float(np.interp(5.0, ps["snapshot_vt"], ps["rotation"])),
+                                 D20=float(20.0 - np.interp(20.0, vt, F) / run.config["kappa"]), vt=vt[::max(1, len(vt) // 600)].tolist(),
                                  F=F[::max(1, len(vt) // 600)].tolist(),
                                  F_at={f"{x:g}": float(np.interp(x, vt, F)) for x in VT_TABLE if x <= until},
                                  late_t1_rate=float(rate), F_max=float(F[i_max]), vt_at_F_max=float(vt[i_max]),
-                                 F_late=float(F[late].mean()), **_polarity_stats(run))
+                                 F_late=float(F[late].mean()), **ps)
     return data
 
 
@@ -132,7 +134,8 @@ def summarise(data: dict, tissues: list[int]) -> dict:
                 runs = [data.get(tag(v, lam, tr, r)) for r in tissues]
                 ok = [d for d in runs if d and d.get("finished")]
                 row = {"runs": len(ok), "failed": [d["tag"] for d in runs if d and not d.get("finished")]}
-                for key in [f"{x:g}" for x in VT_TABLE if x <= until] + ["late_t1_rate", "F_max", "vt_at_F_max", "F_late"]:
+                for key in [f"{x:g}" for x in VT_TABLE if x <= until] + ["late_t1_rate", "F_max", "vt_at_F_max", "F_late",
+                                                                         "rot5", "D20"]:
                     vals = np.array([d["F_at"][key] if key in d["F_at"] else d[key] for d in ok])
                     if len(vals):
                         row[key] = [float(vals.mean()), float(vals.std(ddof=1) / np.sqrt(len(vals)))]
@@ -146,10 +149,11 @@ def summarise(data: dict, tissues: list[int]) -> dict:
             db = {r: data.get(tag(v, float(b[0]), b[1], r)) for r in tissues}
             both = [r for r in tissues if da[r] and db[r] and da[r].get("finished") and db[r].get("finished")]
             p = {"n": len(both)}
-            for key in [f"{x:g}" for x in VT_TABLE if x <= until] + ["late_t1_rate", "F_late"]:
-                get = (lambda d: d["F_at"][key]) if key in da[both[0]]["F_at"] else (lambda d: d[key]) if both else None
-                if not both:
-                    continue
+            for key in ([f"{x:g}" for x in VT_TABLE if x <= until] + ["late_t1_rate", "F_late", "rot5", "D20"]
+                        if len(both) > 1 else []):
+                def get(d, key=key):
+                    return d["F_at"][key] if key in d["F_at"] else d[key]
+
                 diff = np.array([get(db[r]) - get(da[r]) for r in both])
                 p[key] = [float(diff.mean()), float(diff.std(ddof=1) / np.sqrt(len(diff)))]
             pairs[f"L{a[0]}-{a[1]} -> L{b[0]}-{b[1]}"] = p
@@ -164,13 +168,14 @@ def table(summary: dict) -> str:
         keys = [k for k in ("5", "10", "15", "20", "25", "30") if any(k in r for r in rows.values())]
         lines.append(f"\n**{speed}** (mean ± standard error over the tissues)\n")
         lines.append("| Lambda, transport | runs | " + " | ".join(f"<F>(v t = {k})" for k in keys)
-                     + " | late T1 rate | max F | v t at max F |")
-        lines.append("| --- | ---: | " + " | ".join("---:" for _ in keys) + " | ---: | ---: | ---: |")
+                     + " | late T1 rate | max F | v t at max F | p turned by v t = 5 [rad] | D(v t = 20) |")
+        lines.append("| --- | ---: | " + " | ".join("---:" for _ in keys) + " | ---: | ---: | ---: | ---: | ---: |")
         for name, r in rows.items():
             cells = [f"{r[k][0]:.4f} ± {r[k][1]:.4f}" if k in r else "" for k in keys]
             lines.append(f"| {name} | {r['runs']} | " + " | ".join(cells)
                          + f" | {r['late_t1_rate'][0]:.3f} ± {r['late_t1_rate'][1]:.3f} | "
-                           f"{r['F_max'][0]:.4f} ± {r['F_max'][1]:.4f} | {r['vt_at_F_max'][0]:.1f} ± {r['vt_at_F_max'][1]:.1f} |"
+                           f"{r['F_max'][0]:.4f} ± {r['F_max'][1]:.4f} | {r['vt_at_F_max'][0]:.1f} ± {r['vt_at_F_max'][1]:.1f} | "
+                           f"{r['rot5'][0]:.3f} ± {r['rot5'][1]:.3f} | {r['D20'][0]:.2f} ± {r['D20'][1]:.2f} |"
                          if "late_t1_rate" in r else f"| {name} | 0 | |")
         lines.append("\nPaired differences (second minus first, same tissue):\n")
         lines.append("| change | n | " + " | ".join(f"Δ<F>(v t = {k})" for k in keys) + " | Δ late T1 rate |")
