@@ -13,6 +13,7 @@ theme:
     - content.code.copy
 nav:
   - Home: index.md
+  - Tutorial: tutorial.md
   - The model and the step: model.md
   - Conventions and initial tissues: conventions.md
   - Convergence in dt and l_T1: convergence.md

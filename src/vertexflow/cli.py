@@ -334,18 +334,7 @@ def sweep(
         return
     if cluster and scheduler:
         _fail("give --cluster or --scheduler, not both")
-    client = None
-    if cluster:
-        from distributed import Client
-
-        try:
-            extra = {"queue": queue} if queue else {}
-            client = Client(sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job,
-                                                walltime=walltime, **extra))
-        except ConfigError as e:
-            _fail(str(e))
-        err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
-                          highlight=False)
+    client = _cluster_client(cluster, jobs, cores_per_job, walltime, queue)
     progress = None
     bar = None
     if not quiet:
@@ -383,6 +372,28 @@ def sweep(
         raise typer.Exit(1)
 
 
+def _cluster_client(cluster, jobs, cores_per_job, walltime, queue):
+    """A Dask client on batch-system workers (``--cluster``), or None."""
+    if not cluster:
+        return None
+    from distributed import Client
+
+    from . import sweep as sw
+
+    try:
+        extra = {"queue": queue} if queue else {}
+        client = Client(sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job, walltime=walltime,
+                                            **extra))
+    except ConfigError as e:
+        _fail(str(e))
+    err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
+                      highlight=False)
+    return client
+
+
+CLUSTER_HELP = "Batch system to start workers on: slurm, pbs, sge, lsf (dask-jobqueue)."
+
+
 @app.command()
 def reproduce(
     preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
@@ -390,6 +401,11 @@ def reproduce(
     out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes [one per core]."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP),
+    jobs: int = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs."),
+    cores_per_job: int = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job."),
+    walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
+    queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
@@ -401,7 +417,7 @@ def reproduce(
 
     try:
         spec = st.preset_sweep(preset, conventions)
-        n = workers or (1 if scheduler else os.cpu_count() or 1)
+        n = jobs * cores_per_job if cluster else workers or (1 if scheduler else os.cpu_count() or 1)
         est = st.cost(spec, out, n)
     except ConfigError as e:
         _fail(str(e))
@@ -411,9 +427,12 @@ def reproduce(
                       f"{est['s_per_cell_step'] * 1e9:.0f} ns per cell and step)", highlight=False)
     if est["runs"] and not yes and not typer.confirm("start?", default=True, err=True):
         raise typer.Exit(1)
+    if cluster and scheduler:
+        _fail("give --cluster or --scheduler, not both")
     if est["runs"]:
+        client = _cluster_client(cluster, jobs, cores_per_job, walltime, queue)
         try:
-            res = sw.run_sweep(spec, out, workers=workers, scheduler=scheduler,
+            res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
                                progress=None if quiet else _sweep_progress_printer())
         except ConfigError as e:
             _fail(str(e))
