@@ -252,7 +252,7 @@ def write_index(sweep: Sweep, out: Path) -> None:
         except ConfigError:
             continue  # reported as invalid by the sweep
         have = _read_run_values(out, r.name)
-        if have is not None and have != want:
+        if have is not None and _effective(have) != _effective(want):
             raise SweepError(f"run {r.name} in {out} was made with another configuration than this sweep gives "
                              "it; use another --out or remove that run directory")
     if index.is_file():
@@ -268,6 +268,14 @@ def write_index(sweep: Sweep, out: Path) -> None:
     write_toml(index, {"study": {"name": sweep.name, "vertexflow": __version__,
                                  "created": created or _now(), "updated": _now()},
                        "sweep": sweep.spec, "runs": merged})
+
+
+def _effective(values: dict) -> dict:
+    """The parameters that change what a run computes: a tissue file makes the point process
+    of random tissues irrelevant."""
+    if values.get("initial_file") is None:
+        return values
+    return {k: v for k, v in values.items() if k not in ("initial_points", "lloyd_steps")}
 
 
 def _read_run_values(out: Path, name: str) -> dict | None:
