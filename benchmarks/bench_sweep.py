@@ -7,7 +7,8 @@ same machine in one invocation:
   baseline: no Dask at all);
 * ``1 worker`` and ``2 workers``: ``run_sweep`` on a ``LocalCluster`` of that many
   single-threaded worker processes (each sweep into a fresh directory; the cluster is started
-  before the clock starts and its start-up time reported apart).
+  and its workers warmed, the package imported and the kernels loaded, before the clock
+  starts; that start-up is reported apart).
 
 Reported: wall time and runs per hour of each, the speed-up of 2 workers over 1, and the
 overhead of the sweep, ``1 - (CPU seconds inside the runs) / (workers x wall time)``: what the
@@ -24,6 +25,15 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+
+
+def _warm() -> None:
+    """Import the package and load the compiled kernels in a worker (as the serial baseline is
+    warmed in this process), so that the timed sweep measures runs, not start-up."""
+    import vertexflow as vf
+    from vertexflow.simulation import Simulation
+
+    Simulation(vf.sphere_tissue(100, seed=0), kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002).advance(10)
 
 
 def sweep_spec(n_runs: int, until: float) -> dict:
@@ -57,6 +67,7 @@ def main() -> None:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address=None, silence_logs=50)
             client = Client(cluster)
+            client.run(_warm)
             startup = time.perf_counter() - t_start
             study = root / f"w{n}"
             t0 = time.perf_counter()
