@@ -358,8 +358,8 @@ def sweep(
     except ConfigError as e:
         _fail(str(e))
     except KeyboardInterrupt:
-        err_console.print(f"sweep interrupted; run the same command again to continue (finished runs are kept, "
-                          f"partial ones resume from their checkpoints)", highlight=False)
+        err_console.print("sweep interrupted; run the same command again to continue (finished runs are kept, "
+                          "partial ones resume from their checkpoints)", highlight=False)
         raise typer.Exit(130)
     err_console.print(f"{len(res.finished)} runs finished, {len(res.skipped)} already done, "
                       f"{len(res.failed) + len(res.invalid)} failed; {sw.format_duration(res.core_seconds)} of core time "
@@ -452,7 +452,7 @@ def _sweep_progress_printer():
     def progress(info):
         import time as _t
 
-        if _t.monotonic() - state["last"] < 5.0 and info["pending"] + info["running"] > 0:
+        if _t.monotonic() - state["last"] < 30.0 and info["pending"] + info["running"] > 0:
             return
         state["last"] = _t.monotonic()
         err_console.print(f"runs {info['done']}/{info['total']} done, {info['running']} running, {info['failed']} "

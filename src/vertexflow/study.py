@@ -24,19 +24,16 @@ from __future__ import annotations
 import base64
 import html
 import json
-import math
 import platform
 import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from . import __version__
-from .errors import ConfigError
-from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, run_dir, run_state
+from .sweep import INDEX_FILE, Sweep, SweepError, run_dir, run_state
 
 REPORT_DIR = "report"
 
@@ -319,7 +316,3 @@ def cost(sweep: Sweep, out: Path, workers: int) -> dict:
     from .sweep import calibrate, estimate, plan
 
     return estimate(plan(sweep, out), workers, calibrate())
-
-
-def nan_to_none(x: Any) -> Any:
-    return None if isinstance(x, float) and math.isnan(x) else x
