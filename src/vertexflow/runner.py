@@ -446,12 +446,13 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     """
     cfg = config.resolved()
     _check_options(checkpoint_every, check_every)
-    if cfg.initial_file is not None:
-        initial_tissue(cfg)  # a missing, changed or broken file is refused before anything is written
+    # Built before the directory: a missing, changed or broken tissue file is refused before
+    # anything is written, and the file is read once.
+    tissue = initial_tissue(cfg)
     out = Path(out)
     lock = prepare_run_dir(out, force)
     try:
-        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at)
+        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, tissue=tissue)
     finally:
         lock.release()
     return out
@@ -516,8 +517,9 @@ def _rescaled(tissue, geometry):
     return t
 
 
-def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0):
-    tissue = initial_tissue(cfg)
+def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0, tissue=None):
+    if tissue is None:
+        tissue = initial_tissue(cfg)
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
                                    "provenance": provenance(cfg)})
     rec = _Recorder(out, cfg.dt)

@@ -49,6 +49,7 @@ import time
 import tomllib
 import uuid
 from dataclasses import dataclass, field
+from functools import cached_property
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
@@ -82,8 +83,9 @@ class RunSpec:
     varied: dict
     values: dict
 
-    @property
+    @cached_property
     def config(self) -> RunConfig:
+        # Cached: validating a run from a tissue file reads and hashes the file.
         return make_config(**self.values)
 
 
