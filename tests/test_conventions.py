@@ -201,3 +201,26 @@ def test_initial_file_errors_are_one_line_and_nothing_is_written(tmp_path):
 def test_version_flag_prints_the_recorded_version():
     res = runner.invoke(app, ["--version"])
     assert res.exit_code == 0 and res.output.strip() == f"vertexflow {vf.__version__}"
+
+
+def test_a_fold_of_a_cell_drawn_out_into_a_tether_is_reported_as_a_tear():
+    t = vf.sphere_tissue(50, seed=1)
+    sim = Simulation(t, kappa=0.01, v=0.01, dt=0.01, l_T1=0.002)
+    msg, cause = sim._inverted_message(7, True)
+    assert cause == "crushed" and "lower v or kappa" in msg
+    # Stretch cell 7 along one tangent direction, six times: perimeter > 8 sqrt(A0).
+    tis = sim.tissue
+    vs = tis.cell_vertices[7, : tis.cell_sides[7]]
+    x = tis.vertices[vs]
+    c = x.mean(axis=0)
+    n = c / np.linalg.norm(c)
+    e = np.cross(n, [0.0, 0.0, 1.0])
+    e /= np.linalg.norm(e)
+    y = x - c
+    tis.vertices[vs] = tis.geometry.put_back(c + y + 5.0 * (y @ e)[:, None] * e)
+    perimeter = tis.perimeters()[7]
+    assert perimeter > 8.0
+    msg, cause = sim._inverted_message(7, True)
+    assert cause == "torn"
+    assert "the tissue tore" in msg and f"perimeter {perimeter:.3g} sqrt(A0)" in msg and "Lambda = 0.1" in msg
+    assert "not the time step" in msg

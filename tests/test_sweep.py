@@ -120,22 +120,29 @@ def test_a_sweep_runs_everything_then_nothing_then_only_what_was_deleted(tmp_pat
     assert sum(e["event"] == "finished" for e in log) == 9
 
 
-def test_failures_are_retried_once_reported_and_the_rest_completes(tmp_path, client):
+def test_a_run_the_physics_stops_is_reported_kept_and_not_run_again(tmp_path, client):
     # Seed 104 under Lambda = 0.2: a triangle of its Voronoi tissue collapses in the relaxation.
     s = _sweep(TINY.replace("[30, 40]", "[30]") + "[[runs]]\nn_cells = 100\nseed = 104\nLambda = 0.2\nl_T1 = 0.04\n"
                "initial_points = 'voronoi'\n"
                "v = 0.02\n[[runs]]\nn_cells = 40\nv = 0.02\ndt = 0.5\n", tmp_path)
     out = tmp_path / "study"
     res = sw.run_sweep(s, out, client=client)
-    assert len(res.finished) == 4 and not res.ok
-    (unstable,) = res.failed
-    assert unstable.startswith("N100-seed104") and "UnstableError: cell 45" in res.failed[unstable]
+    assert len(res.finished) == 4 and not res.failed and not res.ok
+    (unstable,) = res.stopped
+    assert unstable.startswith("N100-seed104") and "UnstableError: cell 45" in res.stopped[unstable]
     (invalid,) = res.invalid
     assert "dt = 0.5 is too large" in res.invalid[invalid]
     log = [json.loads(x) for x in (out / sw.LOG_FILE).read_text().splitlines()]
-    tries = [e for e in log if e["run"] == unstable and e["event"] == "failed"]
-    assert [e["attempt"] for e in tries] == [1, 2]
-    assert vf.open_run(sw.run_dir(out, unstable)).status["status"]["state"] == "unstable"
+    # Deterministic: one attempt, not a retry that would stop at the same step.
+    assert [e["attempt"] for e in log if e["run"] == unstable and e["event"] == "submitted"] == [1]
+    assert [e["event"] for e in log if e["run"] == unstable][-1] == "stopped"
+    status = vf.open_run(sw.run_dir(out, unstable)).status["status"]
+    assert status["state"] == "unstable" and status["cause"] == "crushed"
+    assert sw.run_state(sw.run_dir(out, unstable)) == "stopped"
+    again = sw.run_sweep(s, out, client=client)
+    assert again.finished == [] and list(again.stopped) == [unstable] and len(again.skipped) == 4
+    assert sum(e["event"] == "submitted" for e in
+               (json.loads(x) for x in (out / sw.LOG_FILE).read_text().splitlines())) == 5
 
 
 def test_a_run_made_with_another_configuration_is_not_taken(tmp_path, client):

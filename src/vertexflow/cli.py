@@ -342,11 +342,13 @@ def sweep(
                        TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=err_console)
 
         def progress(info):
-            text = (f"running {info['running']}  failed {info['failed']}  pending {info['pending']}  "
+            text = (f"running {info['running']}  failed {info['failed']}  stopped {info['stopped']}  "
+                    f"pending {info['pending']}  "
                     f"{info['core_hours']:.3g} core-h  eta {sw.format_duration(info['eta_seconds'])}")
             if not bar.tasks:
                 bar.add_task("sweep", total=info["total"], info=text)
-            bar.update(bar.tasks[0].id, completed=info["done"] + info["failed"], total=info["total"], info=text)
+            bar.update(bar.tasks[0].id, completed=info["done"] + info["failed"] + info["stopped"], total=info["total"],
+                       info=text)
     try:
         if bar is not None:
             with bar:
@@ -362,12 +364,12 @@ def sweep(
                           "partial ones resume from their checkpoints)", highlight=False)
         raise typer.Exit(130)
     err_console.print(f"{len(res.finished)} runs finished, {len(res.skipped)} already done, "
-                      f"{len(res.failed) + len(res.invalid)} failed; {sw.format_duration(res.core_seconds)} of core time "
+                      f"{len(res.stopped)} stopped by the physics, {len(res.failed) + len(res.invalid)} failed; "
+                      f"{sw.format_duration(res.core_seconds)} of core time "
                     f"({res.core_seconds / 3600:.3g} core-hours) in all, "
                       f"{sw.format_duration(res.wall_seconds)} of wall time; index in {out / sw.INDEX_FILE}",
                       highlight=False)
-    for name, why in {**res.invalid, **res.failed}.items():
-        err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
+    _print_outcomes(res)
     if not res.ok:
         raise typer.Exit(1)
 
@@ -439,9 +441,19 @@ def reproduce(
         except KeyboardInterrupt:
             err_console.print("interrupted; run the same command again to continue", highlight=False)
             raise typer.Exit(130)
-        for name, why in {**res.invalid, **res.failed}.items():
-            err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
+        _print_outcomes(res)
     _report(out, quiet)
+
+
+def _print_outcomes(res) -> None:
+    """The runs that did not finish, each with its reason."""
+    for name, why in res.stopped.items():
+        err_console.print(f"[bold yellow]stopped:[/] {name}: {why}", highlight=False)
+    if res.stopped:
+        err_console.print(f"{len(res.stopped)} runs were stopped by the physics (kept up to the stop, not run again: "
+                          "remove a run's directory to run it anew)", highlight=False)
+    for name, why in {**res.invalid, **res.failed}.items():
+        err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
 
 
 def _sweep_progress_printer():
@@ -456,7 +468,7 @@ def _sweep_progress_printer():
             return
         state["last"] = _t.monotonic()
         err_console.print(f"runs {info['done']}/{info['total']} done, {info['running']} running, {info['failed']} "
-                          f"failed; {info['core_hours']:.3g} core-h; eta {sw.format_duration(info['eta_seconds'])}",
+                          f"failed, {info['stopped']} stopped; {info['core_hours']:.3g} core-h; eta {sw.format_duration(info['eta_seconds'])}",
                           highlight=False)
 
     return progress

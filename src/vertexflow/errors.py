@@ -10,7 +10,17 @@ class TopologyError(VertexflowError):
 
 
 class UnstableError(VertexflowError):
-    """The integration went unstable (NaN or inf, an inverted cell, a vertex off the manifold)."""
+    """The integration went unstable (NaN or inf, an inverted cell, a vertex off the manifold).
+
+    ``cause`` says what the stop means: ``"torn"`` (a cell drawn out into a tether folded
+    over: the tissue tore, a property of the model at that traction), ``"crushed"`` (a cell
+    turned over), ``"nonfinite"`` (the integration blew up: the time step), or ``None``.
+    A run that stops so is deterministic: resumed from its checkpoint, it stops again.
+    """
+
+    def __init__(self, message: str, cause: str | None = None):
+        super().__init__(message)
+        self.cause = cause
 
 
 class ConfigError(VertexflowError, ValueError):

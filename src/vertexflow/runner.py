@@ -281,11 +281,12 @@ class _Protocol:
     def wall(self) -> float:
         return self.wall_before + _time.monotonic() - self.t_wall
 
-    def write_status(self, state: str, reason: str | None = None) -> None:
+    def write_status(self, state: str, reason: str | None = None, cause: str | None = None) -> None:
         c, sim = self.sim.counters, self.sim
         relaxing = self.phase == "relax"
         status = {
-            "finished": state == "finished", "state": state, "reason": reason, "phase": self.phase,
+            "finished": state == "finished", "state": state, "reason": reason, "cause": cause,
+            "phase": self.phase,
             "steps": int(sim.step), "time": float(self.time),
             "t1_drive": 0 if relaxing else int(c[0]),
             "t1_relax": int(c[0]) if relaxing else int(self.relax_t1),
@@ -354,7 +355,7 @@ class _Protocol:
             self.rec.flush(force=True)
         finally:
             when = f" (last good checkpoint at t = {self.checkpoint_time:.6g})" if self.checkpoint_time is not None else ""
-            self.write_status(state, f"{type(err).__name__}: {err}{when}")
+            self.write_status(state, f"{type(err).__name__}: {err}{when}", getattr(err, "cause", None))
 
     def _loop(self) -> None:
         cfg, sim = self.cfg, self.sim

@@ -11,6 +11,11 @@ from .errors import TopologyError, UnstableError
 from .mesh import Tissue
 
 SERIES_CAPACITY = 4096
+
+#: A cell whose perimeter exceeds this many sqrt(A0) when it folds was drawn out into a tether
+#: (a regular hexagon of the target area has 3.72; the most elongated cells of a flowing tissue
+#: that holds together reach about 6): its fold means the tissue tore, not that dt is too large.
+TEAR_PERIMETER = 8.0
 BONDLENGTH_CAPACITY = 256
 
 #: The tissue arrays that, with ``STATE_SCALARS`` and the engine arrays, make up a state.
@@ -143,16 +148,17 @@ class Simulation:
                 continue
             if status == dyn.STATUS_NONFINITE:
                 raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
-                                    f"the time step dt = {self.dt:g} is probably too large")
+                                    f"the time step dt = {self.dt:g} is probably too large", "nonfinite")
             if status == dyn.STATUS_INVERTED:
-                raise UnstableError(self._inverted_message(int(info), active))
+                raise UnstableError(*self._inverted_message(int(info), active))
             if status == dyn.STATUS_TOPOLOGY:
                 raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
         chunks.append(self.drain())
         return _concat(chunks)
 
-    def _inverted_message(self, cell: int, active: bool) -> str:
-        """Why cell ``cell`` turned over, with the advice that fits the phase."""
+    def _inverted_message(self, cell: int, active: bool) -> tuple[str, str]:
+        """Why cell ``cell`` turned over, with the advice that fits the phase; and its cause
+        (``"torn"`` or ``"crushed"``, see ``UnstableError``)."""
         t = self.tissue
         m = int(t.cell_sides[cell])
         step0, X0, cv0, cs0 = self._start
@@ -165,10 +171,21 @@ class Simulation:
             return (f"{what}, t = {self.time:.6g} into the passive relaxation, where no traction acts: the cell "
                     f"collapsed under the line tension Lambda = {t.Lambda:g} ({why}). Start from a regularised "
                     "initial tissue (initial_points = 'lloyd', --points lloyd) or use a smaller Lambda; "
-                    f"if it happens within a few steps of the start, dt = {self.dt:g} is too large")
+                    f"if it happens within a few steps of the start, dt = {self.dt:g} is too large"), "crushed"
+        x = t.vertices[t.cell_vertices[cell, :m]]
+        perimeter = float(np.linalg.norm(t.geometry.displacement(x, np.roll(x, -1, axis=0)), axis=1).sum())
+        q = perimeter / np.sqrt(t.A0)
+        if q >= TEAR_PERIMETER:
+            F = float(t.traction.mean())
+            return (f"{what} (t = {self.time:.6g}, v t = {self.fparams[dyn.P_V] * self.time:.4g}): the tissue tore. "
+                    f"The cell had been drawn out into a tether (perimeter {q:.3g} sqrt(A0); a regular "
+                    f"hexagon of the target area has 3.72) by the traction, F = {F:.3g} against the line tension Lambda = "
+                    f"{t.Lambda:g}, until it folded over. The vertex model has no fracture, so it cannot flow "
+                    "steadily this far above its cohesion (F near 2 Lambda or more; see 'The tearing limit' in "
+                    "the study docs): this is the model, not the time step. Lower v or raise Lambda"), "torn"
         return (f"{what} (t = {self.time:.6g}). If it happens within a few steps of the start, dt = {self.dt:g} "
                 "is too large; if it persists at smaller dt, the cell was crushed or folded by strong "
-                "traction (the model has no cell extrusion): lower v or kappa")
+                "traction (the model has no cell extrusion): lower v or kappa"), "crushed"
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of every array the next steps depend on, by name (see ``from_state``).

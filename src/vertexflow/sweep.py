@@ -35,7 +35,11 @@ docs/sweeps.md). The longest runs go first.
 A sweep is idempotent and resumable: a finished run is skipped, a partial one resumes from its
 last checkpoint (a worker killed mid-run loses at most one checkpoint interval), a run whose
 configuration is invalid is reported at once, and a run that fails is retried once (from its
-checkpoint) and then reported with its reason; the rest of the sweep goes on. Nothing is ever
+checkpoint) and then reported with its reason; the rest of the sweep goes on. A run that the
+physics stops (``UnstableError``: a cell folded, the tissue tore; or a ``TopologyError``) is
+*stopped*, not failed: the engine is deterministic, so running it again from its checkpoint
+would stop it at the same step. It is reported with its reason and cause, kept with its output
+up to the stop, and not run again (remove its directory to run it anew). Nothing is ever
 silently dropped or overwritten: ``study/sweep.log`` (JSON lines) keeps every attempt.
 """
 
@@ -226,8 +230,9 @@ def run_dir(out: Path, name: str) -> Path:
 
 
 def run_state(path: Path) -> str:
-    """``new`` (nothing there), ``finished``, ``partial`` (resumable) or ``failed`` (stopped
-    with an error: it will be resumed from its last good checkpoint once more)."""
+    """``new`` (nothing there), ``finished``, ``partial`` (resumable), ``stopped`` (stopped by
+    the physics, ``UnstableError`` or ``TopologyError``: deterministic, so not run again) or
+    ``failed`` (stopped by another error: it will be resumed from its last good checkpoint)."""
     from .io import CONFIG_FILE, read_status
 
     if not (path / CONFIG_FILE).is_file():
@@ -235,7 +240,9 @@ def run_state(path: Path) -> str:
     st = read_status(path)
     if st.get("finished"):
         return "finished"
-    if st.get("state") in ("unstable", "failed"):
+    if st.get("state") == "unstable":
+        return "stopped"
+    if st.get("state") == "failed":
         return "failed"
     return "partial"
 
@@ -307,9 +314,11 @@ def _log(out: Path, **entry) -> None:
 def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY) -> dict:
     """Run (or resume) one run of a sweep in ``path``; never raises: returns what happened.
 
-    Returns a dict: ``state`` ('finished', 'failed'), ``reason`` (when failed), ``cpu_seconds``
-    (of this attempt), ``wall_seconds`` (of the whole run, from its status).
+    Returns a dict: ``state`` ('finished', 'stopped', 'failed'), ``reason`` and ``cause`` (when
+    not finished), ``cpu_seconds`` (of this attempt), ``wall_seconds`` (of the whole run, from
+    its status).
     """
+    from .errors import TopologyError, UnstableError
     from .io import read_status
     from .runner import resume_run, run_simulation
 
@@ -323,6 +332,8 @@ def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY
         elif state != "finished":
             resume_run(path, checkpoint_every=checkpoint_every)
         result = {"state": "finished"}
+    except (UnstableError, TopologyError) as err:
+        result = {"state": "stopped", "reason": f"{type(err).__name__}: {err}", "cause": getattr(err, "cause", None)}
     except VertexflowError as err:
         result = {"state": "failed", "reason": f"{type(err).__name__}: {err}"}
     except Exception as err:  # a worker must report, not die: the sweep decides what is next
@@ -341,6 +352,9 @@ class SweepResult:
 
     finished: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    #: Runs the physics stopped (see the module docstring), with their reasons: an outcome of
+    #: the study, not an error of the sweep.
+    stopped: dict[str, str] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)
     invalid: dict[str, str] = field(default_factory=dict)
     core_seconds: float = 0.0
@@ -377,7 +391,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
     ``client``: a ``distributed.Client`` to use; else one of ``scheduler`` (an address); else a
     new ``LocalCluster`` of ``workers`` single-threaded processes (default: one per core),
     closed at the end. ``progress(info)`` is called after every event and about once a second
-    with ``info``: counts (``done``, ``running``, ``failed``, ``pending``, ``total``),
+    with ``info``: counts (``done``, ``running``, ``failed``, ``stopped``, ``pending``, ``total``),
     ``core_hours`` so far and ``eta_seconds``.
     """
     out = Path(out)
@@ -391,9 +405,11 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
             _log(out, run=row["name"], event="invalid", reason=row["reason"])
         elif row["state"] == "finished":
             res.skipped.append(row["name"])
+        elif row["state"] == "stopped":
+            res.stopped[row["name"]] = _status_reason(out, row["name"])
         else:
             todo.append(row)
-    res.core_seconds = sum(_status_wall(out, n) for n in res.skipped)
+    res.core_seconds = sum(_status_wall(out, n) for n in [*res.skipped, *res.stopped])
     own = client is None
     cluster = None
     if own:
@@ -408,6 +424,12 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
                 cluster.close()
     res.wall_seconds = time.perf_counter() - t_start
     return res
+
+
+def _status_reason(out: Path, name: str) -> str:
+    from .io import read_status
+
+    return str(read_status(run_dir(out, name)).get("reason", "stopped"))
 
 
 def _status_wall(out: Path, name: str) -> float:
@@ -439,6 +461,7 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
     total_cost = sum(r["cell_steps"] for r in todo) or 1.0
     done_cost = 0.0
     attempts: dict[str, int] = {}
+    new_stops: set[str] = set()
     futures = {}
     tag = uuid.uuid4().hex[:8]  # task keys unique to this call: never a cached result of another
 
@@ -460,11 +483,12 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
             return
         elapsed = time.perf_counter() - t_start
         rate = done_cost / elapsed if elapsed > 0 and done_cost > 0 else None
-        pending = len(todo) - len(res.finished) - len(res.failed)
+        pending = len(todo) - len(res.finished) - len(res.failed) - len(new_stops)
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
         progress({"done": len(res.finished) + len(res.skipped), "running": min(pending, n_workers),
-                  "failed": len(res.failed) + len(res.invalid), "pending": max(0, pending - n_workers),
-                  "total": len(res.skipped) + len(todo) + len(res.invalid),
+                  "failed": len(res.failed) + len(res.invalid), "stopped": len(res.stopped),
+                  "pending": max(0, pending - n_workers),
+                  "total": len(res.skipped) + len(todo) + len(res.invalid) + len(res.stopped) - len(new_stops),
                   "core_hours": res.core_seconds / 3600.0,
                   "eta_seconds": (total_cost - done_cost) / rate if rate else None})
 
@@ -483,6 +507,11 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
                  cpu_seconds=round(r.get("cpu_seconds", 0.0), 3))
             if r["state"] == "finished":
                 res.finished.append(name)
+                res.core_seconds += r.get("wall_seconds", 0.0)
+                done_cost += row["cell_steps"]
+            elif r["state"] == "stopped":  # deterministic: a retry would stop at the same step
+                res.stopped[name] = r.get("reason", "stopped")
+                new_stops.add(name)
                 res.core_seconds += r.get("wall_seconds", 0.0)
                 done_cost += row["cell_steps"]
             elif attempts[name] < 2:
@@ -550,7 +579,7 @@ RUN_OVERHEAD_S = 1.0
 
 def estimate(rows: list[dict], workers: int, s_per_cell_step: float) -> dict:
     """Core-hours and wall hours of the runs still to do (not finished, valid)."""
-    todo = [r for r in rows if r["state"] not in ("finished", "invalid")]
+    todo = [r for r in rows if r["state"] not in ("finished", "stopped", "invalid")]
     core = sum(r["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S for r in todo)
     longest = max((r["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S for r in todo), default=0.0)
     wall = max(core / max(1, workers), longest)
