@@ -57,3 +57,66 @@ def kernel(fn=None, **kw):
     if fn is None:
         return njit(**opts)
     return njit(**opts)(fn)
+
+
+# --- the same compiled code in every process ---------------------------------------------------
+#
+# Under the fast-math flags, the machine code of a kernel compiled in the running process is not
+# the code the same kernel has when it is loaded from the cache: rounding differs in the last
+# bit (measured: positions differ by 1e-16 after 100 steps), and the chaotic dynamics of a
+# driven tissue amplifies that into a different trajectory (a run that tore at v t = 37.7 in the
+# process that compiled its kernels tore at v t = 35.2 when they came from the cache). So that a
+# configuration gives one trajectory wherever it runs, the kernels are compiled once per cache in
+# a separate process (``vertexflow._warmup``), and every simulating process loads them from the
+# cache. A marker per CPU model says the cache is complete.
+
+WARMING_ENV = "VERTEXFLOW_WARMING"
+NO_WARMUP_ENV = "VERTEXFLOW_NO_WARMUP"
+_warm_checked = False
+
+
+def _marker(cache: Path) -> Path:
+    from llvmlite import binding as llvm
+
+    cpu = llvm.get_host_cpu_name()
+    feats = hashlib.sha256(llvm.get_host_cpu_features().flatten().encode()).hexdigest()[:8]
+    return cache / f".complete-{cpu}-{feats}"
+
+
+def ensure_compiled() -> None:
+    """Make sure the kernels come from the cache in this process (see above): if the cache of
+    this CPU is not complete, fill it in a subprocess first (once per cache: a minute). Does
+    nothing without a cache directory, in the filling process itself, or when
+    ``VERTEXFLOW_NO_WARMUP`` is set; if filling fails, warns and compiles here."""
+    global _warm_checked
+    if _warm_checked or os.environ.get(WARMING_ENV) or os.environ.get(NO_WARMUP_ENV):
+        return
+    _warm_checked = True
+    if not _numba_config.CACHE_DIR:
+        return
+    cache = Path(_numba_config.CACHE_DIR)
+    try:
+        mark = _marker(cache)
+        if mark.exists():
+            return
+        import fcntl
+        import subprocess
+        import sys
+        import warnings
+
+        cache.mkdir(parents=True, exist_ok=True)
+        with open(cache / ".warmup.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits for the first to fill it
+            if mark.exists():
+                return
+            env = {**os.environ, WARMING_ENV: "1", "NUMBA_CACHE_DIR": str(cache)}
+            r = subprocess.run([sys.executable, "-m", "vertexflow._warmup"], env=env, capture_output=True,
+                               text=True, timeout=3600)
+            if r.returncode != 0:
+                warnings.warn("vertexflow could not fill its kernel cache in a separate process, so the kernels "
+                              "are compiled here; results may differ in the last bits from runs whose kernels "
+                              f"came from the cache:\n{r.stderr[-2000:]}", RuntimeWarning, stacklevel=3)
+                return
+            mark.write_text("complete\n")
+    except OSError:
+        return  # an unwritable cache: Numba compiles in every process, consistently

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ._jit import kernel
+from ._jit import ensure_compiled, kernel
 from .active import solve3
 from .dynamics import velocities
 from .energy import energy_gradient_kernel
@@ -154,6 +154,7 @@ class CollapseTension:
     def __init__(self, tissue, bonds=None, *, l_T1: float = 0.002, df_step: float = 0.01,
                  df_max: float = 1.0, df_tol: float = 1e-4, dt: float = 0.1, tol: float = 1e-5,
                  max_steps: int = 100_000, seed: int = 0):
+        ensure_compiled()
         if not 0 < df_tol <= df_step <= df_max:
             raise ValueError(f"need 0 < df_tol <= df_step <= df_max, got {df_tol}, {df_step}, {df_max}")
         if not 0 < dt <= 0.1:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import dynamics as dyn
+from ._jit import ensure_compiled
 from .errors import TopologyError, UnstableError
 from .mesh import Tissue
 
@@ -60,6 +61,7 @@ class Simulation:
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
                  t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate"):
+        ensure_compiled()
         if polarity_transport not in dyn.ROTATION_FACTOR:
             raise ValueError(f"polarity_transport must be one of {sorted(dyn.ROTATION_FACTOR)}, "
                              f"got {polarity_transport!r}")

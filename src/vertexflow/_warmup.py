@@ -1,0 +1,35 @@
+"""Fill the kernel cache: compile every kernel the simulations use (see ``_jit.ensure_compiled``).
+
+Run as ``python -m vertexflow._warmup`` by ``ensure_compiled``, with the cache directory in
+``NUMBA_CACHE_DIR``. It goes through the same entry points with the same argument types as
+real runs: tiny runs on both geometries through the runner (relaxation, driving, recording,
+snapshots, T1s) and a collapse-tension measurement.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def main() -> None:
+    os.environ.setdefault("VERTEXFLOW_WARMING", "1")  # this process is the one that compiles
+    from .collapse import CollapseTension
+    from .config import make_config
+    from .io import open_run
+    from .runner import run_simulation
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for geometry in ("sphere", "periodic"):
+            cfg = make_config(geometry=geometry, n_cells=20, v=0.05, until=0.5, relax=1.0, dt=0.01, seed=1,
+                              snapshot_every=5.0)
+            run = open_run(run_simulation(cfg, Path(tmp) / geometry, checkpoint_every=1e9))
+            try:  # compiles the collapse kernels; whether this tiny network collapses is no matter
+                CollapseTension(run.state(0), bonds=[0], df_step=0.05, df_tol=0.01, max_steps=200).run()
+            except RuntimeError:
+                pass
+
+
+if __name__ == "__main__":
+    main()

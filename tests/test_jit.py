@@ -1,0 +1,37 @@
+"""The compiled kernels: one trajectory per configuration, whichever process runs it."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+SCRIPT = """
+import hashlib, numpy as np, vertexflow as vf
+from vertexflow.simulation import Simulation
+t = vf.sphere_tissue(60, seed=3)
+sim = Simulation(t, kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002, record_stride=100)
+sim.advance(300, active=False)
+sim.advance(700)
+print(hashlib.sha256(sim.tissue.vertices.tobytes() + sim.tissue.traction.tobytes()).hexdigest())
+"""
+
+
+def _run(cache, **env):
+    e = {**os.environ, "NUMBA_CACHE_DIR": str(cache), **env}
+    e.pop("VERTEXFLOW_WARMING", None)
+    r = subprocess.run([sys.executable, "-c", SCRIPT], env=e, capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr
+    assert "RuntimeWarning" not in r.stderr, r.stderr
+    return r.stdout.strip()
+
+
+@pytest.mark.slow
+def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
+    # Under fast-math, code compiled in the running process rounds differently from the same
+    # kernels loaded from the cache; the first process fills the cache in a subprocess, so it
+    # runs the cached code too, and gives what every later process gives.
+    cache = tmp_path / "cache"
+    first = _run(cache)
+    assert any(p.name.startswith(".complete-") for p in cache.iterdir())
+    assert _run(cache) == first
