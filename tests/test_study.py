@@ -23,15 +23,18 @@ TINY = st.Preset("tiny", (30, 40), ((0.05, 3.0), (0.02, 2.0)), 2,
 def test_presets_are_valid_sweeps(name, conventions):
     s = st.preset_sweep(name, conventions)
     p = st.PRESETS[name]
-    assert len(s.runs) == len(p.sizes) * len(p.speeds) * p.seeds
+    assert len(s.runs) == len(p.sizes) * len(p.speeds_for(conventions)) * p.seeds
     cfgs = [r.config for r in s.runs]
     assert {c.conventions for c in cfgs} == {conventions}
     assert all(re.fullmatch(r"N\d+-v[0-9.e-]+-seed\d+", r.name) for r in s.runs)
     if conventions == "authors":
         assert {c.Lambda for c in cfgs} == {0.2} and {c.polarity_transport for c in cfgs} == {"project"}
     speeds = sorted({c.v for c in cfgs})
+    # The paper's fastest speed under the authors' conventions; below the tearing limit of
+    # Lambda = 0.1 (F ~ 2.3 Lambda, reached near v = 5e-3) under MODEL.md's.
+    assert speeds[-1] == pytest.approx(1e-2 if conventions == "authors" else 3e-3)
     if name != "quick":
-        assert len(speeds) >= 6 and speeds[0] == pytest.approx(2e-4) and speeds[-1] == pytest.approx(1e-2)
+        assert len(speeds) >= 6 and speeds[0] == pytest.approx(2e-4)
         assert 400 in {c.n_cells for c in cfgs}
     # Every run reaches well beyond the start of the steady state (v t = 2 <F>/kappa ~ 30).
     assert min(c.until for c in cfgs) >= 45

@@ -9,10 +9,13 @@ confirmation, runs it (``vertexflow.sweep``) and writes the report (``build_repo
 
 The presets (``PRESETS``; their reasons are in docs/study.md):
 
-* ``quick``: N = 100 and 200, four speeds from 1e-2 to 1e-3, 3 seeds each: every figure and
-  every row of the table, with wide error bars, in minutes on a laptop.
-* ``paper``: the paper's protocol: N = 100, 200 and 400, six speeds log-spaced from 2e-4 to
-  1e-2, seeds enough for the avalanche statistics at the slowest speed.
+* ``quick``: N = 100 and 200, four speeds down to 1e-3, 3 seeds each: every figure and every
+  row of the table, with wide error bars, in minutes on a laptop.
+* ``paper``: the paper's protocol: N = 100, 200 and 400, six speeds log-spaced down to 2e-4,
+  seeds enough for the avalanche statistics at the slowest speed.
+
+The fastest speed depends on the conventions: 1e-2 (the paper's) under the authors', 3e-3 under
+MODEL.md's, whose line tension Lambda = 0.1 tears above it (docs/study.md).
 * ``paper+``: beyond the paper: N up to 800, longer steady windows, more seeds.
 
 Each preset runs under ``--conventions model`` (MODEL.md's text) or ``authors`` (the authors'
@@ -40,35 +43,53 @@ REPORT_DIR = "report"
 
 @dataclass(frozen=True)
 class Preset:
-    """A preset: sizes, speeds with the ``v t`` each is driven to, seeds, and the rest."""
+    """A preset: sizes, speeds with the ``v t`` each is driven to, seeds, and the rest.
+
+    ``speeds`` is a tuple of ``(v, until)``, or a dict of such tuples by conventions (``model``,
+    ``authors``) where the conventions need different speeds.
+    """
 
     name: str
     sizes: tuple[int, ...]
-    speeds: tuple[tuple[float, float], ...]  # (v, until)
+    speeds: tuple[tuple[float, float], ...] | dict[str, tuple[tuple[float, float], ...]]
     seeds: int
     base: dict
     purpose: str
 
+    def speeds_for(self, conventions: str) -> tuple[tuple[float, float], ...]:
+        return self.speeds[conventions] if isinstance(self.speeds, dict) else self.speeds
+
+
+def _speeds(fast: float, slow: float, n: int, until_fast: float, until_slow: float) -> tuple:
+    """``n`` speeds log-spaced from ``fast`` to ``slow`` (two digits), each with its ``v t``:
+    ``until_slow`` below 1e-3, where avalanches are rarer per unit of ``v t``."""
+    return tuple((float(f"{v:.2g}"), until_fast if v > 1.01e-3 else until_slow)
+                 for v in np.geomspace(fast, slow, n))
+
 
 #: Steady state needs the yield first: measured at N = 100, kappa = 0.01, the tissue yields
 #: near v t = 15-20 (Lambda = 0.1) and 22-28 (Lambda = 0.2) at v = 1e-3, and the analysis
-#: takes the steady state from v t = 2 <F>/kappa ~ 30. So every run goes well beyond 30, and
-#: slower runs further (their avalanches are rarer per unit v t).
+#: takes the steady state from v t = 2 <F>/kappa ~ 30-40. So every run goes well beyond, to
+#: v t = 60, and slower runs further (their avalanches are rarer per unit v t).
+#: The speeds of MODEL.md's conventions stop at 3e-3: above it the steady traction exceeds the
+#: tearing limit of a tissue with Lambda = 0.1 (F ~ 2.3 Lambda, docs/study.md) and cells are
+#: drawn out into tethers until one folds; the authors' (Lambda = 0.2) reach the paper's 1e-2.
+#: dt = 0.02: the convergence study moves the late <F> by 0.05 % and the T1 rate by 5 +- 8 %
+#: from dt = 0.0025 to 0.02 (docs/convergence.md), at half the cost of the default 0.01.
 PRESETS: dict[str, Preset] = {
     # N >= 100: small spheres (N = 30-50) crush cells under driving at kappa = 0.01 within a
     # few thousand time units; N = 100 and 200 ran 162 convergence runs without a fold.
-    "quick": Preset("quick", (100, 200), ((1e-2, 50.0), (5e-3, 50.0), (2e-3, 50.0), (1e-3, 50.0)), 3,
-                    {"relax": 50.0, "snapshot_every_vt": 10.0},
+    "quick": Preset("quick", (100, 200),
+                    {"model": _speeds(3e-3, 1e-3, 4, 60.0, 60.0), "authors": _speeds(1e-2, 1e-3, 4, 60.0, 60.0)}, 3,
+                    {"relax": 50.0, "dt": 0.02, "snapshot_every_vt": 10.0},
                     "every figure and every row of the table on a laptop, with wide error bars"),
     "paper": Preset("paper", (100, 200, 400),
-                    tuple((float(f"{v:.2g}"), 60.0 if v > 1e-3 else 80.0)
-                          for v in np.geomspace(1e-2, 2e-4, 6)), 20,
-                    {"relax": 100.0, "snapshot_every_vt": 10.0},
-                    "the paper's protocol: N = 100, 200, 400; six speeds from 2e-4 to 1e-2"),
+                    {"model": _speeds(3e-3, 2e-4, 6, 60.0, 80.0), "authors": _speeds(1e-2, 2e-4, 6, 60.0, 80.0)}, 20,
+                    {"relax": 100.0, "dt": 0.02, "snapshot_every_vt": 10.0},
+                    "the paper's protocol: N = 100, 200, 400; six speeds down to 2e-4"),
     "paper+": Preset("paper+", (100, 200, 400, 800),
-                     tuple((float(f"{v:.2g}"), 80.0 if v > 1e-3 else 120.0)
-                           for v in np.geomspace(1e-2, 2e-4, 6)), 40,
-                     {"relax": 100.0, "snapshot_every_vt": 10.0},
+                     {"model": _speeds(3e-3, 2e-4, 6, 80.0, 120.0), "authors": _speeds(1e-2, 2e-4, 6, 80.0, 120.0)},
+                     40, {"relax": 100.0, "dt": 0.02, "snapshot_every_vt": 10.0},
                      "error bars at least twice tighter than paper: N up to 800, longer windows, more seeds"),
 }
 CONVENTION_NAMES = ("model", "authors")
@@ -84,7 +105,7 @@ def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
     base = {k: v for k, v in p.base.items() if k != "snapshot_every_vt"}
     base["conventions"] = conventions
     runs = []
-    for v, until in p.speeds:
+    for v, until in p.speeds_for(conventions):
         for n in p.sizes:
             for seed in range(1, p.seeds + 1):
                 runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
