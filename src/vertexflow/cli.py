@@ -29,6 +29,7 @@ FLAGS = {
     "record_every": "record_every", "snapshot_every": "snapshot_every", "geometry": "geometry",
     "conventions": "conventions", "polarity_transport": "polarity_transport", "points": "initial_points",
     "lloyd_steps": "lloyd_steps", "initial": "initial_file", "initial_format": "initial_format",
+    "steady_window": "steady_window", "steady_avalanches": "steady_avalanches",
 }
 
 
@@ -152,7 +153,12 @@ def run(
     l_t1: Optional[float] = typer.Option(None, "--l-t1", help="T1 threshold bond length l_T1 [0.002]."),
     t1_ratio: Optional[float] = typer.Option(None, "--t1-ratio", help="New bond length after a T1 / l_T1 [1.25]."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of all random streams [0]."),
-    until: Optional[float] = typer.Option(None, "--until", help="End of driving, in units of v t [2]."),
+    until: Optional[float] = typer.Option(None, "--until", help="End of driving, in units of v t [2]; with "
+                                          "--steady-window or --steady-avalanches, the most it is driven."),
+    steady_window: Optional[float] = typer.Option(None, "--steady-window", help="End the driving once the run has "
+                                                  "been in steady state this long (v t) [off]."),
+    steady_avalanches: Optional[int] = typer.Option(None, "--steady-avalanches", help="...and its steady part "
+                                                    "holds this many avalanches [off]."),
     relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [100]."),
     record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [min(1, run/1000)]."),
     snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [start and end only]."),
@@ -160,7 +166,7 @@ def run(
                                               "project, l_T1 0.04, t1_ratio 1.25, relax 50); flags override [model]."),
     polarity_transport: Optional[str] = typer.Option(None, "--polarity-transport",
                                                      help="'corotate' (turn with the cell) or 'project' (re-project only) [corotate]."),
-    points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [voronoi]."),
+    points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [lloyd]."),
     lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [1]."),
     initial: Optional[Path] = typer.Option(None, "--initial", help="Start from this tissue file (.txt: the authors' format, .vtu, .vtk)."),
     initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [from the extension]."),

@@ -33,7 +33,7 @@ FORMAT_VERSION = 3
 #: Side of a regular hexagon of area A0 = 1: the typical bond length of a relaxed tissue.
 TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
 
-_INT_FIELDS = ("n_cells", "seed", "lloyd_steps")
+_INT_FIELDS = ("n_cells", "seed", "lloyd_steps", "steady_avalanches")
 #: Fields that take a name or a path, not a number.
 _TEXT_FIELDS = ("geometry", "polarity_transport", "conventions", "initial_points", "initial_file",
                 "initial_format", "initial_sha256")
@@ -80,6 +80,13 @@ class RunConfig(BaseModel):
     and ``snapshot_every`` (time units between full-state snapshots; default: only the start
     and the end of driving).
 
+    Driving until steady long enough: with ``steady_window`` (in units of ``v t``) and/or
+    ``steady_avalanches``, the driving ends as soon as the run has been in steady state for
+    ``steady_window`` and its steady part holds ``steady_avalanches`` avalanches, checked once
+    per loading length (``v t`` = 1); ``until`` is then the most it is driven. The onset of the
+    steady state is the analysis's rule evaluated on the run so far, ``2 <F>_late / kappa`` with
+    ``<F>_late`` the mean F over the later half of the samples (``runner.steady_progress``).
+
     Conventions: ``polarity_transport`` (``corotate``: polarities turn with the cell, MODEL.md;
     ``project``: only re-projected onto the tangent plane, the authors' code) and
     ``conventions``, the preset (``CONVENTIONS``) whose values fill the fields not given.
@@ -105,6 +112,8 @@ class RunConfig(BaseModel):
     relax: float = Field(100.0, ge=0.0)
     record_every: float | None = Field(None, gt=0.0)
     snapshot_every: float | None = Field(None, gt=0.0)
+    steady_window: float | None = Field(None, gt=0.0)
+    steady_avalanches: int | None = Field(None, ge=1, le=10**9)
     polarity_transport: Literal["corotate", "project"] = "corotate"
     conventions: Literal["model", "authors"] = "model"
     # One Lloyd step by default: no tiny cell collapses in the relaxation (docs/conventions.md).
@@ -161,6 +170,9 @@ class RunConfig(BaseModel):
         if self.record_every is not None and self.record_every > self.duration:
             raise ValueError(f"record_every = {self.record_every:g} is longer than the driving time "
                              f"until / v = {self.duration:g}: no sample would be recorded")
+        if self.steady_window is not None and self.steady_window >= self.until:
+            raise ValueError(f"steady_window = {self.steady_window:g} must be shorter than until = {self.until:g}, "
+                             "the most the run is driven (both in units of v t)")
         if 0 < self.relax < self.dt:
             raise ValueError(f"relax = {self.relax:g} is shorter than one step (dt = {self.dt:g}): "
                              "use relax = 0 or at least dt")

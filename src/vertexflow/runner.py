@@ -37,7 +37,7 @@ from .config import FORMAT_VERSION, RunConfig, read_run_config
 from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
                      VertexflowError)
 from .geometry import Sphere, geometry_from_config
-from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, bond_length_dataset,
+from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, _read_rows, bond_length_dataset,
                  events_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
 from .mesh import make_tissue, validate
 from .simulation import Simulation
@@ -124,6 +124,22 @@ class _Recorder:
         self.dt = dt
         self.pending: dict[str, list] = {"series": [], "relax": [], "events": [], "bond_lengths": []}
         self.last_flush = _time.monotonic()
+        self.trace: list[np.ndarray] | None = None  # (vt, F) rows of the driving, when kept
+
+    def keep_trace(self, out: Path) -> None:
+        """Keep the driving's (v t, F) samples in memory, from the store's rows on."""
+        self.trace = []
+        rows = self.writer.rows.get("series", 0)
+        if rows:
+            ds = _read_rows(out / STORE, "series", rows)
+            if ds is None:
+                raise RunStoreError(f"the series of {out / STORE} cannot be read back; the store is corrupt")
+            self.trace.append(np.stack([np.asarray(ds["vt"]), np.asarray(ds["F"])], axis=1))
+
+    def trace_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        rows = np.concatenate(self.trace) if self.trace else np.zeros((0, 2))
+        self.trace = [rows]
+        return rows[:, 0], rows[:, 1]
 
     @property
     def rows(self) -> dict[str, int]:
@@ -134,6 +150,8 @@ class _Recorder:
         series = chunk.series.copy()
         series[:, 0] += time_offset
         self.pending["relax" if phase == "relax" else "series"].append(series)
+        if self.trace is not None and phase != "relax" and len(series):
+            self.trace.append(series[:, 1:3].copy())  # SERIES_VARS: time, vt, F, ...
         if len(chunk.events):
             self.pending["events"].append(events_dataset(chunk.events, self.dt, time_offset,
                                                          0 if phase == "relax" else 1))
@@ -163,6 +181,32 @@ class _Recorder:
 
 
 ProgressFn = Callable[[str, int, int, dict], None]
+
+#: The analysis's rule for the onset of the steady state, v t = STEADY_FACTOR <F>_late / kappa
+#: (``analysis.report.steady_state_start``), evaluated online on the run so far.
+STEADY_FACTOR = 2.0
+
+
+def steady_progress(vt: np.ndarray, F: np.ndarray, kappa: float) -> dict:
+    """Where a driven run stands on its way to a steady state long enough.
+
+    ``vt``, ``F``: the samples of the driving so far, shape (n,). The onset is
+    ``STEADY_FACTOR <F>_late / kappa`` with ``<F>_late`` the mean F over the later half of the
+    samples: while the tissue still loads elastically (F ~ kappa v t) it lies beyond the last
+    sample (1.5 v t), so it cannot be passed before the loading curve has bent over. Returns
+    ``onset_vt``, ``steady_vt`` (v t since the onset, >= 0) and ``avalanches``: the maximal runs
+    of consecutive decreases of F on the recording grid that start after the onset (the
+    avalanches of MODEL.md at delta_t = the recording interval).
+    """
+    vt, F = np.asarray(vt, np.float64), np.asarray(F, np.float64)
+    if len(F) < 4:
+        return {"onset_vt": float("inf"), "steady_vt": 0.0, "avalanches": 0}
+    onset = STEADY_FACTOR * float(np.mean(F[len(F) // 2:])) / kappa
+    steady_vt = max(0.0, float(vt[-1] - onset))
+    f = F[vt >= onset]
+    dec = np.diff(f) < 0
+    starts = int(dec[0]) + int(np.count_nonzero(dec[1:] & ~dec[:-1])) if len(dec) else 0
+    return {"onset_vt": onset, "steady_vt": steady_vt, "avalanches": starts}
 
 
 def check_state(sim: Simulation) -> None:
@@ -265,6 +309,11 @@ class _Protocol:
         if stop_at is not None:
             self.stop_key = ((0, max(0, cfg.steps(stop_at + cfg.relax))) if stop_at < 0
                              else (1, cfg.steps(stop_at)))
+        # Driving until steady long enough: checked once per loading length (v t = 1), at fixed
+        # steps, so that the end does not depend on how the run was cut into calls.
+        self.steady = cfg.steady_window is not None or cfg.steady_avalanches is not None
+        self.steady_stride = max(1, cfg.steps(1.0 / cfg.v))
+        self.steady_info: dict | None = None
         self.chunk = 200
         self.last_checkpoint = _time.monotonic()
         self.checkpoint_time: float | None = None
@@ -294,6 +343,7 @@ class _Protocol:
             "refused_max_sides": int(c[3]), "deferred": int(c[4]),
             "wall_seconds": round(self.wall(), 3), "resumes": self.resumes,
             "checkpoint_time": self.checkpoint_time, "rows": self.rec.rows,
+            "steady": self.steady_info,
         }
         write_toml(self.out / STATUS_FILE, {"status": status})
 
@@ -332,11 +382,27 @@ class _Protocol:
         if self.drive_steps == 0:
             self._finish_drive()
 
+    def _steady_enough(self, final: bool = False) -> bool:
+        """Whether the run has been steady long enough (config ``steady_window`` and
+        ``steady_avalanches``); records where it stands in ``steady_info``."""
+        cfg = self.cfg
+        vt, F = self.rec.trace_arrays()
+        prog = steady_progress(vt, F, cfg.kappa)
+        done = ((cfg.steady_window is None or prog["steady_vt"] >= cfg.steady_window)
+                and (cfg.steady_avalanches is None or prog["avalanches"] >= cfg.steady_avalanches))
+        ended = "steady" if done else ("until" if final else None)
+        self.steady_info = {"onset_vt": prog["onset_vt"] if np.isfinite(prog["onset_vt"]) else -1.0,
+                            "steady_vt": prog["steady_vt"], "avalanches": prog["avalanches"],
+                            "ended_by": ended}
+        return done
+
     def _finish_drive(self) -> None:
         self.rec.snapshot(self.sim.tissue, self.sim.time)
         self.phase, self.done = "done", 0
 
     def run(self) -> None:
+        if self.steady and self.rec.trace is None:
+            self.rec.keep_trace(self.out)
         try:
             with self._signals():
                 self._loop()
@@ -372,6 +438,8 @@ class _Protocol:
             limit = total
             if not relax and self.snap_stride:
                 limit = min(limit, (self.done // self.snap_stride + 1) * self.snap_stride)
+            if not relax and self.steady:
+                limit = min(limit, (self.done // self.steady_stride + 1) * self.steady_stride)
             if self.check_every:
                 limit = min(limit, (self.done // self.check_every + 1) * self.check_every)
             if self.stop_key is not None and self.stop_key[0] == key[0]:
@@ -394,6 +462,10 @@ class _Protocol:
             if relax and self.done == total:
                 self._start_drive()
             elif not relax and self.done == total:
+                if self.steady:
+                    self._steady_enough(final=True)
+                self._finish_drive()
+            elif not relax and self.steady and self.done % self.steady_stride == 0 and self._steady_enough():
                 self._finish_drive()
             elif not relax and self.snap_stride and self.done % self.snap_stride == 0:
                 self.rec.snapshot(sim.tissue, sim.time)
