@@ -121,3 +121,25 @@ def test_report_page_opens_in_a_real_browser(study, tmp_path):
     assert decoded and all(decoded), decoded
     assert errors == [] and "report" in title
     assert (shots / "report.png").stat().st_size > 10_000
+
+
+def test_runs_the_physics_stopped_are_listed_with_their_cause(study, tmp_path):
+    import shutil
+    import tomllib
+
+    from vertexflow.io import STATUS_FILE, write_toml
+
+    s, out, _ = study
+    copy = tmp_path / "study"
+    shutil.copytree(out, copy)
+    victim = sw.run_dir(copy, s.runs[0].name)
+    status = tomllib.loads((victim / STATUS_FILE).read_text())
+    status["status"].update(finished=False, state="unstable", cause="torn", time=40.0,
+                            reason="UnstableError: cell 3 ... the tissue tore")
+    write_toml(victim / STATUS_FILE, status)
+    summary = st.build_report(copy, n_boot=20)
+    md = (copy / "report.md").read_text()
+    v = s.runs[0].config.v
+    assert "**1 runs were stopped by the physics** (1 because the tissue tore" in md
+    assert f"| {s.runs[0].name} | torn | {v * 40.0:.1f} |" in md
+    assert summary["runs"] == len(s.runs) - 1 and "not finished" not in md

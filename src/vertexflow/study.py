@@ -138,6 +138,27 @@ def _finished_runs(out: Path) -> tuple[list, list[str]]:
     return runs, missing
 
 
+def _stopped_runs(out: Path, names: list[str]) -> list[dict]:
+    """The runs among ``names`` that the physics stopped: name, cause, where (v t) and why."""
+    import tomllib as _toml
+
+    from .io import read_status
+
+    rows = []
+    for name in names:
+        path = run_dir(out, name)
+        if run_state(path) != "stopped":
+            continue
+        st = read_status(path)
+        try:
+            v = float(_toml.loads((path / "config.toml").read_text())["config"]["v"])
+        except (OSError, KeyError, ValueError, _toml.TOMLDecodeError):
+            v = float("nan")
+        rows.append({"name": name, "cause": st.get("cause", "unstable"), "vt": v * float(st.get("time", 0.0)),
+                     "reason": str(st.get("reason", ""))})
+    return rows
+
+
 def group_label(config: dict) -> str:
     """The conventions a run ran under, as a label: the preset name when it is one, with
     whatever differs from it."""
@@ -246,9 +267,17 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
              f"{meta['runs']} finished runs, {meta['core_hours']:.3g} core-hours of simulation; "
              f"vertexflow {meta['vertexflow']} (Python {meta['python']}, numpy {meta['numpy']}, scipy "
              f"{meta['scipy']}, numba {meta['numba']}).", ""]
-    if missing:
-        lines += [f"**{len(missing)} runs are not finished** and are left out: {', '.join(missing[:20])}"
-                  + (" ..." if len(missing) > 20 else ""), ""]
+    stopped = _stopped_runs(out, missing)
+    others = [m for m in missing if m not in {r["name"] for r in stopped}]
+    if stopped:
+        torn = sum(r["cause"] == "torn" for r in stopped)
+        lines += [f"**{len(stopped)} runs were stopped by the physics** ({torn} because the tissue tore: see 'The "
+                  "tearing limit' in the study docs) and are left out of the analysis; their output up to the "
+                  "stop is kept.", "", "| run | cause | v t at the stop |", "| --- | --- | ---: |"]
+        lines += [f"| {r['name']} | {r['cause']} | {r['vt']:.1f} |" for r in stopped] + [""]
+    if others:
+        lines += [f"**{len(others)} runs are not finished** and are left out: {', '.join(others[:20])}"
+                  + (" ..." if len(others) > 20 else ""), ""]
     for s in sections:
         lines += [f"## Conventions: {s['label']} ({s['runs']} runs)", ""]
         if "error" in s:
