@@ -36,8 +36,9 @@ def test_presets_are_valid_sweeps(name, conventions):
     if name != "quick":
         assert len(speeds) >= 6 and speeds[0] == pytest.approx(2e-4)
         assert 400 in {c.n_cells for c in cfgs}
-    # Every run reaches well beyond the start of the steady state (v t = 2 <F>/kappa ~ 30).
-    assert min(c.until for c in cfgs) >= 45
+    # Every run is driven until steady long enough, and the cap leaves room for it beyond the
+    # start of the steady state (v t = 2 <F>/kappa ~ 30-40).
+    assert all(c.steady_window >= 20 and c.until >= 40 + c.steady_window for c in cfgs)
     with pytest.raises(sw.SweepError, match="preset: must be one of"):
         st.preset_sweep("full")
 

@@ -431,7 +431,10 @@ def reproduce(
         _fail(str(e))
     err_console.print(f"preset {preset} under the {conventions} conventions: {len(spec.runs)} runs, {est['runs']} "
                       f"to do; about {est['core_hours']:.3g} core-hours, {sw.format_duration(est['wall_hours'] * 3600)} "
-                      f"of wall time on {n} worker{'s' if n > 1 else ''} (calibrated here: "
+                      f"of wall time on {n} worker{'s' if n > 1 else ''}"
+                      + (" at most (each run ends once it has been steady long enough)" if any(
+                          r.config.steady_window or r.config.steady_avalanches for r in spec.runs) else "")
+                      + " (calibrated here: "
                       f"{est['s_per_cell_step'] * 1e9:.0f} ns per cell and step)", highlight=False)
     if est["runs"] and not yes and not typer.confirm("start?", default=True, err=True):
         raise typer.Exit(1)

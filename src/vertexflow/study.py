@@ -36,9 +36,17 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .errors import VertexflowError
 from .sweep import INDEX_FILE, Sweep, SweepError, run_dir, run_state
 
 REPORT_DIR = "report"
+
+#: A run that tore enters the analysis up to this long before its tear (time units), or one
+#: loading length (v t = 1) if that is longer: a tether forms and folds within about 150 time
+#: units (measured at N = 100, v = 1e-2: the most-sided cell had 8 sides 174 time units before
+#: the fold, 14 just 74 before it), and the tissue before it is a flowing tissue like any other.
+#: Leaving torn runs out would keep only the runs that happened to hold together: a bias.
+TEAR_MARGIN = 500.0
 
 
 @dataclass(frozen=True)
@@ -67,29 +75,34 @@ def _speeds(fast: float, slow: float, n: int, until_fast: float, until_slow: flo
                  for v in np.geomspace(fast, slow, n))
 
 
-#: Steady state needs the yield first: measured at N = 100, kappa = 0.01, the tissue yields
-#: near v t = 15-20 (Lambda = 0.1) and 22-28 (Lambda = 0.2) at v = 1e-3, and the analysis
-#: takes the steady state from v t = 2 <F>/kappa ~ 30-40. So every run goes well beyond, to
-#: v t = 60, and slower runs further (their avalanches are rarer per unit v t).
-#: The speeds of MODEL.md's conventions stop at 3e-3: above it the steady traction exceeds the
-#: tearing limit of a tissue with Lambda = 0.1 (F ~ 2.3 Lambda, docs/study.md) and cells are
-#: drawn out into tethers until one folds; the authors' (Lambda = 0.2) reach the paper's 1e-2.
+#: Each run is driven until it has been in steady state for ``steady_window`` loading lengths
+#: (the onset: the analysis's 2 <F>_late / kappa on the run so far, about v t = 30-37 for
+#: <F> = 0.15-0.18 at kappa = 0.01), with the speed's ``until`` only as a cap: the yield itself
+#: comes near v t = 15-20 (Lambda = 0.1) and 22-28 (Lambda = 0.2) at v = 1e-3, and later at
+#: faster driving. The windows come from the avalanche counts of the quick preset (docs/study.md):
+#: 4-5 avalanches per loading length per run at N = 100-200, v = 1e-3, a third of them above the
+#: power-law fit's xmin. 40 loading lengths x 20 seeds give the reference group 3000-6000
+#: avalanches, 1000-2000 in the fit: tau to +-0.01-0.015; paper+ doubles the window and the seeds.
+#: The speeds of MODEL.md's conventions stop at 3e-3: a tissue of Lambda = 0.1 tears faster the
+#: harder it is driven (all runs at 1e-2 within v t = 40; 4 of 6 at 3e-3 within 60; none of 6 at
+#: 2.1e-3), while the authors' (Lambda = 0.2) reach the paper's 1e-2. Runs that tear enter the
+#: analysis up to their tear (``TEAR_MARGIN``).
 #: dt = 0.02: the convergence study moves the late <F> by 0.05 % and the T1 rate by 5 +- 8 %
 #: from dt = 0.0025 to 0.02 (docs/convergence.md), at half the cost of the default 0.01.
 PRESETS: dict[str, Preset] = {
     # N >= 100: small spheres (N = 30-50) crush cells under driving at kappa = 0.01 within a
     # few thousand time units; N = 100 and 200 ran 162 convergence runs without a fold.
     "quick": Preset("quick", (100, 200),
-                    {"model": _speeds(3e-3, 1e-3, 4, 60.0, 60.0), "authors": _speeds(1e-2, 1e-3, 4, 60.0, 60.0)}, 3,
-                    {"relax": 50.0, "dt": 0.02, "snapshot_every_vt": 10.0},
+                    {"model": _speeds(3e-3, 1e-3, 4, 80.0, 80.0), "authors": _speeds(1e-2, 1e-3, 4, 80.0, 80.0)}, 3,
+                    {"relax": 50.0, "dt": 0.02, "steady_window": 20.0, "snapshot_every_vt": 10.0},
                     "every figure and every row of the table on a laptop, with wide error bars"),
     "paper": Preset("paper", (100, 200, 400),
-                    {"model": _speeds(3e-3, 2e-4, 6, 60.0, 80.0), "authors": _speeds(1e-2, 2e-4, 6, 60.0, 80.0)}, 20,
-                    {"relax": 100.0, "dt": 0.02, "snapshot_every_vt": 10.0},
+                    {"model": _speeds(3e-3, 2e-4, 6, 100.0, 120.0), "authors": _speeds(1e-2, 2e-4, 6, 100.0, 120.0)},
+                    20, {"relax": 100.0, "dt": 0.02, "steady_window": 40.0, "snapshot_every_vt": 10.0},
                     "the paper's protocol: N = 100, 200, 400; six speeds down to 2e-4"),
     "paper+": Preset("paper+", (100, 200, 400, 800),
-                     {"model": _speeds(3e-3, 2e-4, 6, 80.0, 120.0), "authors": _speeds(1e-2, 2e-4, 6, 80.0, 120.0)},
-                     40, {"relax": 100.0, "dt": 0.02, "snapshot_every_vt": 10.0},
+                     {"model": _speeds(3e-3, 2e-4, 6, 140.0, 160.0), "authors": _speeds(1e-2, 2e-4, 6, 140.0, 160.0)},
+                     40, {"relax": 100.0, "dt": 0.02, "steady_window": 80.0, "snapshot_every_vt": 10.0},
                      "error bars at least twice tighter than paper: N up to 800, longer windows, more seeds"),
 }
 CONVENTION_NAMES = ("model", "authors")
@@ -155,8 +168,19 @@ def _stopped_runs(out: Path, names: list[str]) -> list[dict]:
         except (OSError, KeyError, ValueError, _toml.TOMLDecodeError):
             v = float("nan")
         rows.append({"name": name, "cause": st.get("cause", "unstable"), "vt": v * float(st.get("time", 0.0)),
-                     "reason": str(st.get("reason", ""))})
+                     "time": float(st.get("time", 0.0)), "reason": str(st.get("reason", ""))})
     return rows
+
+
+def trim_run_data(d, t_end: float):
+    """``d`` (``analysis.report.RunData``) cut to the samples at times <= ``t_end``."""
+    from dataclasses import replace
+
+    keep = d.time <= t_end
+    bkeep = d.bond_time <= t_end if len(d.bond_time) else np.zeros(0, bool)
+    return replace(d, time=d.time[keep], F=d.F[keep], vt=d.vt[keep],
+                   bond_lengths=d.bond_lengths[bkeep] if len(bkeep) else d.bond_lengths,
+                   bond_time=d.bond_time[bkeep] if len(bkeep) else d.bond_time)
 
 
 def group_label(config: dict) -> str:
@@ -180,19 +204,37 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
     import matplotlib
 
     matplotlib.use("Agg")
+    import vertexflow as vf
+
     from .analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
 
     out = Path(out)
     t0 = time.perf_counter()
     runs, missing = _finished_runs(out)
-    if not runs:
+    torn = {r["name"]: r for r in _stopped_runs(out, missing) if r["cause"] == "torn"}
+    censored = {}
+    for name, info in torn.items():
+        try:
+            censored[name] = (vf.open_run(run_dir(out, name)), info)
+        except VertexflowError:
+            continue
+    if not runs and not censored:
         raise SweepError(f"{out} has no finished run to report on ({len(missing)} not finished)")
     groups: dict[str, list] = {}
-    for r in runs:
+    for r in [*runs, *(c[0] for c in censored.values())]:
         groups.setdefault(group_label(r.config), []).append(r)
     sections = []
     for label, rs in sorted(groups.items()):
-        data = [run_data_from_run(r, label=r.path.name) for r in rs]
+        data = []
+        for r in rs:
+            d = run_data_from_run(r, label=r.path.name)
+            if r.path.name in censored:
+                info = censored[r.path.name][1]
+                d = trim_run_data(d, info["time"] - max(TEAR_MARGIN, 1.0 / d.v))
+                info["used_vt"] = float(d.vt[-1]) if len(d.vt) else 0.0
+                if len(d.time) < 10:
+                    continue
+            data.append(d)
         lmin = min(float(r.config["l_T1"]) for r in rs) * 5.0
         opts = AnalysisOptions(n_boot=n_boot, seed=seed, lmin=lmin)
         folder = out / REPORT_DIR / _slug(label)
@@ -209,6 +251,7 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
                          "figures": sorted(p for p in written if p.suffix == ".png")})
     meta = _study_meta(out, runs)
     meta["report_seconds"] = time.perf_counter() - t0
+    meta["censored"] = {name: c[1].get("used_vt") for name, c in censored.items()}
     md = _markdown(out, sections, missing, meta)
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(_html(md, out))
@@ -264,17 +307,24 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
     from .analysis.report import summary_markdown
 
     lines = [f"# Study report: {meta['study'].get('name', out.name)}", "",
-             f"{meta['runs']} finished runs, {meta['core_hours']:.3g} core-hours of simulation; "
+             f"{meta['runs']} finished runs" + (f" and {len(meta['censored'])} torn runs up to their tear"
+                                                if meta.get("censored") else "")
+             + f", {meta['core_hours']:.3g} core-hours of simulation; "
              f"vertexflow {meta['vertexflow']} (Python {meta['python']}, numpy {meta['numpy']}, scipy "
              f"{meta['scipy']}, numba {meta['numba']}).", ""]
     stopped = _stopped_runs(out, missing)
     others = [m for m in missing if m not in {r["name"] for r in stopped}]
     if stopped:
         torn = sum(r["cause"] == "torn" for r in stopped)
-        lines += [f"**{len(stopped)} runs were stopped by the physics** ({torn} because the tissue tore: see 'The "
-                  "tearing limit' in the study docs) and are left out of the analysis; their output up to the "
-                  "stop is kept.", "", "| run | cause | v t at the stop |", "| --- | --- | ---: |"]
-        lines += [f"| {r['name']} | {r['cause']} | {r['vt']:.1f} |" for r in stopped] + [""]
+        used = meta.get("censored", {})
+        lines += [f"**{len(stopped)} runs were stopped by the physics**, {torn} because the tissue tore (see 'The "
+                  "tearing limit' in the study docs). A torn run enters the analysis up to "
+                  f"{TEAR_MARGIN:g} time units (or one loading length, if longer) before its tear: leaving it out "
+                  "would keep only the runs that happened to hold together. Other stops are left out.", "",
+                  "| run | cause | v t at the stop | analysed up to v t |", "| --- | --- | ---: | ---: |"]
+        lines += [f"| {r['name']} | {r['cause']} | {r['vt']:.1f} | "
+                  f"{used[r['name']]:.1f} |" if used.get(r["name"]) is not None else
+                  f"| {r['name']} | {r['cause']} | {r['vt']:.1f} | left out |" for r in stopped] + [""]
     if others:
         lines += [f"**{len(others)} runs are not finished** and are left out: {', '.join(others[:20])}"
                   + (" ..." if len(others) > 20 else ""), ""]
@@ -302,6 +352,8 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
 CAPTIONS = {
     "tissue": "The tissue at the end of the slowest, largest run, and its loading curve F(v t).",
     "loading": "F against v t for every run; dotted: the start of the steady state of each run.",
+    "mean_loading": "Ensemble mean <F>(v t) for each v at the largest N; dashed: the yield traction F_c(N) of the "
+                    "Herschel-Bulkley fit of the flow curve.",
     "avalanche_scan": "Avalanche statistics against the sampling interval delta_t: too small splits avalanches, "
                       "too large merges them.",
     "size_distribution": "P(S) at the reference (N, v) with the maximum-likelihood power law.",

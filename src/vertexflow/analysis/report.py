@@ -125,6 +125,33 @@ def steady_state_start(vt: np.ndarray, F: np.ndarray, kappa: float,
     return start, f"{factor} <F>_late / kappa"
 
 
+def _mean_loading_figure(rep: Report, runs: Sequence[RunData]) -> None:
+    """<F>(v t) over the runs of each v at the largest N (at each v t, the runs that reach it),
+    with F_c(N) of the flow curve dashed."""
+    n = max(r.n_cells for r in runs)
+    by_v: dict[float, list[RunData]] = {}
+    for r in runs:
+        if r.n_cells == n and len(r.vt) > 1:
+            by_v.setdefault(r.v, []).append(r)
+    if not by_v:
+        return
+    fig, ax = _fig()
+    for v, rs in sorted(by_v.items(), reverse=True):
+        # Over the runs that reach each v t (runs that stopped early drop out of the mean).
+        grid = np.linspace(0.0, max(float(r.vt[-1]) for r in rs), 600)
+        vals = np.array([np.where(grid <= r.vt[-1], np.interp(grid, r.vt, r.F), np.nan) for r in rs])
+        mean = np.nanmean(vals, axis=0)
+        ax.plot(grid, mean, lw=0.9, label=f"v = {v:g} ({len(rs)} runs)")
+    fc = rep.objects.get("flow_curve")
+    if fc is not None and n in fc.results.F_c:
+        ax.axhline(fc.results.F_c[n], color="k", ls="--", lw=0.8, label=f"F_c(N={n}) = {fc.results.F_c[n]:.3g}")
+    ax.set_xlabel("v t")
+    ax.set_ylabel("<F>")
+    ax.set_title(f"N = {n}", fontsize=8)
+    ax.legend(fontsize="x-small")
+    rep.figures["mean_loading"] = fig
+
+
 def block_mean(x: np.ndarray, n_blocks: int = 10) -> tuple[float, float]:
     """Mean of ``x`` (n,) and its standard error from ``n_blocks`` contiguous block means."""
     x = np.asarray(x, np.float64)
@@ -463,6 +490,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             rep.skipped["flow_curve"] = str(e)
     else:
         rep.skipped["flow_curve"] = "needs three or more v at one N (with errors)"
+    _mean_loading_figure(rep, runs)
 
     # ---- scaling relations ----------------------------------------------------------
     try:
