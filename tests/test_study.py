@@ -68,7 +68,7 @@ def test_report_of_a_study_equals_the_analysis_of_its_runs(study):
     # The same numbers as the analysis objects on the same runs.
     runs = [vf.open_run(sw.run_dir(out, r.name)) for r in s.runs]
     rep = analyze_runs([run_data_from_run(r, label=r.path.name) for r in runs],
-                       AnalysisOptions(n_boot=20, seed=0, lmin=5 * 0.002))
+                       AnalysisOptions(n_boot=20, seed=0))
     assert summary["groups"]["model"]["exponents"] == {r["name"]: [r["value"], r["err"]] for r in rep.exponents_rows}
     folder = out / st.REPORT_DIR / "model"
     for name, table in rep.tables.items():

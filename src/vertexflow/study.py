@@ -235,8 +235,9 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
                 if len(d.time) < 10:
                     continue
             data.append(d)
-        lmin = min(float(r.config["l_T1"]) for r in rs) * 5.0
-        opts = AnalysisOptions(n_boot=n_boot, seed=seed, lmin=lmin)
+        # The pseudo-gap window from C(l) itself (PseudoGap.auto_window), not a multiple of l_T1:
+        # with the authors' l_T1 = 0.04, [5, 50] l_T1 would be the bulk of the distribution.
+        opts = AnalysisOptions(n_boot=n_boot, seed=seed)
         folder = out / REPORT_DIR / _slug(label)
         try:
             rep = analyze_runs(data, opts)

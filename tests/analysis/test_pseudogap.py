@@ -78,3 +78,34 @@ def test_window_grid():
 def test_bad_window():
     with pytest.raises(ValueError):
         PseudoGap(np.ones(10), 0.1, 0.01)
+
+
+def _with_pile_up(theta, seed, l_T1=0.002, weight=0.0005):
+    """``_lengths`` plus the pile-up T1 flips leave at 1.25-2 l_T1 (fresh bonds, not yet grown),
+    about as heavy as in driven runs (C(2.5 l_T1) ~ 6e-4 at N = 200, v = 1e-3)."""
+    rng = np.random.default_rng(seed + 100)
+    L = _lengths(theta, 200, 300, seed)
+    pile = rng.random(L.shape) < weight
+    return np.where(pile, rng.uniform(1.25 * l_T1, 2.0 * l_T1, L.shape), L).astype(np.float32)
+
+
+@pytest.mark.parametrize("theta", [0.3, 1.0])
+def test_the_automatic_window_is_the_power_law_clear_of_the_pile_up(theta):
+    L = _with_pile_up(theta, seed=3)
+    floor = 2 * 1.25 * 0.002
+    lmin, lmax, note = PseudoGap.auto_window(L, floor)
+    assert lmin >= floor and lmax / lmin == pytest.approx(10.0, rel=1e-6)
+    assert lmax <= 0.1 * 1.2  # the power law holds below l0 = 0.1, the bulk above
+    r = PseudoGap(L, lmin, lmax, n_boot=100, seed=1).run().results
+    assert abs(r.theta - theta) < 3 * r.theta_err + 0.02 and abs(r.theta_mle - theta) < 3 * r.theta_mle_err
+    assert "straightest 1 decade" in note
+    # A window at 5-50 l_T1 of a much larger l_T1 reaches the bulk; the automatic one says
+    # that less than a decade fits, and stays below the median.
+    lmin, lmax, note = PseudoGap.auto_window(L, 2 * 1.25 * 0.04)
+    assert lmax <= np.median(L) * 1.0001 and "less than 1 decade" in note
+
+
+def test_no_automatic_window_above_the_median():
+    L = _lengths(0.5, 50, 300, 1)
+    with pytest.raises(ValueError, match="less than half a decade"):
+        PseudoGap.auto_window(L, float(np.median(L)) / 2)

@@ -114,7 +114,7 @@ class PseudoGap(AnalysisBase):
         Bond lengths (units of ``sqrt(A0)``) recorded just after avalanches; each row is one
         sample (snapshot). A 1D array counts each length as its own sample.
     lmin, lmax : float
-        Fitting window (MODEL.md: ``lmin`` at least ``5 l_T1``).
+        Fitting window, clear of the T1 pile-up (``auto_window`` chooses one from ``C(l)``).
     n_points : int
         ``C(l)`` is evaluated at ``n_points`` log-spaced lengths in the window.
     n_boot : int
@@ -209,6 +209,52 @@ class PseudoGap(AnalysisBase):
         ax.set_ylabel("C(l)")
         ax.legend(fontsize="small")
         return ax
+
+    @staticmethod
+    def auto_window(lengths, floor: float, *, decades: float = 1.0, per_decade: int = 20) -> tuple[float, float, str]:
+        """A fitting window chosen from ``C(l)`` itself: ``(lmin, lmax, note)``.
+
+        Among the windows ``[lmin, lmin 10^decades]`` inside ``[floor, median length]``, the one
+        over which the local slope ``d ln C / d ln l`` (that is ``1 + theta`` where the power law
+        holds) varies least: the straightest stretch of ``C`` on log-log axes. ``floor`` keeps the
+        window clear of the pile-up that T1 flips leave just above ``t1_ratio l_T1`` (the
+        analysis passes ``2 t1_ratio l_T1``). If less than ``decades`` fits above the floor,
+        the widest window there is is returned and the note says so. Raises ``ValueError`` if
+        not even half a decade fits.
+        """
+        v, _, _ = _as_rows(lengths)
+        v = np.sort(v[v > 0])
+        if v.size < 100:
+            raise ValueError("fewer than 100 bond lengths for the pseudo-gap window")
+        top = float(np.median(v))
+        if not floor > 0 or top / floor < 10 ** 0.5:
+            raise ValueError(f"less than half a decade between the T1 floor {floor:.3g} and the median bond "
+                             f"length {top:.3g}: no pseudo-gap window clear of the T1 pile-up")
+        span = min(decades, math.log10(top / floor))
+        # A grid of per_decade points per decade from the floor, so a window spans whole steps.
+        n = int(math.floor(math.log10(top / floor) * per_decade + 1e-9)) + 1
+        g = floor * 10.0 ** (np.arange(n) / per_decade)
+        C = np.searchsorted(v, g, side="right") / v.size
+        with np.errstate(divide="ignore"):
+            lnC = np.log(C)
+        slope = np.gradient(lnC, np.log(g))
+        width = int(math.floor(span * per_decade + 1e-9))
+        span = width / per_decade
+        best, best_sd = None, math.inf
+        for i in range(0, n - width):
+            seg = slope[i:i + width + 1]
+            if not np.all(np.isfinite(seg)):
+                continue
+            sd = float(np.std(seg))
+            if sd < best_sd:
+                best, best_sd = i, sd
+        if best is None:
+            raise ValueError("no window with bond lengths in every bin above the T1 floor")
+        lmin, lmax = float(g[best]), float(g[best + width])
+        note = f"straightest {span:.2g} decade(s) of C(l) above {floor:.3g} (slope spread {best_sd:.2g})"
+        if span < decades:
+            note += f"; less than {decades:g} decade(s) fits below the median bond length {top:.3g}"
+        return lmin, lmax, note
 
     @classmethod
     def window_grid(cls, lengths, lmins: Sequence[float], lmaxs: Sequence[float], *,

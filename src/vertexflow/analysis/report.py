@@ -21,7 +21,11 @@ Choices and their defaults (all recorded in ``exponents.json`` under ``choices``
   256 times it); if no value passes, 4 recording intervals.
 * ``xmin``: KS choice of :class:`PowerLawFit` unless given; ``xmax`` none unless given. The
   duration fit uses ``S >= xmin``.
-* pseudo-gap window: ``lmin = 5 l_T1`` and ``lmax = 10 lmin`` unless given.
+* pseudo-gap window: unless given, chosen from ``C(l)`` itself (``PseudoGap.auto_window``):
+  the decade above ``2 t1_ratio l_T1`` (clear of the pile-up that flips leave just above
+  ``t1_ratio l_T1``) and below the median bond length over which the local slope of
+  ``ln C`` against ``ln l`` varies least; less than a decade if less fits (then noted). With a
+  given ``lmin``, ``lmax = 10 lmin`` unless given.
 * flow curve: mean ``F`` of each run over its steady state with a block-average error (10
   blocks); runs at the same (N, v) are averaged (error: spread of run means over sqrt(n) with
   three or more runs, else the combined block errors).
@@ -426,12 +430,21 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     # ---- pseudo-gap -----------------------------------------------------------------
     bls = [s["bl"] for s in ref if s["bl"].size]
     l_T1 = ref[0]["run"].l_T1
-    lmin = opt.lmin if opt.lmin is not None else (5 * l_T1 if l_T1 else None)
-    if bls and lmin is not None:
-        lmax = opt.lmax if opt.lmax is not None else 10 * lmin
-        rep.choices["pseudogap_window"] = [lmin, lmax]
+    t1_ratio = float(ref[0]["run"].config.get("t1_ratio", 1.25))
+    if bls and (opt.lmin is not None or l_T1):
         try:
             L = np.concatenate([np.asarray(b, np.float64).reshape(b.shape[0], -1) for b in bls])
+            if opt.lmin is not None:
+                lmin = opt.lmin
+                lmax = opt.lmax if opt.lmax is not None else 10 * lmin
+                how = "given"
+            else:
+                # From C(l) itself, clear of the flips' pile-up just above t1_ratio l_T1.
+                lmin, lmax, how = PseudoGap.auto_window(L, 2.0 * t1_ratio * l_T1)
+                if opt.lmax is not None:
+                    lmax = opt.lmax
+            rep.choices["pseudogap_window"] = [lmin, lmax]
+            rep.choices["pseudogap_window_rule"] = how
             pg = PseudoGap(L, lmin, lmax, n_boot=opt.n_boot, seed=opt.seed).run()
             g = pg.results
             rep.add("theta", g.theta, g.theta_err, "cumulative fit, bootstrap over samples",
