@@ -15,7 +15,8 @@ from vertexflow import sweep as sw
 from vertexflow.cli import app
 
 TINY = st.Preset("tiny", (30, 40), ((0.05, 3.0), (0.02, 2.0)), 2,
-                 {"relax": 5.0, "dt": 0.02, "snapshot_every_vt": 1.0, "record_every": 0.5}, "test")
+                 {"relax": 5.0, "dt": 0.02, "snapshot_every_vt": 1.0, "record_every": 0.5, "movie_every_vt": 0.1},
+                 "test")
 
 
 @pytest.mark.parametrize("name", list(st.PRESETS))
@@ -62,9 +63,15 @@ def test_report_of_a_study_equals_the_analysis_of_its_runs(study):
     # The page is self-contained: every figure of the Markdown is embedded as a PNG.
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    images += re.findall(r'src="data:image/gif;base64,([^"]+)"', page)
     assert figures and len(images) == len(figures)
-    assert all(base64.b64decode(x)[:8] == b"\x89PNG\r\n\x1a\n" for x in images)
-    assert all((out / f).is_file() and (out / f).with_suffix(".pdf").is_file() for f in figures)
+    pngs = [f for f in figures if f.endswith(".png")]
+    assert all(base64.b64decode(x)[:8] == b"\x89PNG\r\n\x1a\n" for x in images[:len(pngs)])
+    assert all((out / f).is_file() and (out / f).with_suffix(".pdf").is_file() for f in pngs)
+    # The movie: the run with the most snapshots (the one the preset gives them to), as a GIF.
+    (movie,) = [f for f in figures if f.endswith(".gif")]
+    assert (out / movie).read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert summary["movie"]["run"] == "N40-v0.02-seed1" and "## Movie" in md
     # The same numbers as the analysis objects on the same runs.
     runs = [vf.open_run(sw.run_dir(out, r.name)) for r in s.runs]
     rep = analyze_runs([run_data_from_run(r, label=r.path.name) for r in runs],
@@ -141,6 +148,16 @@ def test_runs_the_physics_stopped_are_listed_with_their_cause(study, tmp_path):
     summary = st.build_report(copy, n_boot=20)
     md = (copy / "report.md").read_text()
     v = s.runs[0].config.v
-    assert "**1 runs were stopped by the physics** (1 because the tissue tore" in md
-    assert f"| {s.runs[0].name} | torn | {v * 40.0:.1f} |" in md
+    assert "**1 runs were stopped by the physics**, 1 because the tissue tore" in md
+    # Torn 40 time units into its driving: nothing is left 500 before the tear to analyse.
+    assert f"| {s.runs[0].name} | torn | {v * 40.0:.1f} | left out |" in md
     assert summary["runs"] == len(s.runs) - 1 and "not finished" not in md
+    # Torn later, it is analysed up to 500 time units before the tear (censored, not dropped).
+    end = float(vf.open_run(victim).series["time"][-1])
+    status["status"]["time"] = end + 500.0 - 10.0
+    write_toml(victim / STATUS_FILE, status)
+    st.build_report(copy, n_boot=20)
+    md = (copy / "report.md").read_text()
+    used = float(vf.open_run(victim).series["vt"].values[vf.open_run(victim).series["time"].values <= end - 10.0][-1])
+    assert f"| {s.runs[0].name} | torn | {v * (end + 490.0):.1f} | {used:.1f} |" in md
+    assert "and 1 torn runs up to their tear" in md

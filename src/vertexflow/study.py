@@ -94,15 +94,18 @@ PRESETS: dict[str, Preset] = {
     # few thousand time units; N = 100 and 200 ran 162 convergence runs without a fold.
     "quick": Preset("quick", (100, 200),
                     {"model": _speeds(3e-3, 1e-3, 4, 80.0, 80.0), "authors": _speeds(1e-2, 1e-3, 4, 80.0, 80.0)}, 3,
-                    {"relax": 50.0, "dt": 0.02, "steady_window": 20.0, "snapshot_every_vt": 10.0},
+                    {"relax": 50.0, "dt": 0.02, "steady_window": 20.0, "snapshot_every_vt": 10.0,
+                     "movie_every_vt": 0.5},
                     "every figure and every row of the table on a laptop, with wide error bars"),
     "paper": Preset("paper", (100, 200, 400),
                     {"model": _speeds(3e-3, 2e-4, 6, 100.0, 120.0), "authors": _speeds(1e-2, 2e-4, 6, 100.0, 120.0)},
-                    20, {"relax": 100.0, "dt": 0.02, "steady_window": 40.0, "snapshot_every_vt": 10.0},
+                    20, {"relax": 100.0, "dt": 0.02, "steady_window": 40.0, "snapshot_every_vt": 10.0,
+                     "movie_every_vt": 0.5},
                     "the paper's protocol: N = 100, 200, 400; six speeds down to 2e-4"),
     "paper+": Preset("paper+", (100, 200, 400, 800),
                      {"model": _speeds(3e-3, 2e-4, 6, 140.0, 160.0), "authors": _speeds(1e-2, 2e-4, 6, 140.0, 160.0)},
-                     40, {"relax": 100.0, "dt": 0.02, "steady_window": 80.0, "snapshot_every_vt": 10.0},
+                     40, {"relax": 100.0, "dt": 0.02, "steady_window": 80.0, "snapshot_every_vt": 10.0,
+                     "movie_every_vt": 0.5},
                      "error bars at least twice tighter than paper: N up to 800, longer windows, more seeds"),
 }
 CONVENTION_NAMES = ("model", "authors")
@@ -115,14 +118,18 @@ def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
         raise SweepError(f"preset: must be one of {', '.join(PRESETS)} (got {preset!r})")
     if conventions not in CONVENTION_NAMES:
         raise SweepError(f"conventions: must be one of {', '.join(CONVENTION_NAMES)} (got {conventions!r})")
-    base = {k: v for k, v in p.base.items() if k != "snapshot_every_vt"}
+    base = {k: v for k, v in p.base.items() if k not in ("snapshot_every_vt", "movie_every_vt")}
     base["conventions"] = conventions
     runs = []
-    for v, until in p.speeds_for(conventions):
+    speeds = p.speeds_for(conventions)
+    slowest = min(v for v, _ in speeds)
+    for v, until in speeds:
         for n in p.sizes:
             for seed in range(1, p.seeds + 1):
-                runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
-                             "snapshot_every": p.base.get("snapshot_every_vt", until) / v})
+                every = p.base.get("snapshot_every_vt", until)
+                if v == slowest and n == max(p.sizes) and seed == 1 and "movie_every_vt" in p.base:
+                    every = p.base["movie_every_vt"]  # the run of the report's movie
+                runs.append({"n_cells": n, "v": v, "until": until, "seed": seed, "snapshot_every": every / v})
     spec = {"name": f"{p.name}-{conventions}", "description": p.purpose, "name_keys": ["n_cells", "v", "seed"],
             "base": base, "runs": runs}
     return Sweep.from_dict(spec, source=f"preset {p.name}")
@@ -231,9 +238,9 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
             if r.path.name in censored:
                 info = censored[r.path.name][1]
                 d = trim_run_data(d, info["time"] - max(TEAR_MARGIN, 1.0 / d.v))
-                info["used_vt"] = float(d.vt[-1]) if len(d.vt) else 0.0
-                if len(d.time) < 10:
+                if len(d.time) < 10:  # torn before it had a loading curve to speak of
                     continue
+                info["used_vt"] = float(d.vt[-1])
             data.append(d)
         # The pseudo-gap window from C(l) itself (PseudoGap.auto_window), not a multiple of l_T1:
         # with the authors' l_T1 = 0.04, [5, 50] l_T1 would be the bulk of the distribution.
@@ -250,7 +257,9 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
         written = rep.write(folder)
         sections.append({"label": label, "runs": len(rs), "report": rep, "folder": folder,
                          "figures": sorted(p for p in written if p.suffix == ".png")})
+    movie = _movie(out, runs)
     meta = _study_meta(out, runs)
+    meta["movie"] = movie
     meta["report_seconds"] = time.perf_counter() - t0
     meta["censored"] = {name: c[1].get("used_vt") for name, c in censored.items()}
     md = _markdown(out, sections, missing, meta)
@@ -291,6 +300,33 @@ def _snapshot_figure(runs):
     ax.set_ylabel("F")
     ax.set_title(f"{best.path.name}", fontsize=8)
     return fig
+
+
+#: Frames of the report's movie, at most (snapshots are thinned to fit).
+MOVIE_FRAMES = 80
+
+
+def _movie(out: Path, runs) -> dict | None:
+    """The movie of the finished run with the most snapshots (at least 10), as a GIF in
+    ``out/report/movie.gif``; made again only when the run is newer. Returns its run and path."""
+    from .viz import movie
+
+    cands = [r for r in runs if r.n_snapshots >= 10]
+    if not cands:
+        return None
+    best = max(cands, key=lambda r: (r.n_snapshots, r.config["n_cells"], r.path.name))
+    path = out / REPORT_DIR / "movie.gif"
+    stamp = out / REPORT_DIR / "movie.source"
+    source = f"{best.path.name} {best.n_snapshots}"
+    fresh = path.is_file() and stamp.is_file() and stamp.read_text() == source
+    if not fresh:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        every = max(1, -(-best.n_snapshots // MOVIE_FRAMES))
+        written = movie(best, path, fps=8.0, jobs=1, every=every, size=(720, 315), dpi=90, progress=False)
+        if Path(written) != path:
+            return None
+        stamp.write_text(source)
+    return {"run": best.path.name, "path": path.relative_to(out).as_posix(), "frames": best.n_snapshots}
 
 
 def _study_meta(out: Path, runs) -> dict:
@@ -345,6 +381,11 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
             rel = p.relative_to(out)
             lines += [f"![{p.stem}]({rel.as_posix()})", "", f"*{CAPTIONS.get(p.stem, p.stem)}*", ""]
         lines += ["### Choices", "", "```json", json.dumps(rep.choices, indent=1, default=str)[:6000], "```", ""]
+    if meta.get("movie"):
+        mv = meta["movie"]
+        lines += ["## Movie", "", f"![movie]({mv['path']})", "",
+                  f"*The run {mv['run']}: the tissue coloured by side number with traction arrows, and its loading "
+                  "curve; cells of each T1 outlined.*", ""]
     lines += ["## Configuration", "", "The sweep as run (`study.toml`):", "", "```json",
               json.dumps(meta["sweep"], indent=1, default=str)[:20000], "```", ""]
     return "\n".join(lines)
@@ -397,8 +438,10 @@ def _html(markdown: str, out: Path) -> str:
         flush_table()
         if line.startswith("!["):
             alt, src = line[2:].split("](", 1)
-            data = base64.b64encode((out / src.rstrip(")")).read_bytes()).decode()
-            body.append(f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"/></figure>')
+            src = src.rstrip(")")
+            data = base64.b64encode((out / src).read_bytes()).decode()
+            kind = "gif" if src.endswith(".gif") else "png"
+            body.append(f'<figure><img alt="{html.escape(alt)}" src="data:image/{kind};base64,{data}"/></figure>')
         elif line.startswith("#"):
             level = len(line) - len(line.lstrip("#"))
             body.append(f"<h{level}>{html.escape(line[level:].strip())}</h{level}>")
