@@ -112,7 +112,10 @@ def test_cli_writes_plots_and_tables(tmp_path, monkeypatch):
     payload = json.loads((out / "exponents.json").read_text())
     assert set(payload["exponents"]["tau"]) >= {"value", "err", "method", "notes"}
     assert payload["choices"]["dt_sample_rule"] in ("scan recommended", "fallback: 4 recording intervals")
-    assert payload["choices"]["pseudogap_window"] == [pytest.approx(0.01), pytest.approx(0.1)]
+    # Chosen from C(l): one decade, clear of the T1 pile-up (above 2 t1_ratio l_T1 = 0.005).
+    lmin, lmax = payload["choices"]["pseudogap_window"]
+    assert lmin >= 0.005 and lmax / lmin == pytest.approx(10.0)
+    assert payload["choices"]["pseudogap_window_rule"].startswith("straightest 1 decade")
     assert payload["choices"]["xmin"] == 2.0
     assert payload["skipped"]["finite_size"].startswith("fewer than two system sizes")
     assert "flow_curve" in payload["skipped"]  # three points for one N: nothing left to fit
