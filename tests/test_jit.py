@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +14,7 @@ t = vf.sphere_tissue(60, seed=3)
 sim = Simulation(t, kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002, record_stride=100)
 sim.advance(300, active=False)
 sim.advance(700)
+assert vf.__file__.startswith(__import__("os").environ.get("PYTHONPATH", "") or "/"), vf.__file__
 print(hashlib.sha256(sim.tissue.vertices.tobytes() + sim.tissue.traction.tobytes()).hexdigest())
 """
 
@@ -35,3 +37,13 @@ def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     first = _run(cache)
     assert any(p.name.startswith(".complete-") for p in cache.iterdir())
     assert _run(cache) == first
+    # Another installation of the same sources (a fresh virtual environment, as in CI) has its
+    # own entries in the cache: it fills them in a subprocess too, and runs the same code.
+    import shutil
+
+    import vertexflow
+
+    copy = tmp_path / "install"
+    shutil.copytree(Path(vertexflow.__file__).parent, copy / "vertexflow")
+    assert _run(cache, PYTHONPATH=str(copy)) == first
+    assert sum(p.name.startswith(".complete-") for p in cache.iterdir()) == 2

@@ -76,11 +76,21 @@ _warm_checked = False
 
 
 def _marker(cache: Path) -> Path:
+    """The marker of a complete cache for this CPU model and these kernel source files.
+
+    Numba keeps the cache of each source directory apart and trusts an entry only while its
+    source file keeps its modification time and size, so the marker names both: another
+    installation of the same sources (a fresh virtual environment) fills its own entries."""
     from llvmlite import binding as llvm
 
     cpu = llvm.get_host_cpu_name()
-    feats = hashlib.sha256(llvm.get_host_cpu_features().flatten().encode()).hexdigest()[:8]
-    return cache / f".complete-{cpu}-{feats}"
+    h = hashlib.sha256(llvm.get_host_cpu_features().flatten().encode())
+    here = Path(__file__).resolve().parent
+    h.update(str(here).encode())
+    for f in sorted(here.glob("*.py")):
+        st = f.stat()
+        h.update(f"{f.name}:{st.st_mtime_ns}:{st.st_size}".encode())
+    return cache / f".complete-{cpu}-{h.hexdigest()[:16]}"
 
 
 def ensure_compiled() -> None:
