@@ -161,3 +161,34 @@ def test_runs_the_physics_stopped_are_listed_with_their_cause(study, tmp_path):
     used = float(vf.open_run(victim).series["vt"].values[vf.open_run(victim).series["time"].values <= end - 10.0][-1])
     assert f"| {s.runs[0].name} | torn | {v * (end + 490.0):.1f} | {used:.1f} |" in md
     assert "and 1 torn runs up to their tear" in md
+
+
+def test_two_studies_side_by_side(study, tmp_path):
+    s, out, summary = study
+    res = CliRunner().invoke(app, ["compare", str(out), str(out), "--out", str(tmp_path / "c.md")])
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "c.md").read_text()
+    assert "## model (8 runs) against model (8 runs)" in md
+    assert "Steady `<F>` where both have runs" in md and "| 40 | 0.02 |" in md
+    # A study without a report: one line, exit code 2.
+    (tmp_path / "bare").mkdir()
+    res = CliRunner().invoke(app, ["compare", str(out), str(tmp_path / "bare")])
+    assert res.exit_code == 2 and "has no report yet" in res.output and "Traceback" not in res.output
+
+
+def test_a_comparison_gives_each_difference_in_combined_errors(tmp_path):
+    def fake(name, label, tau, theta, F):
+        d = tmp_path / name / st.REPORT_DIR
+        (d / label).mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(
+            {"groups": {label: {"runs": 6, "exponents": {"tau": tau, "theta": theta}}}}))
+        pd.DataFrame({"n_cells": [100], "v": [1e-3], "n_runs": [3], "F_mean": [F], "F_err": [0.002]}).to_csv(
+            d / label / "flow_points.csv", index=False)
+        return tmp_path / name
+
+    a = fake("a", "model", [1.40, 0.03], [0.25, 0.02], 0.150)
+    b = fake("b", "authors", [1.44, 0.04], [0.31, 0.02], 0.140)
+    md = st.compare_studies(a, b)
+    assert "| tau | 1.4 ± 0.03 | 1.44 ± 0.04 | +0.04 | 0.8 |" in md  # 0.04 / 0.05
+    assert "| theta | 0.25 ± 0.02 | 0.31 ± 0.02 | +0.06 | 2.1 |" in md  # 0.06 / 0.0283
+    assert "| 100 | 0.001 | 0.1500 ± 0.0020 | 0.1400 ± 0.0020 | -0.0100 |" in md

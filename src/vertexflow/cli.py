@@ -498,6 +498,29 @@ def _report(out: Path, quiet: bool) -> None:
     err_console.print(f"report in [bold]{out / 'report.md'}[/] and {out / 'report.html'}")
 
 
+@app.command("compare")
+def compare_cmd(
+    study_a: Path = typer.Argument(..., help="A study directory with a report."),
+    study_b: Path = typer.Argument(..., help="Another one (say the same preset under the other conventions)."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the comparison (Markdown) here [print it]."),
+):
+    """Set the reports of two studies side by side: every exponent, the difference in errors, and <F>."""
+    from . import study as st
+
+    for d in (study_a, study_b):
+        if not d.is_dir():
+            _fail(f"{d} does not exist or is not a study directory")
+    try:
+        text = st.compare_studies(study_a, study_b)
+    except ConfigError as e:
+        _fail(str(e))
+    if out is None:
+        typer.echo(text)
+    else:
+        out.write_text(text)
+        err_console.print(f"comparison in [bold]{out}[/]")
+
+
 @app.command("report")
 def report_cmd(
     study_dir: Path = typer.Argument(..., help="Study directory written by 'vertexflow sweep' or 'reproduce'."),

@@ -462,3 +462,68 @@ def cost(sweep: Sweep, out: Path, workers: int) -> dict:
     from .sweep import calibrate, estimate, plan
 
     return estimate(plan(sweep, out), workers, calibrate())
+
+
+# --- two studies side by side -----------------------------------------------------------------
+
+#: The exponents and values a comparison shows first, in this order (the rest follow).
+COMPARE_FIRST = ("tau", "z_over_df", "d_f", "theta", "beta", "nu", "F_c_inf")
+
+
+def _summary(out: Path) -> dict:
+    path = Path(out) / REPORT_DIR / "summary.json"
+    if not path.is_file():
+        raise SweepError(f"{out} has no report yet ({path} is missing): run 'vertexflow report {out}' first")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise SweepError(f"{path} is not a usable summary ({err})") from None
+
+
+def _flow_points(out: Path, label: str):
+    import pandas as pd
+
+    path = Path(out) / REPORT_DIR / _slug(label) / "flow_points.csv"
+    return pd.read_csv(path) if path.is_file() else None
+
+
+def compare_studies(a: str | Path, b: str | Path) -> str:
+    """Markdown that sets the reports of two studies side by side (say the same preset under
+    the two conventions): every exponent of each with its error, the difference and how many
+    combined standard errors it is, and the steady ``<F>`` at each (N, v) both studies have.
+
+    Reads each study's ``report/summary.json`` and flow points (``vertexflow report`` writes
+    them). Raises ``SweepError`` if a study has no report.
+    """
+    sa, sb = _summary(a), _summary(b)
+    lines = [f"# {Path(a).name} against {Path(b).name}", ""]
+    for la, ga in sa["groups"].items():
+        for lb, gb in sb["groups"].items():
+            ea, eb = ga.get("exponents", {}), gb.get("exponents", {})
+            names = [n for n in COMPARE_FIRST if n in ea or n in eb]
+            names += sorted(n for n in set(ea) | set(eb) if n not in names)
+            ha, hb = (la, lb) if la != lb else (f"{Path(a).name} ({la})", f"{Path(b).name} ({lb})")
+            lines += [f"## {la} ({ga['runs']} runs) against {lb} ({gb['runs']} runs)", "",
+                      f"| quantity | {ha} | {hb} | difference (second - first) | in combined errors |",
+                      "| --- | ---: | ---: | ---: | ---: |"]
+            for n in names:
+                va, vb = ea.get(n), eb.get(n)
+                cell = lambda x: f"{x[0]:.4g} ± {x[1]:.2g}" if x else "—"  # noqa: E731
+                if va and vb and np.isfinite(va[0]) and np.isfinite(vb[0]):
+                    d = vb[0] - va[0]
+                    e = float(np.hypot(va[1], vb[1]))
+                    sig = f"{abs(d) / e:.1f}" if e > 0 else "—"
+                    lines.append(f"| {n} | {cell(va)} | {cell(vb)} | {d:+.3g} | {sig} |")
+                else:
+                    lines.append(f"| {n} | {cell(va)} | {cell(vb)} | | |")
+            fa, fb = _flow_points(a, la), _flow_points(b, lb)
+            if fa is not None and fb is not None:
+                m = fa.merge(fb, on=["n_cells", "v"], suffixes=("_a", "_b"))
+                if len(m):
+                    lines += ["", f"Steady `<F>` where both have runs ({ha} / {hb}):", "",
+                              "| N | v | " + ha + " | " + hb + " | difference |", "| ---: | ---: | ---: | ---: | ---: |"]
+                    for r in m.itertuples():
+                        lines.append(f"| {r.n_cells} | {r.v:g} | {r.F_mean_a:.4f} ± {r.F_err_a:.4f} | "
+                                     f"{r.F_mean_b:.4f} ± {r.F_err_b:.4f} | {r.F_mean_b - r.F_mean_a:+.4f} |")
+            lines.append("")
+    return "\n".join(lines)
