@@ -13,10 +13,10 @@ The presets (``PRESETS``; their reasons are in docs/study.md):
   row of the table, with wide error bars, in minutes on a laptop.
 * ``paper``: the paper's protocol: N = 100, 200 and 400, six speeds log-spaced down to 2e-4,
   seeds enough for the avalanche statistics at the slowest speed.
+* ``paper+``: beyond the paper: N up to 800, longer steady windows, more seeds.
 
 The fastest speed depends on the conventions: 1e-2 (the paper's) under the authors', 3e-3 under
 MODEL.md's, whose line tension Lambda = 0.1 tears above it (docs/study.md).
-* ``paper+``: beyond the paper: N up to 800, longer steady windows, more seeds.
 
 Each preset runs under ``--conventions model`` (MODEL.md's text) or ``authors`` (the authors'
 code, docs/conventions.md).
@@ -160,9 +160,8 @@ def _finished_runs(out: Path) -> tuple[list, list[str]]:
 
 def _stopped_runs(out: Path, names: list[str]) -> list[dict]:
     """The runs among ``names`` that the physics stopped: name, cause, where (v t) and why."""
-    import tomllib as _toml
-
     from .io import read_status
+    from .sweep import _read_run_values
 
     rows = []
     for name in names:
@@ -170,10 +169,7 @@ def _stopped_runs(out: Path, names: list[str]) -> list[dict]:
         if run_state(path) != "stopped":
             continue
         st = read_status(path)
-        try:
-            v = float(_toml.loads((path / "config.toml").read_text())["config"]["v"])
-        except (OSError, KeyError, ValueError, _toml.TOMLDecodeError):
-            v = float("nan")
+        v = float((_read_run_values(out, name) or {}).get("v", float("nan")))
         rows.append({"name": name, "cause": st.get("cause", "unstable"), "vt": v * float(st.get("time", 0.0)),
                      "time": float(st.get("time", 0.0)), "reason": str(st.get("reason", ""))})
     return rows
@@ -218,11 +214,13 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
     out = Path(out)
     t0 = time.perf_counter()
     runs, missing = _finished_runs(out)
-    torn = {r["name"]: r for r in _stopped_runs(out, missing) if r["cause"] == "torn"}
+    stopped = _stopped_runs(out, missing)
     censored = {}
-    for name, info in torn.items():
+    for info in stopped:
+        if info["cause"] != "torn":
+            continue
         try:
-            censored[name] = (vf.open_run(run_dir(out, name)), info)
+            censored[info["name"]] = (vf.open_run(run_dir(out, info["name"])), info)
         except VertexflowError:
             continue
     if not runs and not censored:
@@ -261,7 +259,7 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
     meta = _study_meta(out, runs)
     meta["movie"] = movie
     meta["report_seconds"] = time.perf_counter() - t0
-    meta["censored"] = {name: c[1].get("used_vt") for name, c in censored.items()}
+    meta["stopped"] = stopped  # torn runs that were analysed carry "used_vt"
     md = _markdown(out, sections, missing, meta)
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(_html(md, out))
@@ -343,25 +341,23 @@ def _study_meta(out: Path, runs) -> dict:
 def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
     from .analysis.report import summary_markdown
 
+    stopped = meta.get("stopped", [])
+    n_censored = sum("used_vt" in r for r in stopped)
     lines = [f"# Study report: {meta['study'].get('name', out.name)}", "",
-             f"{meta['runs']} finished runs" + (f" and {len(meta['censored'])} torn runs up to their tear"
-                                                if meta.get("censored") else "")
+             f"{meta['runs']} finished runs" + (f" and {n_censored} torn runs up to their tear" if n_censored else "")
              + f", {meta['core_hours']:.3g} core-hours of simulation; "
              f"vertexflow {meta['vertexflow']} (Python {meta['python']}, numpy {meta['numpy']}, scipy "
              f"{meta['scipy']}, numba {meta['numba']}).", ""]
-    stopped = _stopped_runs(out, missing)
     others = [m for m in missing if m not in {r["name"] for r in stopped}]
     if stopped:
         torn = sum(r["cause"] == "torn" for r in stopped)
-        used = meta.get("censored", {})
         lines += [f"**{len(stopped)} runs were stopped by the physics**, {torn} because the tissue tore (see 'The "
                   "tearing limit' in the study docs). A torn run enters the analysis up to "
                   f"{TEAR_MARGIN:g} time units (or one loading length, if longer) before its tear: leaving it out "
                   "would keep only the runs that happened to hold together. Other stops are left out.", "",
                   "| run | cause | v t at the stop | analysed up to v t |", "| --- | --- | ---: | ---: |"]
         lines += [f"| {r['name']} | {r['cause']} | {r['vt']:.1f} | "
-                  f"{used[r['name']]:.1f} |" if used.get(r["name"]) is not None else
-                  f"| {r['name']} | {r['cause']} | {r['vt']:.1f} | left out |" for r in stopped] + [""]
+                  + (f"{r['used_vt']:.1f} |" if "used_vt" in r else "left out |") for r in stopped] + [""]
     if others:
         lines += [f"**{len(others)} runs are not finished** and are left out: {', '.join(others[:20])}"
                   + (" ..." if len(others) > 20 else ""), ""]
