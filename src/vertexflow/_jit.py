@@ -23,13 +23,16 @@ from numba.core import config as _numba_config
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
+def _kernel_sources() -> list[tuple[Path, bytes]]:
+    """The package's modules that define kernels, with their sources, in name order: editing
+    any other module must not recompile the kernels."""
+    here = Path(__file__).resolve().parent
+    return [(p, src) for p in sorted(here.glob("*.py")) if b"@kernel" in (src := p.read_bytes())]
+
+
 def _sources_digest() -> str:
     h = hashlib.sha256()
-    here = Path(__file__).parent
-    for p in sorted(here.glob("*.py")):
-        src = p.read_bytes()
-        if b"@kernel" not in src:
-            continue  # no compiled code here: editing it must not recompile the kernels
+    for p, src in _kernel_sources():
         h.update(p.name.encode())
         h.update(src)
     return h.hexdigest()[:16]
@@ -85,9 +88,8 @@ def _marker(cache: Path) -> Path:
 
     cpu = llvm.get_host_cpu_name()
     h = hashlib.sha256(llvm.get_host_cpu_features().flatten().encode())
-    here = Path(__file__).resolve().parent
-    h.update(str(here).encode())
-    for f in sorted(here.glob("*.py")):
+    h.update(str(Path(__file__).resolve().parent).encode())
+    for f, _ in _kernel_sources():
         st = f.stat()
         h.update(f"{f.name}:{st.st_mtime_ns}:{st.st_size}".encode())
     return cache / f".complete-{cpu}-{h.hexdigest()[:16]}"

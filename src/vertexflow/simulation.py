@@ -12,12 +12,12 @@ from .errors import TopologyError, UnstableError
 from .mesh import Tissue
 
 SERIES_CAPACITY = 4096
+BONDLENGTH_CAPACITY = 256
 
 #: A cell whose perimeter exceeds this many sqrt(A0) when it folds was drawn out into a tether
 #: (a regular hexagon of the target area has 3.72; the most elongated cells of a flowing tissue
 #: that holds together reach about 6): its fold means the tissue tore, not that dt is too large.
 TEAR_PERIMETER = 8.0
-BONDLENGTH_CAPACITY = 256
 
 #: The tissue arrays that, with ``STATE_SCALARS`` and the engine arrays, make up a state.
 TISSUE_ARRAYS = ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds",
@@ -174,9 +174,7 @@ class Simulation:
                     f"collapsed under the line tension Lambda = {t.Lambda:g} ({why}). Start from a regularised "
                     "initial tissue (initial_points = 'lloyd', --points lloyd) or use a smaller Lambda; "
                     f"if it happens within a few steps of the start, dt = {self.dt:g} is too large"), "crushed"
-        x = t.vertices[t.cell_vertices[cell, :m]]
-        perimeter = float(np.linalg.norm(t.geometry.displacement(x, np.roll(x, -1, axis=0)), axis=1).sum())
-        q = perimeter / np.sqrt(t.A0)
+        q = float(t.perimeters()[cell]) / np.sqrt(t.A0)
         if q >= TEAR_PERIMETER:
             F = float(t.traction.mean())
             return (f"{what} (t = {self.time:.6g}, v t = {self.fparams[dyn.P_V] * self.time:.4g}): the tissue tore. "
