@@ -157,8 +157,9 @@ def run(
                                           "--steady-window or --steady-avalanches, the most it is driven."),
     steady_window: Optional[float] = typer.Option(None, "--steady-window", help="End the driving once the run has "
                                                   "been in steady state this long (v t) [off]."),
-    steady_avalanches: Optional[int] = typer.Option(None, "--steady-avalanches", help="...and its steady part "
-                                                    "holds this many avalanches [off]."),
+    steady_avalanches: Optional[int] = typer.Option(None, "--steady-avalanches", help="End the driving once the "
+                                                    "steady part holds this many avalanches (with --steady-window: "
+                                                    "both) [off]."),
     relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [100]."),
     record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [min(1, run/1000)]."),
     snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [start and end only]."),
