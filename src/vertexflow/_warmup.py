@@ -3,7 +3,8 @@
 Run as ``python -m vertexflow._warmup`` by ``ensure_compiled``, with the cache directory in
 ``NUMBA_CACHE_DIR``. It goes through the same entry points with the same argument types as
 real runs: tiny runs on both geometries through the runner (relaxation, driving, recording,
-snapshots, T1s) and a collapse-tension measurement.
+snapshots, T1s), a collapse-tension measurement (FIRE and overdamped relaxations) and the
+settling of a snapshot to rest.
 """
 
 from __future__ import annotations
@@ -15,7 +16,10 @@ from pathlib import Path
 
 def main() -> None:
     os.environ.setdefault("VERTEXFLOW_WARMING", "1")  # this process is the one that compiles
-    from .collapse import CollapseTension
+    import numpy as np
+
+    from .collapse import CollapseTension, NoRestError, settle
+    from .minimise import Relaxation
     from .config import make_config
     from .io import open_run
     from .runner import run_simulation
@@ -28,6 +32,12 @@ def main() -> None:
             try:  # compiles the collapse kernels; whether this tiny network collapses is no matter
                 CollapseTension(run.state(0), bonds=[0], df_step=0.05, df_tol=0.01, max_steps=200).run()
             except RuntimeError:
+                pass
+            state = run.state(0)
+            Relaxation(state, method="overdamped", max_steps=20)(np.ascontiguousarray(state.vertices).copy(), 0, 0.01)
+            try:
+                settle(state, kappa=0.01, dt=0.01, max_time=1.0, chunk_time=0.5)
+            except NoRestError:
                 pass
 
 
