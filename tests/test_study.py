@@ -83,6 +83,16 @@ def test_report_of_a_study_equals_the_analysis_of_its_runs(study):
                                       check_dtype=False)
     saved = json.loads((folder / "exponents.json").read_text())
     assert set(saved["exponents"]) == {r["name"] for r in rep.exponents_rows}
+    # The collapse tension on steady snapshots of the slowest, largest runs (N = 40, v = 0.02),
+    # as the survey gives it on the same runs.
+    from vertexflow.collapse import survey
+
+    ct = summary["groups"]["model"]["collapse_tension"]
+    assert ct["snapshots"] >= 1 and ct["measured"] >= 5, ct
+    ref = survey([r for r in runs if r.path.name.startswith("N40-v0.02")], per_run=st.COLLAPSE_PER_RUN,
+                 max_snapshots=st.COLLAPSE_SNAPSHOTS, n_bonds=st.COLLAPSE_BONDS)
+    assert [ct["slope"], ct["slope_err"]] == pytest.approx([ref.slope, ref.slope_err])
+    assert "collapse_tension.png" in {Path(f).name for f in figures} and "### Collapse tension" in md
     # `vertexflow report` makes it again without simulating, with the same numbers.
     res = CliRunner().invoke(app, ["report", str(out), "-q"])
     assert res.exit_code == 0, res.output

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .collapse import MEASURED
 from .errors import VertexflowError
 from .sweep import INDEX_FILE, Sweep, SweepError, run_dir, run_state
 
@@ -252,8 +253,17 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
         snap = _snapshot_figure(rs)
         if snap is not None:
             rep.figures["tissue"] = snap
+        collapse = _collapse_survey([r for r in rs if r.path.name not in censored], folder, seed=seed)
+        if collapse is not None and not collapse.table.empty:
+            rep.tables["collapse_tension"] = collapse.table
+            if (collapse.table["status"].isin(MEASURED)).any():
+                import matplotlib.pyplot as plt
+
+                fig, ax = plt.subplots(figsize=(4.5, 3.5))
+                collapse.plot(ax)
+                rep.figures["collapse_tension"] = fig
         written = rep.write(folder)
-        sections.append({"label": label, "runs": len(rs), "report": rep, "folder": folder,
+        sections.append({"label": label, "runs": len(rs), "report": rep, "folder": folder, "collapse": collapse,
                          "figures": sorted(p for p in written if p.suffix == ".png")})
     movie = _movie(out, runs)
     meta = _study_meta(out, runs)
@@ -264,11 +274,86 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(_html(md, out))
     summary = {"groups": {s["label"]: {"runs": s["runs"], "error": s.get("error"),
-                                       "exponents": _exponents(s.get("report"))} for s in sections},
+                                       "exponents": _exponents(s.get("report")),
+                                       "collapse_tension": _collapse_summary(s.get("collapse"))} for s in sections},
                "missing": missing, **meta}
     (out / REPORT_DIR).mkdir(exist_ok=True)
     (out / REPORT_DIR / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     return summary
+
+
+#: The collapse-tension survey of a report: snapshots from the slowest, largest runs of a group
+#: (at most this many per run and in all), and the bonds tried on each.
+COLLAPSE_PER_RUN = 2
+COLLAPSE_SNAPSHOTS = 6
+COLLAPSE_BONDS = 20
+
+
+def _collapse_survey(runs, folder: Path, seed: int = 0):
+    """``collapse.survey`` over steady-state snapshots of the runs at the slowest ``v`` and the
+    largest ``N`` (the nearest to the quasistatic limit), cached in ``folder`` under the names
+    of those runs, their snapshot counts and the package version; ``None`` without runs."""
+    from .collapse import Survey, survey
+
+    if not runs:
+        return None
+    key = max((-r.config["v"], r.config["n_cells"]) for r in runs)
+    chosen = sorted((r for r in runs if (-r.config["v"], r.config["n_cells"]) == key), key=lambda r: r.path.name)
+    source = {"vertexflow": __version__, "seed": seed, "runs": [[r.path.name, r.n_snapshots] for r in chosen],
+              "per_run": COLLAPSE_PER_RUN, "snapshots": COLLAPSE_SNAPSHOTS, "bonds": COLLAPSE_BONDS}
+    cache = folder / "collapse_tension.json"
+    if cache.is_file():
+        try:
+            saved = json.loads(cache.read_text())
+            if saved.get("source") == source:
+                import pandas as pd
+
+                return Survey(pd.DataFrame(saved["table"]), saved["slope"], saved["slope_err"],
+                              [tuple(x) for x in saved["skipped"]])
+        except (ValueError, KeyError, TypeError):
+            pass
+    res = survey(chosen, per_run=COLLAPSE_PER_RUN, max_snapshots=COLLAPSE_SNAPSHOTS, n_bonds=COLLAPSE_BONDS, seed=seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps({"source": source, "slope": res.slope, "slope_err": res.slope_err,
+                                 "skipped": res.skipped, "table": res.table.to_dict(orient="list")}, default=str))
+    return res
+
+
+def _collapse_summary(res) -> dict | None:
+    if res is None:
+        return None
+    t = res.table
+    return {"slope": res.slope, "slope_err": res.slope_err, "snapshots": res.n_snapshots, "bonds": len(t),
+            "measured": int(t["status"].isin(MEASURED).sum()) if len(t) else 0, "skipped": len(res.skipped)}
+
+
+def _span(x, fmt: str) -> str:
+    lo, hi = format(float(np.min(x)), fmt), format(float(np.max(x)), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _collapse_markdown(res) -> list[str]:
+    if res is None:
+        return []
+    t = res.table
+    lines = ["### Collapse tension", ""]
+    if t.empty:
+        return lines + ["No snapshot could be brought to rest: " + "; ".join(
+            f"{r} #{i}: {why}" for r, i, why in res.skipped[:6]), ""]
+    snaps = t.groupby(["run", "snapshot"]).first().reset_index()
+    n_ok = int(t["status"].isin(MEASURED).sum())
+    pre = int(t["status"].str.startswith("pre-empted").sum())
+    lines += [f"{res.n_snapshots} steady-state snapshots of {snaps['run'].nunique()} runs "
+              f"({', '.join(sorted(snaps['run'].unique()))}), each brought to rest at v = 0 (after "
+              f"{_span(snaps['settle_time'], '.0f')} time units and {_span(snaps['settle_t1'], '.0f')} T1s; "
+              f"<F> at rest {_span(snaps['F'], '.3f')}), then {len(t)} bonds tried with their tractions "
+              f"frozen: {n_ok} collapsed, {pre} pre-empted by another bond.", ""]
+    if np.isfinite(res.slope):
+        lines += [f"**df ~ l^s with s = {res.slope:.2f} ± {res.slope_err:.2f}** (log-log least squares over the "
+                  "collapsed bonds; error from resampling whole snapshots).", ""]
+    if res.skipped:
+        lines += ["Snapshots left out: " + "; ".join(f"{r} #{i}: {why}" for r, i, why in res.skipped[:6]), ""]
+    return lines
 
 
 def _exponents(rep) -> dict:
@@ -372,6 +457,7 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
             lines += ["Not measured: " + "; ".join(f"{k}: {v}" for k, v in rep.skipped.items()), ""]
         if rep.relations_markdown:
             lines += ["### Scaling relations", "", rep.relations_markdown, ""]
+        lines += _collapse_markdown(s.get("collapse"))
         lines += ["### Figures", ""]
         for p in s["figures"]:
             rel = p.relative_to(out)
@@ -399,6 +485,9 @@ CAPTIONS = {
     "finite_size": "Cutoff S_c against N (d_f) and the collapse of P(S).",
     "velocity_check": "Avalanche statistics at the speeds of the study.",
     "pseudogap": "C(l) of bond lengths after avalanches, theta and its dependence on the fit window.",
+    "collapse_tension": "Collapse tension df against bond length l on steady-state snapshots of the slowest, "
+                        "largest runs, brought to rest at v = 0 and then held with their tractions frozen; "
+                        "one colour per snapshot, the line the pooled power-law fit.",
     "flow_curve": "Flow curves v against <F> with the Herschel-Bulkley fits per N.",
     "relations": "The scaling relations, both sides with their uncertainties.",
 }
