@@ -5,6 +5,9 @@ same machine in one invocation:
 
 * ``serial``: each run by ``run_simulation`` in this process, one after the other (the
   baseline: no Dask at all);
+* ``2 processes``: the same runs split between two plain processes started side by side (no
+  Dask; each warmed, then both start together): the machine's own two-core scaling, against
+  which the 2-worker sweep is measured;
 * ``1 worker`` and ``2 workers``: ``run_sweep`` on a ``LocalCluster`` of that many
   single-threaded worker processes (each sweep into a fresh directory; the cluster is started
   and its workers warmed, the package imported and the kernels loaded, before the clock
@@ -36,6 +39,38 @@ def _warm() -> None:
     Simulation(vf.sphere_tissue(100, seed=0), kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002).advance(10)
 
 
+def _plain_worker(configs, root, barrier, queue) -> None:
+    """One of the side-by-side processes: warm, wait for the other, run ``configs`` in turn."""
+    import vertexflow as vf
+
+    _warm()
+    barrier.wait()
+    c0 = time.process_time()
+    for name, cfg in configs:
+        vf.run_simulation(cfg, Path(root) / name, checkpoint_every=1e9)
+    queue.put(time.process_time() - c0)
+
+
+def two_processes(runs, root: Path) -> dict:
+    """Wall and CPU time of ``runs`` split between two plain processes (spawned, warmed first)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    barrier, queue = ctx.Barrier(3), ctx.Queue()
+    halves = [[(r.name, r.config) for r in runs[k::2]] for k in (0, 1)]
+    procs = [ctx.Process(target=_plain_worker, args=(h, str(root), barrier, queue)) for h in halves]
+    for p in procs:
+        p.start()
+    barrier.wait()
+    t0 = time.perf_counter()
+    cpu = [queue.get() for _ in procs]
+    wall = time.perf_counter() - t0
+    for p in procs:
+        p.join()
+    return {"wall": wall, "cpu": sum(cpu), "runs_per_hour": 3600.0 * len(runs) / wall,
+            "overhead": 1.0 - sum(cpu) / (2 * wall)}
+
+
 def sweep_spec(n_runs: int, until: float) -> dict:
     return {"name": "bench", "base": {"n_cells": 100, "v": 1e-2, "until": until, "relax": 10.0},
             "product": {"seed": list(range(1, n_runs + 1))}}
@@ -62,6 +97,7 @@ def main() -> None:
         for r in sweep.runs:
             vf.run_simulation(r.config, root / "serial" / r.name, checkpoint_every=1e9)
         out["serial"] = {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0}
+        out["processes_2"] = two_processes(sweep.runs, root / "plain")
         for n in (1, 2):
             t_start = time.perf_counter()
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -88,10 +124,14 @@ def main() -> None:
     print(f"{args.runs} runs of N = 100 to v t = {args.until:g} (one machine, one invocation)")
     print(f"  serial, no Dask : {out['serial']['wall']:7.1f} s wall, "
           f"{3600 * args.runs / out['serial']['wall']:6.0f} runs/h")
+    p2 = out["processes_2"]
+    print(f"  2 processes     : {p2['wall']:7.1f} s wall, {p2['runs_per_hour']:6.0f} runs/h, "
+          f"idle {100 * p2['overhead']:4.1f} % (no Dask: the machine's own two-core scaling)")
     for n, w in ((1, w1), (2, w2)):
         print(f"  {n} worker{'s' if n > 1 else ' '}      : {w['wall']:7.1f} s wall, {w['runs_per_hour']:6.0f} runs/h, "
               f"overhead {100 * w['overhead']:4.1f} % (cluster start-up {w['startup']:.1f} s, not counted)")
-    print(f"  2 workers / 1 worker: {out['speedup_2_over_1']:.2f}x")
+    print(f"  2 workers / 1 worker: {out['speedup_2_over_1']:.2f}x; 2 processes / serial: "
+          f"{out['serial']['wall'] / p2['wall']:.2f}x; 2 workers / 2 processes: {p2['wall'] / w2['wall']:.2f}x")
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
 

@@ -5,6 +5,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -202,3 +203,39 @@ def test_a_comparison_gives_each_difference_in_combined_errors(tmp_path):
     assert "| tau | 1.4 ± 0.03 | 1.44 ± 0.04 | +0.04 | 0.8 |" in md  # 0.04 / 0.05
     assert "| theta | 0.25 ± 0.02 | 0.31 ± 0.02 | +0.06 | 2.1 |" in md  # 0.06 / 0.0283
     assert "| 100 | 0.001 | 0.1500 ± 0.0020 | 0.1400 ± 0.0020 | -0.0100 |" in md
+
+
+#: A reduced quick preset, for CI's slow step: the authors' conventions (Lambda = 0.2 holds
+#: together up to v = 1e-2, so the speeds can be fast and the runs short), three speeds at
+#: N = 100 for the flow curve, a second size at the two slower ones for the finite-size rows and
+#: the speed check at the reference N (and a flow curve with more points than its N + 2
+#: parameters), two seeds for the errors. About 2.5 minutes on 2 cores; it fills what the quick
+#: preset fills.
+REDUCED_SPEEDS = (1e-2, 6e-3, 3.5e-3)
+
+
+@pytest.mark.slow
+def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, client):
+    base = {"relax": 20.0, "dt": 0.02, "steady_window": 20.0, "conventions": "authors"}
+    runs = [{"n_cells": n, "v": v, "until": 90.0, "seed": seed, "snapshot_every": (2.0 if (n, seed) == (150, 1) else 10.0) / v}
+            for v in REDUCED_SPEEDS for n in ((100,) if v == REDUCED_SPEEDS[0] else (100, 150)) for seed in (1, 2)]
+    s = sw.Sweep.from_dict({"name": "reduced-authors", "name_keys": ["n_cells", "v", "seed"], "base": base,
+                            "runs": runs}, source="test")
+    out = tmp_path / "study"
+    assert sw.run_sweep(s, out, client=client).ok
+    summary = st.build_report(out, n_boot=50)
+    md = (out / "report.md").read_text()
+    assert "Not measured" not in md and "not finished" not in md
+    folder = out / st.REPORT_DIR / "authors"
+    for name in st.CAPTIONS:
+        assert (folder / f"{name}.png").is_file() and (folder / f"{name}.pdf").is_file(), name
+        assert f"*{st.CAPTIONS[name]}*" in md, name
+    assert (out / summary["movie"]["path"]).is_file()
+    rows = summary["groups"]["authors"]["exponents"]
+    want = {"tau", "tau_cutoff_fit", "z_over_df", "d_f", "tau_collapse", "d_f_collapse", "theta", "theta_mle",
+            "beta", "F_c(N=100)", "F_c(N=150)"}
+    assert want <= set(rows), want - set(rows)
+    assert all(np.isfinite(rows[k][0]) and np.isfinite(rows[k][1]) for k in want), rows
+    assert "### Scaling relations" in md and "tau = 2 - theta/(1+theta) d/d_f" in md
+    ct = summary["groups"]["authors"]["collapse_tension"]
+    assert ct["measured"] >= 5 and np.isfinite(ct["slope"]) and ct["slope"] > 0
