@@ -1,6 +1,6 @@
 """Throughput of the sweep machinery: runs per hour on 1 and 2 workers, and its overhead.
 
-The same sweep of ``--runs`` runs (N = 100, v = 1e-2, to v t = ``--until``) three times on the
+The same sweep of ``--runs`` runs (N = 100, v = ``--v``, to v t = ``--until``) three times on the
 same machine in one invocation:
 
 * ``serial``: each run by ``run_simulation`` in this process, one after the other (the
@@ -8,8 +8,8 @@ same machine in one invocation:
 * ``2 processes``: the same runs split between two plain processes started side by side (no
   Dask; each warmed, then both start together): the machine's own two-core scaling, against
   which the 2-worker sweep is measured;
-* ``1 worker`` and ``2 workers``: ``run_sweep`` on a ``LocalCluster`` of that many
-  single-threaded worker processes (each sweep into a fresh directory; the cluster is started
+* ``1 worker`` and ``2 workers``: ``run_sweep`` on the sweep's own ``LocalCluster``
+  (``sweep.local_cluster``) of that many single-threaded worker processes (each sweep into a fresh directory; the cluster is started
   and its workers warmed, the package imported and the kernels loaded, before the clock
   starts; that start-up is reported apart).
 
@@ -71,25 +71,27 @@ def two_processes(runs, root: Path) -> dict:
             "overhead": 1.0 - sum(cpu) / (2 * wall)}
 
 
-def sweep_spec(n_runs: int, until: float) -> dict:
-    return {"name": "bench", "base": {"n_cells": 100, "v": 1e-2, "until": until, "relax": 10.0},
+def sweep_spec(n_runs: int, until: float, v: float = 1e-2) -> dict:
+    return {"name": "bench", "base": {"n_cells": 100, "v": v, "until": until, "relax": 10.0},
             "product": {"seed": list(range(1, n_runs + 1))}}
 
 
 def main() -> None:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     import vertexflow as vf
-    from vertexflow.sweep import LOG_FILE, Sweep, run_sweep
+    from vertexflow.sweep import LOG_FILE, Sweep, local_cluster, run_sweep
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=8)
     ap.add_argument("--until", type=float, default=20.0)
+    ap.add_argument("--v", type=float, default=1e-2, help="driving speed (runs 1/v long per unit of v t; "
+                    "MODEL.md's tissue tears beyond v t ~ 40 at 1e-2)")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = ap.parse_args()
-    sweep = Sweep.from_dict(sweep_spec(args.runs, args.until), source="bench")
+    sweep = Sweep.from_dict(sweep_spec(args.runs, args.until, args.v), source="bench")
     root = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
-    out = {"runs": args.runs, "until": args.until, "n_cells": 100}
+    out = {"runs": args.runs, "until": args.until, "v": args.v, "n_cells": 100}
     try:
         # Warm the compiled kernels in this process (and the on-disk cache for the workers).
         vf.run_simulation(vf.make_config(n_cells=100, v=1e-2, until=0.1, relax=1.0), root / "warm")
@@ -100,8 +102,7 @@ def main() -> None:
         out["processes_2"] = two_processes(sweep.runs, root / "plain")
         for n in (1, 2):
             t_start = time.perf_counter()
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=50)
+            cluster = local_cluster(n, dashboard=False, silence_logs=50)
             client = Client(cluster)
             client.run(_warm)
             startup = time.perf_counter() - t_start
@@ -121,7 +122,7 @@ def main() -> None:
         shutil.rmtree(root, ignore_errors=True)
     w1, w2 = out["workers_1"], out["workers_2"]
     out["speedup_2_over_1"] = w1["wall"] / w2["wall"]
-    print(f"{args.runs} runs of N = 100 to v t = {args.until:g} (one machine, one invocation)")
+    print(f"{args.runs} runs of N = 100 at v = {args.v:g} to v t = {args.until:g} (one machine, one invocation)")
     print(f"  serial, no Dask : {out['serial']['wall']:7.1f} s wall, "
           f"{3600 * args.runs / out['serial']['wall']:6.0f} runs/h")
     p2 = out["processes_2"]

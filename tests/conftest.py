@@ -22,8 +22,9 @@ def rng():
 def client():
     """A Dask LocalCluster of two single-threaded worker processes, shared by the sweep tests."""
     distributed = pytest.importorskip("distributed")
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=50)
+    from vertexflow.sweep import local_cluster
+
+    cluster = local_cluster(2, dashboard=False, silence_logs=50)
     c = distributed.Client(cluster)
     yield c
     c.close()

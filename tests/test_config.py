@@ -29,6 +29,16 @@ def test_dt_bound_is_explained():
     assert make_config(dt=dt_max(0.1, 0.002)).dt == dt_max(0.1, 0.002)
 
 
+def test_a_step_beyond_the_t1_bound_needs_asking_for_and_stability_still_holds():
+    with pytest.raises(ConfigError, match=r"dt = 0.1 is too large \(collapsing bonds would step over"):
+        make_config(dt=0.1)
+    assert make_config(dt=0.1, allow_large_dt=True).dt == 0.1
+    with pytest.raises(ConfigError, match=r"dt = 0.2 is too large \(stability\)"):
+        make_config(dt=0.2, allow_large_dt=True)
+    with pytest.raises(ConfigError, match="allow_large_dt: must be true or false"):
+        make_config(dt=0.01, allow_large_dt=1)
+
+
 def test_unknown_key_is_refused_with_the_allowed_ones():
     with pytest.raises(ConfigError, match="unknown parameter 'kapa'.*kappa"):
         make_config(kapa=0.1)

@@ -1,16 +1,16 @@
 """Convergence of the loading curve in dt and l_T1 (see docs/convergence.md).
 
-The fast tests check the study's driver against the runner and the elastic part of the
-loading curve. The slow ones (``pytest -m slow tests/test_convergence.py``, about 4 minutes on
-2 cores) rerun a small version of the study and hold it to the tolerance stated in the docs.
+The study (``experiments/convergence.py``) is a sweep analysed from its run directories. The
+fast tests check that its sweep holds every case once with the runner's protocol, that a run
+read back gives the study's arrays, and the elastic part of the loading curve. The slow ones
+(``pytest -m slow tests/test_convergence.py``, about 4 minutes on 2 cores) run a small version
+of the study as a sweep and hold it to the tolerance stated in the docs.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,7 @@ def _load_study():
     name = "vertexflow_convergence_study"
     if name in sys.modules:
         return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "convergence.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / "convergence.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
@@ -36,27 +36,50 @@ Case = conv.Case
 
 # ----------------------------------------------------------------------------------- fast
 
-def test_study_driver_reproduces_the_runner(tmp_path):
-    """The study drives ``Simulation`` itself; it must be the runner's protocol exactly."""
-    from vertexflow import open_run
-    from vertexflow.config import make_config
-    from vertexflow.runner import run_simulation
+def _run(tmp_path, case, relax_only=False):
+    """``case`` run by the runner (as the study's sweep runs it) and read back as the study does."""
+    import vertexflow as vf
 
-    # The study's tissues are plain Voronoi tissues (its runs predate the Lloyd default).
-    cfg = make_config(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5, initial_points="voronoi")
-    run = open_run(run_simulation(cfg, tmp_path / "run"))
-    res = conv.run_case(Case(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5,
-                             record_every=cfg.resolved().record_every))
+    cfg = vf.make_config(**conv.case_run(case, relax_only))
+    return conv.results_from_run(vf.open_run(vf.run_simulation(cfg, tmp_path / conv.job_name(case, "run"))), case)
+
+
+def test_the_study_is_a_sweep_of_every_case_once(tmp_path):
+    from vertexflow import sweep as sw
+
+    a = conv.parse(["--out", str(tmp_path), "--seeds", "2", "--seeds-slow", "1", "--relax-seeds", "1",
+                    "--seeds-relax-scan", "1", "--seeds-big", "1"])
+    plan = conv.build_plan(a)
+    s = sw.Sweep.from_dict(conv.sweep_dict(plan), source="test")
+    names = {name for jobs in plan.values() for _, mode, name in jobs if mode != "reversals"}
+    assert {r.name for r in s.runs} == names and len(s.runs) == len(names)
+    cfgs = {r.name: r.config for r in s.runs}
+    for case, mode, name in plan["dt"] + plan["lt1"] + plan["relax_study"]:
+        c = cfgs[name]
+        assert (c.dt, c.l_T1, c.seed, c.n_cells, c.initial_points) == (case.dt, case.l_T1, case.seed, case.n_cells,
+                                                                      "voronoi")
+        assert c.until == (conv.RELAX_ONLY_UNTIL if mode == "relax" else case.until)
+    # The sweep file in the repository is this plan's, written by --write-sweep.
+    assert sw.Sweep.from_file(conv.SWEEP_FILE).spec["runs"] == conv.sweep_dict(conv.build_plan(conv.parse([])))["runs"]
+
+
+def test_a_run_read_back_gives_the_study_its_arrays(tmp_path):
+    """The study reads the runner's runs: its rows are the run's series, its counts the run's."""
+    import vertexflow as vf
+
+    case = Case(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5, record_every=0.1)
+    res = _run(tmp_path, case)
+    run = vf.open_run(tmp_path / conv.job_name(case, "run"))
     assert res["status"] == "ok"
     d = res["drive"]
-    np.testing.assert_allclose(d[:, conv.S_TIME], run.series["time"].values, atol=1e-9)
-    np.testing.assert_allclose(d[:, conv.S_F], run.series["F"].values, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(d[:, conv.S_W], run.series["W"].values, rtol=1e-12)
-    np.testing.assert_allclose(res["relax"][:, conv.S_SPEED], run.relax["mean_speed"].values, rtol=1e-12)
-    assert res["relax_t1"] == run.status["status"]["t1_relax"]
+    np.testing.assert_array_equal(d[:, conv.S_TIME], run.series["time"].values)
+    np.testing.assert_array_equal(d[:, conv.S_F], run.series["F"].values)
+    np.testing.assert_array_equal(res["relax"][:, conv.S_SPEED], run.relax["mean_speed"].values)
+    assert res["relax_t1"] == run.status["status"]["t1_relax"] == len(res["relax_events"])
+    assert len(res["drive_events"]) == int(d[-1, conv.S_NT1])
 
 
-def test_elastic_loading_is_kappa_v_t_for_two_dt():
+def test_elastic_loading_is_kappa_v_t_for_two_dt(tmp_path):
     """Early loading: every spring stretches at v while the cells barely move, F = kappa v t.
 
     Measured (N = 100, seed 1, relax 100): F / (kappa v t) = 0.992 at v t = 0.5 falling to
@@ -66,7 +89,7 @@ def test_elastic_loading_is_kappa_v_t_for_two_dt():
     grid = np.linspace(0.5, 2.0, 16)
     curves = {}
     for dt in (0.01, 0.02):
-        res = conv.run_case(Case(n_cells=100, seed=1, v=1e-2, dt=dt, relax=100.0, until=2.0))
+        res = _run(tmp_path, Case(n_cells=100, seed=1, v=1e-2, dt=dt, relax=100.0, until=2.0, record_every=0.1))
         assert res["status"] == "ok"
         curves[dt] = conv.on_grid(res["drive"], grid)
         ratio = curves[dt] / (0.01 * grid)
@@ -114,21 +137,20 @@ SLOW_CASES = {
 }
 
 
-def _run(args):
-    name, seed = args
-    return name, seed, conv.run_case(Case(n_cells=100, seed=seed, v=1e-2, until=LATE[1], **SLOW_CASES[name]))
-
-
 @pytest.fixture(scope="module")
-def slow_ensembles():
-    jobs = [(n, s) for n in SLOW_CASES for s in SLOW_SEEDS]
-    jobs.sort(key=lambda j: SLOW_CASES[j[0]]["dt"])          # longest first
-    out = {n: {} for n in SLOW_CASES}
-    workers = min(2, os.cpu_count() or 1)
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        for name, seed, res in ex.map(_run, jobs):
-            out[name][seed] = res
-    return {n: [out[n][s] for s in SLOW_SEEDS] for n in SLOW_CASES}
+def slow_ensembles(tmp_path_factory, client):
+    """The small study as a sweep on the test cluster, read back run by run."""
+    import vertexflow as vf
+    from vertexflow import sweep as sw
+
+    cases = {(n, s): Case(n_cells=100, seed=s, v=1e-2, until=LATE[1], **SLOW_CASES[n])
+             for n in SLOW_CASES for s in SLOW_SEEDS}
+    spec = {"name": "convergence-small", "name_keys": conv.NAME_KEYS, "runs": [conv.case_run(c) for c in cases.values()]}
+    out = tmp_path_factory.mktemp("convergence") / "study"
+    res = sw.run_sweep(sw.Sweep.from_dict(spec, source="test"), out, client=client)
+    assert not res.failed, res.failed
+    return {n: [conv.results_from_run(vf.open_run(sw.run_dir(out, conv.job_name(cases[n, s], "run"))), cases[n, s])
+                for s in SLOW_SEEDS] for n in SLOW_CASES}
 
 
 def _deviation(ens, name, ref):

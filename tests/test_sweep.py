@@ -262,3 +262,26 @@ def test_batch_system_recipe_gives_single_threaded_workers(system, directive, mo
         cluster.close()
     with pytest.raises(sw.SweepError, match="cluster: must be one of"):
         sw.jobqueue_cluster("condor", jobs=1)
+
+
+def test_a_running_simulation_lets_other_threads_run():
+    """The kernels release the GIL: a Dask worker's event loop (a thread beside the run) keeps
+    answering the scheduler while the run computes. Held, the other thread would stand still for
+    the whole call."""
+    from vertexflow.simulation import Simulation
+
+    sim = Simulation(vf.sphere_tissue(100, 1), kappa=0.01, v=0.01, dt=0.01, l_T1=0.002, record_stride=10**6)
+    sim.advance(100)  # loaded and warm
+    t0 = time.perf_counter()
+    sim.advance(20000)
+    call = time.perf_counter() - t0
+    worker = threading.Thread(target=sim.advance, args=(20000,))
+    gaps, last = [], time.perf_counter()
+    worker.start()
+    while worker.is_alive():
+        now = time.perf_counter()
+        gaps.append(now - last)
+        last = now
+        time.sleep(0.001)
+    worker.join()
+    assert len(gaps) > 20 and max(gaps) < 0.5 * call, (call, max(gaps), len(gaps))

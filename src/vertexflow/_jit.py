@@ -54,8 +54,14 @@ _choose_cache_dir()
 
 
 def kernel(fn=None, **kw):
-    """``numba.njit`` with the package's options; use as ``@kernel`` or ``@kernel(inline=...)``."""
-    opts = dict(cache=True, error_model="numpy", fastmath=FASTMATH)
+    """``numba.njit`` with the package's options; use as ``@kernel`` or ``@kernel(inline=...)``.
+
+    ``nogil``: a kernel touches no Python object, so it lets go of the GIL. A Dask worker runs a
+    run in a thread beside its event loop; a time loop that held the GIL for seconds froze that
+    loop, and the scheduler's moves of queued runs between workers waited for it (a worker
+    sat idle up to 6 s between runs; docs: benchmarks/README.md).
+    """
+    opts = dict(cache=True, error_model="numpy", fastmath=FASTMATH, nogil=True)
     opts.update(kw)
     if fn is None:
         return njit(**opts)

@@ -34,6 +34,8 @@ FORMAT_VERSION = 3
 TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
 
 _INT_FIELDS = ("n_cells", "seed", "lloyd_steps", "steady_avalanches")
+#: Fields that take true or false.
+_BOOL_FIELDS = ("allow_large_dt",)
 #: Fields that take a name or a path, not a number.
 _TEXT_FIELDS = ("geometry", "polarity_transport", "conventions", "initial_points", "initial_file",
                 "initial_format", "initial_sha256")
@@ -95,6 +97,10 @@ class RunConfig(BaseModel):
     see ``mesh.sphere_tissue``; docs/conventions.md has the study behind the default),
     or a tissue file ``initial_file`` (``initial_format`` from its extension when not given;
     ``initial_sha256`` is filled in from the file and checked when the run starts).
+
+    ``allow_large_dt`` (default false) lifts the T1 bound ``dt <= DT_T1 l_T1 / Lambda`` (never
+    the stability bounds): collapsing bonds may then step over the T1 threshold and stall. It is
+    for studies that show what a too large step does (docs/convergence.md), not for results.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -122,6 +128,7 @@ class RunConfig(BaseModel):
     initial_file: str | None = None
     initial_format: Literal["topospam", "vtu", "vtk"] | None = None
     initial_sha256: str | None = None
+    allow_large_dt: bool = False
 
     @model_validator(mode="before")
     @classmethod
@@ -136,6 +143,10 @@ class RunConfig(BaseModel):
                 raise ValueError(f"{key}: must be a name or a path (got {value!r})")
         for key, value in data.items():
             if key not in cls.model_fields or key in _TEXT_FIELDS or value is None:
+                continue
+            if key in _BOOL_FIELDS:
+                if not isinstance(value, bool):
+                    raise ValueError(f"{key}: must be true or false (got {value!r})")
                 continue
             if isinstance(value, (bool, str)) or not hasattr(value, "__float__"):
                 kind = "an integer" if key in _INT_FIELDS else "a number"
@@ -156,6 +167,9 @@ class RunConfig(BaseModel):
         if self.geometry == "periodic" and self.n_cells < 16:
             raise ValueError(f"n_cells: a periodic box needs at least 16 cells (got {self.n_cells})")
         bound = dt_max(self.Lambda, self.l_T1, kappa=self.kappa)
+        if self.allow_large_dt:  # only the T1 bound is lifted: stability still holds
+            bound = dt_max(0.0, self.l_T1, kappa=self.kappa) if self.Lambda > 0 else bound
+            bound = min(bound, DT_STABLE / (1.0 + self.Lambda))
         if self.dt > bound:
             why = ("collapsing bonds would step over the T1 threshold" if self.Lambda > 0
                    and bound == DT_T1 * self.l_T1 / self.Lambda else "stability")

@@ -439,7 +439,7 @@ def _status_wall(out: Path, name: str) -> float:
 
 
 def _client(workers: int | None, scheduler: str | None):
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler:
         try:
@@ -449,10 +449,27 @@ def _client(workers: int | None, scheduler: str | None):
     n = workers or os.cpu_count() or 1
     if n < 1:
         raise SweepError(f"workers: must be >= 1 (got {workers})")
-    # One single-threaded process per core: the runs are compiled loops that hold the GIL.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address="127.0.0.1:0", silence_logs=40)
+    cluster = local_cluster(n)
     return Client(cluster), cluster
+
+
+#: Dask settings of the sweep's own workers. The statistical profiler samples every worker's
+#: stack every 10 ms for the dashboard's profile page; with a run on every core it took those
+#: samples from the runs (8 runs on 2 workers: 22.4 s with it, 19.1 s without).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
+def local_cluster(n_workers: int, dashboard: bool = True, **kwargs):
+    """The sweep's ``LocalCluster``: ``n_workers`` single-threaded worker processes (one per core:
+    the runs are compiled loops, threads would not help), on this machine only (dashboard on
+    localhost, or none), with ``WORKER_CONFIG``."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set(WORKER_CONFIG):
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address="127.0.0.1:0" if dashboard else None,
+                            silence_logs=kwargs.pop("silence_logs", 40), **kwargs)
 
 
 def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> None:
@@ -469,7 +486,7 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
         attempts[row["name"]] = attempts.get(row["name"], 0) + 1
         _log(out, run=row["name"], event="submitted", attempt=attempts[row["name"]])
         f = client.submit(run_task, row["config"].model_dump(), str(run_dir(out, row["name"])),
-                          checkpoint_every, key=f"{row['name']}-{attempts[row['name']]}-{tag}",
+                          checkpoint_every, key=f"vertexflow_run-{row['name']}-{attempts[row['name']]}-{tag}",
                           priority=int(row["cell_steps"] // 1000), pure=False)
         futures[f] = row
         return f

@@ -1,10 +1,12 @@
 """Convergence of the loading curve F(v t) in the time step dt and the T1 threshold l_T1.
 
-The study behind ``docs/convergence.md``. Every run follows the reference protocol of
-``vertexflow.runner`` (Voronoi tissue from ``seed``, passive relaxation for ``relax`` time
-units with T1s on and springs frozen, then driving from v t = 0 with the clock, T1 count and
-avalanche tracker reset), driven here straight through ``Simulation`` so that runs stopped by
-an ``UnstableError`` (a cell folding) keep their series and the T1 events stay in memory.
+The study behind ``docs/convergence.md``. Its runs are a sweep like any other
+(``experiments/convergence.toml``, written by ``--write-sweep``), run by the sweep machinery
+(``vertexflow.sweep``: Dask workers, finished runs skipped, partial ones resumed, runs the
+physics stopped kept with their series) and analysed here from the study directory. Every run
+follows the reference protocol of ``vertexflow.runner`` on a plain Voronoi tissue from ``seed``
+(the study predates the Lloyd-relaxed default): passive relaxation for ``relax`` time units
+with T1s on and springs frozen, then driving from v t = 0.
 
 Studies (each an ensemble of ``--seeds`` seeds; the same seeds in every configuration, so the
 comparisons are paired: the quenched polarity field and the initial tissue are shared):
@@ -12,17 +14,21 @@ comparisons are paired: the quenched polarity field and the initial tissue are s
 * ``dt``    : the loading curve for each dt of ``--dt`` at l_T1 = ``--l-t1-ref``, at ``--v``;
               and at ``--v-slow`` (0: skip) for each dt of ``--dt-slow``, until ``--until-slow``;
 * ``lt1``   : for each l_T1 of ``--l-t1`` at dt = ``--lt1-dt``;
-* ``relax`` : the mean vertex speed of the passive relaxation against time, to
-              ``--relax-study`` time units, for N = ``--n-cells`` and ``--n-big``, and the T1
-              count (with the repeated flips of one bond, "ping-pong") against dt;
+* ``relax`` : the mean vertex speed of the passive relaxation against time (the runner's 200
+              samples of it), to ``--relax-study`` time units, for N = ``--n-cells`` and
+              ``--n-big``, and the T1 count (with the repeated flips of one bond, "ping-pong")
+              against dt;
 * ``big``   : an ensemble at N = ``--n-big`` at the reference dt, for the fold frequency and
-              the wall time per time unit.
+              the wall time per time unit;
+* ``stuck`` : a step-by-step diagnostic of bonds that pass through zero length within one step
+              (not a run: Python per step, cached as ``OUT/diagnostics/<tag>.npz``).
 
-Each run is cached as ``OUT/runs/<tag>.npz`` (rerunning skips finished runs). The summary goes
-to ``OUT/summary.json`` and ``OUT/table.csv``; the figure to ``--figure``.
+The summary goes to ``OUT/summary.json`` and ``OUT/table.csv``; the figure to ``--figure``.
 
-    python benchmarks/convergence.py --out runs/convergence --workers 2
-    python benchmarks/convergence.py --out runs/convergence --report-only      # figure and tables again
+    python experiments/convergence.py --write-sweep                       # experiments/convergence.toml
+    vertexflow sweep experiments/convergence.toml --out runs/convergence  # or let the script run it:
+    python experiments/convergence.py --out runs/convergence --workers 2
+    python experiments/convergence.py --out runs/convergence --report-only
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+SWEEP_FILE = Path(__file__).resolve().with_suffix(".toml")
 
 #: Column of the series rows (``dynamics.SERIES_VARS``).
 S_TIME, S_VT, S_F, S_W, S_NT1, S_SPEED = range(6)
@@ -69,86 +77,63 @@ class Case:
         return (self.relax + self.until / self.v) / self.dt * self.n_cells
 
 
-def run_case(case: Case, relax_only: bool = False, relax_record: float | None = None) -> dict:
-    """Run ``case`` (the runner's protocol); return its series, T1 events and how it ended.
+#: A relaxation-only run drives this far (v t) after its relaxation: just enough to be a run.
+RELAX_ONLY_UNTIL = 1e-3
 
-    Returns a dict of numpy arrays and scalars: ``relax`` and ``drive`` series rows
-    (time, vt, F, W, n_t1, mean_speed), ``relax_events`` / ``drive_events`` (step, bond),
-    ``status`` ('ok', 'fold' for an inverted cell, 'error' otherwise), ``stop_time``,
-    ``stop_cell`` and ``stop_sides`` (the cell that inverted and its number of sides),
-    ``message`` and the wall times of both phases.
-    """
-    from vertexflow.errors import UnstableError, VertexflowError
-    from vertexflow.mesh import sphere_tissue
-    from vertexflow.simulation import Simulation
+#: The sweep parameters that name a run (together they tell every case of the study apart).
+NAME_KEYS = ["n_cells", "v", "dt", "l_T1", "relax", "until", "seed"]
 
-    tissue = sphere_tissue(case.n_cells, case.seed, Lambda=case.Lambda)
-    relax_steps = int(round(case.relax / case.dt))
-    rec_relax = relax_record if relax_record is not None else None
-    stride_relax = (max(1, int(round(rec_relax / case.dt))) if rec_relax
-                    else max(1, relax_steps // 200))
-    sim = Simulation(tissue, kappa=case.kappa, v=case.v, dt=case.dt, l_T1=case.l_T1,
-                     t1_ratio=case.t1_ratio, record_stride=stride_relax)
-    out: dict = {"status": "ok", "stop_time": np.nan, "stop_cell": -1, "stop_sides": -1, "message": ""}
-    relax_rows, drive_rows, rev, dev = [], [], [], []
-    phase = "relax"
-    w0 = time.perf_counter()
-    wall_relax = 0.0
-    try:
-        if relax_steps > 0:
-            sim.record(active=False)
-            c = sim.drain()
-            relax_rows.append(c.series)
-            done = 0
-            while done < relax_steps:
-                k = min(200 * sim.record_stride, relax_steps - done)
-                c = sim.advance(k, active=False)
-                relax_rows.append(c.series)
-                rev.append(c.events[:, :2])
-                done += k
-        wall_relax = time.perf_counter() - w0
-        out["relax_t1"] = int(sim.counters[0])
-        if not relax_only:
-            phase = "drive"
-            sim.step = 0
-            sim.counters[:] = 0
-            sim.tracker[:] = (0.0, 0.0, -1.0)
-            sim.record_stride = max(1, int(round(case.record_every / case.dt)))
-            sim.record(active=True)
-            drive_rows.append(sim.drain().series)
-            drive_steps = int(round(case.until / case.v / case.dt))
-            done = 0
-            chunk = 200 * sim.record_stride      # <= 200 samples per call: no internal flush
-            while done < drive_steps:
-                k = min(chunk, drive_steps - done)
-                c = sim.advance(k, active=True)
-                drive_rows.append(c.series)
-                dev.append(c.events[:, :2])
-                done += k
-    except VertexflowError as err:
-        # ``advance`` raises before returning its chunk: what it recorded is still in the buffers.
-        c = sim.drain()
-        (relax_rows if phase == "relax" else drive_rows).append(c.series)
-        (rev if phase == "relax" else dev).append(c.events[:, :2])
-        msg = str(err)
-        out["message"] = f"{type(err).__name__}: {msg}"
-        out["stop_time"] = sim.time
-        if isinstance(err, UnstableError) and "inverted" in msg:
-            out["status"] = "fold"
-            cell = int(msg.split("cell ")[1].split()[0])
-            out["stop_cell"] = cell
-            out["stop_sides"] = int(sim.tissue.cell_sides[cell])
-        else:
-            out["status"] = "error"
-        out.setdefault("relax_t1", int(sim.counters[0]) if phase == "relax" else out.get("relax_t1", 0))
-    out["phase_stopped"] = phase if out["status"] != "ok" else ""
-    out["wall_relax"] = wall_relax
-    out["wall_drive"] = time.perf_counter() - w0 - wall_relax
-    empty = np.zeros((0, 6))
-    out["relax"] = np.concatenate(relax_rows) if relax_rows else empty
-    out["drive"] = np.concatenate(drive_rows) if drive_rows else empty
-    out["relax_events"] = np.concatenate(rev) if rev else np.zeros((0, 2), np.int64)
-    out["drive_events"] = np.concatenate(dev) if dev else np.zeros((0, 2), np.int64)
+
+def case_run(case: Case, relax_only: bool = False) -> dict:
+    """The sweep entry (run parameters) of ``case``: the runner's protocol on a plain Voronoi
+    tissue. A relaxation-only run (the relaxation study) drives for ``RELAX_ONLY_UNTIL``."""
+    until = RELAX_ONLY_UNTIL if relax_only else case.until
+    run = {"n_cells": case.n_cells, "seed": case.seed, "v": case.v, "dt": case.dt, "l_T1": case.l_T1,
+           "relax": case.relax, "until": until, "Lambda": case.Lambda, "kappa": case.kappa,
+           "t1_ratio": case.t1_ratio, "initial_points": "voronoi"}
+    duration = until / case.v
+    run["record_every"] = min(case.record_every, duration)
+    if case.dt > case.l_T1 / case.Lambda:
+        run["allow_large_dt"] = True  # the study shows what a step beyond the T1 bound does
+    return run
+
+
+def results_from_run(run, case: Case | None = None) -> dict:
+    """A run read back (``vertexflow.open_run``, finished or stopped by the physics) as the
+    study's dict of arrays and scalars: ``relax`` and ``drive`` series rows (time, vt, F, W,
+    n_t1, mean_speed), ``relax_events`` / ``drive_events`` (step, bond), ``status`` ('ok', 'fold'
+    for a crushed or torn cell, 'error' otherwise), ``stop_time``, ``relax_t1``, ``message``,
+    the wall time of the run (``wall_drive``) and its ``case``."""
+    from vertexflow.dynamics import SERIES_VARS
+
+    def rows(ds):
+        if ds is None or not len(ds.get("time", [])):
+            return np.zeros((0, len(SERIES_VARS)))
+        return np.column_stack([np.asarray(ds[k].values, float) for k in SERIES_VARS])
+
+    st = run.status.get("status", {})
+    state = st.get("state", "")
+    cause = st.get("cause", "")
+    ev = run.events
+    if len(ev):
+        step = ev["step"].to_numpy(np.int64)
+        bond = ev["bond"].to_numpy(np.int64)
+        rel = (ev["phase"] == "relax").to_numpy()
+        relax_events = np.column_stack([step[rel], bond[rel]])
+        drive_events = np.column_stack([step[~rel], bond[~rel]])
+    else:
+        relax_events = drive_events = np.zeros((0, 2), np.int64)
+    cfg = run.config
+    if case is None:
+        case = Case(**{k: type(getattr(Case, k))(cfg[k]) for k in Case.__dataclass_fields__ if k in cfg})
+    out = {"status": "ok" if state == "finished" else ("fold" if cause in ("crushed", "torn") else "error"),
+           "stop_time": float(st.get("time", np.nan)) if state != "finished" else np.nan,
+           "stop_cell": -1, "stop_sides": -1, "message": str(st.get("reason", "")),
+           "relax_t1": int(st.get("t1_relax", len(relax_events))),
+           "wall_relax": 0.0, "wall_drive": float(st.get("wall_seconds", 0.0)),
+           "relax": rows(run.relax), "drive": rows(run.series),
+           "relax_events": relax_events, "drive_events": drive_events, "case": asdict(case)}
+    out["phase_stopped"] = "" if state == "finished" else str(st.get("phase", ""))
     return out
 
 
@@ -283,48 +268,89 @@ def repeat_flips(events: np.ndarray, dt: float, within: float) -> int:
 # --------------------------------------------------------------------------------------------
 # Running the plan.
 
-def _nice_init(level: int) -> None:
-    try:
-        os.nice(level)
-    except OSError:
-        pass
-
-
-def _work(case: Case, path: str, mode: str, relax_record: float | None) -> tuple[str, float]:
+def _diagnostic(case: Case, path: str) -> tuple[str, float]:
     t0 = time.perf_counter()
-    if mode == "reversals":
-        res = count_reversals(case)
-    else:
-        res = run_case(case, relax_only=mode == "relax", relax_record=relax_record)
+    res = count_reversals(case)
     meta = {k: v for k, v in res.items() if not isinstance(v, np.ndarray)}
     meta["case"] = asdict(case)
-    arrays = {k: v for k, v in res.items() if isinstance(v, np.ndarray)}
     tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, meta=json.dumps(meta), **arrays)
+    np.savez_compressed(tmp, meta=json.dumps(meta))
     os.replace(tmp, path)
     return path, time.perf_counter() - t0
 
 
-def load(path: Path) -> dict:
+def _load_npz(path: Path) -> dict:
     with np.load(path, allow_pickle=False) as z:
         d = {k: z[k] for k in z.files if k != "meta"}
         d.update(json.loads(str(z["meta"])))
     return d
 
 
-def execute(jobs: list[tuple[Case, str, float | None, str]], workers: int, nice: int) -> None:
-    todo = list({j[3]: j for j in jobs if not Path(j[3]).exists()}.values())
-    todo.sort(key=lambda j: -j[0].cost)
-    if not todo:
-        return
-    print(f"{len(todo)} runs to do ({len(jobs) - len(todo)} cached)", flush=True)
-    t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers, initializer=_nice_init, initargs=(nice,)) as ex:
-        futs = [ex.submit(_work, c, p, ro, rr) for c, ro, rr, p in todo]
-        for i, f in enumerate(as_completed(futs), 1):
-            path, wall = f.result()
-            print(f"[{i}/{len(todo)}] {Path(path).stem}  {wall:.1f} s  (elapsed {time.perf_counter() - t0:.0f} s)",
-                  flush=True)
+def sweep_dict(plan: dict[str, list[tuple]]) -> dict:
+    """The study's runs (every job of ``plan`` but the step-by-step diagnostics) as a sweep."""
+    runs, seen = [], set()
+    for jobs in plan.values():
+        for case, mode, name in jobs:
+            if mode == "reversals" or name in seen:
+                continue
+            seen.add(name)
+            runs.append(case_run(case, relax_only=mode == "relax"))
+    return {"name": "convergence", "description": "convergence of the loading curve in dt and l_T1 "
+            "(docs/convergence.md)", "name_keys": NAME_KEYS, "runs": runs}
+
+
+def job_name(case: Case, mode: str) -> str:
+    """The run directory name of a job (``sweep.run_name`` of its name keys)."""
+    from vertexflow.sweep import run_name
+
+    r = case_run(case, relax_only=mode == "relax")
+    return run_name({k: r[k] for k in NAME_KEYS})
+
+
+def execute(plan: dict[str, list[tuple]], out: Path, workers: int, only=None) -> None:
+    """Run the plan's runs as a sweep into ``out`` (resumable: finished runs are skipped) and its
+    diagnostics in processes, cached in ``out/diagnostics``."""
+    from vertexflow.sweep import Sweep, run_sweep
+
+    chosen = {k: v for k, v in plan.items() if only is None or k in only}
+    sweep = Sweep.from_dict(sweep_dict(chosen), source="convergence study")
+    if sweep.runs:
+        res = run_sweep(sweep, out, workers=workers)
+        print(f"sweep: {len(res.finished)} finished, {len(res.skipped)} already done, "
+              f"{len(res.stopped)} stopped by the physics, {len(res.failed)} failed", flush=True)
+    diag = out / "diagnostics"
+    diag.mkdir(parents=True, exist_ok=True)
+    todo = [(c, str(diag / f"{c.tag}_reversals.npz")) for jobs in chosen.values()
+            for c, mode, _ in jobs if mode == "reversals"]
+    todo = [j for j in todo if not Path(j[1]).exists()]
+    if todo:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            futs = [ex.submit(_diagnostic, c, p) for c, p in todo]
+            for i, f in enumerate(as_completed(futs), 1):
+                path, wall = f.result()
+                print(f"[{i}/{len(todo)}] {Path(path).stem}  {wall:.1f} s", flush=True)
+
+
+def load_results(plan: dict[str, list[tuple]], out: Path) -> dict[str, list[dict]]:
+    """Every job of ``plan`` that has a result in ``out``: runs finished or stopped by the
+    physics (read back from their directories) and cached diagnostics."""
+    import vertexflow as vf
+    from vertexflow.sweep import run_dir, run_state
+
+    res: dict[str, list[dict]] = {}
+    for key, jobs in plan.items():
+        got = []
+        for case, mode, name in jobs:
+            if mode == "reversals":
+                p = out / "diagnostics" / f"{case.tag}_reversals.npz"
+                if p.exists():
+                    got.append(_load_npz(p))
+                continue
+            path = run_dir(out, name)
+            if run_state(path) in ("finished", "stopped"):
+                got.append(results_from_run(vf.open_run(path), case))
+        res[key] = got
+    return res
 
 
 def floats(s: str) -> list[float]:
@@ -335,12 +361,9 @@ def build_plan(a) -> dict[str, list[tuple]]:
     seeds = list(range(a.seed0, a.seed0 + a.seeds))
     base = dict(n_cells=a.n_cells, relax=a.relax, Lambda=a.Lambda, kappa=a.kappa)
     plan: dict[str, list] = {}
-    runs = a.out / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
 
-    def job(case, mode="run", rr=None):
-        suffix = {"run": "", "relax": "_relaxstudy", "reversals": "_reversals"}[mode]
-        return (case, mode, rr, str(runs / f"{case.tag}{suffix}.npz"))
+    def job(case, mode="run"):
+        return (case, mode, job_name(case, mode) if mode != "reversals" else case.tag)
 
     plan["dt"] = [job(Case(seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until, **base))
                   for dt in a.dt for s in (seeds[:a.seeds_fine] if a.seeds_fine and dt < a.dt_ref else seeds)]
@@ -361,12 +384,12 @@ def build_plan(a) -> dict[str, list[tuple]]:
                 for dt in a.relax_dt:
                     rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref,
                                        relax=a.relax_study, Lambda=a.Lambda, kappa=a.kappa),
-                                  mode="relax", rr=a.relax_record))
+                                  mode="relax"))
                 for l in (min(a.l_t1), max(a.l_t1)):
                     if l != a.l_t1_ref:
                         rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=a.dt_default, l_T1=l,
                                            relax=a.relax_study, Lambda=a.Lambda, kappa=a.kappa),
-                                      mode="relax", rr=a.relax_record))
+                                      mode="relax"))
         plan["relax_study"] = rs
     if a.stuck:
         plan["stuck"] = [job(Case(seed=a.seed0, v=a.v, dt=dt, l_T1=l, until=a.until, **base), mode="reversals")
@@ -444,7 +467,7 @@ def report(a, plan) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    res = {k: [load(Path(j[3])) for j in v if Path(j[3]).exists()] for k, v in plan.items()}
+    res = load_results(plan, a.out)
     grid = np.arange(0.0, a.until + 1e-9, a.grid_step)
     el, late = tuple(a.elastic), tuple(a.late)
     summary: dict = {"settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
@@ -688,7 +711,8 @@ def _flat(s: dict) -> dict:
 
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--out", type=Path, required=True, help="output folder (runs cached in OUT/runs)")
+    p.add_argument("--out", type=Path, default=None, help="the study directory (a sweep's: study.toml, runs/)")
+    p.add_argument("--write-sweep", action="store_true", help=f"write the sweep file {SWEEP_FILE.name} and stop")
     p.add_argument("--figure", type=Path, default=Path(__file__).resolve().parents[1] / "docs/img/convergence.png")
     p.add_argument("--dpi", type=int, default=80)
     p.add_argument("--n-cells", type=int, default=100)
@@ -722,7 +746,6 @@ def parse(argv=None):
     p.add_argument("--relax-study", type=float, default=300.0, help="length of the relaxation study (0: skip)")
     p.add_argument("--relax-seeds", type=int, default=3)
     p.add_argument("--relax-dt", type=floats, default=floats("0.0025,0.005,0.01,0.02"))
-    p.add_argument("--relax-record", type=float, default=0.5)
     p.add_argument("--relax-marks", type=floats, default=floats("20,50,100,200,300"))
     p.add_argument("--n-big", type=int, default=200)
     p.add_argument("--seeds-big", type=int, default=8)
@@ -731,7 +754,6 @@ def parse(argv=None):
     p.add_argument("--elastic", type=floats, default=floats("0.5,6"), help="elastic window in v t")
     p.add_argument("--late", type=floats, default=floats("14,20"), help="late window in v t")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--nice", type=int, default=10)
     p.add_argument("--only", type=lambda s: s.split(","), default=None,
                    help="run only these studies (dt,dt_slow,lt1,relax_scan,relax_study,big,stuck)")
     p.add_argument("--report-only", action="store_true")
@@ -740,11 +762,20 @@ def parse(argv=None):
 
 def main(argv=None):
     a = parse(argv)
+    if a.write_sweep:
+        import tomli_w
+
+        plan = build_plan(a)
+        SWEEP_FILE.write_text("# Written by experiments/convergence.py --write-sweep.\n"
+                              + tomli_w.dumps(sweep_dict(plan)))
+        print(f"wrote {SWEEP_FILE}")
+        return
+    if a.out is None:
+        raise SystemExit("--out: the study directory is required (or --write-sweep)")
     a.out.mkdir(parents=True, exist_ok=True)
     plan = build_plan(a)
     if not a.report_only:
-        jobs = [j for k, v in plan.items() if a.only is None or k in a.only for j in v]
-        execute(jobs, a.workers, a.nice)
+        execute(plan, a.out, a.workers, a.only)
     report(a, plan)
 
 
