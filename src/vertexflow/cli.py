@@ -30,6 +30,7 @@ FLAGS = {
     "conventions": "conventions", "polarity_transport": "polarity_transport", "points": "initial_points",
     "lloyd_steps": "lloyd_steps", "initial": "initial_file", "initial_format": "initial_format",
     "steady_window": "steady_window", "steady_avalanches": "steady_avalanches",
+    "driver": "driver", "delta": "delta", "rest_tol": "rest_tol",
 }
 
 
@@ -171,6 +172,12 @@ def run(
     lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [1]."),
     initial: Optional[Path] = typer.Option(None, "--initial", help="Start from this tissue file (.txt: the authors' format, .vtu, .vtk)."),
     initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [from the extension]."),
+    driver: Optional[str] = typer.Option(None, "--driver", help="'driven' (anchors at speed v) or 'quasistatic' "
+                                         "(advance every anchor by --delta, relax to rest, repeat to D = --until) "
+                                         "[driven]."),
+    delta: Optional[float] = typer.Option(None, "--delta", help="Quasistatic anchor advance per load step [0.02]."),
+    rest_tol: Optional[float] = typer.Option(None, "--rest-tol", help="Quasistatic rest: largest tangential vertex "
+                                             "force [kappa delta / 100]."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),

@@ -37,7 +37,7 @@ _INT_FIELDS = ("n_cells", "seed", "lloyd_steps", "steady_avalanches")
 #: Fields that take true or false.
 _BOOL_FIELDS = ("allow_large_dt",)
 #: Fields that take a name or a path, not a number.
-_TEXT_FIELDS = ("geometry", "polarity_transport", "conventions", "initial_points", "initial_file",
+_TEXT_FIELDS = ("geometry", "driver", "polarity_transport", "conventions", "initial_points", "initial_file",
                 "initial_format", "initial_sha256")
 
 #: Named sets of conventions. ``model`` is MODEL.md's text (the field defaults); ``authors``
@@ -98,6 +98,13 @@ class RunConfig(BaseModel):
     or a tissue file ``initial_file`` (``initial_format`` from its extension when not given;
     ``initial_sha256`` is filled in from the file and checked when the run starts).
 
+    Driver: ``driver`` ``driven`` (default: anchors dragged at speed ``v``) or ``quasistatic``
+    (``vertexflow.quasistatic``: every anchor advanced by ``delta`` per load step, then the
+    tissue relaxed at ``v = 0`` until its largest tangential vertex force is below ``rest_tol``,
+    default ``kappa delta / 100``). A quasistatic run is driven to the total anchor displacement
+    ``D = until`` and ignores ``v`` and ``record_every`` (one sample per load step);
+    ``snapshot_every`` and ``steady_window`` are then displacements ``D``, like ``until``.
+
     ``allow_large_dt`` (default false) lifts the T1 bound ``dt <= DT_T1 l_T1 / Lambda`` (never
     the stability bounds): collapsing bonds may then step over the T1 threshold and stall. It is
     for studies that show what a too large step does (docs/convergence.md), not for results.
@@ -129,6 +136,9 @@ class RunConfig(BaseModel):
     initial_format: Literal["topospam", "vtu", "vtk"] | None = None
     initial_sha256: str | None = None
     allow_large_dt: bool = False
+    driver: Literal["driven", "quasistatic"] = "driven"
+    delta: float = Field(0.02, gt=0.0, le=1.0)
+    rest_tol: float | None = Field(None, gt=0.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -187,6 +197,17 @@ class RunConfig(BaseModel):
         if self.steady_window is not None and self.steady_window >= self.until:
             raise ValueError(f"steady_window = {self.steady_window:g} must be shorter than until = {self.until:g}, "
                              "the most the run is driven (both in units of v t)")
+        if self.driver == "quasistatic":
+            if self.delta > self.until:
+                raise ValueError(f"delta = {self.delta:g} is larger than until = {self.until:g}: no load step "
+                                 "would be made (both are anchor displacements)")
+            if self.rest_tol is not None and self.rest_tol >= 0.5 * self.kappa * self.delta:
+                raise ValueError(f"rest_tol = {self.rest_tol:g} must be below kappa delta / 2 = "
+                                 f"{0.5 * self.kappa * self.delta:.3g}, or a load step would count as rest "
+                                 "before the tissue has answered it")
+            if self.snapshot_every is not None and self.snapshot_every < self.delta:
+                raise ValueError(f"snapshot_every = {self.snapshot_every:g} is shorter than one load step "
+                                 f"(delta = {self.delta:g}); for a quasistatic run it is a displacement")
         if 0 < self.relax < self.dt:
             raise ValueError(f"relax = {self.relax:g} is shorter than one step (dt = {self.dt:g}): "
                              "use relax = 0 or at least dt")
@@ -199,15 +220,27 @@ class RunConfig(BaseModel):
         """Driving time ``until / v`` (time units)."""
         return self.until / self.v
 
+    @property
+    def quasistatic(self) -> bool:
+        return self.driver == "quasistatic"
+
     def resolved(self) -> "RunConfig":
-        """A copy with every default made explicit (record_every rounded to whole steps)."""
+        """A copy with every default made explicit (record_every rounded to whole steps; for a
+        quasistatic run ``rest_tol`` filled in and ``snapshot_every`` rounded to whole load steps)."""
         rec = self.record_every if self.record_every is not None else min(1.0, self.duration / 1000.0)
         rec = max(1, round(rec / self.dt)) * self.dt
         data = self.model_dump()
         data["record_every"] = rec
         if self.snapshot_every is not None:
-            data["snapshot_every"] = max(1, round(self.snapshot_every / self.dt)) * self.dt
+            unit = self.delta if self.quasistatic else self.dt
+            data["snapshot_every"] = max(1, round(self.snapshot_every / unit)) * unit
+        if self.quasistatic and self.rest_tol is None:
+            data["rest_tol"] = self.kappa * self.delta / 100.0
         return RunConfig(**data)
+
+    def load_steps(self, displacement: float) -> int:
+        """Number of whole load steps (of ``delta``) covering an anchor ``displacement``."""
+        return int(round(displacement / self.delta))
 
     def steps(self, time: float) -> int:
         """Number of whole steps covering ``time``."""

@@ -17,7 +17,10 @@ A run directory holds
   ``events`` (one row per T1: ``time``, ``step``, ``bond``, ``cell_P``, ``cell_Q``, ``cell_A``,
   ``cell_B``, ``phase`` 0 relax / 1 driving),
   ``bond_lengths`` (float32 ``length`` (sample, bond), coord ``time``: all bond lengths at the
-  end of every decrease of F on the recording grid) and
+  end of every decrease of F on the recording grid; for a quasistatic run, at rest after every
+  avalanche), ``load_steps`` (quasistatic runs only: one row per load step, coord ``time`` the
+  relaxation clock at its end; ``D``, ``F_before``, ``F_after``, ``n_t1``, ``relax_time``,
+  ``residual``, ``converged``; their ``series`` has one row per load step, ``vt`` = D) and
   ``snapshots`` (full states: ``vertices``, ``cell_vertices``, ``cell_sides``, ``vertex_cells``,
   ``bonds``, ``vertex_bonds``, ``polarity``, ``traction`` along dim ``snapshot``, coord ``time``).
 """
@@ -50,7 +53,7 @@ LOCK_FILE = "run.lock"
 
 #: Store groups and the dimension each grows along.
 GROUPS = {"relax": "time", "series": "time", "events": "event", "bond_lengths": "sample",
-          "snapshots": "snapshot"}
+          "snapshots": "snapshot", "load_steps": "load_step"}
 #: Bytes per chunk aimed at along a group's growing dimension (snapshots: one per chunk).
 CHUNK_BYTES = 1 << 19
 
@@ -303,6 +306,23 @@ def series_dataset(rows: np.ndarray) -> xr.Dataset:
     return ds
 
 
+def load_steps_dataset(rows: np.ndarray) -> xr.Dataset:
+    """Dataset of quasistatic load-step rows (n, 8): the relaxation clock at the end of each
+    step, then ``quasistatic.LOAD_STEP_VARS``."""
+    from .quasistatic import LOAD_STEP_VARS
+
+    data = {name: ("load_step", rows[:, k + 1].astype(np.int64 if name == "n_t1" else
+                                                     bool if name == "converged" else np.float64))
+            for k, name in enumerate(LOAD_STEP_VARS)}
+    ds = xr.Dataset(data, coords={"time": ("load_step", rows[:, 0].astype(np.float64))})
+    units = {"D": "sqrt(A0)", "F_before": "K A0^(3/2)", "F_after": "K A0^(3/2)", "n_t1": "count",
+             "relax_time": "zeta/(K A0)", "residual": "K A0^(3/2)"}
+    for k, u in units.items():
+        ds[k].attrs["units"] = u
+    ds["time"].attrs["units"] = "zeta/(K A0)"
+    return ds
+
+
 def events_dataset(events: np.ndarray, dt: float, time_offset: float, phase: int) -> xr.Dataset:
     """Dataset of T1 event rows (k, 6) ``(step, bond, P, Q, A, B)``; a flip in step s is at (s+1) dt."""
     from .dynamics import EVENT_COLS
@@ -345,7 +365,8 @@ class Run:
     ``status`` (dict: the whole status.toml, ``status["status"]["state"]`` says whether the run
     is running, finished or why it stopped), ``series`` (xarray.Dataset of the driving phase),
     ``relax`` (the relaxation's series), ``events`` (pandas.DataFrame of T1s),
-    ``bond_lengths`` (xarray.DataArray (sample, bond) float32), ``n_snapshots`` and
+    ``bond_lengths`` (xarray.DataArray (sample, bond) float32), ``load_steps`` (xarray.Dataset
+    of a quasistatic run's load steps, None for a driven run), ``n_snapshots`` and
     ``snapshot_times``. ``state(i)`` returns snapshot i as a ``Tissue``.
     """
 
@@ -358,6 +379,12 @@ class Run:
     events: pd.DataFrame
     bond_lengths: xr.DataArray
     _snapshots: xr.Dataset | None = field(repr=False, default=None)
+    load_steps: xr.Dataset | None = None
+
+    @property
+    def quasistatic(self) -> bool:
+        """Whether the run was driven quasistatically (``driver = "quasistatic"``)."""
+        return self.config.get("driver", "driven") == "quasistatic"
 
     @property
     def n_snapshots(self) -> int:
@@ -500,4 +527,4 @@ def open_run(path: str | Path) -> Run:
     else:
         bond_lengths = bl["length"]
     return Run(path, meta.get("config", {}), meta.get("provenance", {}), status, series, relax, ev,
-               bond_lengths, snaps)
+               bond_lengths, snaps, groups["load_steps"])

@@ -38,7 +38,7 @@ from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, 
                      VertexflowError)
 from .geometry import Sphere, geometry_from_config
 from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, _read_rows, bond_length_dataset,
-                 events_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
+                 events_dataset, load_steps_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
 from .mesh import make_tissue, validate
 from .simulation import Simulation
 
@@ -122,7 +122,8 @@ class _Recorder:
         if rows is not None:
             self.writer.restore(rows)
         self.dt = dt
-        self.pending: dict[str, list] = {"series": [], "relax": [], "events": [], "bond_lengths": []}
+        self.pending: dict[str, list] = {"series": [], "relax": [], "events": [], "bond_lengths": [],
+                                         "load_steps": []}
         self.last_flush = _time.monotonic()
         self.trace: list[np.ndarray] | None = None  # (vt, F) rows of the driving, when kept
 
@@ -159,6 +160,20 @@ class _Recorder:
             self.pending["bond_lengths"].append(bond_length_dataset(chunk.bond_lengths,
                                                                     chunk.bond_length_steps, self.dt))
 
+    def add_load_step(self, step, series_row: np.ndarray, clock: int) -> None:
+        """One quasistatic load step (``quasistatic.LoadStep``): its ``series_row`` (SERIES_VARS,
+        ``vt`` = D), its row of ``load_steps``, its T1s and, after an avalanche, its bond lengths;
+        ``clock`` is the relaxation clock (steps) at its end."""
+        self.pending["series"].append(series_row[None])
+        if self.trace is not None:
+            self.trace.append(series_row[None, 1:3].copy())
+        self.pending["load_steps"].append(np.concatenate([[clock * self.dt], step.row()])[None])
+        if len(step.events):
+            self.pending["events"].append(events_dataset(step.events, self.dt, 0.0, 1))
+        if step.bond_lengths is not None:
+            self.pending["bond_lengths"].append(bond_length_dataset(step.bond_lengths[None],
+                                                                    np.array([clock]), self.dt))
+
     def flush(self, force: bool = False) -> None:
         if not force and _time.monotonic() - self.last_flush < FLUSH_SECONDS:
             return
@@ -167,6 +182,9 @@ class _Recorder:
         for group in ("relax", "series"):
             if self.pending[group]:
                 self.writer.append(group, series_dataset(np.concatenate(self.pending[group])), "time")
+        if self.pending["load_steps"]:
+            self.writer.append("load_steps", load_steps_dataset(np.concatenate(self.pending["load_steps"])),
+                               "load_step")
         if self.pending["events"]:
             self.writer.append("events", xr.concat(self.pending["events"], dim="event"), "event")
         if self.pending["bond_lengths"]:
@@ -299,16 +317,20 @@ class _Protocol:
         self.checkpoint_every, self.check_every = checkpoint_every, check_every
         self.progress, self.resumes = progress, resumes
         self.relax_steps = cfg.steps(cfg.relax)
-        self.drive_steps = cfg.steps(cfg.duration)
-        self.snap_stride = cfg.steps(cfg.snapshot_every) if cfg.snapshot_every else 0
+        # A quasistatic run counts its driving in load steps of delta (its clock is D).
+        self.qs = cfg.quasistatic
+        self.driver = None
+        drive_units = cfg.load_steps if self.qs else cfg.steps
+        self.drive_steps = cfg.load_steps(cfg.until) if self.qs else cfg.steps(cfg.duration)
+        self.snap_stride = drive_units(cfg.snapshot_every) if cfg.snapshot_every else 0
         self.stop_key = None
         if stop_at is not None:
             self.stop_key = ((0, max(0, cfg.steps(stop_at + cfg.relax))) if stop_at < 0
-                             else (1, cfg.steps(stop_at)))
+                             else (1, drive_units(stop_at)))
         # Driving until steady long enough: checked once per loading length (v t = 1), at fixed
         # steps, so that the end does not depend on how the run was cut into calls.
         self.steady = cfg.steady_window is not None or cfg.steady_avalanches is not None
-        self.steady_stride = max(1, cfg.steps(1.0 / cfg.v))
+        self.steady_stride = max(1, cfg.load_steps(1.0) if self.qs else cfg.steps(1.0 / cfg.v))
         self.steady_info: dict | None = None
         self.chunk = 200
         self.last_checkpoint = _time.monotonic()
@@ -341,6 +363,9 @@ class _Protocol:
             "checkpoint_time": self.checkpoint_time, "rows": self.rec.rows,
             "steady": self.steady_info,
         }
+        if self.qs:
+            status["displacement"] = 0.0 if relaxing else self.done * self.cfg.delta
+            status["load_steps"] = 0 if relaxing else self.done
         write_toml(self.out / STATUS_FILE, {"status": status})
 
     def checkpoint(self, state: str = "running", reason: str | None = None) -> None:
@@ -440,21 +465,24 @@ class _Protocol:
                 limit = min(limit, (self.done // self.check_every + 1) * self.check_every)
             if self.stop_key is not None and self.stop_key[0] == key[0]:
                 limit = min(limit, max(self.stop_key[1], self.done + 1))
-            k = min(self.chunk, limit - self.done)
-            t0 = _time.perf_counter()
-            out = sim.advance(k, active=not relax)
-            el = _time.perf_counter() - t0
-            self.done += k
-            self.rec.add(out, self.phase, -cfg.relax if relax else 0.0)
-            if el > 0:
-                self.chunk = int(np.clip(k * 0.25 / el, 50, 1_000_000))
+            if self.qs and not relax:
+                self._load_step()
+            else:
+                k = min(self.chunk, limit - self.done)
+                t0 = _time.perf_counter()
+                out = sim.advance(k, active=not relax)
+                el = _time.perf_counter() - t0
+                self.done += k
+                self.rec.add(out, self.phase, -cfg.relax if relax else 0.0)
+                if el > 0:
+                    self.chunk = int(np.clip(k * 0.25 / el, 50, 1_000_000))
             if self.check_every and self.done % self.check_every == 0:
                 check_state(sim)
             if self.progress is not None:
                 t = sim.tissue
+                vt = 0.0 if relax else (self.done * cfg.delta if self.qs else sim.fparams[4] * sim.time)
                 self.progress(self.phase, self.done, total,
-                              {"vt": sim.fparams[4] * sim.time if not relax else 0.0,
-                               "F": float(t.traction.mean()), "n_t1": int(sim.counters[0])})
+                              {"vt": vt, "F": float(t.traction.mean()), "n_t1": int(sim.counters[0])})
             if relax and self.done == total:
                 self._start_drive()
             elif not relax and self.done == total:
@@ -470,6 +498,21 @@ class _Protocol:
             else:
                 self.rec.flush()
         self.checkpoint("finished")
+
+    def _load_step(self) -> None:
+        """One quasistatic load step (``quasistatic.QuasistaticDriver.load``) and its output."""
+        from .quasistatic import QuasistaticDriver
+
+        cfg, sim = self.cfg, self.sim
+        if self.driver is None:
+            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol)
+        # D from the count, not a running sum: a resumed run continues bit for bit.
+        self.driver.D = self.done * cfg.delta
+        step = self.driver.load()
+        self.done += 1
+        W, _, speed = sim.sample()
+        row = np.array([sim.time, step.D, step.F_after, W, float(sim.counters[0]), speed])
+        self.rec.add_load_step(step, row, sim.step)
 
     # -- signals ---------------------------------------------------------------------------------
     @contextmanager
@@ -593,7 +636,7 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
                                    "provenance": provenance(cfg)})
     rec = _Recorder(out, cfg.dt)
     relax_steps = cfg.steps(cfg.relax)
-    sim = Simulation(tissue, kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
+    sim = Simulation(tissue, kappa=cfg.kappa, v=0.0 if cfg.quasistatic else cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
                      t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES),
                      polarity_transport=cfg.polarity_transport)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
@@ -678,7 +721,9 @@ class _StatusRows:
 
 
 def _check_checkpoint_config(ck: Checkpoint, cfg: RunConfig, out: Path) -> None:
-    saved = ck.config
+    fields = RunConfig.model_fields
+    # A field added since the checkpoint was written took its default there.
+    saved = {k: fields[k].default for k in fields} | ck.config
     now = cfg.model_dump()
     diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
     if diff:

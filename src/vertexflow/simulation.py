@@ -126,6 +126,15 @@ class Simulation:
                           self.tracker, self.bl_prev, self._series, self._n_series, self._bl,
                           self._bl_step, self._n_bl, w[0], w[1], w[2], w[3], w[4], w[6])
 
+    def sample(self, active: bool = True) -> tuple[float, float, float]:
+        """(W, F, mean tangential vertex speed) of the current state, as a recorded sample has them."""
+        t = self.tissue
+        kind, params = self._geometry()
+        w = self._work
+        W, F, sp = dyn.sample_state(t.vertices, t.cell_vertices, t.cell_sides, t.bonds, t.polarity, t.traction,
+                                    kind, params, self.fparams, active, w[0], w[1], w[2], w[3], w[4], w[6])
+        return float(W), float(F), float(sp)
+
     def advance(self, n_steps: int, active: bool = True) -> Chunk:
         """Advance ``n_steps`` steps (traction and springs on when ``active``); return the output.
 

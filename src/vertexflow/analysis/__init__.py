@@ -8,7 +8,7 @@ This package imports nothing from the simulation engine.
 """
 
 from ._base import Results, to_markdown_table
-from .avalanches import Avalanches, compare_velocities, plot_scan, plot_velocity_check
+from .avalanches import Avalanches, QuasistaticAvalanches, compare_velocities, plot_scan, plot_velocity_check
 from .durations import DurationScaling
 from .finite_size import FiniteSizeScaling
 from .flow_curve import FlowCurve
@@ -24,6 +24,7 @@ __all__ = [
     "PowerLawFit",
     "PseudoGap",
     "PseudoGapWindows",
+    "QuasistaticAvalanches",
     "Results",
     "ScalingRelations",
     "compare_velocities",

@@ -25,7 +25,7 @@ import pandas as pd
 
 from ._base import AnalysisBase, get_axis
 
-__all__ = ["Avalanches", "compare_velocities", "plot_scan", "plot_velocity_check"]
+__all__ = ["Avalanches", "QuasistaticAvalanches", "compare_velocities", "plot_scan", "plot_velocity_check"]
 
 
 def _as_runs(time, F) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -344,6 +344,81 @@ class Avalanches(AnalysisBase):
         ax.set_xlabel("t")
         ax.set_ylabel("F")
         return ax
+
+
+class QuasistaticAvalanches(AnalysisBase):
+    """Avalanches of quasistatic runs: every load step whose relaxation made T1s is one.
+
+    No sampling interval enters: the quasistatic driver relaxes to rest after each load, so
+    avalanches never overlap (``vertexflow.quasistatic``).
+
+    Parameters
+    ----------
+    D, F_before, F_after, n_t1, relax_time : arrays, shape (n,), or lists of such arrays (one
+        per run): the load steps (anchor displacement after each, mean traction just after
+        the load and at rest, T1s in the relaxation, its duration in time units).
+    n_cells : int
+        Number of cells ``N``.
+    kappa : float
+        Traction spring stiffness.
+
+    Results
+    -------
+    sizes ``S = N (F_before - F_after) / kappa`` (n_av,), durations (relaxation times, n_av,),
+    n_t1 (n_av,), starts and ends (the displacement ``D`` of each, n_av,), run_index (n_av,),
+    n_avalanches, n_load_steps, n_incomplete (0: a relaxation is always complete), mean_size,
+    mean_size_err, dt_sample (nan: none is used) and gaps (the load steps between avalanches:
+    run, t_from, t_to (displacements), duration (load steps), rise of F).
+    """
+
+    def __init__(self, D, F_before, F_after, n_t1, relax_time, n_cells: int, kappa: float):
+        super().__init__()
+        cols = [D, F_before, F_after, n_t1, relax_time]
+        if len(D) and np.ndim(D[0]) == 1:
+            self.runs = [tuple(np.asarray(c[k], np.float64) for c in cols) for k in range(len(D))]
+        else:
+            self.runs = [tuple(np.asarray(c, np.float64) for c in cols)]
+        for r in self.runs:
+            if len({len(a) for a in r}) != 1:
+                raise ValueError("D, F_before, F_after, n_t1 and relax_time must have the same length")
+        self.n_cells = int(n_cells)
+        self.kappa = float(kappa)
+
+    @classmethod
+    def from_frames(cls, frames: Sequence[pd.DataFrame], n_cells: int, kappa: float) -> "QuasistaticAvalanches":
+        """From load-step tables (columns ``D``, ``F_before``, ``F_after``, ``n_t1``, ``relax_time``)."""
+        return cls(*[[np.asarray(f[c]) for f in frames] for c in ("D", "F_before", "F_after", "n_t1", "relax_time")],
+                   n_cells=n_cells, kappa=kappa)
+
+    def run(self) -> "QuasistaticAvalanches":
+        r = self.results
+        sizes, durs, nt1, Ds, runid, gaps = [], [], [], [], [], []
+        for k, (D, Fb, Fa, n, T) in enumerate(self.runs):
+            av = np.flatnonzero(n > 0)
+            sizes.append(self.n_cells * (Fb[av] - Fa[av]) / self.kappa)
+            durs.append(T[av])
+            nt1.append(n[av].astype(np.int64))
+            Ds.append(D[av])
+            runid.append(np.full(len(av), k))
+            if len(av) > 1:
+                gaps.append(pd.DataFrame({"run": k, "t_from": D[av[:-1]], "t_to": D[av[1:]],
+                                          "duration": np.diff(av).astype(float),
+                                          "rise": Fb[av[1:]] - Fa[av[:-1]]}))
+        cat = (lambda a, dtype=float: np.concatenate(a).astype(dtype) if a else np.zeros(0, dtype))
+        r.sizes, r.durations, r.n_t1 = cat(sizes), cat(durs), cat(nt1, np.int64)
+        r.starts = r.ends = cat(Ds)
+        r.run_index = cat(runid, int)
+        r.n_avalanches = int(len(r.sizes))
+        r.n_load_steps = int(sum(len(x[0]) for x in self.runs))
+        r.n_incomplete = 0
+        r.dt_sample = math.nan
+        n = r.n_avalanches
+        r.mean_size = float(np.mean(r.sizes)) if n else math.nan
+        r.mean_size_err = float(np.std(r.sizes, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+        r.gaps = (pd.concat(gaps, ignore_index=True) if gaps else
+                  pd.DataFrame(columns=["run", "t_from", "t_to", "duration", "rise"]))
+        self._done = True
+        return self
 
 
 def plot_scan(table: pd.DataFrame, axes=None):

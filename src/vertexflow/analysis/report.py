@@ -69,6 +69,13 @@ class RunData:
     l_T1: float | None = None
     label: str = ""
     config: dict = field(default_factory=dict)
+    #: A quasistatic run's load steps (columns D, F_before, F_after, n_t1, relax_time); its
+    #: ``v`` is 0, ``vt`` the displacement D, and its avalanches those of the load steps.
+    load_steps: pd.DataFrame | None = None
+
+    @property
+    def quasistatic(self) -> bool:
+        return self.load_steps is not None
 
     def __post_init__(self):
         self.time = np.asarray(self.time, np.float64)
@@ -90,7 +97,14 @@ def run_data_from_run(run, label: str = "") -> RunData:
     vt = np.asarray(s["vt"].values, np.float64) if "vt" in s else None
     bl = run.bond_lengths
     bt = np.asarray(bl["time"].values, np.float64) if "time" in bl.coords else np.zeros(bl.shape[0])
-    return RunData(n_cells=int(cfg["n_cells"]), kappa=float(cfg["kappa"]), v=float(cfg["v"]),
+    ls = None
+    if cfg.get("driver", "driven") == "quasistatic":
+        g = getattr(run, "load_steps", None)
+        cols = ("D", "F_before", "F_after", "n_t1", "relax_time")
+        ls = (pd.DataFrame({c: np.asarray(g[c].values) for c in cols}) if g is not None
+              else pd.DataFrame({c: np.zeros(0) for c in cols}))
+    return RunData(n_cells=int(cfg["n_cells"]), kappa=float(cfg["kappa"]),
+                   v=0.0 if ls is not None else float(cfg["v"]), load_steps=ls,
                    time=time, F=np.asarray(s["F"].values, np.float64), vt=vt,
                    bond_lengths=np.asarray(bl.values), bond_time=bt,
                    l_T1=float(cfg["l_T1"]) if "l_T1" in cfg else None,
@@ -261,7 +275,7 @@ def _fig(ncols: int = 1, size=(4.5, 3.5)):
 
 def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None) -> Report:
     """Run every measurement that the given runs allow (see the module docstring)."""
-    from .avalanches import Avalanches, compare_velocities, plot_scan, plot_velocity_check
+    from .avalanches import Avalanches, QuasistaticAvalanches, compare_velocities, plot_scan, plot_velocity_check
     from .durations import DurationScaling
     from .finite_size import FiniteSizeScaling
     from .flow_curve import FlowCurve
@@ -286,7 +300,8 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         t_start = float(r.time[m][0]) if m.any() else math.inf
         bm = r.bond_time >= t_start if len(r.bond_time) else np.zeros(0, bool)
         steady.append(dict(run=r, t=r.time[m], F=r.F[m], bl=r.bond_lengths[bm] if len(bm) else
-                           r.bond_lengths[:0], vt_start=vts, t_start=t_start))
+                           r.bond_lengths[:0], vt_start=vts, t_start=t_start,
+                           load_steps=None if r.load_steps is None else r.load_steps[r.load_steps.D >= vts]))
         rule_by_run[r.label or str(k)] = dict(vt_start=vts, rule=rule, n_samples=int(m.sum()))
         step = max(1, len(r.vt) // 4000)  # the figure does not need every record
         ax.plot(r.vt[::step], r.F[::step], lw=0.6,
@@ -313,16 +328,30 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
 
     def avalanches(key, dt):
         g = groups[key]
+        if g[0]["run"].quasistatic:
+            return QuasistaticAvalanches.from_frames([s["load_steps"] for s in g], key[0], g[0]["run"].kappa)
         return Avalanches([s["t"] for s in g], [s["F"] for s in g], key[0], g[0]["run"].kappa, dt)
 
     # ---- dt_sample ----------------------------------------------------------------
-    raw_dt = float(np.median(np.concatenate([np.diff(s["t"]) for s in ref])))
+    # Quasistatic runs (v = 0) need no sampling interval; the scan runs on the slowest driven
+    # group at the largest N, when there is one.
+    driven = [k for k in groups if k[1] > 0]
+    scan_key = ref_key
+    if ref_key[1] == 0:
+        rep.choices["avalanche_rule"] = "quasistatic: each load step whose relaxation made T1s"
+        if driven:
+            vd = min(v for _, v in driven)
+            scan_key = (max(n for n, v in driven if v == vd), vd)
+    raw_dt = (float(np.median(np.concatenate([np.diff(s["t"]) for s in groups[scan_key]])))
+              if scan_key[1] > 0 else math.nan)
     dt = opt.dt_sample
-    if dt is None or opt.dt_values is not None:
+    if scan_key[1] == 0:
+        rep.choices["dt_sample_rule"] = "none: quasistatic runs only"
+    elif dt is None or opt.dt_values is not None:
         dts = (np.asarray(opt.dt_values, float) if opt.dt_values is not None
                else raw_dt * 2.0 ** np.arange(9))
         try:
-            scan = avalanches(ref_key, dts[0]).scan(dts, xmin=opt.xmin, xmax=opt.xmax,
+            scan = avalanches(scan_key, dts[0]).scan(dts, xmin=opt.xmin, xmax=opt.xmax,
                                                     n_boot=min(opt.n_boot, 100), seed=opt.seed)
             rep.tables["avalanche_scan"] = scan
             rep.choices["dt_scan"] = dict(scan.attrs)
@@ -415,7 +444,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rep.skipped["finite_size"] = "fewer than two system sizes at the smallest v"
 
     # ---- velocity check -------------------------------------------------------------
-    vs = sorted(v for n, v in groups if n == N_ref)
+    vs = sorted(v for n, v in groups if n == N_ref and v > 0)
     if len(vs) >= 2:
         try:
             data = {v: ([s["t"] for s in groups[(N_ref, v)]], [s["F"] for s in groups[(N_ref, v)]])
@@ -485,8 +514,11 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         else:
             err = float(np.sqrt(np.nansum(errs**2)) / len(g))
         rows.append(dict(n_cells=n, v=v, n_runs=len(g), F_mean=float(np.mean(means)), F_err=err))
-    flow = pd.DataFrame(rows)
-    rep.tables["flow_points"] = flow
+        if v == 0:  # the quasistatic limit of the flow curve: the yield traction of size n
+            rep.add(f"F_qs(N={n})", rows[-1]["F_mean"], err, "quasistatic steady mean, block means", len(g))
+    flow_all = pd.DataFrame(rows)
+    rep.tables["flow_points"] = flow_all
+    flow = flow_all[flow_all.v > 0].reset_index(drop=True)
     n_sizes = flow.n_cells.nunique()
     if flow.groupby("n_cells").v.nunique().max() >= 3 and len(flow) >= n_sizes + 3 \
             and np.all(flow.F_err > 0):

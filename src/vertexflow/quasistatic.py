@@ -1,0 +1,229 @@
+"""The quasistatic driver: load a little, relax to rest, repeat.
+
+The limit ``v -> 0`` of the traction driving, taken directly (as athermal quasistatic
+protocols do for sheared glasses). One **load step**:
+
+1. every spring anchor advances by ``delta`` along its ``p_alpha``: with nothing moving, each
+   ``f_alpha`` gains ``kappa delta`` (the total anchor displacement ``D`` grows by ``delta``);
+2. vertices and tractions relax together to rest under the model's own dynamics at ``v = 0``:
+   the same overdamped steps, spring law ``df_alpha/dt = -kappa p_alpha . u_alpha``, polarity
+   transport and T1 code as a driven run (``Simulation`` with ``v = 0``), until the largest
+   tangential vertex force is below ``tol`` with no T1 in the last ``check_every`` steps.
+
+Every relaxation that contains T1s is one avalanche, exactly: no sampling interval to choose.
+Its size is ``S = N [F_before - F_after] / kappa`` (MODEL.md's size, with ``F_before`` the
+traction just after the load and ``F_after`` at rest), its duration the relaxation time in
+the model's time units (to the resolution ``check_every dt``), its T1s counted.
+
+**The rigid mode.** The tractions drive a zero mode of the elasticity: the rigid rotation of
+the whole sphere (polarities co-rotating), or the uniform translation of the flat sheet. In the
+dynamics only the springs stop it, at a rate of order ``kappa / 4`` (for the flat sheet
+``d(sum f p)/dt = -(kappa/4) sum f p`` exactly, an e-folding time of 400 at ``kappa = 0.01``),
+far slower than any elastic mode. Rest then means zero net traction torque (force), and the
+driver reaches it in one move instead of thousands of time units: the rigid motion that
+cancels it. A rotation by ``theta`` about a fixed axis carries every ``c_alpha = Xc_alpha x
+p_alpha`` along and changes each traction by exactly ``-kappa theta . c_alpha`` (the spring
+law integrated along the rotation), so ``theta = (kappa sum c c^T)^-1 sum f c`` zeroes the
+torque; on the flat sheet ``U = (kappa sum p p^T)^-1 sum f p``, ``f_alpha -= kappa p_alpha . U``
+(``Xc`` moves by ``U``: the spring identity holds exactly). The elastic energy does not change
+under a rigid motion, so this is the exact minimisation of the (flat-sheet) energy
+``W + (kappa/2) sum (D_alpha - p_alpha . (Xc_alpha - Xc_alpha(0)))^2`` along the mode. It is
+applied after the load and before each rest check; the relaxation time counts only the
+dynamics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import C_T1
+from .minimise import net_force
+from .simulation import Simulation
+
+#: Rows of the ``load_steps`` store group, one per load step (see ``LoadStep``).
+LOAD_STEP_VARS = ("D", "F_before", "F_after", "n_t1", "relax_time", "residual", "converged")
+#: Steps of the dynamics between two rest checks.
+CHECK_EVERY = 20
+#: Largest tangential vertex force at rest (K A0^(3/2)).
+REST_TOL = 1e-5
+#: Relaxation time after which a load step is given up as not at rest (time units).
+MAX_RELAX_TIME = 5000.0
+#: A record stride the relaxation never reaches: the driver records per load step itself.
+_NO_RECORD = 1 << 62
+
+
+@dataclass
+class LoadStep:
+    """What one load step did.
+
+    D : total anchor displacement after it (sqrt(A0)). F_before, F_after : mean traction just
+    after the load and at rest (K A0^(3/2)). n_t1 : T1s in the relaxation. relax_time : time
+    the dynamics ran (zeta/(K A0)). steps : its steps. residual : largest tangential force at
+    the end. converged : rest reached within ``max_relax_time``. events : (k, 6) int64 T1 rows
+    (``dynamics.EVENT_COLS``, steps on the relaxation clock). bond_lengths : (E,) float32 at
+    rest after an avalanche (``n_t1 > 0``), else None.
+    """
+
+    D: float
+    F_before: float
+    F_after: float
+    n_t1: int
+    relax_time: float
+    steps: int
+    residual: float
+    converged: bool
+    events: np.ndarray = field(repr=False)
+    bond_lengths: np.ndarray | None = field(repr=False, default=None)
+
+    def row(self) -> np.ndarray:
+        """The ``LOAD_STEP_VARS`` row, float64."""
+        return np.array([self.D, self.F_before, self.F_after, self.n_t1, self.relax_time, self.residual,
+                         float(self.converged)])
+
+
+def chord_centres(tissue) -> np.ndarray:
+    """Cell centres ``Xc`` (N, 3): the vertex mean (minimum image on the torus), vectorised."""
+    t = tissue
+    cv, m = t.cell_vertices, t.cell_sides.astype(np.int64)
+    ms = int(m.max())
+    cv = cv[:, :ms]
+    valid = np.arange(ms)[None, :] < m[:, None]
+    x = t.vertices[np.where(valid, cv, cv[:, :1])]
+    d = t.geometry.displacement(x[:, :1], x) * valid[..., None]
+    return x[:, 0] + d.sum(axis=1) / m[:, None]
+
+
+def _rotation(theta: np.ndarray) -> np.ndarray:
+    """The rotation matrix of the rotation vector ``theta`` (3,) (Rodrigues)."""
+    a = float(np.linalg.norm(theta))
+    if a == 0.0:
+        return np.eye(3)
+    k = theta / a
+    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(a) * Kx + (1.0 - np.cos(a)) * (Kx @ Kx)
+
+
+def release_rigid_mode(tissue, kappa: float) -> float:
+    """Move ``tissue`` (in place) by the rigid motion that zeroes the net traction torque
+    (sphere) or force (flat sheet), the springs following; returns its size (angle, or length).
+
+    Sphere: ``theta = (kappa sum c c^T)^-1 sum f c`` with ``c_alpha = Xc_alpha x p_alpha``;
+    vertices and polarities turn by ``theta``, ``f_alpha -= kappa theta . c_alpha``. Flat:
+    ``U = (kappa sum p p^T)^-1 sum f p`` (in the plane), vertices move by ``U``,
+    ``f_alpha -= kappa p_alpha . U``. See the module docstring for why this is exact.
+    """
+    t = tissue
+    f, p = t.traction, t.polarity
+    if len(t.geometry.params) == 1:  # sphere
+        c = np.cross(chord_centres(t), p)
+        theta = np.linalg.solve(kappa * (c.T @ c), c.T @ f)
+        R = _rotation(theta)
+        t.vertices = np.ascontiguousarray(t.geometry.put_back(t.vertices @ R.T))
+        t.polarity = np.ascontiguousarray(p @ R.T)
+        t.traction = np.ascontiguousarray(f - kappa * (c @ theta))
+        return float(np.linalg.norm(theta))
+    q = p[:, :2]
+    U = np.linalg.solve(kappa * (q.T @ q), q.T @ f)
+    X = t.vertices.copy()
+    X[:, :2] += U
+    t.vertices = np.ascontiguousarray(t.geometry.put_back(X))
+    t.traction = np.ascontiguousarray(f - kappa * (q @ U))
+    return float(np.linalg.norm(U))
+
+
+class QuasistaticDriver:
+    """Quasistatic loading of a ``Simulation``'s tissue (see the module docstring).
+
+    Parameters
+    ----------
+    sim : a ``Simulation`` built with ``v = 0`` (its ``kappa``, ``dt``, ``l_T1``, T1 rules and
+        polarity transport are the relaxation's); advanced in place.
+    delta : anchor advance per load step (sqrt(A0)); ``kappa delta`` per step in ``F``.
+    tol : largest tangential vertex force at rest (K A0^(3/2)), zero mode excluded.
+    check_every : steps of the dynamics between rest checks (the resolution of the durations).
+    max_relax_time : time units after which a relaxation is given up (``converged`` False).
+    D : total anchor displacement so far (a resumed run passes its own).
+    """
+
+    def __init__(self, sim: Simulation, *, delta: float, tol: float = REST_TOL,
+                 check_every: int = CHECK_EVERY, max_relax_time: float = MAX_RELAX_TIME, D: float = 0.0):
+        from .dynamics import P_V
+
+        if sim.fparams[P_V] != 0.0:
+            raise ValueError(f"the quasistatic driver relaxes at v = 0; the simulation has v = {sim.fparams[P_V]:g}")
+        if not (np.isfinite(delta) and delta != 0.0):
+            raise ValueError(f"delta must be a finite non-zero displacement, got {delta!r}")
+        if not tol > 0:
+            raise ValueError(f"tol must be > 0, got {tol!r}")
+        if not (isinstance(check_every, (int, np.integer)) and check_every >= 1):
+            raise ValueError(f"check_every must be a whole number of steps >= 1, got {check_every!r}")
+        if not max_relax_time > 0:
+            raise ValueError(f"max_relax_time must be > 0, got {max_relax_time!r}")
+        self.sim = sim
+        self.delta, self.tol = float(delta), float(tol)
+        self.check_every = int(check_every)
+        self.max_steps = max(1, int(np.ceil(max_relax_time / sim.dt)))
+        self.D = float(D)
+        sim.record_stride = _NO_RECORD
+        t = sim.tissue
+        n_side = t.cell_vertices.shape[1]
+        V = t.n_vertices
+        self._buf = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((t.n_cells, 3)), np.zeros(t.n_cells),
+                     np.zeros((4, n_side, 3)))
+
+    @property
+    def kappa(self) -> float:
+        from .dynamics import P_KAPPA
+
+        return float(self.sim.fparams[P_KAPPA])
+
+    def size(self, step: LoadStep) -> float:
+        """The avalanche size ``S = N (F_before - F_after) / kappa`` of a load step (area A0)."""
+        return self.sim.tissue.n_cells * (step.F_before - step.F_after) / self.kappa
+
+    def residual(self) -> float:
+        """Largest tangential vertex force (zero mode excluded) of the current state."""
+        t = self.sim.tissue
+        g = t.geometry
+        _, u2 = net_force(t.vertices, t.cell_vertices, t.cell_sides, t.polarity, t.traction, g.kind, g.params,
+                          float(t.K), float(t.A0), float(t.Lambda), t.bonds, -1, 0.0, *self._buf)
+        return float(np.sqrt(u2))
+
+    def relax(self) -> tuple[int, bool, float, np.ndarray]:
+        """Relax to rest with the dynamics at ``v = 0``; returns (steps, converged, residual, events)."""
+        sim = self.sim
+        steps = 0
+        events = []
+        n_t1 = int(sim.counters[C_T1])
+        release_rigid_mode(sim.tissue, self.kappa)
+        u = self.residual()
+        quiet = True
+        while not (u < self.tol and quiet) and steps < self.max_steps:
+            k = min(self.check_every, self.max_steps - steps)
+            out = sim.advance(k, active=True)
+            steps += k
+            if len(out.events):
+                events.append(out.events)
+            quiet = int(sim.counters[C_T1]) == n_t1
+            n_t1 = int(sim.counters[C_T1])
+            release_rigid_mode(sim.tissue, self.kappa)
+            u = self.residual()
+        ev = np.concatenate(events) if events else np.zeros((0, 6), dtype=np.int64)
+        return steps, bool(u < self.tol and quiet), u, ev
+
+    def load(self, delta: float | None = None) -> LoadStep:
+        """One load step: anchors advanced by ``delta`` (default the driver's), then rest."""
+        sim = self.sim
+        t = sim.tissue
+        d = self.delta if delta is None else float(delta)
+        t.traction += self.kappa * d
+        self.D += d
+        F_before = float(t.traction.mean())
+        n0 = int(sim.counters[C_T1])
+        steps, ok, u, events = self.relax()
+        n_t1 = int(sim.counters[C_T1]) - n0
+        bl = t.bond_lengths().astype(np.float32) if n_t1 > 0 else None
+        return LoadStep(self.D, F_before, float(t.traction.mean()), n_t1, steps * sim.dt, steps, u, ok,
+                        events, bl)

@@ -1,0 +1,244 @@
+"""The quasistatic driver: rigid mode, reversibility, spring identity, elastic loading, avalanche
+sizes, run directories and resume."""
+
+import numpy as np
+import pytest
+
+import vertexflow as vf
+from vertexflow.analysis import QuasistaticAvalanches
+from vertexflow.config import make_config
+from vertexflow.energy import energy
+from vertexflow.io import open_run
+from vertexflow.mesh import validate
+from vertexflow.quasistatic import QuasistaticDriver, chord_centres, release_rigid_mode
+from vertexflow.runner import resume_run, run_simulation
+from vertexflow.simulation import Simulation
+
+from .flat import honeycomb
+
+KAPPA = 0.01
+
+
+@pytest.fixture(scope="module")
+def sphere_rest():
+    """A relaxed N = 40 sphere tissue."""
+    sim = Simulation(vf.sphere_tissue(40, 6), kappa=KAPPA, v=0.0, dt=0.02, l_T1=0.002)
+    sim.advance(10000, active=False)
+    return sim.tissue.copy()
+
+
+@pytest.fixture(scope="module")
+def flat_rest():
+    """A relaxed, jittered 6 x 6 honeycomb on the flat periodic box."""
+    sim = Simulation(honeycomb(6, 6, noise=0.05, seed=3), kappa=KAPPA, v=0.0, dt=0.02, l_T1=0.002)
+    sim.advance(5000, active=False)
+    return sim.tissue.copy()
+
+
+def _driver(tissue, delta=0.01, tol=None, transport="corotate"):
+    sim = Simulation(tissue, kappa=KAPPA, v=0.0, dt=0.02, l_T1=0.002, polarity_transport=transport)
+    return QuasistaticDriver(sim, delta=delta, tol=tol if tol is not None else KAPPA * delta / 100)
+
+
+@pytest.mark.parametrize("geometry", ["sphere", "flat"])
+def test_the_rigid_mode_release_zeroes_the_net_traction_torque_and_leaves_the_shape(geometry, sphere_rest, flat_rest):
+    t = (sphere_rest if geometry == "sphere" else flat_rest).copy()
+    rng = np.random.default_rng(1)
+    t.traction = 0.05 + 0.01 * rng.random(t.n_cells)
+    W0, L0 = energy(t), t.bond_lengths()
+    Xc0, f0 = chord_centres(t), t.traction.copy()
+    size = release_rigid_mode(t, KAPPA)
+    assert size > 0
+    Xc = chord_centres(t)
+    if geometry == "sphere":
+        net = (t.traction[:, None] * np.cross(Xc, t.polarity)).sum(axis=0)
+        np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, atol=1e-12)
+    else:
+        net = (t.traction[:, None] * t.polarity).sum(axis=0)
+        # The springs follow the translation: f changes by exactly -kappa p . (Xc - Xc0).
+        d = np.array([t.geometry.displacement(a, b) for a, b in zip(Xc0, Xc)])
+        np.testing.assert_allclose(t.traction, f0 - KAPPA * np.sum(t.polarity * d, axis=1), atol=1e-14)
+    assert np.linalg.norm(net) < 1e-12 * np.abs(t.traction).sum()
+    assert energy(t) == pytest.approx(W0, rel=1e-12)
+    np.testing.assert_allclose(t.bond_lengths(), L0, rtol=1e-10)
+
+
+@pytest.mark.parametrize("geometry", ["sphere", "flat"])
+def test_a_load_step_without_t1_is_reversible(geometry, sphere_rest, flat_rest):
+    t = sphere_rest if geometry == "sphere" else flat_rest
+    qs = _driver(t, delta=0.01, tol=1e-9)
+    qs.load()  # come to rest under a load first
+    X0, f0, p0 = (qs.sim.tissue.vertices.copy(), qs.sim.tissue.traction.copy(), qs.sim.tissue.polarity.copy())
+    up = qs.load(0.01)
+    X1 = qs.sim.tissue.vertices.copy()
+    down = qs.load(-0.01)
+    assert up.n_t1 == down.n_t1 == 0 and up.converged and down.converged
+    moved = np.abs(qs.sim.tissue.geometry.displacement(X0, X1)).max()
+    back = np.abs(qs.sim.tissue.geometry.displacement(X0, qs.sim.tissue.vertices)).max()
+    assert moved > 1e-4
+    assert back < 1e-3 * moved
+    np.testing.assert_allclose(qs.sim.tissue.traction, f0, atol=1e-3 * KAPPA * 0.01)
+    np.testing.assert_allclose(qs.sim.tissue.polarity, p0, atol=1e-6)
+    assert qs.D == pytest.approx(0.01)
+
+
+def test_the_spring_identity_holds_after_every_load_step_on_the_flat_sheet(flat_rest):
+    # Polarities fixed (re-projected only: on the flat sheet they never change), no T1s: the
+    # identity F = kappa D - kappa <p . (Xc - Xc(0))> holds to rounding.
+    qs = _driver(flat_rest, delta=0.02, transport="project")
+    t = qs.sim.tissue
+    Xc0, p = chord_centres(t), t.polarity.copy()
+    for _ in range(5):
+        s = qs.load()
+        assert s.n_t1 == 0
+        d = np.array([t.geometry.displacement(a, b) for a, b in zip(Xc0, chord_centres(t))])
+        rhs = KAPPA * s.D - KAPPA * np.mean(np.sum(p * d, axis=1))
+        assert s.F_after == pytest.approx(rhs, rel=1e-9, abs=1e-15)
+        assert s.F_before - s.F_after > 0  # the tissue gives a little along its tractions
+
+
+def test_the_spring_identity_holds_on_the_sphere_with_co_rotating_polarities(sphere_rest):
+    qs = _driver(sphere_rest, delta=0.02)
+    t = qs.sim.tissue
+    Xc0, p0 = chord_centres(t), t.polarity.copy()
+    for _ in range(4):
+        s = qs.load()
+    lag = KAPPA * s.D - s.F_after
+    rhs = KAPPA * np.mean(np.sum(0.5 * (p0 + t.polarity) * (chord_centres(t) - Xc0), axis=1))
+    assert lag > 0
+    assert lag == pytest.approx(rhs, rel=0.02)
+
+
+def test_without_t1s_slow_driven_loading_converges_to_the_quasistatic_curve(sphere_rest):
+    # A stiff spring (kappa = 0.2) makes the slowest mode, the rigid rotation the springs stop
+    # at a rate ~ kappa / 4, fast enough for driven runs to reach the limit in seconds.
+    kappa, D = 0.2, 0.04
+    sim = Simulation(sphere_rest, kappa=kappa, v=0.0, dt=0.02, l_T1=0.002)
+    qs = QuasistaticDriver(sim, delta=0.01, tol=1e-6)
+    steps = [qs.load() for _ in range(4)]
+    assert sum(s.n_t1 for s in steps) == 0
+    Fq = np.array([s.F_after for s in steps])
+    assert np.all(np.diff(Fq) > 0) and Fq[-1] < kappa * D
+    F = {}
+    for v in (1e-4, 5e-5):
+        out = Simulation(sphere_rest, kappa=kappa, v=v, dt=0.02, l_T1=0.002, record_stride=100).advance(
+            int(round(D / v / 0.02)))
+        assert out.series[-1, 1] == pytest.approx(D)
+        F[v] = out.series[-1, 2]
+    # Driven runs lag the quasistatic state by an amount linear in v: it halves with v, and
+    # the extrapolation to v = 0 lands on the quasistatic curve.
+    lag1, lag2 = F[1e-4] - Fq[-1], F[5e-5] - Fq[-1]
+    assert lag2 > 0 and lag2 / lag1 == pytest.approx(0.5, abs=0.08)
+    assert 2 * F[5e-5] - F[1e-4] == pytest.approx(Fq[-1], rel=2e-3)
+
+
+def test_bad_driver_arguments_are_refused(sphere_rest):
+    driven = Simulation(sphere_rest, kappa=KAPPA, v=1e-3, dt=0.02, l_T1=0.002)
+    with pytest.raises(ValueError, match="v = 0"):
+        QuasistaticDriver(driven, delta=0.01)
+    sim = Simulation(sphere_rest, kappa=KAPPA, v=0.0, dt=0.02, l_T1=0.002)
+    for kw, word in (({"delta": 0.0}, "delta"), ({"delta": 0.01, "tol": 0.0}, "tol"),
+                     ({"delta": 0.01, "check_every": 0}, "check_every")):
+        with pytest.raises(ValueError, match=word):
+            QuasistaticDriver(sim, **kw)
+
+
+def test_quasistatic_config_is_checked():
+    with pytest.raises(vf.ConfigError, match="rest_tol"):
+        make_config(driver="quasistatic", delta=0.02, rest_tol=1e-3)
+    with pytest.raises(vf.ConfigError, match="delta"):
+        make_config(driver="quasistatic", delta=0.5, until=0.2)
+    with pytest.raises(vf.ConfigError, match="driver"):
+        make_config(driver="static")
+    cfg = make_config(driver="quasistatic", delta=0.02).resolved()
+    assert cfg.rest_tol == pytest.approx(0.01 * 0.02 / 100)
+
+
+# Yields (its first avalanche) at D = 0.95, within about ten seconds.
+QS_RUN = dict(driver="quasistatic", n_cells=30, kappa=0.1, Lambda=0.1, delta=0.05, until=1.0, relax=20.0,
+              seed=4, snapshot_every=0.05)
+
+
+@pytest.fixture(scope="module")
+def qs_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("qs") / "run"
+    run_simulation(make_config(**QS_RUN), out)
+    return open_run(out)
+
+
+def test_a_quasistatic_run_directory_holds_every_load_step_and_its_avalanches(qs_run):
+    r = qs_run
+    assert r.quasistatic and r.status["status"]["finished"]
+    ls = r.load_steps
+    n = len(ls["D"])
+    assert n == 20
+    np.testing.assert_allclose(ls["D"].values, 0.05 * np.arange(1, n + 1), rtol=1e-12)
+    assert bool(ls["converged"].values.all())
+    # One series row per load step (plus the start), vt = D, F = F_after.
+    np.testing.assert_array_equal(r.series["vt"].values[1:], ls["D"].values)
+    np.testing.assert_array_equal(r.series["F"].values[1:], ls["F_after"].values)
+    n_av = int((ls["n_t1"].values > 0).sum())
+    assert n_av >= 1, "the run must yield within its displacement"
+    assert r.bond_lengths.shape[0] == n_av
+    assert int(ls["n_t1"].values.sum()) == int((r.events.phase == "drive").sum())
+    # Every snapshot after its load step: the avalanche size from the driver equals the sum of
+    # the per-cell traction drops between the stored states before and after its relaxation.
+    assert r.n_snapshots == n + 1  # the start, then after every load step (the last one is the end)
+    av = QuasistaticAvalanches(ls["D"].values, ls["F_before"].values, ls["F_after"].values, ls["n_t1"].values,
+                               ls["relax_time"].values, n_cells=30, kappa=0.1).run().results
+    k_av = np.flatnonzero(ls["n_t1"].values > 0)
+    drops = []
+    for k in k_av:
+        before = r.state(k).traction + 0.1 * 0.05  # the state at rest before the load, loaded
+        after = r.state(k + 1).traction
+        drops.append(np.sum(before - after) / 0.1)
+    np.testing.assert_allclose(av.sizes, drops, rtol=1e-9)
+    assert av.n_avalanches == n_av and np.all(av.durations > 0) and np.all(av.n_t1 > 0)
+
+
+def test_a_stopped_quasistatic_run_resumes_bit_identically(qs_run, tmp_path):
+    out = tmp_path / "part"
+    cfg = make_config(**{**QS_RUN, "snapshot_every": None})
+    run_simulation(cfg, out, stop_at=0.5)
+    assert open_run(out).status["status"]["state"] == "stopped"
+    resume_run(out)
+    a, b = open_run(out), qs_run
+    for k in ("D", "F_before", "F_after", "n_t1", "relax_time", "residual"):
+        np.testing.assert_array_equal(a.load_steps[k].values, b.load_steps[k].values)
+    np.testing.assert_array_equal(a.series["F"].values, b.series["F"].values)
+    np.testing.assert_array_equal(a.events.to_numpy(), b.events.to_numpy())
+    np.testing.assert_array_equal(a.state(-1).vertices, b.state(-1).vertices)
+
+
+def test_analyze_takes_the_quasistatic_avalanches_without_a_delta_t_scan(qs_run):
+    from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
+
+    rd = run_data_from_run(qs_run)
+    assert rd.v == 0.0 and rd.quasistatic
+    rep = analyze_runs([rd], AnalysisOptions(n_boot=20, steady_from=0.5))
+    assert rep.choices["dt_sample_rule"].startswith("none")
+    av = rep.objects["avalanches"][(30, 0.0)]
+    assert isinstance(av, QuasistaticAvalanches)
+    D = qs_run.load_steps["D"].values
+    n = qs_run.load_steps["n_t1"].values
+    assert av.results.n_avalanches == int(((n > 0) & (D >= 0.5)).sum()) >= 1
+    names = [row["name"] for row in rep.exponents_rows]
+    assert "F_qs(N=30)" in names
+
+
+@pytest.mark.slow
+def test_invariants_hold_after_a_thousand_quasistatic_steps_with_t1s(tmp_path):
+    out = tmp_path / "soak"
+    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.1, Lambda=0.2, delta=0.02, until=20.0,
+                      relax=20.0, seed=7, snapshot_every=2.0)
+    run_simulation(cfg, out, check_every=100)  # the full validator every 100 load steps
+    r = open_run(out)
+    assert len(r.load_steps["D"]) == 1000
+    assert int((r.load_steps["n_t1"].values > 0).sum()) >= 20
+    for i in range(r.n_snapshots):
+        t = r.state(i)
+        validate(t)
+        assert t.cell_sides.min() >= 3
+        assert t.n_vertices - t.n_bonds + t.n_cells == 2
+        np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, atol=1e-9)
+        assert np.all(t.signed_areas() > 0)
