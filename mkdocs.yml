@@ -19,6 +19,7 @@ nav:
   - Convergence in dt and l_T1: convergence.md
   - Sweeps: sweeps.md
   - Reproducing the study: study.md
+  - The quasistatic limit: quasistatic.md
   - An example report: quick-report/index.md
   - Analysis: analysis.md
   - Pictures and movies: visualisation.md

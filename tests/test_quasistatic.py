@@ -132,6 +132,23 @@ def test_without_t1s_slow_driven_loading_converges_to_the_quasistatic_curve(sphe
     assert 2 * F[5e-5] - F[1e-4] == pytest.approx(Fq[-1], rel=2e-3)
 
 
+def test_adaptive_steps_reach_the_same_rest_in_fewer_steps(sphere_rest):
+    out = {}
+    for adaptive in (False, True):
+        sim = Simulation(sphere_rest, kappa=KAPPA, v=0.0, dt=0.01, l_T1=0.002)
+        qs = QuasistaticDriver(sim, delta=0.02, tol=1e-7, adaptive=adaptive)
+        steps = [qs.load() for _ in range(3)]
+        out[adaptive] = (np.array([s.F_after for s in steps]), sum(s.steps for s in steps),
+                         sim.tissue.vertices.copy(), steps)
+    F0, n0, X0, s0 = out[False]
+    F1, n1, X1, s1 = out[True]
+    np.testing.assert_allclose(F1, F0, rtol=1e-4)
+    assert np.abs(X1 - X0).max() < 1e-4
+    assert n1 < n0 / 3, (n1, n0)
+    # The relaxation times are the model's time either way (to the rest tolerance).
+    np.testing.assert_allclose([s.relax_time for s in s1], [s.relax_time for s in s0], rtol=0.25)
+
+
 def test_bad_driver_arguments_are_refused(sphere_rest):
     driven = Simulation(sphere_rest, kappa=KAPPA, v=1e-3, dt=0.02, l_T1=0.002)
     with pytest.raises(ValueError, match="v = 0"):
@@ -181,6 +198,11 @@ def test_a_quasistatic_run_directory_holds_every_load_step_and_its_avalanches(qs
     assert n_av >= 1, "the run must yield within its displacement"
     assert r.bond_lengths.shape[0] == n_av
     assert int(ls["n_t1"].values.sum()) == int((r.events.phase == "drive").sum())
+    # The relaxation clock: load-step times add up their relaxation times, T1s fall inside them.
+    np.testing.assert_allclose(ls["time"].values, np.cumsum(ls["relax_time"].values), rtol=1e-12)
+    ev = r.events[r.events.phase == "drive"]
+    k = np.searchsorted(ls["time"].values, ev.time.values)
+    assert np.all(ls["n_t1"].values[k] > 0)
     # Every snapshot after its load step: the avalanche size from the driver equals the sum of
     # the per-cell traction drops between the stored states before and after its relaxation.
     assert r.n_snapshots == n + 1  # the start, then after every load step (the last one is the end)
@@ -206,6 +228,7 @@ def test_a_stopped_quasistatic_run_resumes_bit_identically(qs_run, tmp_path):
     for k in ("D", "F_before", "F_after", "n_t1", "relax_time", "residual"):
         np.testing.assert_array_equal(a.load_steps[k].values, b.load_steps[k].values)
     np.testing.assert_array_equal(a.series["F"].values, b.series["F"].values)
+    np.testing.assert_array_equal(a.series["time"].values, b.series["time"].values)
     np.testing.assert_array_equal(a.events.to_numpy(), b.events.to_numpy())
     np.testing.assert_array_equal(a.state(-1).vertices, b.state(-1).vertices)
 
@@ -242,3 +265,19 @@ def test_invariants_hold_after_a_thousand_quasistatic_steps_with_t1s(tmp_path):
         assert t.n_vertices - t.n_bonds + t.n_cells == 2
         np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, atol=1e-9)
         assert np.all(t.signed_areas() > 0)
+
+
+def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_avalanches(qs_run):
+    from tests.analysis.conftest import make_fake_run
+    from vertexflow.analysis.report import AnalysisOptions, RunData, analyze_runs, run_data_from_run
+
+    keys = ("n_cells", "v", "kappa", "time", "F", "vt", "bond_lengths", "bond_time", "l_T1")
+    driven = [RunData(**{k: d[k] for k in keys}) for d in (make_fake_run(30, v, seed=3) for v in (0.004, 0.016))]
+    rep = analyze_runs([run_data_from_run(qs_run), *driven],
+                       AnalysisOptions(n_boot=20, steady_from=0.5, dt_values=[0.5, 1.0, 2.0]))
+    assert rep.choices["avalanche_rule"].startswith("quasistatic")
+    assert "avalanche_scan" in rep.tables  # on the slowest driven group
+    av = rep.objects["avalanches"]
+    assert isinstance(av[(30, 0.0)], QuasistaticAvalanches)
+    assert not isinstance(av[(30, 0.004)], QuasistaticAvalanches) and av[(30, 0.004)].results.n_avalanches > 100
+    assert sorted(rep.tables["flow_points"].v) == [0.0, 0.004, 0.016]

@@ -323,12 +323,14 @@ def load_steps_dataset(rows: np.ndarray) -> xr.Dataset:
     return ds
 
 
-def events_dataset(events: np.ndarray, dt: float, time_offset: float, phase: int) -> xr.Dataset:
-    """Dataset of T1 event rows (k, 6) ``(step, bond, P, Q, A, B)``; a flip in step s is at (s+1) dt."""
+def events_dataset(events: np.ndarray, dt: float, time_offset: float, phase: int,
+                   times: np.ndarray | None = None) -> xr.Dataset:
+    """Dataset of T1 event rows (k, 6) ``(step, bond, P, Q, A, B)``; a flip in step s is at (s+1) dt
+    (or at ``times`` (k,), when the steps were not all ``dt``)."""
     from .dynamics import EVENT_COLS
 
     data = {name: ("event", events[:, k].astype(np.int64)) for k, name in enumerate(EVENT_COLS)}
-    data["time"] = ("event", (events[:, 0] + 1) * dt + time_offset)
+    data["time"] = ("event", (events[:, 0] + 1) * dt + time_offset if times is None else np.asarray(times, float))
     data["phase"] = ("event", np.full(len(events), phase, dtype=np.int8))
     return xr.Dataset(data)
 

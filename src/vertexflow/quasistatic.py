@@ -30,6 +30,18 @@ under a rigid motion, so this is the exact minimisation of the (flat-sheet) ener
 ``W + (kappa/2) sum (D_alpha - p_alpha . (Xc_alpha - Xc_alpha(0)))^2`` along the mode. It is
 applied after the load and before each rest check; the relaxation time counts only the
 dynamics.
+
+**Adaptive steps.** Most of a relaxation is the slow creep of soft modes, at speeds far below
+those the step ``dt`` is chosen for. Each stretch of ``check_every`` steps therefore takes
+
+    dt_k = max(dt, min(DT_CAP / (K + Lambda), DT_SPRING / kappa, l_min / Lambda,
+                       (l_min - l_T1) / (SAFETY * 2 check_every u)))
+
+with ``u`` the largest vertex speed and ``l_min`` the shortest bond at its start: no bond can
+shorten by more than a quarter of its distance to ``l_T1`` within the stretch unless the
+speeds grow fourfold, and ``Lambda dt_k <= l_min`` is the T1 bound with the bond's own length.
+Near a T1 it falls back to the run's ``dt``, which obeys the bound with ``l_T1`` itself. The
+clock adds up the steps actually taken.
 """
 
 from __future__ import annotations
@@ -38,7 +50,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import C_T1
+from ._jit import kernel
+from .config import DT_SPRING, DT_STABLE
+from .dynamics import C_T1, P_DT, P_LT1
+from .geometry import disp
 from .minimise import net_force
 from .simulation import Simulation
 
@@ -52,6 +67,25 @@ REST_TOL = 1e-5
 MAX_RELAX_TIME = 5000.0
 #: A record stride the relaxation never reaches: the driver records per load step itself.
 _NO_RECORD = 1 << 62
+#: Adaptive steps: the largest is ``DT_CAP / (K + Lambda)``, half the explicit Euler bound of
+#: the area modes (``config.DT_STABLE``); ``SAFETY`` is the growth of speeds within one stretch
+#: of ``check_every`` steps that the step allows for.
+DT_CAP = 0.5 * DT_STABLE
+SAFETY = 4.0
+
+
+@kernel
+def shortest_bond(X, bonds, kind, params):
+    """The shortest bond length (sqrt(A0))."""
+    best = np.inf
+    for b in range(bonds.shape[0]):
+        p = bonds[b, 0]
+        q = bonds[b, 1]
+        dx, dy, dz = disp(kind, params, X[p, 0], X[p, 1], X[p, 2], X[q, 0], X[q, 1], X[q, 2])
+        l2 = dx * dx + dy * dy + dz * dz
+        if l2 < best:
+            best = l2
+    return np.sqrt(best)
 
 
 @dataclass
@@ -62,8 +96,9 @@ class LoadStep:
     after the load and at rest (K A0^(3/2)). n_t1 : T1s in the relaxation. relax_time : time
     the dynamics ran (zeta/(K A0)). steps : its steps. residual : largest tangential force at
     the end. converged : rest reached within ``max_relax_time``. events : (k, 6) int64 T1 rows
-    (``dynamics.EVENT_COLS``, steps on the relaxation clock). bond_lengths : (E,) float32 at
-    rest after an avalanche (``n_t1 > 0``), else None.
+    (``dynamics.EVENT_COLS``), with event_times (k,) their times on the relaxation clock.
+    clock : the relaxation clock at its end (time units, all load steps so far).
+    bond_lengths : (E,) float32 at rest after an avalanche (``n_t1 > 0``), else None.
     """
 
     D: float
@@ -75,6 +110,8 @@ class LoadStep:
     residual: float
     converged: bool
     events: np.ndarray = field(repr=False)
+    event_times: np.ndarray = field(repr=False)
+    clock: float = 0.0
     bond_lengths: np.ndarray | None = field(repr=False, default=None)
 
     def row(self) -> np.ndarray:
@@ -144,11 +181,13 @@ class QuasistaticDriver:
     tol : largest tangential vertex force at rest (K A0^(3/2)), zero mode excluded.
     check_every : steps of the dynamics between rest checks (the resolution of the durations).
     max_relax_time : time units after which a relaxation is given up (``converged`` False).
-    D : total anchor displacement so far (a resumed run passes its own).
+    adaptive : take adaptive steps (module docstring); False: every step is the simulation's dt.
+    D, clock : total anchor displacement and relaxation clock so far (a resumed run passes its own).
     """
 
     def __init__(self, sim: Simulation, *, delta: float, tol: float = REST_TOL,
-                 check_every: int = CHECK_EVERY, max_relax_time: float = MAX_RELAX_TIME, D: float = 0.0):
+                 check_every: int = CHECK_EVERY, max_relax_time: float = MAX_RELAX_TIME,
+                 adaptive: bool = True, D: float = 0.0, clock: float = 0.0):
         from .dynamics import P_V
 
         if sim.fparams[P_V] != 0.0:
@@ -164,10 +203,13 @@ class QuasistaticDriver:
         self.sim = sim
         self.delta, self.tol = float(delta), float(tol)
         self.check_every = int(check_every)
-        self.max_steps = max(1, int(np.ceil(max_relax_time / sim.dt)))
-        self.D = float(D)
-        sim.record_stride = _NO_RECORD
+        self.max_relax_time = float(max_relax_time)
+        self.adaptive = bool(adaptive)
+        self.D, self.clock = float(D), float(clock)
+        self.dt = sim.dt
         t = sim.tissue
+        self.dt_cap = min(DT_CAP / (t.K + t.Lambda), DT_SPRING / self.kappa)
+        sim.record_stride = _NO_RECORD
         n_side = t.cell_vertices.shape[1]
         V = t.n_vertices
         self._buf = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((t.n_cells, 3)), np.zeros(t.n_cells),
@@ -191,27 +233,52 @@ class QuasistaticDriver:
                           float(t.K), float(t.A0), float(t.Lambda), t.bonds, -1, 0.0, *self._buf)
         return float(np.sqrt(u2))
 
-    def relax(self) -> tuple[int, bool, float, np.ndarray]:
-        """Relax to rest with the dynamics at ``v = 0``; returns (steps, converged, residual, events)."""
+    def step_size(self, u: float) -> float:
+        """The step for the next ``check_every`` steps, at largest vertex speed ``u``."""
+        if not self.adaptive:
+            return self.dt
+        t = self.sim.tissue
+        g = t.geometry
+        l_min = float(shortest_bond(t.vertices, t.bonds, g.kind, g.params))
+        l_T1 = float(self.sim.fparams[P_LT1])
+        bound = min(self.dt_cap, l_min / t.Lambda if t.Lambda > 0 else np.inf)
+        if u > 0:
+            bound = min(bound, (l_min - l_T1) / (SAFETY * 2.0 * self.check_every * u))
+        return max(self.dt, bound)
+
+    def relax(self) -> tuple[float, int, bool, float, np.ndarray, np.ndarray]:
+        """Relax to rest with the dynamics at ``v = 0``.
+
+        Returns (time taken, steps, converged, residual, events (k, 6), their times (k,)).
+        """
         sim = self.sim
         steps = 0
-        events = []
+        elapsed = 0.0
+        events, times = [], []
         n_t1 = int(sim.counters[C_T1])
         release_rigid_mode(sim.tissue, self.kappa)
         u = self.residual()
         quiet = True
-        while not (u < self.tol and quiet) and steps < self.max_steps:
-            k = min(self.check_every, self.max_steps - steps)
-            out = sim.advance(k, active=True)
-            steps += k
-            if len(out.events):
-                events.append(out.events)
-            quiet = int(sim.counters[C_T1]) == n_t1
-            n_t1 = int(sim.counters[C_T1])
-            release_rigid_mode(sim.tissue, self.kappa)
-            u = self.residual()
+        try:
+            while not (u < self.tol and quiet) and elapsed < self.max_relax_time:
+                dt = self.step_size(u)
+                sim.fparams[P_DT] = dt
+                s0 = sim.step
+                out = sim.advance(self.check_every, active=True)
+                if len(out.events):
+                    events.append(out.events)
+                    times.append(self.clock + elapsed + (out.events[:, 0] - s0 + 1) * dt)
+                steps += self.check_every
+                elapsed += self.check_every * dt
+                quiet = int(sim.counters[C_T1]) == n_t1
+                n_t1 = int(sim.counters[C_T1])
+                release_rigid_mode(sim.tissue, self.kappa)
+                u = self.residual()
+        finally:
+            sim.fparams[P_DT] = self.dt
         ev = np.concatenate(events) if events else np.zeros((0, 6), dtype=np.int64)
-        return steps, bool(u < self.tol and quiet), u, ev
+        tt = np.concatenate(times) if times else np.zeros(0)
+        return elapsed, steps, bool(u < self.tol and quiet), u, ev, tt
 
     def load(self, delta: float | None = None) -> LoadStep:
         """One load step: anchors advanced by ``delta`` (default the driver's), then rest."""
@@ -222,8 +289,9 @@ class QuasistaticDriver:
         self.D += d
         F_before = float(t.traction.mean())
         n0 = int(sim.counters[C_T1])
-        steps, ok, u, events = self.relax()
+        elapsed, steps, ok, u, events, times = self.relax()
+        self.clock += elapsed
         n_t1 = int(sim.counters[C_T1]) - n0
         bl = t.bond_lengths().astype(np.float32) if n_t1 > 0 else None
-        return LoadStep(self.D, F_before, float(t.traction.mean()), n_t1, steps * sim.dt, steps, u, ok,
-                        events, bl)
+        return LoadStep(self.D, F_before, float(t.traction.mean()), n_t1, elapsed, steps, u, ok,
+                        events, times, self.clock, bl)

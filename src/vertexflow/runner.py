@@ -160,19 +160,29 @@ class _Recorder:
             self.pending["bond_lengths"].append(bond_length_dataset(chunk.bond_lengths,
                                                                     chunk.bond_length_steps, self.dt))
 
-    def add_load_step(self, step, series_row: np.ndarray, clock: int) -> None:
+    def add_load_step(self, step, series_row: np.ndarray) -> None:
         """One quasistatic load step (``quasistatic.LoadStep``): its ``series_row`` (SERIES_VARS,
-        ``vt`` = D), its row of ``load_steps``, its T1s and, after an avalanche, its bond lengths;
-        ``clock`` is the relaxation clock (steps) at its end."""
+        ``time`` the relaxation clock, ``vt`` = D), its row of ``load_steps``, its T1s and, after
+        an avalanche, its bond lengths."""
         self.pending["series"].append(series_row[None])
         if self.trace is not None:
             self.trace.append(series_row[None, 1:3].copy())
-        self.pending["load_steps"].append(np.concatenate([[clock * self.dt], step.row()])[None])
+        self.pending["load_steps"].append(np.concatenate([[step.clock], step.row()])[None])
         if len(step.events):
-            self.pending["events"].append(events_dataset(step.events, self.dt, 0.0, 1))
+            self.pending["events"].append(events_dataset(step.events, self.dt, 0.0, 1, step.event_times))
         if step.bond_lengths is not None:
             self.pending["bond_lengths"].append(bond_length_dataset(step.bond_lengths[None],
-                                                                    np.array([clock]), self.dt))
+                                                                    np.array([step.clock]), 1.0))
+
+    def last_time(self, out: Path, group: str) -> float:
+        """The ``time`` of the last row of ``group`` in the store (0 when it has none)."""
+        rows = self.writer.rows.get(group, 0)
+        if not rows:
+            return 0.0
+        ds = _read_rows(out / STORE, group, rows)
+        if ds is None:
+            raise RunStoreError(f"the {group} of {out / STORE} cannot be read back; the store is corrupt")
+        return float(np.asarray(ds["time"])[-1])
 
     def flush(self, force: bool = False) -> None:
         if not force and _time.monotonic() - self.last_flush < FLUSH_SECONDS:
@@ -320,6 +330,8 @@ class _Protocol:
         # A quasistatic run counts its driving in load steps of delta (its clock is D).
         self.qs = cfg.quasistatic
         self.driver = None
+        self._qs_clock = 0.0
+        self.n_loaded = done if phase == "drive" else 0
         drive_units = cfg.load_steps if self.qs else cfg.steps
         self.drive_steps = cfg.load_steps(cfg.until) if self.qs else cfg.steps(cfg.duration)
         self.snap_stride = drive_units(cfg.snapshot_every) if cfg.snapshot_every else 0
@@ -343,6 +355,8 @@ class _Protocol:
         """Run clock: -relax .. 0 while relaxing, then the driving time."""
         if self.phase == "relax":
             return -self.cfg.relax + self.sim.step * self.cfg.dt
+        if self.qs:  # the relaxation clock of the load steps
+            return self.driver.clock if self.driver is not None else self._qs_clock
         return self.sim.time
 
     def wall(self) -> float:
@@ -364,8 +378,8 @@ class _Protocol:
             "steady": self.steady_info,
         }
         if self.qs:
-            status["displacement"] = 0.0 if relaxing else self.done * self.cfg.delta
-            status["load_steps"] = 0 if relaxing else self.done
+            status["displacement"] = self.n_loaded * self.cfg.delta
+            status["load_steps"] = self.n_loaded
         write_toml(self.out / STATUS_FILE, {"status": status})
 
     def checkpoint(self, state: str = "running", reason: str | None = None) -> None:
@@ -374,7 +388,7 @@ class _Protocol:
         ck = Checkpoint(self.sim.get_state(), self.phase, self.done, self.relax_t1, self.rec.rows,
                         self.cfg.model_dump(), self.wall(), __version__)
         ckpt_mod.save(self.out, ck)
-        self.checkpoint_time = ck.time
+        self.checkpoint_time = self.time if self.qs and self.phase != "relax" else ck.time
         self.write_status(state, reason)
         self.last_checkpoint = _time.monotonic()
 
@@ -418,7 +432,7 @@ class _Protocol:
         return done
 
     def _finish_drive(self) -> None:
-        self.rec.snapshot(self.sim.tissue, self.sim.time)
+        self.rec.snapshot(self.sim.tissue, self.time)
         self.phase, self.done = "done", 0
 
     def run(self) -> None:
@@ -492,7 +506,7 @@ class _Protocol:
             elif not relax and self.steady and self.done % self.steady_stride == 0 and self._steady_enough():
                 self._finish_drive()
             elif not relax and self.snap_stride and self.done % self.snap_stride == 0:
-                self.rec.snapshot(sim.tissue, sim.time)
+                self.rec.snapshot(sim.tissue, self.time)
             if _time.monotonic() - self.last_checkpoint >= self.checkpoint_every:
                 self.checkpoint()
             else:
@@ -505,14 +519,17 @@ class _Protocol:
 
         cfg, sim = self.cfg, self.sim
         if self.driver is None:
-            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol)
+            # The relaxation clock goes on from the last load step written (a resumed run).
+            clock = self.rec.last_time(self.out, "load_steps") if self.done else 0.0
+            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol, clock=clock)
         # D from the count, not a running sum: a resumed run continues bit for bit.
         self.driver.D = self.done * cfg.delta
         step = self.driver.load()
         self.done += 1
+        self.n_loaded = self.done
         W, _, speed = sim.sample()
-        row = np.array([sim.time, step.D, step.F_after, W, float(sim.counters[0]), speed])
-        self.rec.add_load_step(step, row, sim.step)
+        row = np.array([step.clock, step.D, step.F_after, W, float(sim.counters[0]), speed])
+        self.rec.add_load_step(step, row)
 
     # -- signals ---------------------------------------------------------------------------------
     @contextmanager
@@ -704,6 +721,8 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
         proto.write_status("running", f"resumed from the checkpoint at t = {ck.time:.6g}")
         try:
             proto.rec = _Recorder(out, cfg.dt, rows=ck.rows)
+            if proto.qs and ck.phase == "drive":
+                proto._qs_clock = proto.checkpoint_time = proto.rec.last_time(out, "load_steps")
         except RunStoreError as err:
             proto.write_status("failed", str(err))
             raise

@@ -197,9 +197,17 @@ def run_name(varied: dict) -> str:
 
 # --- cost -------------------------------------------------------------------------------------
 
+#: Time units a quasistatic load step takes to come to rest, for the cost estimate (measured
+#: between 50 and 170 at N = 30 to 100, docs/quasistatic.md).
+QS_RELAX_TIME = 120.0
+
+
 def cell_steps(cfg: RunConfig) -> float:
-    """Cells times steps of a run (relaxation and driving): what its cost is proportional to."""
-    return cfg.n_cells * (cfg.relax + cfg.duration) / cfg.dt
+    """Cells times steps of a run (relaxation and driving): what its cost is proportional to.
+
+    A quasistatic run counts ``QS_RELAX_TIME`` per load step, a typical relaxation."""
+    drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME if cfg.quasistatic else cfg.duration
+    return cfg.n_cells * (cfg.relax + drive) / cfg.dt
 
 
 _CALIBRATION: dict[str, float] = {}

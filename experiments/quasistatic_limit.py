@@ -1,0 +1,115 @@
+"""The quasistatic limit against slow driving: P(S), tau, z/d_f, <F> and the cost per avalanche.
+
+    vertexflow sweep experiments/quasistatic_limit.toml --out study-qs
+    python experiments/quasistatic_limit.py study-qs            # -> study-qs/limit/
+
+Each protocol (the quasistatic driver at each ``delta``, driven runs at each ``v``) is analysed
+on its own by the standard pipeline (``analysis.report.analyze_runs``): steady state by the
+usual rule, ``delta_t`` from the scan for driven runs, none for the quasistatic ones. Writes
+``limit.md`` (the table), ``limit.json`` and ``size_distributions.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def protocol(run) -> tuple[str, float]:
+    cfg = run.config
+    if cfg.get("driver", "driven") == "quasistatic":
+        return "quasistatic", float(cfg["delta"])
+    return "driven", float(cfg["v"])
+
+
+def analyse(study: Path, n_boot: int = 200) -> list[dict]:
+    from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
+    from vertexflow.io import open_run
+
+    groups: dict[tuple[str, float], list] = {}
+    for d in sorted((study / "runs").iterdir()):
+        run = open_run(d)
+        if run.status.get("status", {}).get("finished"):
+            groups.setdefault(protocol(run), []).append(run)
+    rows = []
+    for key in sorted(groups, key=lambda k: (k[0] != "quasistatic", -k[1])):
+        runs = groups[key]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rep = analyze_runs([run_data_from_run(r) for r in runs], AnalysisOptions(n_boot=n_boot))
+        av = next(iter(rep.objects["avalanches"].values())).results
+        flow = rep.tables["flow_points"].iloc[0]
+        wall = sum(float(r.status["status"].get("wall_seconds", math.nan)) for r in runs)
+        row = dict(protocol=key[0], param=key[1], n_runs=len(runs), n_avalanches=av.n_avalanches,
+                   F_mean=float(flow.F_mean), F_err=float(flow.F_err), core_seconds=wall,
+                   s_per_avalanche=wall / av.n_avalanches if av.n_avalanches else math.nan,
+                   dt_sample=rep.choices.get("dt_sample"), sizes=av.sizes.tolist())
+        for name in ("tau", "z_over_df"):
+            got = rep.get(name)
+            row[name], row[name + "_err"] = got if got is not None else (math.nan, math.nan)
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| protocol | runs | avalanches | <F> | tau | z/d_f | delta_t | core s per avalanche |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        what = f"quasistatic, delta = {r['param']:g}" if r["protocol"] == "quasistatic" else f"v = {r['param']:g}"
+        dt = "none" if r["protocol"] == "quasistatic" else f"{r['dt_sample']:.3g}"
+        lines.append(f"| {what} | {r['n_runs']} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
+                     f"{r['tau']:.2f} ± {r['tau_err']:.2f} | {r['z_over_df']:.2f} ± {r['z_over_df_err']:.2f} | "
+                     f"{dt} | {r['s_per_avalanche']:.3g} |")
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.5, 3.5))
+    for r in rows:
+        S = np.asarray(r["sizes"])
+        S = S[S > 0]
+        if len(S) < 5:
+            continue
+        edges = np.geomspace(S.min(), S.max() * 1.0001, 12)
+        h, _ = np.histogram(S, edges)
+        mid = np.sqrt(edges[1:] * edges[:-1])
+        dens = h / np.diff(edges) / len(S)
+        ok = h > 0
+        label = f"qs, delta={r['param']:g}" if r["protocol"] == "quasistatic" else f"v={r['param']:g}"
+        ax.loglog(mid[ok], dens[ok], "o-" if r["protocol"] == "quasistatic" else ".--", ms=3, lw=0.8, label=label)
+    ax.set_xlabel("S")
+    ax.set_ylabel("P(S)")
+    ax.legend(fontsize="x-small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1:
+        print(__doc__)
+        return 2
+    study = Path(argv[0])
+    out = study / "limit"
+    out.mkdir(exist_ok=True)
+    rows = analyse(study)
+    (out / "limit.json").write_text(json.dumps(rows, indent=1))
+    md = table(rows)
+    (out / "limit.md").write_text(md + "\n")
+    figure(rows, out / "size_distributions.png")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
