@@ -40,7 +40,9 @@ def test_same_config_and_seed_reproduce_the_run(tmp_path):
 
 @pytest.mark.parametrize("args,words", [
     (["--cells", "-4"], "n_cells"), (["--kappa", "0"], "kappa"), (["--dt", "1.0"], "dt"),
-    (["--l-t1", "-1"], "l_T1"),
+    (["--l-t1", "-1"], "l_T1"), (["--driver", "static"], "driver"),
+    (["--driver", "quasistatic", "--delta", "0.02", "--rest-tol", "0.01"], "rest_tol"),
+    (["--driver", "quasistatic", "--delta", "5", "--until", "2"], "delta"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, words):
     out = tmp_path / "bad"

@@ -142,11 +142,11 @@ def test_adaptive_steps_reach_the_same_rest_in_fewer_steps(sphere_rest):
                          sim.tissue.vertices.copy(), steps)
     F0, n0, X0, s0 = out[False]
     F1, n1, X1, s1 = out[True]
-    np.testing.assert_allclose(F1, F0, rtol=1e-4)
+    np.testing.assert_allclose(F1, F0, rtol=1e-5)
     assert np.abs(X1 - X0).max() < 1e-4
-    assert n1 < n0 / 3, (n1, n0)
+    assert n1 < n0 / 5, (n1, n0)
     # The relaxation times are the model's time either way (to the rest tolerance).
-    np.testing.assert_allclose([s.relax_time for s in s1], [s.relax_time for s in s0], rtol=0.25)
+    np.testing.assert_allclose([s.relax_time for s in s1], [s.relax_time for s in s0], rtol=0.02)
 
 
 def test_bad_driver_arguments_are_refused(sphere_rest):
