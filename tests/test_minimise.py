@@ -93,3 +93,24 @@ def test_relaxation_stops_on_a_collapsing_bond_and_refuses_bad_steps(network):
         mn.Relaxation(t, dt=0.05, dt_max=0.01)
     with pytest.raises(ValueError, match="method"):
         mn.Relaxation(t, method="lbfgs")
+
+
+def test_minimise_goes_through_t1s_to_rest_and_fire_needs_far_fewer_steps():
+    from vertexflow.energy import energy
+    from vertexflow.mesh import validate
+    from vertexflow.minimise import minimise
+
+    t = vf.sphere_tissue(60, 2, points="voronoi")  # plain Voronoi cells: short bonds collapse
+    got = {m: minimise(t, method=m, tol=1e-6, max_steps=2_000_000, l_T1=0.01) for m in ("fire", "overdamped")}
+    for m, r in got.items():
+        assert r.converged, m
+        assert len(r.t1) >= 3, m
+        validate(r.tissue)
+        assert r.tissue.bond_lengths().min() >= 0.01
+        assert mn.residual(r.tissue) < 1e-6
+    assert t.bond_lengths().min() < 0.03  # the input is untouched
+    f, o = got["fire"], got["overdamped"]
+    assert f.steps * 10 < o.steps
+    # Different paths may flip different bonds late on: the minima differ, but not by much.
+    assert energy(f.tissue) == pytest.approx(energy(o.tissue), rel=0.01)
+    assert f.t1[0] == o.t1[0]

@@ -28,10 +28,15 @@ Two relaxations, the same force and the same stopping rule (the largest ``|u_m|`
   plane. Its constants are the published defaults: ``N_DELAY = 5``, ``F_INC = 1.1``,
   ``F_DEC = 0.5``, ``ALPHA_START = 0.1``, ``F_ALPHA = 0.99``.
 
-Neither makes T1 transitions: both stop when a bond falls below ``l_T1`` and say which.
+``Relaxation`` makes no T1 transitions: both stop when a bond falls below ``l_T1`` and say
+which. ``minimise`` goes on through them: each bond that falls below ``l_T1`` is flipped by the
+T1 code of the dynamics (``topology.t1``, new bond ``t1_ratio l_T1``, the same refusals), and
+the relaxation restarts from rest on the new network, until the network is at rest.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -332,3 +337,58 @@ class Relaxation:
         else:
             s, st, b, u = relax_overdamped(*args, self.dt, self.tol, self.max_steps, self.l_T1, *self._buf)
         return int(s), int(st), int(b), float(u)
+
+
+@dataclass
+class Minimum:
+    """What ``minimise`` reached.
+
+    tissue : the network at the end (a copy; positions, topology and polarities changed).
+    status : ``CONVERGED``, ``NOT_CONVERGED``, or ``REFUSED`` (a collapsing bond whose T1 the
+    rules refuse, named in ``refused``). steps : relaxation steps (force evaluations).
+    residual : largest tangential force at the end. t1 : the flipped bonds, in order.
+    """
+
+    tissue: object
+    status: int
+    steps: int
+    residual: float
+    t1: list[int] = field(default_factory=list)
+    refused: int = -1
+
+    @property
+    def converged(self) -> bool:
+        return self.status == CONVERGED
+
+
+REFUSED = 4
+STATUS[REFUSED] = "a collapsing bond's T1 was refused"
+
+
+def minimise(tissue, *, method: str = "fire", dt: float = 0.02, dt_max: float = 0.1, tol: float = 1e-5,
+             max_steps: int = 100_000, l_T1: float = 0.002, t1_ratio: float = 1.25, max_t1: int = 10_000) -> Minimum:
+    """Relax ``tissue`` with frozen tractions to rest, with T1s (the tissue itself is not changed).
+
+    ``method``, ``dt``, ``dt_max``, ``tol``: as ``Relaxation``; ``max_steps`` bounds all
+    relaxation steps together and ``max_t1`` the flips. A bond shorter than ``l_T1`` is flipped
+    (``topology.t1``, new length ``t1_ratio l_T1``) and the relaxation restarts from rest.
+    """
+    from .errors import TopologyError
+    from .topology import t1
+
+    t = tissue.copy()
+    relax = Relaxation(t, method=method, dt=dt, dt_max=dt_max, tol=tol, max_steps=max_steps, l_T1=l_T1)
+    steps, flipped = 0, []
+    while True:
+        relax.max_steps = max_steps - steps
+        s, status, bond, u = relax(t.vertices)
+        steps += s
+        if status in (CONVERGED, NOT_CONVERGED) or steps >= max_steps:
+            return Minimum(t, status if status == CONVERGED else NOT_CONVERGED, steps, u, flipped)
+        if len(flipped) >= max_t1:
+            return Minimum(t, NOT_CONVERGED, steps, u, flipped)
+        try:
+            t1(t, bond, t1_ratio * l_T1)
+        except TopologyError:
+            return Minimum(t, REFUSED, steps, u, flipped, refused=bond)
+        flipped.append(bond)
