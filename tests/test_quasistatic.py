@@ -250,14 +250,18 @@ def test_analyze_takes_the_quasistatic_avalanches_without_a_delta_t_scan(qs_run)
 
 
 @pytest.mark.slow
-def test_invariants_hold_after_a_thousand_quasistatic_steps_with_t1s(tmp_path):
+def test_invariants_hold_after_hundreds_of_quasistatic_steps_through_yielding(tmp_path):
+    # 500 load steps through the elastic rise, the first avalanches and yielding (a few
+    # minutes; a thousand took twice that).
     out = tmp_path / "soak"
-    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.1, Lambda=0.2, delta=0.02, until=20.0,
-                      relax=20.0, seed=7, snapshot_every=2.0)
+    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.05, Lambda=0.1, dt=0.02, delta=0.01, until=5.0,
+                      rest_tol=5e-5, relax=20.0, seed=7, snapshot_every=0.5)
     run_simulation(cfg, out, check_every=100)  # the full validator every 100 load steps
     r = open_run(out)
-    assert len(r.load_steps["D"]) == 1000
-    assert int((r.load_steps["n_t1"].values > 0).sum()) >= 20
+    ls = r.load_steps
+    assert len(ls["D"]) == 500
+    assert int(ls["n_t1"].values.sum()) >= 10 and int((ls["n_t1"].values > 0).sum()) >= 5
+    assert r.n_snapshots == 11
     for i in range(r.n_snapshots):
         t = r.state(i)
         validate(t)
@@ -265,6 +269,8 @@ def test_invariants_hold_after_a_thousand_quasistatic_steps_with_t1s(tmp_path):
         assert t.n_vertices - t.n_bonds + t.n_cells == 2
         np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, atol=1e-9)
         assert np.all(t.signed_areas() > 0)
+        assert t.bond_lengths().min() > 0
+
 
 
 def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_avalanches(qs_run):
