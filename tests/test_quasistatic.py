@@ -149,6 +149,22 @@ def test_adaptive_steps_reach_the_same_rest_in_fewer_steps(sphere_rest):
     np.testing.assert_allclose([s.relax_time for s in s1], [s.relax_time for s in s0], rtol=0.02)
 
 
+def test_adaptive_steps_fall_back_to_the_safe_t1_bound_near_a_collapsing_bond(sphere_rest):
+    # At the engine's limit dt = l_T1 / Lambda a collapsing bond can stall just above l_T1 at
+    # v = 0; near a bond at the threshold the step is the safe l_T1 / (2 Lambda) instead.
+    sim = Simulation(sphere_rest, kappa=KAPPA, v=0.0, dt=0.02, l_T1=0.002)
+    qs = QuasistaticDriver(sim, delta=0.01)
+    assert qs.dt_floor == pytest.approx(0.01)
+    t = sim.tissue
+    i, j = t.bonds[0]
+    e = t.geometry.displacement(t.vertices[i], t.vertices[j])
+    t.vertices[j] = t.geometry.put_back(t.vertices[i] + e * (0.0021 / np.linalg.norm(e)))
+    assert qs.step_size(0.02) == pytest.approx(0.01)
+    assert qs.step_size(0.0) == pytest.approx(0.0105, rel=0.01)  # l_min / (2 Lambda) caps it
+    assert QuasistaticDriver(Simulation(sphere_rest, kappa=KAPPA, v=0.0, dt=0.005, l_T1=0.002),
+                             delta=0.01).dt_floor == pytest.approx(0.005)
+
+
 def test_bad_driver_arguments_are_refused(sphere_rest):
     driven = Simulation(sphere_rest, kappa=KAPPA, v=1e-3, dt=0.02, l_T1=0.002)
     with pytest.raises(ValueError, match="v = 0"):
@@ -168,7 +184,9 @@ def test_quasistatic_config_is_checked():
     with pytest.raises(vf.ConfigError, match="driver"):
         make_config(driver="static")
     cfg = make_config(driver="quasistatic", delta=0.02).resolved()
-    assert cfg.rest_tol == pytest.approx(0.01 * 0.02 / 100)
+    assert cfg.rest_tol == pytest.approx(0.01 * 0.02 / 100) and cfg.rest_max_time == 5000.0
+    with pytest.raises(vf.ConfigError, match="rest_max_time"):
+        make_config(driver="quasistatic", rest_max_time=0.0)
 
 
 # Yields (its first avalanche) at D = 0.95, within about ten seconds.

@@ -30,7 +30,7 @@ FLAGS = {
     "conventions": "conventions", "polarity_transport": "polarity_transport", "points": "initial_points",
     "lloyd_steps": "lloyd_steps", "initial": "initial_file", "initial_format": "initial_format",
     "steady_window": "steady_window", "steady_avalanches": "steady_avalanches",
-    "driver": "driver", "delta": "delta", "rest_tol": "rest_tol",
+    "driver": "driver", "delta": "delta", "rest_tol": "rest_tol", "rest_max_time": "rest_max_time",
 }
 
 
@@ -178,6 +178,8 @@ def run(
     delta: Optional[float] = typer.Option(None, "--delta", help="Quasistatic anchor advance per load step [0.02]."),
     rest_tol: Optional[float] = typer.Option(None, "--rest-tol", help="Quasistatic rest: largest tangential vertex "
                                              "force [kappa delta / 100]."),
+    rest_max_time: Optional[float] = typer.Option(None, "--rest-max-time", help="Quasistatic: longest relaxation of "
+                                                  "one load step before it is recorded as not at rest [5000]."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),

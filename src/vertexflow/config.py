@@ -101,7 +101,8 @@ class RunConfig(BaseModel):
     Driver: ``driver`` ``driven`` (default: anchors dragged at speed ``v``) or ``quasistatic``
     (``vertexflow.quasistatic``: every anchor advanced by ``delta`` per load step, then the
     tissue relaxed at ``v = 0`` until its largest tangential vertex force is below ``rest_tol``,
-    default ``kappa delta / 100``). A quasistatic run is driven to the total anchor displacement
+    default ``kappa delta / 100``, or for at most ``rest_max_time`` time units, default 5000,
+    after which the load step is recorded as not at rest). A quasistatic run is driven to the total anchor displacement
     ``D = until`` and ignores ``v`` and ``record_every`` (one sample per load step);
     ``snapshot_every`` and ``steady_window`` are then displacements ``D``, like ``until``.
 
@@ -139,6 +140,7 @@ class RunConfig(BaseModel):
     driver: Literal["driven", "quasistatic"] = "driven"
     delta: float = Field(0.02, gt=0.0, le=1.0)
     rest_tol: float | None = Field(None, gt=0.0)
+    rest_max_time: float = Field(5000.0, gt=0.0, le=1e7)
 
     @model_validator(mode="before")
     @classmethod

@@ -34,14 +34,17 @@ dynamics.
 **Adaptive steps.** Most of a relaxation is the slow creep of soft modes, at speeds far below
 those the step ``dt`` is chosen for. Each stretch of ``check_every`` steps therefore takes
 
-    dt_k = max(dt, min(DT_CAP / (K + Lambda), DT_SPRING / kappa, l_min / Lambda,
+    dt_k = max(dt', min(DT_CAP / (K + Lambda), DT_SPRING / kappa, l_min / (2 Lambda),
                        (l_min - l_T1) / (SAFETY * 2 check_every u)))
 
 with ``u`` the largest vertex speed and ``l_min`` the shortest bond at its start: no bond can
 shorten by more than a quarter of its distance to ``l_T1`` within the stretch unless the
-speeds grow fourfold, and ``Lambda dt_k <= l_min`` is the T1 bound with the bond's own length.
-Near a T1 it falls back to the run's ``dt``, which obeys the bound with ``l_T1`` itself. The
-clock adds up the steps actually taken.
+speeds grow fourfold, and ``2 Lambda dt_k <= l_min`` is the safe T1 bound with the bond's own
+length (``dt' = min(dt, l_T1 / (2 Lambda))``, below).
+Near a T1 it falls back to the run's ``dt``, or to the safe T1 bound ``l_T1 / (2 Lambda)``
+where that is smaller: at the engine's limit ``dt = l_T1 / Lambda`` a collapsing bond can step
+through zero length and stall just above ``l_T1`` for ever at ``v = 0``. The clock adds up
+the steps actually taken.
 """
 
 from __future__ import annotations
@@ -208,6 +211,11 @@ class QuasistaticDriver:
         self.D, self.clock = float(D), float(clock)
         self.dt = sim.dt
         t = sim.tissue
+        # The floor of the adaptive steps: the run's dt, within the safe T1 bound. At the
+        # engine's limit dt = l_T1 / Lambda a collapsing bond can step through zero length and
+        # stall just above l_T1 (measured: u = 0.019 for ever, a bond at 0.0021, dt = 0.02);
+        # driving breaks such a stall, relaxation at v = 0 does not.
+        self.dt_floor = min(self.dt, 0.5 * float(sim.fparams[P_LT1]) / t.Lambda) if t.Lambda > 0 else self.dt
         self.dt_cap = min(DT_CAP / (t.K + t.Lambda), DT_SPRING / self.kappa)
         sim.record_stride = _NO_RECORD
         n_side = t.cell_vertices.shape[1]
@@ -241,10 +249,10 @@ class QuasistaticDriver:
         g = t.geometry
         l_min = float(shortest_bond(t.vertices, t.bonds, g.kind, g.params))
         l_T1 = float(self.sim.fparams[P_LT1])
-        bound = min(self.dt_cap, l_min / t.Lambda if t.Lambda > 0 else np.inf)
+        bound = min(self.dt_cap, 0.5 * l_min / t.Lambda if t.Lambda > 0 else np.inf)
         if u > 0:
             bound = min(bound, (l_min - l_T1) / (SAFETY * 2.0 * self.check_every * u))
-        return max(self.dt, bound)
+        return max(self.dt_floor, bound)
 
     def relax(self) -> tuple[float, int, bool, float, np.ndarray, np.ndarray]:
         """Relax to rest with the dynamics at ``v = 0``.

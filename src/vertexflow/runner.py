@@ -521,7 +521,8 @@ class _Protocol:
         if self.driver is None:
             # The relaxation clock goes on from the last load step written (a resumed run).
             clock = self.rec.last_time(self.out, "load_steps") if self.done else 0.0
-            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol, clock=clock)
+            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol, clock=clock,
+                                            max_relax_time=cfg.rest_max_time)
         # D from the count, not a running sum: a resumed run continues bit for bit.
         self.driver.D = self.done * cfg.delta
         step = self.driver.load()
