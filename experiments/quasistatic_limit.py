@@ -2,6 +2,8 @@
 
     vertexflow sweep experiments/quasistatic_limit.toml --out study-qs
     python experiments/quasistatic_limit.py study-qs            # -> study-qs/limit/
+    python experiments/quasistatic_limit.py study-qs --partial  # runs not yet finished too
+    python experiments/quasistatic_limit.py study-a study-b     # several study directories
 
 Each protocol (the quasistatic driver at each ``delta``, driven runs at each ``v``) is analysed
 on its own by the standard pipeline (``analysis.report.analyze_runs``): steady state by the
@@ -27,14 +29,15 @@ def protocol(run) -> tuple[str, float]:
     return "driven", float(cfg["v"])
 
 
-def analyse(study: Path, n_boot: int = 200) -> list[dict]:
+def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]:
     from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
     from vertexflow.io import open_run
 
     groups: dict[tuple[str, float], list] = {}
     for d in sorted((study / "runs").iterdir()):
         run = open_run(d)
-        if run.status.get("status", {}).get("finished"):
+        state = run.status.get("status", {}).get("state")
+        if state == "finished" or (partial and state in ("running", "stopped", "interrupted")):
             groups.setdefault(protocol(run), []).append(run)
     rows = []
     for key in sorted(groups, key=lambda k: (k[0] != "quasistatic", -k[1])):
@@ -45,7 +48,8 @@ def analyse(study: Path, n_boot: int = 200) -> list[dict]:
         av = next(iter(rep.objects["avalanches"].values())).results
         flow = rep.tables["flow_points"].iloc[0]
         wall = sum(float(r.status["status"].get("wall_seconds", math.nan)) for r in runs)
-        row = dict(protocol=key[0], param=key[1], n_runs=len(runs), n_avalanches=av.n_avalanches,
+        reach = min(float(r.series["vt"].values[-1]) for r in runs)
+        row = dict(protocol=key[0], param=key[1], n_runs=len(runs), n_avalanches=av.n_avalanches, reach=reach,
                    F_mean=float(flow.F_mean), F_err=float(flow.F_err), core_seconds=wall,
                    s_per_avalanche=wall / av.n_avalanches if av.n_avalanches else math.nan,
                    dt_sample=rep.choices.get("dt_sample"), sizes=av.sizes.tolist())
@@ -57,12 +61,12 @@ def analyse(study: Path, n_boot: int = 200) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| protocol | runs | avalanches | <F> | tau | z/d_f | delta_t | core s per avalanche |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| protocol | runs | reached v t (D) | avalanches | <F> | tau | z/d_f | delta_t | core s per avalanche |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         what = f"quasistatic, delta = {r['param']:g}" if r["protocol"] == "quasistatic" else f"v = {r['param']:g}"
         dt = "none" if r["protocol"] == "quasistatic" else f"{r['dt_sample']:.3g}"
-        lines.append(f"| {what} | {r['n_runs']} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
+        lines.append(f"| {what} | {r['n_runs']} | {r['reach']:.0f} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
                      f"{r['tau']:.2f} ± {r['tau_err']:.2f} | {r['z_over_df']:.2f} ± {r['z_over_df_err']:.2f} | "
                      f"{dt} | {r['s_per_avalanche']:.3g} |")
     return "\n".join(lines)
@@ -96,13 +100,14 @@ def figure(rows: list[dict], path: Path) -> None:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 1:
+    partial = "--partial" in argv
+    args = [a for a in argv if a != "--partial"]
+    if len(args) < 1:
         print(__doc__)
         return 2
-    study = Path(argv[0])
-    out = study / "limit"
+    rows = [r for study in args for r in analyse(Path(study), partial=partial)]
+    out = Path(args[0]) / "limit"
     out.mkdir(exist_ok=True)
-    rows = analyse(study)
     (out / "limit.json").write_text(json.dumps(rows, indent=1))
     md = table(rows)
     (out / "limit.md").write_text(md + "\n")
