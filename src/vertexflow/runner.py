@@ -519,9 +519,8 @@ class _Protocol:
 
         cfg, sim = self.cfg, self.sim
         if self.driver is None:
-            # The relaxation clock goes on from the last load step written (a resumed run).
-            clock = self.rec.last_time(self.out, "load_steps") if self.done else 0.0
-            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol, clock=clock,
+            # The relaxation clock goes on from where it stood (``resume_run`` reads it back).
+            self.driver = QuasistaticDriver(sim, delta=cfg.delta, tol=cfg.rest_tol, clock=self._qs_clock,
                                             max_relax_time=cfg.rest_max_time)
         # D from the count, not a running sum: a resumed run continues bit for bit.
         self.driver.D = self.done * cfg.delta
@@ -723,6 +722,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
         try:
             proto.rec = _Recorder(out, cfg.dt, rows=ck.rows)
             if proto.qs and ck.phase == "drive":
+                # The relaxation clock: the time of the last load step the checkpoint kept.
                 proto._qs_clock = proto.checkpoint_time = proto.rec.last_time(out, "load_steps")
         except RunStoreError as err:
             proto.write_status("failed", str(err))
