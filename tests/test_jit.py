@@ -20,7 +20,14 @@ print(hashlib.sha256(sim.tissue.vertices.tobytes() + sim.tissue.traction.tobytes
 
 
 def _run(cache, **env):
-    e = {**os.environ, "NUMBA_CACHE_DIR": str(cache), **env}
+    return _run_env({**os.environ, "NUMBA_CACHE_DIR": str(cache), **env})
+
+
+def _run_default():
+    return _run_env(dict(os.environ))
+
+
+def _run_env(e):
     e.pop("VERTEXFLOW_WARMING", None)
     r = subprocess.run([sys.executable, "-c", SCRIPT], env=e, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr
@@ -32,18 +39,20 @@ def _run(cache, **env):
 def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     # Under fast-math, code compiled in the running process rounds differently from the same
     # kernels loaded from the cache; the first process fills the cache in a subprocess, so it
-    # runs the cached code too, and gives what every later process gives.
-    cache = tmp_path / "cache"
-    first = _run(cache)
-    assert any(p.name.startswith(".complete-") for p in cache.iterdir())
-    assert _run(cache) == first
-    # Another installation of the same sources (a fresh virtual environment, as in CI) has its
-    # own entries in the cache: it fills them in a subprocess too, and runs the same code.
+    # runs the cached code too, and gives what every later process gives. The reference is
+    # this installation with its usual cache (complete after the suite: a load, no compile).
     import shutil
 
     import vertexflow
 
+    reference = _run_default()
+    # Another installation of the same sources (a fresh virtual environment, as in CI), with an
+    # empty cache: it fills its own entries in a subprocess, and runs the same code.
+    cache = tmp_path / "cache"
     copy = tmp_path / "install"
     shutil.copytree(Path(vertexflow.__file__).parent, copy / "vertexflow")
-    assert _run(cache, PYTHONPATH=str(copy)) == first
-    assert sum(p.name.startswith(".complete-") for p in cache.iterdir()) == 2
+    assert _run(cache, PYTHONPATH=str(copy)) == reference
+    assert sum(p.name.startswith(".complete-") for p in cache.iterdir()) == 1
+    # A second process of that installation loads what the first one filled.
+    assert _run(cache, PYTHONPATH=str(copy)) == reference
+    assert sum(p.name.startswith(".complete-") for p in cache.iterdir()) == 1

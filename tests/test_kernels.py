@@ -94,7 +94,7 @@ def _fast_step(t, dt, kappa, v, active, rot=1.0):
     V = t.n_vertices
     fp = FastPath(t, dt, kappa, v)
     pol, tr = t.polarity.copy(), t.traction.copy()
-    bad, _ = fp.cell_pass(X, pol, tr, active, False)
+    bad, _, _ = fp.cell_pass(X, pol, tr, active, False)
     assert bad == -1
     F = fp.forces()
     X_old = np.zeros((V, 3))
@@ -255,10 +255,12 @@ def test_cell_pass_forces_and_short_bonds_after_flips(tissues, which):
     assert len(set(sides)) >= 3 and (fp.batches[:fp.nb, 1] < kn.BATCH).any()
     # Every vertex has three corners, each corner of a real lane belongs to one vertex.
     assert len(np.unique(fp.vslot)) == 3 * t.n_vertices
-    bad, n_short = fp.cell_pass(t.vertices.copy(), t.polarity.copy(), t.traction.copy(), True,
-                                False)
+    bad, n_short, l2min = fp.cell_pass(t.vertices.copy(), t.polarity.copy(), t.traction.copy(), True,
+                                       False)
     assert bad == -1
     assert n_short == 2 * np.count_nonzero(lengths < l_short)  # each bond seen by two cells
+    # The shortest bond, as the adaptive step needs it (edges from the centred corners: rounding).
+    assert np.sqrt(l2min) == pytest.approx(lengths.min(), rel=1e-9)
     F = fp.forces()
     assert np.abs(F - ref).max() <= 1e-12 * np.abs(ref).max()
 

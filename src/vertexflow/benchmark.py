@@ -119,3 +119,35 @@ def format_table(rows: list[dict]) -> str:
         how = "already loaded" if hit is None else ("cache hit" if hit else "compiled")
         lines.append(f"JIT warm-up (first call): {rows[0]['jit_warmup_s']:.2f} s ({how})")
     return "\n".join(lines)
+
+
+def bench_protocol(n_cells: int = 200, v: float = 2e-4, until: float = 2.0, seed: int = 1,
+                   relax: float = 100.0) -> list[dict]:
+    """Core time of one short slow-driving run at fixed and at adaptive steps, side by side.
+
+    The run of the paper's protocol in small: a regularised (Lloyd) sphere of ``n_cells``,
+    MODEL.md's parameters (kappa = 0.01, Lambda = 0.1, l_T1 = 0.002, dt = 0.01), relaxed once
+    for ``relax`` time units, then driven at ``v`` to ``v t = until`` from that same state with
+    ``dt_mode`` fixed and adaptive (default cap). Returns one dict per mode: ``mode``,
+    ``core_s`` (CPU time of the stepping thread), ``steps`` (base steps), ``moves`` (steps
+    taken), ``n_t1``, ``F_end``, and ``speedup`` (fixed core time over this one).
+    """
+    from .config import adaptive_dt_cap
+
+    dt, lam, kappa = 0.01, 0.1, 0.01
+    base = Simulation(sphere_tissue(n_cells, seed, points="lloyd"), kappa=kappa, v=v, dt=dt, l_T1=0.002)
+    base.advance(int(round(relax / dt)), active=False)
+    n_steps = int(round(until / v / dt))
+    rows = []
+    for mode, cap in (("fixed", None), ("adaptive", adaptive_dt_cap(lam, kappa))):
+        sim = Simulation(base.tissue, kappa=kappa, v=v, dt=dt, l_T1=0.002, record_stride=100, dt_cap=cap)
+        sim.advance(1)  # the JIT is not what is timed
+        t0 = time.thread_time()
+        sim.advance(n_steps)
+        core = time.thread_time() - t0
+        rows.append(dict(mode=mode, n_cells=int(n_cells), v=v, until=until, core_s=core, steps=n_steps,
+                         moves=int(sim.counters[dyn.C_MOVES]) - 1, n_t1=int(sim.counters[dyn.C_T1]),
+                         F_end=float(sim.tissue.traction.mean())))
+    for r in rows:
+        r["speedup"] = rows[0]["core_s"] / r["core_s"]
+    return rows

@@ -31,6 +31,7 @@ FLAGS = {
     "lloyd_steps": "lloyd_steps", "initial": "initial_file", "initial_format": "initial_format",
     "steady_window": "steady_window", "steady_avalanches": "steady_avalanches",
     "driver": "driver", "delta": "delta", "rest_tol": "rest_tol", "rest_max_time": "rest_max_time",
+    "dt_mode": "dt_mode", "dt_cap": "dt_cap",
 }
 
 
@@ -59,13 +60,13 @@ def _progress_bar(quiet: bool):
     progress = Progress(
         TextColumn("[bold]{task.fields[phase]:<5}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
         TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-        TextColumn("v t = {task.fields[vt]:.4g}  F = {task.fields[F]:.5g}  T1s = {task.fields[n_t1]}"),
+        TextColumn("{task.fields[xlabel]} = {task.fields[vt]:.4g}  F = {task.fields[F]:.5g}  T1s = {task.fields[n_t1]}"),
         console=err_console, transient=False)
     tasks = {}
 
     def update(phase, done, total, info):
         if phase not in tasks:
-            tasks[phase] = progress.add_task(phase, total=total, phase=phase, vt=0.0, F=0.0, n_t1=0)
+            tasks[phase] = progress.add_task(phase, total=total, phase=phase, vt=0.0, F=0.0, n_t1=0, xlabel="v t")
         progress.update(tasks[phase], completed=done, total=total, **info)
 
     return progress, update
@@ -150,7 +151,11 @@ def run(
     lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [0.1]."),
     kappa: Optional[float] = typer.Option(None, "--kappa", help="Traction spring stiffness kappa [0.01]."),
     v: Optional[float] = typer.Option(None, "--v", help="Anchor speed v [1e-3]."),
-    dt: Optional[float] = typer.Option(None, "--dt", help="Time step [0.01]."),
+    dt: Optional[float] = typer.Option(None, "--dt", help="Time step [0.01]; with --dt-mode adaptive the smallest step."),
+    dt_mode: Optional[str] = typer.Option(None, "--dt-mode", help="'fixed' (every step dt) or 'adaptive' (whole "
+                                          "multiples of dt, as large as the vertex speeds and the shortest bond "
+                                          "allow, up to --dt-cap) [fixed]."),
+    dt_cap: Optional[float] = typer.Option(None, "--dt-cap", help="Largest adaptive step [0.1 / (1 + Lambda)]."),
     l_t1: Optional[float] = typer.Option(None, "--l-t1", help="T1 threshold bond length l_T1 [0.002]."),
     t1_ratio: Optional[float] = typer.Option(None, "--t1-ratio", help="New bond length after a T1 / l_T1 [1.25]."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of all random streams [0]."),
@@ -295,17 +300,26 @@ def _demo_figure(run, png: Path) -> None:
 @app.command()
 def bench(
     sizes: str = typer.Option("100,200,400,800,3200,12800", "--sizes", help="Comma-separated numbers of cells."),
+    protocol: bool = typer.Option(False, "--protocol", help="Also time one short slow-driving run (N = 200, "
+                                  "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
+    protocol_cells: int = typer.Option(200, "--protocol-cells", help="Cells of the --protocol run."),
+    protocol_until: float = typer.Option(2.0, "--protocol-until", help="v t the --protocol run is driven to."),
 ):
     """Microseconds per active step and steps per second on one core, JIT warm-up apart."""
     from rich.table import Table
 
     from .benchmark import bench as run_bench
+    from .benchmark import bench_protocol
 
     try:
         ns = [int(x) for x in sizes.split(",") if x.strip()]
     except ValueError:
         _fail(f"--sizes must be comma-separated integers, got {sizes!r}")
-    rows = run_bench(sizes=tuple(ns))
+    if any(n < 4 for n in ns):
+        _fail(f"--sizes: every number of cells must be at least 4, got {sizes!r}")
+    if protocol and not (protocol_cells >= 16 and 0 < protocol_until <= 100):
+        _fail("--protocol-cells must be at least 16 and --protocol-until in (0, 100]")
+    rows = run_bench(sizes=tuple(ns)) if ns else []
     table = Table(title="active step, sphere, one core (CPU time of the stepping thread)")
     for col in ("N", "µs/step", "ns/cell/step", "steps/s", "wall µs/step"):
         table.add_column(col, justify="right")
@@ -317,6 +331,16 @@ def bench(
         hit = rows[0]["cache_hit"]
         how = "already loaded" if hit is None else ("from the on-disk cache" if hit else "compiled")
         Console().print(f"JIT warm-up (first call in this process): {rows[0]['jit_warmup_s']:.2f} s ({how})")
+    if protocol:
+        prow = bench_protocol(n_cells=protocol_cells, until=protocol_until)
+        t = Table(title=f"slow driving, N = {protocol_cells}, v = 2e-4 to v t = {protocol_until:g}: fixed against "
+                        "adaptive steps (CPU time)")
+        for col in ("dt_mode", "core s", "steps", "moves", "T1s", "F at the end", "speed-up"):
+            t.add_column(col, justify="right")
+        for r in prow:
+            t.add_row(r["mode"], f"{r['core_s']:.2f}", str(r["steps"]), str(r["moves"]), str(r["n_t1"]),
+                      f"{r['F_end']:.5f}", f"{r['speedup']:.2f}")
+        Console().print(t)
 
 
 @app.command()

@@ -28,6 +28,11 @@ DT_STABLE = 0.15
 #: runs at 0.005 and blows up at 0.01 for kappa = 1000. The bound is dt <= DT_SPRING / kappa.
 DT_SPRING = 3.0
 
+#: Adaptive steps (``dt_mode = "adaptive"``) are capped by default at ``DT_ADAPTIVE / (K + Lambda)``,
+#: two thirds of the stability bound ``DT_STABLE``: near the cap the stiffest area modes decay
+#: without overshoot (they blow up only above 0.2 to 0.25 at Lambda = 0.1, see DT_STABLE).
+DT_ADAPTIVE = 0.1
+
 #: Version of the layout of a run's config.toml; 1 is the layout without ``format_version``.
 FORMAT_VERSION = 3
 #: Side of a regular hexagon of area A0 = 1: the typical bond length of a relaxed tissue.
@@ -37,7 +42,7 @@ _INT_FIELDS = ("n_cells", "seed", "lloyd_steps", "steady_avalanches")
 #: Fields that take true or false.
 _BOOL_FIELDS = ("allow_large_dt",)
 #: Fields that take a name or a path, not a number.
-_TEXT_FIELDS = ("geometry", "driver", "polarity_transport", "conventions", "initial_points", "initial_file",
+_TEXT_FIELDS = ("geometry", "driver", "dt_mode", "polarity_transport", "conventions", "initial_points", "initial_file",
                 "initial_format", "initial_sha256")
 
 #: Named sets of conventions. ``model`` is MODEL.md's text (the field defaults); ``authors``
@@ -70,6 +75,16 @@ def dt_max(Lambda: float, l_T1: float, K: float = 1.0, kappa: float = 0.0) -> fl
     if Lambda > 0:
         bound = min(bound, DT_T1 * l_T1 / Lambda)
     return bound
+
+
+def adaptive_dt_cap(Lambda: float, kappa: float, K: float = 1.0) -> float:
+    """Default largest adaptive step: ``min(DT_ADAPTIVE / (K + Lambda), DT_SPRING / kappa)``."""
+    return min(DT_ADAPTIVE / (K + Lambda), DT_SPRING / kappa)
+
+
+def stable_dt(Lambda: float, kappa: float, K: float = 1.0) -> float:
+    """The stability bounds alone (no T1 bound): the most any step, adaptive or not, may be."""
+    return min(DT_STABLE / (K + Lambda), DT_SPRING / kappa)
 
 
 class RunConfig(BaseModel):
@@ -106,6 +121,12 @@ class RunConfig(BaseModel):
     ``D = until`` and ignores ``v`` and ``record_every`` (one sample per load step);
     ``snapshot_every`` and ``steady_window`` are then displacements ``D``, like ``until``.
 
+    Time step: ``dt_mode`` ``fixed`` (default: every step is ``dt``) or ``adaptive``: each step
+    a whole multiple of ``dt`` (the floor), as large as the largest vertex speed and the shortest
+    bond allow without a bond stepping over the T1 window, up to ``dt_cap`` (default
+    ``adaptive_dt_cap``), and never past a recording time (``dynamics.adaptive_moves``;
+    docs/convergence.md has the study behind it).
+
     ``allow_large_dt`` (default false) lifts the T1 bound ``dt <= DT_T1 l_T1 / Lambda`` (never
     the stability bounds): collapsing bonds may then step over the T1 threshold and stall. It is
     for studies that show what a too large step does (docs/convergence.md), not for results.
@@ -141,6 +162,8 @@ class RunConfig(BaseModel):
     delta: float = Field(0.02, gt=0.0, le=1.0)
     rest_tol: float | None = Field(None, gt=0.0)
     rest_max_time: float = Field(5000.0, gt=0.0, le=1e7)
+    dt_mode: Literal["fixed", "adaptive"] = "fixed"
+    dt_cap: float | None = Field(None, gt=0.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -210,6 +233,17 @@ class RunConfig(BaseModel):
             if self.snapshot_every is not None and self.snapshot_every < self.delta:
                 raise ValueError(f"snapshot_every = {self.snapshot_every:g} is shorter than one load step "
                                  f"(delta = {self.delta:g}); for a quasistatic run it is a displacement")
+        if self.dt_cap is not None:
+            if self.dt_mode != "adaptive":
+                raise ValueError(f"dt_cap = {self.dt_cap:g} is the largest adaptive step: it needs "
+                                 "dt_mode = 'adaptive'")
+            top = stable_dt(self.Lambda, self.kappa)
+            if not self.dt <= self.dt_cap <= top:
+                raise ValueError(f"dt_cap = {self.dt_cap:g} must be between dt = {self.dt:g} and the "
+                                 f"stability bound {top:.4g} (Lambda = {self.Lambda:g}, kappa = {self.kappa:g})")
+        if self.dt_mode == "adaptive" and self.quasistatic:
+            raise ValueError("dt_mode = 'adaptive' is for driven runs: the quasistatic driver adapts the "
+                             "steps of its relaxations itself")
         if 0 < self.relax < self.dt:
             raise ValueError(f"relax = {self.relax:g} is shorter than one step (dt = {self.dt:g}): "
                              "use relax = 0 or at least dt")
@@ -238,7 +272,13 @@ class RunConfig(BaseModel):
             data["snapshot_every"] = max(1, round(self.snapshot_every / unit)) * unit
         if self.quasistatic and self.rest_tol is None:
             data["rest_tol"] = self.kappa * self.delta / 100.0
+        if self.dt_mode == "adaptive" and self.dt_cap is None:
+            data["dt_cap"] = max(self.dt, adaptive_dt_cap(self.Lambda, self.kappa))
         return RunConfig(**data)
+
+    @property
+    def adaptive(self) -> bool:
+        return self.dt_mode == "adaptive"
 
     def load_steps(self, displacement: float) -> int:
         """Number of whole load steps (of ``delta``) covering an anchor ``displacement``."""

@@ -27,7 +27,8 @@ from ._jit import kernel
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
-from .kernels import batch_buffers, build_batches, is_finite, move_pass, short_bonds, step_pass
+from .kernels import (batch_buffers, build_batches, gather_velocities, is_finite, move_by, move_pass,
+                      short_bonds, step_pass)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -43,11 +44,18 @@ C_REFUSED_THREE_SIDED = 1
 C_REFUSED_NEIGHBOURS = 2
 C_REFUSED_MAX_SIDES = 3
 C_DEFERRED = 4
-N_COUNTERS = 5
+#: Moves made (steps taken): with fixed steps the step count; with adaptive steps fewer.
+C_MOVES = 5
+N_COUNTERS = 6
 
-# Indices into the float64 ``fparams`` array.
-P_K, P_A0, P_LAMBDA, P_KAPPA, P_V, P_DT, P_LT1, P_LNEW, P_ROT = range(9)
-N_FPARAMS = 9
+# Indices into the float64 ``fparams`` array. ``P_DTCAP``: the largest adaptive step (0: fixed
+# steps of ``P_DT``; see ``adaptive_moves``).
+P_K, P_A0, P_LAMBDA, P_KAPPA, P_V, P_DT, P_LT1, P_LNEW, P_ROT, P_DTCAP = range(10)
+N_FPARAMS = 10
+
+#: Adaptive steps: the fraction of the shortest bond's distance to ``l_T1`` that its two ends
+#: may close in one step (see ``adaptive_moves``).
+APPROACH = 0.5
 #: ``fparams[P_ROT]`` for each polarity transport: the factor of the co-rotation ``Omega dt``.
 ROTATION_FACTOR = {"corotate": 1.0, "project": 0.0}
 
@@ -137,12 +145,46 @@ def record_sample(step, X, cell_vertices, cell_sides, bonds, polarity, traction,
 
 
 @kernel
+def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
+    """How many base steps ``dt`` the next adaptive step spans (at least 1).
+
+    The step ``h = m dt`` is the largest multiple of ``dt`` within three bounds, with ``u`` the
+    largest vertex speed and ``l = max(l_min, l_T1)`` (``l_min`` the shortest bond) of the
+    current state:
+
+    * ``h <= dt_cap``: the area modes (``config.adaptive_dt_cap``);
+    * ``h <= l / (2 Lambda)``: a bond of length ``l`` has a transverse mode of stiffness about
+      ``Lambda / l`` (the line tension over the bond), so explicit steps stay below half its
+      stability limit; at ``l = l_T1`` this is the fixed bound ``dt <= l_T1 / (2 Lambda)``;
+    * ``2 u h <= max(APPROACH (l_min - l_T1), l_T1)``: an explicit step moves every vertex by
+      exactly ``u_m h``, so no bond closes by more than ``2 u h``: a bond far from the threshold
+      comes at most ``APPROACH`` of its distance nearer, and a bond near it closes by at most
+      ``l_T1``, so it lands in the T1 window instead of stepping through zero length (the
+      argument of the fixed bound, with the speeds of the step itself).
+    """
+    h = dt_cap
+    l_min = np.sqrt(l2min)
+    lb = l_min if l_min > l_T1 else l_T1
+    if Lam > 0.0 and lb / (2.0 * Lam) < h:
+        h = lb / (2.0 * Lam)
+    if u2max > 0.0:
+        room = APPROACH * (l_min - l_T1)
+        if room < l_T1:
+            room = l_T1
+        hb = room / (2.0 * np.sqrt(u2max))
+        if hb < h:
+            h = hb
+    m = np.int64(h / dt * (1.0 + 1e-12))
+    return m if m > 1 else np.int64(1)
+
+
+@kernel
 def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
             kind, params, fparams, active, step0, n_steps, record_stride,
             counters, tracker, bl_prev,
             series, n_series, bl_buf, bl_step, n_bl, events, n_events,
             grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-            cells4, touched_cells):
+            cells4, touched_cells, max_moves):
     """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
 
     State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
@@ -161,6 +203,15 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     run is the same however it is cut into calls. The batch tables of the cell pass are built
     at the start of the call and after steps with T1 flips.
 
+    **Adaptive steps** (``fparams[P_DTCAP] > dt``): each move spans ``m`` base steps ``dt``
+    (``adaptive_moves``: from the largest vertex speed and the shortest bond), never past the
+    end of the call nor past the next recording step (a multiple of ``record_stride``), so the
+    samples land exactly on the recording grid. Steps are still counted in base steps: the time
+    is ``step dt`` and a T1 in a move that ends at step ``s + 1`` is an event of step ``s``, as
+    with fixed steps. The choice depends on the state alone, so a run gives the same steps
+    however it is cut into calls, as long as the cuts are recording steps. ``max_moves`` >= 0
+    stops after that many moves (tests step through a run one move at a time); -1: no limit.
+
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
     """
@@ -176,14 +227,21 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     lt1_flag = lt1_sq * (1.0 + 1e-9)
     l_new = fparams[P_LNEW]
     rot = fparams[P_ROT]
+    dt_cap = fparams[P_DTCAP]
+    adaptive = dt_cap > dt
+    l_T1 = fparams[P_LT1]
     E = bonds.shape[0]
     order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
         X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
     n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
-    bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
-                             kind, params, K, A0, Lam, kappa, v, dt, lt1_flag, active, False, rot, w,
-                             lr, gbuf, ebuf, acc)
-    for s in range(n_steps):
+    bad, n_short, l2min = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
+                                    traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
+                                    active, False, rot, w, lr, gbuf, ebuf, acc)
+    s = 0
+    moves = 0
+    while s < n_steps:
+        if max_moves >= 0 and moves >= max_moves:
+            return s, STATUS_DONE, -1
         step = step0 + s
         if (n_series[0] + 1 > series.shape[0] or n_bl[0] + 1 > bl_buf.shape[0]
                 or n_events[0] + E > events.shape[0]):
@@ -192,13 +250,28 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
         if bad >= 0:
             return s, STATUS_INVERTED, bad
         # 3-4. velocities and move (X is left unmoved when not finite).
-        s2 = move_pass(X, fo, vslot, X_old, kind, params, dt)
-        if not is_finite(s2):
-            return s, STATUS_NONFINITE, -1
+        if adaptive:
+            u2max = gather_velocities(X, fo, vslot, kind, params, force)
+            if not is_finite(u2max):
+                return s, STATUS_NONFINITE, -1
+            m = adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam)
+            if m > n_steps - s:
+                m = n_steps - s
+            to_record = record_stride - step % record_stride
+            if m > to_record:
+                m = to_record
+            h = m * dt
+            move_by(X, force, X_old, kind, params, h)
+        else:
+            m = 1
+            h = dt
+            s2 = move_pass(X, fo, vslot, X_old, kind, params, dt)
+            if not is_finite(s2):
+                return s, STATUS_NONFINITE, -1
         # 5-6 of this step, then 1-2 of the next.
-        bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
-                                 traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
-                                 active, True, rot, w, lr, gbuf, ebuf, acc)
+        bad, n_short, l2min = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
+                                        traction, kind, params, K, A0, Lam, kappa, v, h, lt1_flag,
+                                        active, True, rot, w, lr, gbuf, ebuf, acc)
         # 7. T1 on the new positions.
         if n_short > 0:
             n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
@@ -206,7 +279,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             for idx in range(n_cand):
                 b = cand[idx]
                 if not bond_cells(b, bonds, vertex_cells, cell_vertices, cell_sides, cells4):
-                    return s + 1, STATUS_TOPOLOGY, b
+                    return s + m, STATUS_TOPOLOGY, b
                 skip = False
                 for q in range(4):
                     if touched[cells4[q]]:
@@ -219,7 +292,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                 if code == T1_DONE:
                     counters[C_T1] += 1
                     r = n_events[0]
-                    events[r, 0] = step
+                    events[r, 0] = step + m - 1
                     events[r, 1] = b
                     for q in range(4):
                         events[r, 2 + q] = cells4[q]
@@ -228,7 +301,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                         n_touched += 1
                     n_events[0] = r + 1
                 elif code == T1_BAD_TOPOLOGY:
-                    return s + 1, STATUS_TOPOLOGY, b
+                    return s + m, STATUS_TOPOLOGY, b
                 else:
                     counters[code] += 1
             if n_touched > 0:
@@ -238,13 +311,17 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                     touched[touched_cells[q]] = False
                 # New network: redo the forces of the next step.
                 n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
-                bad, n_short = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
-                                         traction, kind, params, K, A0, Lam, kappa, v, dt,
-                                         lt1_flag, active, False, rot, w, lr, gbuf, ebuf, acc)
+                bad, n_short, l2min = step_pass(X, order, batches, n_batches, gv, ca, cs, fo,
+                                                polarity, traction, kind, params, K, A0, Lam,
+                                                kappa, v, dt, lt1_flag, active, False, rot, w,
+                                                lr, gbuf, ebuf, acc)
+        s += m
+        moves += 1
+        counters[C_MOVES] += 1
 
         # 8. record (grad, force and X_old are free here).
-        if (step + 1) % record_stride == 0:
-            record_sample(step + 1, X, cell_vertices, cell_sides, bonds, polarity, traction, kind,
+        if (step + m) % record_stride == 0:
+            record_sample(step + m, X, cell_vertices, cell_sides, bonds, polarity, traction, kind,
                           params, fparams, active, counters, tracker, bl_prev, series, n_series,
                           bl_buf, bl_step, n_bl, grad, force, centres, sarea, scratch, lengths)
     return n_steps, STATUS_DONE, -1

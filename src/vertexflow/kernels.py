@@ -60,10 +60,10 @@ def is_finite(x):
 
 # Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_cells``: mean offset,
 # centre, area, summed c.n, summed gradient, normal, rolling q, second moments, torque,
-# force coefficients.
-(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H) = (0, 3, 6, 7, 8, 11, 14, 17,
-                                                                    23, 26, 29)
-ACC_ROWS = 30
+# force coefficients, shortest edge.
+(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN) = (0, 3, 6, 7, 8, 11, 14,
+                                                                            17, 23, 26, 29, 30)
+ACC_ROWS = 31
 
 
 @kernel
@@ -148,7 +148,9 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
     rotation: 0.0 is the ``project`` polarity transport (only the re-projection). Writes the force on each corner
     (area, perimeter and traction) to ``Fo`` (3 M BATCH) and the summed ``c.n`` (twice the
     signed area) to ``L_CN``; returns the number of the lanes' edges with a squared length
-    below ``l2_short``. ``G``, ``E`` (3 M BATCH) and ``acc`` (ACC_ROWS BATCH) are scratch.
+    below ``l2_short`` and the smallest squared edge length of the batch (padding lanes copy a
+    real cell, so they cannot lower it). ``G``, ``E`` (3 M BATCH) and ``acc`` (ACC_ROWS BATCH)
+    are scratch.
     """
     B = BATCH
     inv_m = 1.0 / M
@@ -185,6 +187,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             acc[r * B + j] = 0.0
         for r in range(R_Q, ACC_ROWS):
             acc[r * B + j] = 0.0
+        acc[R_LMIN * B + j] = np.inf
     # Triangle k = (a_k, a_{k+1}) with unit normal t_k gives a_{k+1} x t_k / 2 to corner k
     # and t_k x a_k / 2 to corner k+1 (dA/da); G_k = p_k + q_{k-1} sums both (times 2).
     # Bond k runs from corner k to k+1: its unit vector goes to E_k.
@@ -244,6 +247,9 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             l2 = ex * ex + ey * ey + ez * ez
             # An integer sum (it vectorises) over the real lanes (copies would count twice).
             n_short += np.int64(l2 < l2_short) * np.int64(j < n)
+            # A lane-wise minimum (a vector select), reduced over the lanes after the loop.
+            lm = acc[R_LMIN * B + j]
+            acc[R_LMIN * B + j] = l2 if l2 < lm else lm
             il = rsqrt(l2)
             E[3 * k * B + j] = ex * il
             E[(3 * k + 1) * B + j] = ey * il
@@ -258,10 +264,13 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             A[3 * k * B + j] = ax
             A[(3 * k + 1) * B + j] = ay
             A[(3 * k + 2) * B + j] = az
+    l2min = np.inf
     for j in range(B):
         G[j] += acc[R_Q * B + j]
         G[B + j] += acc[(R_Q + 1) * B + j]
         G[2 * B + j] += acc[(R_Q + 2) * B + j]
+        if acc[R_LMIN * B + j] < l2min:
+            l2min = acc[R_LMIN * B + j]
     for j in range(B):
         px = Lr[L_P * B + j]
         py = Lr[(L_P + 1) * B + j]
@@ -328,7 +337,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
                 Fo[(3 * k + d) * B + j] = (acc[R_H * B + j] * G[(3 * k + d) * B + j]
                                            + acc[(R_K + d) * B + j]
                                            + hl * (E[(3 * k + d) * B + j] - E[(3 * km + d) * B + j]))
-    return n_short
+    return n_short, l2min
 
 
 @kernel
@@ -348,7 +357,8 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
     (``batch_cells`` per batch).
 
     Returns (first cell with a non-positive signed area or -1, the number of cell edges with
-    a squared length below ``l2_short``: each short bond counts twice).
+    a squared length below ``l2_short``: each short bond counts twice, the smallest squared
+    edge length: the shortest bond, squared).
     """
     prm = params  # a tuple: already in registers
     B = BATCH
@@ -356,6 +366,7 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
     vdt = v * dt
     bad = -1
     n_short = 0
+    l2min = np.inf
     for b in range(n_batches):
         M = batches[b, 0]
         n = batches[b, 1]
@@ -377,8 +388,11 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
             Lr[(L_P + 1) * B + j] = polarity[c, 1]
             Lr[(L_P + 2) * B + j] = polarity[c, 2]
             Lr[L_F * B + j] = traction[c]
-        n_short += batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short,
-                               active, corotate, rot, G, E, acc)
+        ns, lm = batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short,
+                             active, corotate, rot, G, E, acc)
+        n_short += ns
+        if lm < l2min:
+            l2min = lm
         inv_m = 1.0 / M
         for j in range(n):
             c = order[c0 + j]
@@ -410,7 +424,7 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
                 polarity[c, 1] = py
                 polarity[c, 2] = pz
                 traction[c] = f
-    return bad, n_short
+    return bad, n_short, l2min
 
 
 @kernel
@@ -451,6 +465,53 @@ def move_pass(X, fo, vslot, X_old, kind, params, dt):
             X[m, 1] = X_old[m, 1]
             X[m, 2] = X_old[m, 2]
     return s2
+
+
+@kernel
+def gather_velocities(X, fo, vslot, kind, params, U):
+    """The velocity of every vertex into ``U`` (V, 3), as ``move_pass`` computes it (the sum of
+    its three corner forces, projected on the tangent plane; zeta = 1), without moving.
+    Returns the largest ``|u|^2``; it is not finite when any velocity is not.
+    """
+    prm = params
+    B = BATCH
+    u2max = 0.0
+    s2 = 0.0
+    for m in range(X.shape[0]):
+        s0 = np.uint32(vslot[m, 0])
+        s1 = np.uint32(vslot[m, 1])
+        s3 = np.uint32(vslot[m, 2])
+        fx = fo[s0] + fo[s1] + fo[s3]
+        fy = fo[s0 + B] + fo[s1 + B] + fo[s3 + B]
+        fz = fo[s0 + 2 * B] + fo[s1 + 2 * B] + fo[s3 + 2 * B]
+        ux, uy, uz = tangent_on(kind, prm, X[m, 0], X[m, 1], X[m, 2], fx, fy, fz)
+        U[m, 0] = ux
+        U[m, 1] = uy
+        U[m, 2] = uz
+        u2 = ux * ux + uy * uy + uz * uz
+        s2 += u2
+        if u2 > u2max:
+            u2max = u2
+    # A NaN never wins the comparison above; the sum carries it.
+    return u2max if is_finite(s2) else s2
+
+
+@kernel
+def move_by(X, U, X_old, kind, params, h):
+    """``X <- put_back(X + U h)`` for the velocities ``U`` (V, 3) of ``gather_velocities``; the
+    old positions go to ``X_old``. The same move as ``move_pass`` with a step ``h``."""
+    prm = params
+    for m in range(X.shape[0]):
+        x = X[m, 0]
+        y = X[m, 1]
+        z = X[m, 2]
+        X_old[m, 0] = x
+        X_old[m, 1] = y
+        X_old[m, 2] = z
+        X[m, 0] = x + U[m, 0] * h
+        X[m, 1] = y + U[m, 1] * h
+        X[m, 2] = z + U[m, 2] * h
+        put_back(kind, prm, X, m)
 
 
 @kernel

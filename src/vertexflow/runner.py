@@ -373,6 +373,7 @@ class _Protocol:
             "t1_relax": int(c[0]) if relaxing else int(self.relax_t1),
             "refused_three_sided": int(c[1]), "refused_neighbours": int(c[2]),
             "refused_max_sides": int(c[3]), "deferred": int(c[4]),
+            "moves": int(c[5]),
             "wall_seconds": round(self.wall(), 3), "resumes": self.resumes,
             "checkpoint_time": self.checkpoint_time, "rows": self.rec.rows,
             "steady": self.steady_info,
@@ -478,11 +479,11 @@ class _Protocol:
             if self.check_every:
                 limit = min(limit, (self.done // self.check_every + 1) * self.check_every)
             if self.stop_key is not None and self.stop_key[0] == key[0]:
-                limit = min(limit, max(self.stop_key[1], self.done + 1))
+                limit = min(limit, self._on_grid(max(self.stop_key[1], self.done + 1)))
             if self.qs and not relax:
                 self._load_step()
             else:
-                k = min(self.chunk, limit - self.done)
+                k = self._on_grid(self.done + min(self.chunk, limit - self.done), limit) - self.done
                 t0 = _time.perf_counter()
                 out = sim.advance(k, active=not relax)
                 el = _time.perf_counter() - t0
@@ -496,7 +497,8 @@ class _Protocol:
                 t = sim.tissue
                 vt = 0.0 if relax else (self.done * cfg.delta if self.qs else sim.fparams[4] * sim.time)
                 self.progress(self.phase, self.done, total,
-                              {"vt": vt, "F": float(t.traction.mean()), "n_t1": int(sim.counters[0])})
+                              {"vt": vt, "F": float(t.traction.mean()), "n_t1": int(sim.counters[0]),
+                               "xlabel": "D" if self.qs else "v t"})
             if relax and self.done == total:
                 self._start_drive()
             elif not relax and self.done == total:
@@ -512,6 +514,17 @@ class _Protocol:
             else:
                 self.rec.flush()
         self.checkpoint("finished")
+
+    def _on_grid(self, done: int, limit: int | None = None) -> int:
+        """``done`` (steps into the phase) moved up to the next recording step when the steps
+        are adaptive, and not past ``limit``. An adaptive step never runs past the end of a call,
+        so every call must end where the run would land anyway, on the recording grid, or the
+        steps would depend on how the wall clock cut the run into calls (the phase counts from
+        the step the recording grid counts from)."""
+        if self.sim.adaptive:
+            rs = self.sim.record_stride
+            done = -(-done // rs) * rs
+        return done if limit is None else min(done, limit)
 
     def _load_step(self) -> None:
         """One quasistatic load step (``quasistatic.QuasistaticDriver.load``) and its output."""
@@ -655,7 +668,7 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
     relax_steps = cfg.steps(cfg.relax)
     sim = Simulation(tissue, kappa=cfg.kappa, v=0.0 if cfg.quasistatic else cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
                      t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES),
-                     polarity_transport=cfg.polarity_transport)
+                     polarity_transport=cfg.polarity_transport, dt_cap=cfg.dt_cap if cfg.adaptive else None)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
                       checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
                       progress=progress, resumes=resumes)

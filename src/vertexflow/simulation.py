@@ -54,13 +54,16 @@ class Simulation:
     record_stride : record a sample every this many steps.
     polarity_transport : ``"corotate"`` (MODEL.md: polarities turn with the cell) or
         ``"project"`` (the authors' code: only re-projected onto the tangent plane).
+    dt_cap : None for fixed steps ``dt``; else adaptive steps, multiples of ``dt`` up to
+        ``dt_cap`` (``dynamics.adaptive_moves``; the time stays ``step * dt``).
 
     The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``),
     so a run is reproducible from them alone.
     """
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
-                 t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate"):
+                 t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate",
+                 dt_cap: float | None = None):
         ensure_compiled()
         if polarity_transport not in dyn.ROTATION_FACTOR:
             raise ValueError(f"polarity_transport must be one of {sorted(dyn.ROTATION_FACTOR)}, "
@@ -77,6 +80,9 @@ class Simulation:
         self.fparams[dyn.P_LT1] = l_T1
         self.fparams[dyn.P_LNEW] = t1_ratio * l_T1
         self.fparams[dyn.P_ROT] = dyn.ROTATION_FACTOR[polarity_transport]
+        if dt_cap is not None and not dt_cap >= dt:
+            raise ValueError(f"dt_cap must be at least dt = {dt:g}, got {dt_cap!r}")
+        self.fparams[dyn.P_DTCAP] = 0.0 if dt_cap is None else dt_cap
         self.record_stride = int(record_stride)
         self.step = 0
         # Kept for messages only: how big a cell that turns over was when this started.
@@ -101,6 +107,11 @@ class Simulation:
     @property
     def dt(self) -> float:
         return float(self.fparams[dyn.P_DT])
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the steps are adaptive (multiples of ``dt`` up to ``fparams[P_DTCAP]``)."""
+        return bool(self.fparams[dyn.P_DTCAP] > self.fparams[dyn.P_DT])
 
     @property
     def polarity_transport(self) -> str:
@@ -135,8 +146,11 @@ class Simulation:
                                     kind, params, self.fparams, active, w[0], w[1], w[2], w[3], w[4], w[6])
         return float(W), float(F), float(sp)
 
-    def advance(self, n_steps: int, active: bool = True) -> Chunk:
+    def advance(self, n_steps: int, active: bool = True, max_moves: int | None = None) -> Chunk:
         """Advance ``n_steps`` steps (traction and springs on when ``active``); return the output.
+
+        With adaptive steps, ``n_steps`` counts base steps ``dt`` and one move may span several;
+        ``max_moves`` stops earlier, after that many moves (``self.step`` says where).
 
         Raises ``UnstableError`` (NaN/inf, inverted cell) or ``TopologyError`` with the step
         and the offending cell or bond; the state is left as it was at the start of the bad step.
@@ -144,16 +158,20 @@ class Simulation:
         t = self.tissue
         kind, params = self._geometry()
         done_total = 0
+        moves0 = int(self.counters[dyn.C_MOVES])
         chunks = []
         while done_total < n_steps:
+            moves_left = -1 if max_moves is None else int(max_moves) - int(self.counters[dyn.C_MOVES] - moves0)
             done, status, info = dyn.advance(
                 t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
                 t.polarity, t.traction, kind, params, self.fparams, active, self.step,
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
-                self._events, self._n_events, *self._work)
+                self._events, self._n_events, *self._work, moves_left)
             self.step += int(done)
             done_total += int(done)
+            if max_moves is not None and status == dyn.STATUS_DONE:
+                break
             if status == dyn.STATUS_FLUSH:
                 chunks.append(self.drain())
                 continue
@@ -225,6 +243,8 @@ class Simulation:
         fp = np.asarray(state["fparams"], dtype=np.float64)
         if fp.shape == (dyn.P_ROT,):  # written before polarity_transport existed: co-rotation
             fp = np.concatenate([fp, [dyn.ROTATION_FACTOR["corotate"]]])
+        if fp.shape == (dyn.P_DTCAP,):  # written before adaptive steps existed: fixed steps
+            fp = np.concatenate([fp, [0.0]])
         if fp.shape != (dyn.N_FPARAMS,):
             raise ValueError(f"fparams has shape {fp.shape}, expected ({dyn.N_FPARAMS},)")
         if not np.array_equal(np.asarray(state["geometry_params"], dtype=np.float64), geometry.params):
@@ -246,10 +266,14 @@ class Simulation:
                 raise ValueError(f"tissue.{k} has shape {arrays[k].shape}, expected {shape}")
         sim = cls(tissue, kappa=float(fp[dyn.P_KAPPA]), v=float(fp[dyn.P_V]), dt=float(fp[dyn.P_DT]),
                   l_T1=float(fp[dyn.P_LT1]), record_stride=int(state["record_stride"]),
-                  polarity_transport="corotate" if fp[dyn.P_ROT] == 1.0 else "project")
+                  polarity_transport="corotate" if fp[dyn.P_ROT] == 1.0 else "project",
+                  dt_cap=float(fp[dyn.P_DTCAP]) if fp[dyn.P_DTCAP] > fp[dyn.P_DT] else None)
         sim.fparams[:] = fp
         sim.step = int(state["step"])
         sim._start = (sim.step, *sim._start[1:])
+        if np.shape(state["counters"]) == (dyn.C_MOVES,):  # before the moves were counted
+            state = {**state, "counters": np.concatenate([np.asarray(state["counters"]),
+                                                          [np.int64(state["step"])]]).astype(np.int64)}
         for k, shape, dtype in (("counters", (dyn.N_COUNTERS,), np.int64), ("tracker", (3,), np.float64),
                                 ("bl_prev", (E,), np.float64)):
             a = np.asarray(state[k])

@@ -197,9 +197,10 @@ def run_name(varied: dict) -> str:
 
 # --- cost -------------------------------------------------------------------------------------
 
-#: Time units a quasistatic load step takes to come to rest, for the cost estimate (measured
-#: between 50 and 170 at N = 30 to 100, docs/quasistatic.md).
-QS_RELAX_TIME = 120.0
+#: Time units a quasistatic load step takes to come to rest, for the cost estimate: the median
+#: at N = 100 through yielding (docs/quasistatic.md, "The limit so far"; between 50 and 170
+#: before yielding at N = 30 to 100). 120 underestimated the cost of those runs twofold.
+QS_RELAX_TIME = 250.0
 
 
 def cell_steps(cfg: RunConfig) -> float:

@@ -1,0 +1,162 @@
+"""Adaptive time steps (``dt_mode = "adaptive"``): the controller, the recording grid, the
+elastic loading and the spring identity, T1s that are never stepped over, and resume."""
+
+import numpy as np
+import pytest
+
+import vertexflow as vf
+from vertexflow import dynamics as dyn
+from vertexflow.errors import ConfigError
+from vertexflow.runner import resume_run, run_simulation
+from vertexflow.mesh import validate
+from vertexflow.quasistatic import chord_centres
+from vertexflow.simulation import Simulation
+
+from .flat import honeycomb
+from .test_checkpoint import assert_same_run
+
+CAP = 0.0909  # the default cap at Lambda = 0.1
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    """A relaxed 60-cell sphere (fixed steps), the start of every driven test here."""
+    sim = Simulation(vf.sphere_tissue(60, seed=2, points="lloyd"), kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002)
+    sim.advance(3000, active=False)
+    return sim.tissue.copy()
+
+
+# ----------------------------------------------------------------------------- controller
+
+def test_controller_bounds():
+    dt, lt1, lam = 0.01, 0.002, 0.1
+    # At rest only the cap and the shortest bond's stiffness bound count.
+    assert dyn.adaptive_moves(0.0, 1.0, dt, CAP, lt1, lam) == 9
+    assert dyn.adaptive_moves(0.0, 0.01 ** 2, dt, CAP, lt1, lam) == 5  # 0.01 / (2 * 0.1)
+    # A bond at the threshold gives the fixed safe bound l_T1 / (2 Lambda) = dt: one step.
+    assert dyn.adaptive_moves(0.0, lt1 ** 2, dt, CAP, lt1, lam) == 1
+    # Speeds: 2 u h <= max(APPROACH (l_min - l_T1), l_T1).
+    u = 1e-2
+    m = dyn.adaptive_moves(u * u, 0.3 ** 2, dt, CAP, lt1, lam)
+    assert m == min(9, int(dyn.APPROACH * (0.3 - lt1) / (2 * u) / dt))
+    assert dyn.adaptive_moves(100.0, 0.3 ** 2, dt, CAP, lt1, lam) == 1  # never below dt
+    for u2 in (1e-8, 1e-4, 1e-2):
+        for l_min in (0.003, 0.02, 0.2):
+            h = dyn.adaptive_moves(u2, l_min ** 2, dt, CAP, lt1, lam) * dt
+            if h > dt:
+                assert 2 * np.sqrt(u2) * h <= max(dyn.APPROACH * (l_min - lt1), lt1) * (1 + 1e-9)
+                assert h <= l_min / (2 * lam) * (1 + 1e-9) and h <= CAP
+
+
+def test_config_options_and_errors():
+    cfg = vf.make_config(dt_mode="adaptive").resolved()
+    assert cfg.dt_cap == pytest.approx(0.1 / 1.1)
+    assert vf.make_config().resolved().dt_cap is None
+    for kw, words in ((dict(dt_cap=0.05), "dt_mode = 'adaptive'"),
+                      (dict(dt_mode="adaptive", dt_cap=0.005), "between dt"),
+                      (dict(dt_mode="adaptive", dt_cap=0.5), "stability bound"),
+                      (dict(dt_mode="adaptive", driver="quasistatic"), "quasistatic"),
+                      (dict(dt_mode="sometimes"), "dt_mode")):
+        with pytest.raises(ConfigError, match=words):
+            vf.make_config(**kw)
+
+
+# ------------------------------------------------------------------------------- dynamics
+
+def test_samples_land_on_the_recording_grid_and_steps_grow(relaxed):
+    sim = Simulation(relaxed, kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002, record_stride=37, dt_cap=CAP)
+    out = sim.advance(3700)
+    assert sim.step == 3700
+    np.testing.assert_array_equal(out.series[:, 0], np.arange(1, 101) * 37 * 0.01)
+    # Slow elastic loading: most moves span several base steps.
+    assert sim.counters[dyn.C_MOVES] < 3700 / 4
+
+
+def test_elastic_loading_follows_the_fixed_step_curve(relaxed):
+    """Without T1s the adaptive run follows the fixed-step loading curve (the lag of a
+    quasistatic drift does not depend on the step), with F ~ kappa v t."""
+    runs = {}
+    for cap in (None, CAP):
+        sim = Simulation(relaxed, kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002, record_stride=100, dt_cap=cap)
+        runs[cap] = sim, sim.advance(50_000).series
+    (fs, a), (ad, b) = runs[None], runs[CAP]
+    assert fs.counters[dyn.C_T1] == ad.counters[dyn.C_T1] == 0
+    assert ad.counters[dyn.C_MOVES] < 50_000 / 5
+    np.testing.assert_array_equal(a[:, 0], b[:, 0])
+    assert np.abs(a[:, 2] - b[:, 2]).max() <= 1e-3 * np.abs(a[:, 2]).max()
+    # F = kappa v t to within 5 % once the first transient has passed (5 % at v t = 0.1,
+    # 1.4 % at v t = 0.5).
+    vt = b[:, 1]
+    assert np.all(np.abs(b[vt >= 0.2, 2] / (0.01 * vt[vt >= 0.2]) - 1) < 0.05)
+
+
+def test_the_spring_identity_holds_exactly_with_adaptive_steps():
+    """Flat sheet, polarities fixed (re-projected only), no T1s:
+    F = kappa v t - kappa <p . (Xc - Xc(0))> to rounding, however long the steps."""
+    rest = Simulation(honeycomb(6, 6, noise=0.05, seed=3), kappa=0.01, v=0.0, dt=0.02, l_T1=0.002)
+    rest.advance(5000, active=False)
+    t0 = rest.tissue
+    sim = Simulation(t0, kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002, record_stride=100, dt_cap=CAP,
+                     polarity_transport="project")
+    p, xc0, f0 = t0.polarity.copy(), chord_centres(t0), t0.traction.mean()
+    for _ in range(5):
+        out = sim.advance(4000)
+        t = sim.tissue
+        d = np.array([t.geometry.displacement(a, b) for a, b in zip(xc0, chord_centres(t))])
+        rhs = f0 + 0.01 * out.series[-1, 1] - 0.01 * np.mean(np.sum(p * d, axis=1))
+        assert t.traction.mean() == pytest.approx(rhs, rel=1e-9, abs=1e-15)
+    assert sim.counters[dyn.C_T1] == 0 and sim.counters[dyn.C_MOVES] < 20_000 / 4
+
+
+def test_no_bond_steps_through_zero_length_without_a_t1(relaxed):
+    """Move by move through a driven run with T1s: every bond that was not flipped keeps its
+    direction (a bond that stepped through zero length would reverse), and moves do span
+    several base steps between the avalanches."""
+    sim = Simulation(relaxed, kappa=0.01, v=5e-2, dt=0.01, l_T1=0.002, record_stride=50, dt_cap=CAP)
+    t = sim.tissue
+    g = t.geometry
+    spans = []
+    n_t1 = 0
+    while sim.step < 40_000:
+        d0 = g.displacement(t.vertices[t.bonds[:, 0]], t.vertices[t.bonds[:, 1]])
+        s0 = sim.step
+        out = sim.advance(40_000 - sim.step, max_moves=1)
+        spans.append(sim.step - s0)
+        flipped = np.unique(out.events[:, 1]) if len(out.events) else np.array([], int)
+        n_t1 += len(flipped)
+        d1 = g.displacement(t.vertices[t.bonds[:, 0]], t.vertices[t.bonds[:, 1]])
+        keep = np.ones(t.n_bonds, bool)
+        keep[flipped] = False
+        assert np.all(np.einsum("ij,ij->i", d0[keep], d1[keep]) > 0), sim.step
+    assert n_t1 >= 20
+    assert max(spans) >= 5 and min(spans) == 1
+    validate(t)
+
+
+def test_a_run_cut_into_calls_at_recording_steps_is_the_same(relaxed):
+    one = Simulation(relaxed, kappa=0.01, v=5e-2, dt=0.01, l_T1=0.002, record_stride=40, dt_cap=CAP)
+    a = one.advance(30_000)
+    two = Simulation(relaxed, kappa=0.01, v=5e-2, dt=0.01, l_T1=0.002, record_stride=40, dt_cap=CAP)
+    parts = [two.advance(n) for n in (40, 12_000, 8000, 9960)]
+    np.testing.assert_array_equal(a.series, np.concatenate([p.series for p in parts]))
+    np.testing.assert_array_equal(a.events, np.concatenate([p.events for p in parts]))
+    np.testing.assert_array_equal(one.tissue.vertices, two.tissue.vertices)
+    assert one.counters[dyn.C_T1] > 0
+
+
+# --------------------------------------------------------------------------------- runner
+
+SMALL = dict(n_cells=40, seed=5, dt=0.02, relax=2.0, v=0.01, until=1.0, record_every=0.04,
+             snapshot_every=30.0, dt_mode="adaptive")
+
+
+def test_resume_is_bit_identical_with_adaptive_steps(tmp_path):
+    ref = tmp_path / "ref"
+    run_simulation(vf.make_config(**SMALL), ref)
+    out = tmp_path / "cut"
+    # 50.03 is not a recording time: the stop moves up to the next one.
+    run_simulation(vf.make_config(**SMALL), out, stop_at=50.03, checkpoint_every=1e-6)
+    resume_run(out)
+    assert_same_run(vf.open_run(ref), vf.open_run(out))
+    st = vf.open_run(ref).status["status"]
+    assert st["moves"] < st["steps"]
