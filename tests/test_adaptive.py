@@ -35,16 +35,16 @@ def test_controller_bounds():
     assert dyn.adaptive_moves(0.0, 0.01 ** 2, dt, CAP, lt1, lam) == 5  # 0.01 / (2 * 0.1)
     # A bond at the threshold gives the fixed safe bound l_T1 / (2 Lambda) = dt: one step.
     assert dyn.adaptive_moves(0.0, lt1 ** 2, dt, CAP, lt1, lam) == 1
-    # Speeds: 2 u h <= max(APPROACH (l_min - l_T1), l_T1).
-    u = 1e-2
-    m = dyn.adaptive_moves(u * u, 0.3 ** 2, dt, CAP, lt1, lam)
-    assert m == min(9, int(dyn.APPROACH * (0.3 - lt1) / (2 * u) / dt))
+    # Speeds: 2 u h <= l_T1, whatever the bonds.
+    u = 0.03
+    assert dyn.adaptive_moves(u * u, 0.3 ** 2, dt, CAP, lt1, lam) == int(lt1 / (2 * u) / dt)  # 3
+    assert dyn.adaptive_moves(0.1 ** 2, 0.3 ** 2, dt, CAP, lt1, lam) == 1  # at u = Lambda: the fixed dt
     assert dyn.adaptive_moves(100.0, 0.3 ** 2, dt, CAP, lt1, lam) == 1  # never below dt
     for u2 in (1e-8, 1e-4, 1e-2):
         for l_min in (0.003, 0.02, 0.2):
             h = dyn.adaptive_moves(u2, l_min ** 2, dt, CAP, lt1, lam) * dt
             if h > dt:
-                assert 2 * np.sqrt(u2) * h <= max(dyn.APPROACH * (l_min - lt1), lt1) * (1 + 1e-9)
+                assert 2 * np.sqrt(u2) * h <= lt1 * (1 + 1e-9)
                 assert h <= l_min / (2 * lam) * (1 + 1e-9) and h <= CAP
 
 

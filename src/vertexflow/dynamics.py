@@ -53,9 +53,6 @@ N_COUNTERS = 6
 P_K, P_A0, P_LAMBDA, P_KAPPA, P_V, P_DT, P_LT1, P_LNEW, P_ROT, P_DTCAP = range(10)
 N_FPARAMS = 10
 
-#: Adaptive steps: the fraction of the shortest bond's distance to ``l_T1`` that its two ends
-#: may close in one step (see ``adaptive_moves``).
-APPROACH = 0.5
 #: ``fparams[P_ROT]`` for each polarity transport: the factor of the co-rotation ``Omega dt``.
 ROTATION_FACTOR = {"corotate": 1.0, "project": 0.0}
 
@@ -149,18 +146,20 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
     """How many base steps ``dt`` the next adaptive step spans (at least 1).
 
     The step ``h = m dt`` is the largest multiple of ``dt`` within three bounds, with ``u`` the
-    largest vertex speed and ``l = max(l_min, l_T1)`` (``l_min`` the shortest bond) of the
-    current state:
+    largest vertex speed and ``l_min`` the shortest bond of the current state:
 
     * ``h <= dt_cap``: the area modes (``config.adaptive_dt_cap``);
-    * ``h <= l / (2 Lambda)``: a bond of length ``l`` has a transverse mode of stiffness about
-      ``Lambda / l`` (the line tension over the bond), so explicit steps stay below half its
-      stability limit; at ``l = l_T1`` this is the fixed bound ``dt <= l_T1 / (2 Lambda)``;
-    * ``2 u h <= max(APPROACH (l_min - l_T1), l_T1)``: an explicit step moves every vertex by
-      exactly ``u_m h``, so no bond closes by more than ``2 u h``: a bond far from the threshold
-      comes at most ``APPROACH`` of its distance nearer, and a bond near it closes by at most
-      ``l_T1``, so it lands in the T1 window instead of stepping through zero length (the
-      argument of the fixed bound, with the speeds of the step itself).
+    * ``h <= max(l_min, l_T1) / (2 Lambda)``: a bond of length ``l`` has a transverse mode of
+      stiffness about ``Lambda / l`` (the line tension over the bond), so explicit steps stay
+      below half its stability limit; at ``l = l_T1`` this is the fixed bound
+      ``dt <= l_T1 / (2 Lambda)``;
+    * ``2 u h <= l_T1``: an explicit step moves every vertex by exactly ``u_m h``, so no bond
+      closes by more than ``l_T1`` in one step and a collapsing bond lands in the T1 window
+      instead of stepping through zero length (the argument of the fixed bound, with the
+      speed of the step itself in place of ``Lambda``). No vertex moves farther than
+      ``l_T1 / 2``, which is what the fixed default allows a vertex moving at ``Lambda``: where
+      the tissue moves fast the steps are those of the fixed default, and thin cells are not
+      stepped through.
     """
     h = dt_cap
     l_min = np.sqrt(l2min)
@@ -168,10 +167,7 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
     if Lam > 0.0 and lb / (2.0 * Lam) < h:
         h = lb / (2.0 * Lam)
     if u2max > 0.0:
-        room = APPROACH * (l_min - l_T1)
-        if room < l_T1:
-            room = l_T1
-        hb = room / (2.0 * np.sqrt(u2max))
+        hb = l_T1 / (2.0 * np.sqrt(u2max))
         if hb < h:
             h = hb
     m = np.int64(h / dt * (1.0 + 1e-12))
