@@ -160,3 +160,14 @@ def test_resume_is_bit_identical_with_adaptive_steps(tmp_path):
     assert_same_run(vf.open_run(ref), vf.open_run(out))
     st = vf.open_run(ref).status["status"]
     assert st["moves"] < st["steps"]
+
+
+def test_bench_protocol_times_both_modes_side_by_side():
+    from vertexflow.benchmark import bench_protocol
+
+    fixed, adaptive = bench_protocol(n_cells=40, until=0.1, relax=10.0)
+    assert (fixed["mode"], adaptive["mode"]) == ("fixed", "adaptive")
+    assert fixed["steps"] == adaptive["steps"] == 50_000 and fixed["moves"] == fixed["steps"]
+    assert adaptive["moves"] < fixed["moves"] / 3
+    assert fixed["speedup"] == 1.0 and adaptive["speedup"] == pytest.approx(fixed["core_s"] / adaptive["core_s"])
+    assert adaptive["F_end"] == pytest.approx(fixed["F_end"], rel=1e-2)

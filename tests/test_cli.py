@@ -43,6 +43,8 @@ def test_same_config_and_seed_reproduce_the_run(tmp_path):
     (["--l-t1", "-1"], "l_T1"), (["--driver", "static"], "driver"),
     (["--driver", "quasistatic", "--delta", "0.02", "--rest-tol", "0.01"], "rest_tol"),
     (["--driver", "quasistatic", "--delta", "5", "--until", "2"], "delta"),
+    (["--dt-mode", "sometimes"], "dt_mode"), (["--dt-cap", "0.05"], "dt_mode = 'adaptive'"),
+    (["--dt-mode", "adaptive", "--dt-cap", "1.0"], "dt_cap"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, words):
     out = tmp_path / "bad"
@@ -123,6 +125,8 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
     (["sweep", "/nonexistent.toml", "--out", "s"], 2, "does not exist"),
     (["show", "/nonexistent"], 2, "not a run directory"),
     (["resume", "/nonexistent"], 2, "nothing to resume"),
+    (["bench", "--sizes", "2"], 2, "--sizes"),
+    (["bench", "--protocol", "--protocol-until", "0"], 2, "--protocol-until"),
 ])
 def test_study_commands_answer_bad_input_in_one_line(tmp_path, monkeypatch, args, code, words):
     monkeypatch.chdir(tmp_path)
