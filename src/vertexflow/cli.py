@@ -299,7 +299,8 @@ def _demo_figure(run, png: Path) -> None:
 
 @app.command()
 def bench(
-    sizes: str = typer.Option("100,200,400,800,3200,12800", "--sizes", help="Comma-separated numbers of cells."),
+    sizes: str = typer.Option("100,200,400,800,3200,12800", "--sizes", help="Comma-separated numbers of cells "
+                              "('' with --protocol: the protocol run only)."),
     protocol: bool = typer.Option(False, "--protocol", help="Also time one short slow-driving run (N = 200, "
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
     protocol_cells: int = typer.Option(200, "--protocol-cells", help="Cells of the --protocol run."),
@@ -326,8 +327,8 @@ def bench(
     for r in rows:
         table.add_row(str(r["n_cells"]), f"{r['us_per_step']:.1f}", f"{r['ns_per_cell_step']:.0f}",
                       f"{r['steps_per_second']:.0f}", f"{r['wall_us_per_step']:.1f}")
-    Console().print(table)
     if rows:
+        Console().print(table)
         hit = rows[0]["cache_hit"]
         how = "already loaded" if hit is None else ("from the on-disk cache" if hit else "compiled")
         Console().print(f"JIT warm-up (first call in this process): {rows[0]['jit_warmup_s']:.2f} s ({how})")

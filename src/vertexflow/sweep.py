@@ -203,12 +203,19 @@ def run_name(varied: dict) -> str:
 QS_RELAX_TIME = 250.0
 
 
+#: Moves per base step of an adaptive run, for the cost estimate: 0.3 to 0.4 measured at
+#: N = 100 for v = 2e-4 to 1e-2 (docs/convergence.md, "Adaptive steps").
+ADAPTIVE_MOVES_PER_STEP = 0.35
+
+
 def cell_steps(cfg: RunConfig) -> float:
     """Cells times steps of a run (relaxation and driving): what its cost is proportional to.
 
-    A quasistatic run counts ``QS_RELAX_TIME`` per load step, a typical relaxation."""
+    A quasistatic run counts ``QS_RELAX_TIME`` per load step, a typical relaxation; an adaptive
+    run ``ADAPTIVE_MOVES_PER_STEP`` moves per base step."""
     drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME if cfg.quasistatic else cfg.duration
-    return cfg.n_cells * (cfg.relax + drive) / cfg.dt
+    moves = ADAPTIVE_MOVES_PER_STEP if cfg.dt_mode == "adaptive" else 1.0
+    return cfg.n_cells * (cfg.relax + drive) / cfg.dt * moves
 
 
 _CALIBRATION: dict[str, float] = {}
