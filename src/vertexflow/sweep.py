@@ -203,8 +203,9 @@ def run_name(varied: dict) -> str:
 QS_RELAX_TIME = 250.0
 
 
-#: Moves per base step of an adaptive run, for the cost estimate: 0.3 to 0.4 measured at
-#: N = 100 for v = 2e-4 to 1e-2 (docs/convergence.md, "Adaptive steps").
+#: Moves per base step of an adaptive run, for the cost estimate: measured at N = 100 to
+#: v t = 30, 0.30 at v = 2e-4, 0.40 at 1e-3 and 0.64 at 1e-2 (docs/convergence.md, "Adaptive
+#: steps"); the slow runs, which dominate a study's cost, set it.
 ADAPTIVE_MOVES_PER_STEP = 0.35
 
 
