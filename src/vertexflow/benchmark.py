@@ -17,7 +17,7 @@ from .mesh import sphere_tissue
 from .errors import UnstableError
 from .simulation import Simulation
 
-DEFAULT_SIZES = (100, 200, 400, 800, 3200, 12800)
+DEFAULT_SIZES = (100, 200, 400, 800, 3200, 12800, 51200)
 
 #: Time step and T1 length of the benchmark protocol: stable on fresh random Voronoi tissues
 #: (their shortest bonds are tiny); kappa = 0.01, v = 0.01 as in MODEL.md.

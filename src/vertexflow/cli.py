@@ -299,7 +299,7 @@ def _demo_figure(run, png: Path) -> None:
 
 @app.command()
 def bench(
-    sizes: str = typer.Option("100,200,400,800,3200,12800", "--sizes", help="Comma-separated numbers of cells "
+    sizes: str = typer.Option("100,200,400,800,3200,12800,51200", "--sizes", help="Comma-separated numbers of cells "
                               "('' with --protocol: the protocol run only)."),
     protocol: bool = typer.Option(False, "--protocol", help="Also time one short slow-driving run (N = 200, "
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
