@@ -31,9 +31,10 @@ MAX_ATTEMPTS = 5
 SEED_STRIDE = 1000
 
 
-def _simulation(n_cells: int, seed: int) -> Simulation:
+def _simulation(n_cells: int, seed: int, threads: int = 1) -> Simulation:
     tissue = sphere_tissue(n_cells, seed)  # f_alpha = 0: the springs load from rest
-    return Simulation(tissue, kappa=0.01, v=0.01, dt=BENCH_DT, l_T1=BENCH_LT1, record_stride=100)
+    return Simulation(tissue, kappa=0.01, v=0.01, dt=BENCH_DT, l_T1=BENCH_LT1, record_stride=100,
+                      threads=threads)
 
 
 def _cache_hits() -> int:
@@ -45,8 +46,8 @@ def _steps_for(n_cells: int) -> int:
     return int(np.clip(4_000_000 // n_cells, 50, 20_000))
 
 
-def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> list[dict]:
-    """Time the active step for each number of cells in ``sizes``.
+def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, threads=(1,)) -> list[dict]:
+    """Time the active step for each number of cells in ``sizes`` and each count of ``threads``.
 
     Parameters
     ----------
@@ -54,6 +55,8 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
     steps : steps per timed repeat (default: about 4e6 / N, between 50 and 20000).
     seed : seed of the tissues.
     repeats : timed repeats per size; the fastest is reported.
+    threads : thread counts to time (``Simulation.threads``); counts above 1 only for sizes of
+        at least ``simulation.THREADS_MIN_CELLS``, below which the step stays serial.
 
     Returns
     -------
@@ -64,16 +67,21 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
     idle machine), and, the same on every row, ``jit_warmup_s``
     (the first ``advance`` call of this process: compilation, or loading the on-disk cache)
     and ``cache_hit`` (whether that first call loaded the compiled loop from the cache; None
-    when the loop was already loaded in this process before ``bench`` ran).
+    when the loop was already loaded in this process before ``bench`` ran), and ``threads``.
+    With threads, ``us_per_step`` is wall time (the CPU time of one thread would not count the
+    others), and ``speedup`` is the serial row's time over this one.
     """
+    from .simulation import THREADS_MIN_CELLS
+
     rows = []
     warmup = None
     cache_hit = None
-    for n in sizes:
+    cases = [(int(n), int(k)) for n in sizes for k in threads if k == 1 or int(n) >= THREADS_MIN_CELLS]
+    for n, k in cases:
         n_steps = int(steps) if steps is not None else _steps_for(int(n))
         for attempt in range(MAX_ATTEMPTS):
             s = seed + SEED_STRIDE * attempt
-            sim = _simulation(int(n), s)
+            sim = _simulation(int(n), s, k)
             if warmup is None:
                 loaded = bool(dyn.advance.signatures)
                 hits = _cache_hits()
@@ -96,24 +104,26 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3) -> l
                 continue  # a cell of this random tissue folded: time another one
         else:
             raise UnstableError(f"no stable benchmark tissue of {n} cells in {MAX_ATTEMPTS} seeds")
-        us = best / n_steps * 1e6
-        rows.append(dict(n_cells=int(n), n_vertices=sim.tissue.n_vertices, seed=s, steps=n_steps,
+        us = (best if k == 1 else best_wall) / n_steps * 1e6
+        rows.append(dict(n_cells=int(n), threads=k, n_vertices=sim.tissue.n_vertices, seed=s, steps=n_steps,
                          us_per_step=us, ns_per_cell_step=us * 1e3 / n,
                          steps_per_second=1e6 / us, wall_us_per_step=best_wall / n_steps * 1e6))
+    serial = {r["n_cells"]: r["us_per_step"] for r in rows if r["threads"] == 1}
     for r in rows:
         r["jit_warmup_s"] = warmup
         r["cache_hit"] = cache_hit
+        r["speedup"] = serial[r["n_cells"]] / r["us_per_step"] if r["n_cells"] in serial else float("nan")
     return rows
 
 
 def format_table(rows: list[dict]) -> str:
     """A plain-text table of ``bench`` rows."""
-    lines = [f"{'N':>7} {'V':>7} {'steps':>7} {'us/step':>10} {'ns/cell':>9} {'steps/s':>10} "
-             f"{'wall us':>10}"]
+    lines = [f"{'N':>7} {'thr':>4} {'V':>7} {'steps':>7} {'us/step':>10} {'ns/cell':>9} {'steps/s':>10} "
+             f"{'wall us':>10} {'speed-up':>9}"]
     for r in rows:
-        lines.append(f"{r['n_cells']:>7} {r['n_vertices']:>7} {r['steps']:>7} "
+        lines.append(f"{r['n_cells']:>7} {r.get('threads', 1):>4} {r['n_vertices']:>7} {r['steps']:>7} "
                      f"{r['us_per_step']:>10.2f} {r['ns_per_cell_step']:>9.1f} "
-                     f"{r['steps_per_second']:>10.0f} {r['wall_us_per_step']:>10.2f}")
+                     f"{r['steps_per_second']:>10.0f} {r['wall_us_per_step']:>10.2f} {r.get('speedup', 1.0):>9.2f}")
     if rows:
         hit = rows[0]["cache_hit"]
         how = "already loaded" if hit is None else ("cache hit" if hit else "compiled")

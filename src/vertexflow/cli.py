@@ -80,11 +80,11 @@ def _build_config(config_file: Optional[Path], overrides: dict):
     return make_config(**values)
 
 
-def _run_options(checkpoint_every, check_every):
+def _run_options(checkpoint_every, check_every, threads=1):
     from .runner import _check_options
 
     try:
-        _check_options(checkpoint_every, check_every)
+        _check_options(checkpoint_every, check_every, threads)
     except ConfigError as e:
         _fail(str(e))
 
@@ -124,20 +124,21 @@ def _execute(start, out: Path, quiet: bool) -> None:
 
 
 def _resume(run_dir: Path, checkpoint_every: float, check_every: Optional[int], stop_at: Optional[float],
-            quiet: bool) -> None:
+            quiet: bool, threads: int = 1) -> None:
     from .runner import describe_run_dir, is_finished, resume_run
 
-    _run_options(checkpoint_every, check_every)
+    _run_options(checkpoint_every, check_every, threads)
     if not run_dir.is_dir():
         _fail(f"{run_dir} does not exist; nothing to resume")
     if is_finished(run_dir):
         err_console.print(f"{run_dir} holds {describe_run_dir(run_dir)}; nothing to do")
         return
     _execute(lambda update: resume_run(run_dir, progress=update, checkpoint_every=checkpoint_every,
-                                       check_every=check_every, stop_at=stop_at), run_dir, quiet)
+                                       check_every=check_every, stop_at=stop_at, threads=threads), run_dir, quiet)
 
 
 CHECKPOINT_HELP = "Wall-clock seconds between checkpoints."
+THREADS_HELP = ("Threads for one tissue's step (tissues of 2000 cells or more; the same result bit for bit) [1].")
 CHECK_HELP = "Run the full mesh validator every K steps [off]."
 STOP_HELP = "Checkpoint and stop when the run clock reaches T (negative: during the relaxation); resume later."
 
@@ -190,6 +191,7 @@ def run(
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),
     check_every: Optional[int] = typer.Option(None, "--check-every", help=CHECK_HELP),
     stop_at: Optional[float] = typer.Option(None, "--stop-at", help=STOP_HELP),
+    threads: int = typer.Option(1, "--threads", help=THREADS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Run the reference protocol: relax, then drive the traction springs until v t = UNTIL."""
@@ -206,7 +208,7 @@ def run(
             given.append("--out")
         if given:
             _fail(f"--resume continues a run with the configuration it started with; drop {', '.join(given)}")
-        _resume(resume, checkpoint_every, check_every, stop_at, quiet)
+        _resume(resume, checkpoint_every, check_every, stop_at, quiet, threads)
         return
     if out is None:
         _fail("give the run directory to create with --out (or --resume DIR to continue one)")
@@ -214,10 +216,10 @@ def run(
         cfg = _build_config(config, params)
     except ConfigError as e:
         _fail(str(e))
-    _run_options(checkpoint_every, check_every)
+    _run_options(checkpoint_every, check_every, threads)
     _execute(lambda update: run_simulation(cfg, out, force=force, progress=update,
                                            checkpoint_every=checkpoint_every, check_every=check_every,
-                                           stop_at=stop_at), out, quiet)
+                                           stop_at=stop_at, threads=threads), out, quiet)
 
 
 @app.command("resume")
@@ -226,10 +228,11 @@ def resume_cmd(
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),
     check_every: Optional[int] = typer.Option(None, "--check-every", help=CHECK_HELP),
     stop_at: Optional[float] = typer.Option(None, "--stop-at", help=STOP_HELP),
+    threads: int = typer.Option(1, "--threads", help=THREADS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Continue a run from its last checkpoint (bit-identical to an uninterrupted run)."""
-    _resume(run_dir, checkpoint_every, check_every, stop_at, quiet)
+    _resume(run_dir, checkpoint_every, check_every, stop_at, quiet, threads)
 
 
 @app.command()
@@ -301,6 +304,7 @@ def _demo_figure(run, png: Path) -> None:
 def bench(
     sizes: str = typer.Option("100,200,400,800,3200,12800,51200", "--sizes", help="Comma-separated numbers of cells "
                               "('' with --protocol: the protocol run only)."),
+    threads: str = typer.Option("", "--threads", help="Comma-separated thread counts to time [1 and all cores]."),
     protocol: bool = typer.Option(False, "--protocol", help="Also time one short slow-driving run (N = 200, "
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
     protocol_cells: int = typer.Option(200, "--protocol-cells", help="Cells of the --protocol run."),
@@ -318,15 +322,24 @@ def bench(
         _fail(f"--sizes must be comma-separated integers, got {sizes!r}")
     if any(n < 4 for n in ns):
         _fail(f"--sizes: every number of cells must be at least 4, got {sizes!r}")
+    import numba
+
+    cores = numba.config.NUMBA_NUM_THREADS
+    try:
+        ks = [int(x) for x in threads.split(",") if x.strip()] or sorted({1, cores})
+    except ValueError:
+        _fail(f"--threads must be comma-separated integers, got {threads!r}")
+    if any(not 1 <= k <= cores for k in ks):
+        _fail(f"--threads: every count must be between 1 and {cores} (the cores available), got {threads!r}")
     if protocol and not (protocol_cells >= 16 and 0 < protocol_until <= 100):
         _fail("--protocol-cells must be at least 16 and --protocol-until in (0, 100]")
-    rows = run_bench(sizes=tuple(ns)) if ns else []
-    table = Table(title="active step, sphere, one core (CPU time of the stepping thread)")
-    for col in ("N", "µs/step", "ns/cell/step", "steps/s", "wall µs/step"):
+    rows = run_bench(sizes=tuple(ns), threads=tuple(ks)) if ns else []
+    table = Table(title="active step, sphere (serial: CPU time of the stepping thread; threaded: wall time)")
+    for col in ("N", "threads", "µs/step", "ns/cell/step", "steps/s", "wall µs/step", "speed-up"):
         table.add_column(col, justify="right")
     for r in rows:
-        table.add_row(str(r["n_cells"]), f"{r['us_per_step']:.1f}", f"{r['ns_per_cell_step']:.0f}",
-                      f"{r['steps_per_second']:.0f}", f"{r['wall_us_per_step']:.1f}")
+        table.add_row(str(r["n_cells"]), str(r["threads"]), f"{r['us_per_step']:.1f}", f"{r['ns_per_cell_step']:.0f}",
+                      f"{r['steps_per_second']:.0f}", f"{r['wall_us_per_step']:.1f}", f"{r['speedup']:.2f}")
     if rows:
         Console().print(table)
         hit = rows[0]["cache_hit"]

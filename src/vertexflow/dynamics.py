@@ -28,7 +28,7 @@ from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
 from .kernels import (batch_buffers, build_batches, gather_velocities, is_finite, move_by, move_pass,
-                      short_bonds, step_pass)
+                      move_pass_threads, short_bonds, step_pass, step_pass_threads)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -175,12 +175,24 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
 
 
 @kernel
+def cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K, A0,
+              Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc, max_sides, n_chunks):
+    """``step_pass``, serial, or on threads over ``n_chunks`` ranges of batches when above 1."""
+    if n_chunks > 1:
+        return step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
+                                 kind, params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate,
+                                 rot, max_sides, n_chunks)
+    return step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params,
+                     K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc)
+
+
+@kernel
 def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
             kind, params, fparams, active, step0, n_steps, record_stride,
             counters, tracker, bl_prev,
             series, n_series, bl_buf, bl_step, n_bl, events, n_events,
             grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-            cells4, touched_cells, max_moves):
+            cells4, touched_cells, max_moves, n_chunks):
     """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
 
     State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
@@ -207,6 +219,8 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     with fixed steps. The choice depends on the state alone, so a run gives the same steps
     however it is cut into calls, as long as the cuts are recording steps. ``max_moves`` >= 0
     stops after that many moves (tests step through a run one move at a time); -1: no limit.
+    ``n_chunks`` > 1 runs the cell and move passes on threads (``kernels.step_pass_threads``,
+    ``kernels.move_pass_threads``): the same result bit for bit; 0 or 1: serial.
 
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
@@ -227,12 +241,13 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     adaptive = dt_cap > dt
     l_T1 = fparams[P_LT1]
     E = bonds.shape[0]
+    ms = cell_vertices.shape[1]
     order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
         X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
     n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
-    bad, n_short, l2min = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
+    bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                     traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
-                                    active, False, rot, w, lr, gbuf, ebuf, acc)
+                                    active, False, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
     s = 0
     moves = 0
     while s < n_steps:
@@ -261,13 +276,16 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
         else:
             m = 1
             h = dt
-            s2 = move_pass(X, fo, vslot, X_old, kind, params, dt)
+            if n_chunks > 1:
+                s2 = move_pass_threads(X, fo, vslot, X_old, kind, params, dt)
+            else:
+                s2 = move_pass(X, fo, vslot, X_old, kind, params, dt)
             if not is_finite(s2):
                 return s, STATUS_NONFINITE, -1
         # 5-6 of this step, then 1-2 of the next.
-        bad, n_short, l2min = step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
+        bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                         traction, kind, params, K, A0, Lam, kappa, v, h, lt1_flag,
-                                        active, True, rot, w, lr, gbuf, ebuf, acc)
+                                        active, True, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
         # 7. T1 on the new positions.
         if n_short > 0:
             n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
@@ -307,10 +325,10 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                     touched[touched_cells[q]] = False
                 # New network: redo the forces of the next step.
                 n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
-                bad, n_short, l2min = step_pass(X, order, batches, n_batches, gv, ca, cs, fo,
+                bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
                                                 polarity, traction, kind, params, K, A0, Lam,
                                                 kappa, v, dt, lt1_flag, active, False, rot, w,
-                                                lr, gbuf, ebuf, acc)
+                                                lr, gbuf, ebuf, acc, ms, n_chunks)
         s += m
         moves += 1
         counters[C_MOVES] += 1

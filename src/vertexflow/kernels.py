@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
 from ._jit import kernel
 from .active import rotate, solve3, tangent_unit
@@ -341,25 +342,10 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
 
 
 @kernel
-def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K,
-              A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc):
-    """Every cell's forces at the positions ``X``, and (``corotate``) the end of the last step.
-
-    With ``corotate`` it first finishes the step that moved the vertices from the corners
-    ``a_k(t)`` kept in ``ca`` to ``X``: springs ``f -= kappa (p.u_alpha - v) dt`` (when
-    ``active``) and the polarity rotation ``Rot(Omega dt)`` with
-    ``Omega dt = I^-1 sum_k a_k(t) x a_k(t + dt)`` (the chord-velocity torque times dt: the
-    ``u_alpha`` and ``a_k(t)`` parts vanish by ``sum a_k = 0``), then the tangent
-    re-projection at the new centre (``rot`` = 0.0 drops the rotation and keeps the
-    re-projection: the ``project`` polarity transport). Then it writes to ``fo`` (batch layout) each cell's area,
-    perimeter and traction forces on its corners, for ``move_pass`` to gather, and keeps the
-    corners, centres and inertia of these positions (``ca``, ``cs``) for the next call
-    (``batch_cells`` per batch).
-
-    Returns (first cell with a non-positive signed area or -1, the number of cell edges with
-    a squared length below ``l2_short``: each short bond counts twice, the smallest squared
-    edge length: the shortest bond, squared).
-    """
+def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, kind, params, K,
+                 A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc):
+    """``step_pass`` over the batches ``b0 <= b < b1`` only (same returns): the batches write
+    disjoint parts of every output, so ranges of them can run on different threads."""
     prm = params  # a tuple: already in registers
     B = BATCH
     hl = 0.5 * Lam  # each bond is in two cells, Lambda/2 each
@@ -367,7 +353,7 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
     bad = -1
     n_short = 0
     l2min = np.inf
-    for b in range(n_batches):
+    for b in range(b0, b1):
         M = batches[b, 0]
         n = batches[b, 1]
         c0 = batches[b, 2]
@@ -428,6 +414,102 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
 
 
 @kernel
+def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K,
+              A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc):
+    """Every cell's forces at the positions ``X``, and (``corotate``) the end of the last step.
+
+    With ``corotate`` it first finishes the step that moved the vertices from the corners
+    ``a_k(t)`` kept in ``ca`` to ``X``: springs ``f -= kappa (p.u_alpha - v) dt`` (when
+    ``active``) and the polarity rotation ``Rot(Omega dt)`` with
+    ``Omega dt = I^-1 sum_k a_k(t) x a_k(t + dt)`` (the chord-velocity torque times dt: the
+    ``u_alpha`` and ``a_k(t)`` parts vanish by ``sum a_k = 0``), then the tangent
+    re-projection at the new centre (``rot`` = 0.0 drops the rotation and keeps the
+    re-projection: the ``project`` polarity transport). Then it writes to ``fo`` (batch layout) each cell's area,
+    perimeter and traction forces on its corners, for ``move_pass`` to gather, and keeps the
+    corners, centres and inertia of these positions (``ca``, ``cs``) for the next call
+    (``batch_cells`` per batch).
+
+    Returns (first cell with a non-positive signed area or -1, the number of cell edges with
+    a squared length below ``l2_short``: each short bond counts twice, the smallest squared
+    edge length: the shortest bond, squared).
+    """
+    return step_batches(X, order, batches, 0, n_batches, gv, ca, cs, fo, polarity, traction, kind,
+                        params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G,
+                        E, acc)
+
+
+@kernel(parallel=True)
+def step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params,
+                      K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, max_sides, n_chunks):
+    """``step_pass`` with the batches cut into ``n_chunks`` contiguous ranges run in parallel
+    (``prange``), each with its own scratch. Every batch does the same arithmetic as in the
+    serial pass and writes its own cells and corners; the returns combine by minimum and by an
+    integer sum, which do not depend on the order, so the result is the serial one bit for bit.
+    """
+    bads = np.empty(n_chunks, dtype=np.int64)
+    shorts = np.empty(n_chunks, dtype=np.int64)
+    l2s = np.empty(n_chunks)
+    ms = 3 * max_sides * BATCH
+    for c in prange(n_chunks):
+        b0 = c * n_batches // n_chunks
+        b1 = (c + 1) * n_batches // n_chunks
+        w = np.empty(ms)
+        G = np.empty(ms)
+        E = np.empty(ms)
+        Lr = np.empty(LR_ROWS * BATCH)
+        acc = np.empty(ACC_ROWS * BATCH)
+        bd, ns, l2 = step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, kind,
+                                  params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w,
+                                  Lr, G, E, acc)
+        bads[c] = bd
+        shorts[c] = ns
+        l2s[c] = l2
+    bad = -1
+    n_short = 0
+    l2min = np.inf
+    for c in range(n_chunks):
+        if bads[c] >= 0 and (bad < 0 or bads[c] < bad):
+            bad = bads[c]
+        n_short += shorts[c]
+        if l2s[c] < l2min:
+            l2min = l2s[c]
+    return bad, n_short, l2min
+
+
+@kernel
+def move_vertex(m, X, fo, vslot, X_old, kind, prm, dt):
+    """Vertex ``m``'s move of ``move_pass``; returns its ``|u|^2``."""
+    B = BATCH
+    s0 = np.uint32(vslot[m, 0])
+    s1 = np.uint32(vslot[m, 1])
+    s3 = np.uint32(vslot[m, 2])
+    fx = fo[s0] + fo[s1] + fo[s3]
+    fy = fo[s0 + B] + fo[s1 + B] + fo[s3 + B]
+    fz = fo[s0 + 2 * B] + fo[s1 + 2 * B] + fo[s3 + 2 * B]
+    x = X[m, 0]
+    y = X[m, 1]
+    z = X[m, 2]
+    ux, uy, uz = tangent_on(kind, prm, x, y, z, fx, fy, fz)
+    X_old[m, 0] = x
+    X_old[m, 1] = y
+    X_old[m, 2] = z
+    X[m, 0] = x + ux * dt
+    X[m, 1] = y + uy * dt
+    X[m, 2] = z + uz * dt
+    put_back(kind, prm, X, m)
+    return ux * ux + uy * uy + uz * uz
+
+
+@kernel
+def restore(X, X_old):
+    """``X <- X_old``: a move whose speeds were not finite is undone."""
+    for m in range(X.shape[0]):
+        X[m, 0] = X_old[m, 0]
+        X[m, 1] = X_old[m, 1]
+        X[m, 2] = X_old[m, 2]
+
+
+@kernel
 def move_pass(X, fo, vslot, X_old, kind, params, dt):
     """Velocity and move of every vertex from the corner forces ``fo`` of ``step_pass``.
 
@@ -437,33 +519,25 @@ def move_pass(X, fo, vslot, X_old, kind, params, dt):
     so nothing has moved.
     """
     prm = params  # a tuple: already in registers
-    B = BATCH
     s2 = 0.0
-    V = X.shape[0]
-    for m in range(V):
-        s0 = np.uint32(vslot[m, 0])
-        s1 = np.uint32(vslot[m, 1])
-        s3 = np.uint32(vslot[m, 2])
-        fx = fo[s0] + fo[s1] + fo[s3]
-        fy = fo[s0 + B] + fo[s1 + B] + fo[s3 + B]
-        fz = fo[s0 + 2 * B] + fo[s1 + 2 * B] + fo[s3 + 2 * B]
-        x = X[m, 0]
-        y = X[m, 1]
-        z = X[m, 2]
-        ux, uy, uz = tangent_on(kind, prm, x, y, z, fx, fy, fz)
-        s2 += ux * ux + uy * uy + uz * uz
-        X_old[m, 0] = x
-        X_old[m, 1] = y
-        X_old[m, 2] = z
-        X[m, 0] = x + ux * dt
-        X[m, 1] = y + uy * dt
-        X[m, 2] = z + uz * dt
-        put_back(kind, prm, X, m)
+    for m in range(X.shape[0]):
+        s2 += move_vertex(m, X, fo, vslot, X_old, kind, prm, dt)
     if not is_finite(s2):
-        for m in range(V):
-            X[m, 0] = X_old[m, 0]
-            X[m, 1] = X_old[m, 1]
-            X[m, 2] = X_old[m, 2]
+        restore(X, X_old)
+    return s2
+
+
+@kernel(parallel=True)
+def move_pass_threads(X, fo, vslot, X_old, kind, params, dt):
+    """``move_pass`` over the vertices in parallel: each vertex's move is its own, so ``X`` is
+    the serial result bit for bit; the returned sum is only tested for being finite (its
+    rounding depends on the threads)."""
+    prm = params
+    s2 = 0.0
+    for m in prange(X.shape[0]):
+        s2 += move_vertex(m, X, fo, vslot, X_old, kind, prm, dt)
+    if not is_finite(s2):
+        restore(X, X_old)
     return s2
 
 

@@ -306,7 +306,12 @@ def _self_intersecting(t) -> np.ndarray:
     return np.flatnonzero(bad)
 
 
-def _check_options(checkpoint_every: float, check_every: int | None) -> None:
+def _check_options(checkpoint_every: float, check_every: int | None, threads: int = 1) -> None:
+    import numba
+
+    if not (isinstance(threads, int) and 1 <= threads <= numba.config.NUMBA_NUM_THREADS):
+        raise ConfigError(f"threads: must be between 1 and {numba.config.NUMBA_NUM_THREADS} (the cores "
+                          f"available), got {threads!r}")
     if not (isinstance(checkpoint_every, (int, float)) and np.isfinite(checkpoint_every) and checkpoint_every > 0):
         raise ConfigError(f"checkpoint_every: must be a positive number of seconds (got {checkpoint_every!r})")
     if check_every is not None and (isinstance(check_every, bool) or not isinstance(check_every, (int, np.integer))
@@ -573,28 +578,29 @@ class _Protocol:
 
 def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
                    progress: ProgressFn | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
-                   check_every: int | None = None, stop_at: float | None = None) -> Path:
+                   check_every: int | None = None, stop_at: float | None = None, threads: int = 1) -> Path:
     """Run the reference protocol for ``config``, writing the run directory ``out``.
 
     ``progress(phase, steps_done, steps_total, info)`` is called now and then with ``info``
     holding the current ``vt``, ``F`` and ``n_t1``. ``checkpoint_every``: wall-clock seconds
     between checkpoints; ``check_every``: run ``check_state`` every this many steps;
     ``stop_at``: checkpoint and return once the run clock reaches this time (negative: during
-    the relaxation), to be continued by ``resume_run``. Returns the run directory.
+    the relaxation), to be continued by ``resume_run``; ``threads``: threads of one tissue's step
+    (``Simulation.threads``: the same result bit for bit). Returns the run directory.
 
     Raises ``RunExistsError`` or ``RunLockedError`` before writing anything; ``UnstableError``
     or ``TopologyError`` if the integration breaks (status.toml says why, the last good
     checkpoint stays); ``RunInterrupted`` on SIGINT/SIGTERM after writing a checkpoint.
     """
     cfg = config.resolved()
-    _check_options(checkpoint_every, check_every)
+    _check_options(checkpoint_every, check_every, threads)
     # Built before the directory: a missing, changed or broken tissue file is refused before
     # anything is written, and the file is read once.
     tissue = initial_tissue(cfg)
     out = Path(out)
     lock = prepare_run_dir(out, force)
     try:
-        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, tissue=tissue)
+        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, tissue=tissue, threads=threads)
     finally:
         lock.release()
     return out
@@ -659,7 +665,7 @@ def _rescaled(tissue, geometry):
     return t
 
 
-def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0, tissue=None):
+def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0, tissue=None, threads=1):
     if tissue is None:
         tissue = initial_tissue(cfg)
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
@@ -668,7 +674,8 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
     relax_steps = cfg.steps(cfg.relax)
     sim = Simulation(tissue, kappa=cfg.kappa, v=0.0 if cfg.quasistatic else cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
                      t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES),
-                     polarity_transport=cfg.polarity_transport, dt_cap=cfg.dt_cap if cfg.adaptive else None)
+                     polarity_transport=cfg.polarity_transport, dt_cap=cfg.dt_cap if cfg.adaptive else None,
+                     threads=threads)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
                       checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
                       progress=progress, resumes=resumes)
@@ -687,7 +694,7 @@ def is_finished(out: str | Path) -> bool:
 
 def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
                checkpoint_every: float = CHECKPOINT_EVERY, check_every: int | None = None,
-               stop_at: float | None = None) -> Path:
+               stop_at: float | None = None, threads: int = 1) -> Path:
     """Continue the run in ``out`` from its last checkpoint, with the configuration it was started with.
 
     A finished run is left alone. Output a killed process appended after its last checkpoint
@@ -696,7 +703,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
     ``RunStoreError`` (not a run, corrupt checkpoint or store), ``ConfigError`` (a config.toml
     this version cannot use), ``RunLockedError``, and whatever ``run_simulation`` raises.
     """
-    _check_options(checkpoint_every, check_every)
+    _check_options(checkpoint_every, check_every, threads)
     out = Path(out)
     if not (out / CONFIG_FILE).is_file():
         raise RunStoreError(f"{out} is not a run directory (no {CONFIG_FILE}); nothing to resume")
@@ -713,12 +720,13 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
                     shutil.rmtree(p)
                 elif p.exists():
                     p.unlink()
-            _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes)
+            _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes, threads=threads)
             return out
         _check_checkpoint_config(ck, cfg, out)
         geometry = geometry_from_config(cfg.geometry, cfg.n_cells)
         try:
             sim = Simulation.from_state(ck.state, geometry, meta={"seed": cfg.seed})
+            sim.threads = threads
         except (KeyError, ValueError) as err:
             raise ckpt_mod.CheckpointError(f"checkpoint {ck.path} does not hold a usable state ({err}); "
                                            "the run cannot be resumed (start it again with --force)") from None

@@ -12,6 +12,11 @@ from .errors import TopologyError, UnstableError
 from .mesh import Tissue
 
 SERIES_CAPACITY = 4096
+#: Below this many cells ``threads`` > 1 still runs serially: the threads do not pay (measured
+#: in benchmarks/README.md, "One tissue on all cores").
+THREADS_MIN_CELLS = 2000
+#: Ranges of batches per thread in the threaded cell pass (load balance: batches differ in cost).
+CHUNKS_PER_THREAD = 4
 BONDLENGTH_CAPACITY = 256
 
 #: A cell whose perimeter exceeds this many sqrt(A0) when it folds was drawn out into a tether
@@ -56,6 +61,8 @@ class Simulation:
         ``"project"`` (the authors' code: only re-projected onto the tangent plane).
     dt_cap : None for fixed steps ``dt``; else adaptive steps, multiples of ``dt`` up to
         ``dt_cap`` (``dynamics.adaptive_moves``; the time stays ``step * dt``).
+    threads : threads of the cell and move passes (tissues of at least ``THREADS_MIN_CELLS``
+        cells); the result is the serial one bit for bit, so it is not part of the state.
 
     The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``),
     so a run is reproducible from them alone.
@@ -63,7 +70,7 @@ class Simulation:
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
                  t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate",
-                 dt_cap: float | None = None):
+                 dt_cap: float | None = None, threads: int = 1):
         ensure_compiled()
         if polarity_transport not in dyn.ROTATION_FACTOR:
             raise ValueError(f"polarity_transport must be one of {sorted(dyn.ROTATION_FACTOR)}, "
@@ -84,6 +91,7 @@ class Simulation:
             raise ValueError(f"dt_cap must be at least dt = {dt:g}, got {dt_cap!r}")
         self.fparams[dyn.P_DTCAP] = 0.0 if dt_cap is None else dt_cap
         self.record_stride = int(record_stride)
+        self.threads = int(threads)
         self.step = 0
         # Kept for messages only: how big a cell that turns over was when this started.
         self._start = (0, t.vertices.copy(), t.cell_vertices.copy(), t.cell_sides.copy())
@@ -159,6 +167,7 @@ class Simulation:
         kind, params = self._geometry()
         done_total = 0
         moves0 = int(self.counters[dyn.C_MOVES])
+        n_chunks = self._chunks()
         chunks = []
         while done_total < n_steps:
             moves_left = -1 if max_moves is None else int(max_moves) - int(self.counters[dyn.C_MOVES] - moves0)
@@ -167,7 +176,7 @@ class Simulation:
                 t.polarity, t.traction, kind, params, self.fparams, active, self.step,
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
-                self._events, self._n_events, *self._work, moves_left)
+                self._events, self._n_events, *self._work, moves_left, n_chunks)
             self.step += int(done)
             done_total += int(done)
             if max_moves is not None and status == dyn.STATUS_DONE:
@@ -184,6 +193,28 @@ class Simulation:
                 raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
         chunks.append(self.drain())
         return _concat(chunks)
+
+    @property
+    def threads(self) -> int:
+        return self._threads
+
+    @threads.setter
+    def threads(self, n: int) -> None:
+        import numba
+
+        if not 1 <= int(n) <= numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(f"threads must be between 1 and {numba.config.NUMBA_NUM_THREADS} (the cores "
+                             f"Numba sees), got {n!r}")
+        self._threads = int(n)
+
+    def _chunks(self) -> int:
+        """``n_chunks`` of ``dynamics.advance``: 0 (serial) unless threads pay."""
+        if self._threads <= 1 or self.tissue.n_cells < THREADS_MIN_CELLS:
+            return 0
+        import numba
+
+        numba.set_num_threads(self._threads)
+        return CHUNKS_PER_THREAD * self._threads
 
     def _inverted_message(self, cell: int, active: bool) -> tuple[str, str]:
         """Why cell ``cell`` turned over, with the advice that fits the phase; and its cause
