@@ -477,8 +477,9 @@ def step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, tr
 
 
 @kernel
-def move_vertex(m, X, fo, vslot, X_old, kind, prm, dt):
-    """Vertex ``m``'s move of ``move_pass``; returns its ``|u|^2``."""
+def vertex_velocity(m, X, fo, vslot, kind, prm):
+    """Vertex ``m``'s velocity: the sum of its three corner forces ``fo`` (``vslot``), projected
+    on the tangent plane (zeta = 1)."""
     B = BATCH
     s0 = np.uint32(vslot[m, 0])
     s1 = np.uint32(vslot[m, 1])
@@ -486,17 +487,29 @@ def move_vertex(m, X, fo, vslot, X_old, kind, prm, dt):
     fx = fo[s0] + fo[s1] + fo[s3]
     fy = fo[s0 + B] + fo[s1 + B] + fo[s3 + B]
     fz = fo[s0 + 2 * B] + fo[s1 + 2 * B] + fo[s3 + 2 * B]
+    return tangent_on(kind, prm, X[m, 0], X[m, 1], X[m, 2], fx, fy, fz)
+
+
+@kernel
+def displace_vertex(m, X, X_old, ux, uy, uz, h, kind, prm):
+    """``X_m <- put_back(X_m + u h)``, the old position kept in ``X_old``."""
     x = X[m, 0]
     y = X[m, 1]
     z = X[m, 2]
-    ux, uy, uz = tangent_on(kind, prm, x, y, z, fx, fy, fz)
     X_old[m, 0] = x
     X_old[m, 1] = y
     X_old[m, 2] = z
-    X[m, 0] = x + ux * dt
-    X[m, 1] = y + uy * dt
-    X[m, 2] = z + uz * dt
+    X[m, 0] = x + ux * h
+    X[m, 1] = y + uy * h
+    X[m, 2] = z + uz * h
     put_back(kind, prm, X, m)
+
+
+@kernel
+def move_vertex(m, X, fo, vslot, X_old, kind, prm, dt):
+    """Vertex ``m``'s move of ``move_pass``; returns its ``|u|^2``."""
+    ux, uy, uz = vertex_velocity(m, X, fo, vslot, kind, prm)
+    displace_vertex(m, X, X_old, ux, uy, uz, dt, kind, prm)
     return ux * ux + uy * uy + uz * uz
 
 
@@ -548,17 +561,10 @@ def gather_velocities(X, fo, vslot, kind, params, U):
     Returns the largest ``|u|^2``; it is not finite when any velocity is not.
     """
     prm = params
-    B = BATCH
     u2max = 0.0
     s2 = 0.0
     for m in range(X.shape[0]):
-        s0 = np.uint32(vslot[m, 0])
-        s1 = np.uint32(vslot[m, 1])
-        s3 = np.uint32(vslot[m, 2])
-        fx = fo[s0] + fo[s1] + fo[s3]
-        fy = fo[s0 + B] + fo[s1 + B] + fo[s3 + B]
-        fz = fo[s0 + 2 * B] + fo[s1 + 2 * B] + fo[s3 + 2 * B]
-        ux, uy, uz = tangent_on(kind, prm, X[m, 0], X[m, 1], X[m, 2], fx, fy, fz)
+        ux, uy, uz = vertex_velocity(m, X, fo, vslot, kind, prm)
         U[m, 0] = ux
         U[m, 1] = uy
         U[m, 2] = uz
@@ -576,16 +582,7 @@ def move_by(X, U, X_old, kind, params, h):
     old positions go to ``X_old``. The same move as ``move_pass`` with a step ``h``."""
     prm = params
     for m in range(X.shape[0]):
-        x = X[m, 0]
-        y = X[m, 1]
-        z = X[m, 2]
-        X_old[m, 0] = x
-        X_old[m, 1] = y
-        X_old[m, 2] = z
-        X[m, 0] = x + U[m, 0] * h
-        X[m, 1] = y + U[m, 1] * h
-        X[m, 2] = z + U[m, 2] * h
-        put_back(kind, prm, X, m)
+        displace_vertex(m, X, X_old, U[m, 0], U[m, 1], U[m, 2], h, kind, prm)
 
 
 @kernel
