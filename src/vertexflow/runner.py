@@ -40,7 +40,7 @@ from .geometry import Sphere, geometry_from_config
 from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, _read_rows, bond_length_dataset,
                  events_dataset, load_steps_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
 from .mesh import make_tissue, validate
-from .simulation import Simulation
+from .simulation import Simulation, check_threads
 
 #: Samples recorded during the relaxation (its own grid; it is not analysed for avalanches).
 RELAX_SAMPLES = 200
@@ -307,11 +307,10 @@ def _self_intersecting(t) -> np.ndarray:
 
 
 def _check_options(checkpoint_every: float, check_every: int | None, threads: int = 1) -> None:
-    import numba
-
-    if not (isinstance(threads, int) and 1 <= threads <= numba.config.NUMBA_NUM_THREADS):
-        raise ConfigError(f"threads: must be between 1 and {numba.config.NUMBA_NUM_THREADS} (the cores "
-                          f"available), got {threads!r}")
+    try:
+        check_threads(threads)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     if not (isinstance(checkpoint_every, (int, float)) and np.isfinite(checkpoint_every) and checkpoint_every > 0):
         raise ConfigError(f"checkpoint_every: must be a positive number of seconds (got {checkpoint_every!r})")
     if check_every is not None and (isinstance(check_every, bool) or not isinstance(check_every, (int, np.integer))

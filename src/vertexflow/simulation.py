@@ -30,6 +30,16 @@ TISSUE_ARRAYS = ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bon
 ENGINE_ARRAYS = ("counters", "tracker", "bl_prev", "fparams")
 
 
+def check_threads(n) -> int:
+    """``n`` as a thread count; ``ValueError`` unless it is an integer from 1 to the cores Numba sees."""
+    import numba
+
+    top = numba.config.NUMBA_NUM_THREADS
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= top:
+        raise ValueError(f"threads: must be between 1 and {top} (the cores available), got {n!r}")
+    return int(n)
+
+
 @dataclass
 class Chunk:
     """What one call of ``Simulation.advance`` produced (arrays copied out of the buffers).
@@ -200,12 +210,7 @@ class Simulation:
 
     @threads.setter
     def threads(self, n: int) -> None:
-        import numba
-
-        if not 1 <= int(n) <= numba.config.NUMBA_NUM_THREADS:
-            raise ValueError(f"threads must be between 1 and {numba.config.NUMBA_NUM_THREADS} (the cores "
-                             f"Numba sees), got {n!r}")
-        self._threads = int(n)
+        self._threads = check_threads(n)
 
     def _chunks(self) -> int:
         """``n_chunks`` of ``dynamics.advance``: 0 (serial) unless threads pay."""
