@@ -165,6 +165,29 @@ def test_adaptive_steps_fall_back_to_the_safe_t1_bound_near_a_collapsing_bond(sp
                              delta=0.01).dt_floor == pytest.approx(0.005)
 
 
+def test_a_relaxation_is_given_up_only_after_max_relax_time_without_a_new_t1():
+    # The give-up clock restarts at every new T1, so an avalanche is not cut while it goes on.
+    sim = Simulation(vf.sphere_tissue(30, 4), kappa=0.1, v=0.0, dt=0.02, l_T1=0.002)
+    sim.advance(1000, active=False)
+    qs = QuasistaticDriver(sim, delta=0.05, tol=5e-5)
+    for _ in range(30):
+        before = sim.tissue.copy()
+        step = qs.load()
+        if step.n_t1:
+            break
+    assert step.n_t1 and step.converged
+    first = float(step.event_times[0] - (step.clock - step.relax_time))  # into the relaxation
+    m = first + 1.0
+    assert step.relax_time > first + m  # the full relaxation outlasts the test's limit
+    again = QuasistaticDriver(Simulation(before, kappa=0.1, v=0.0, dt=0.02, l_T1=0.002), delta=0.05, tol=5e-5,
+                              max_relax_time=m)
+    cut = again.load()
+    assert not cut.converged and cut.n_t1 == step.n_t1
+    # It ran on past m (a T1 came before m), and stopped within one check after first + m.
+    res = again.check_every * again.dt_cap
+    assert first + m - 1e-9 <= cut.relax_time <= first + m + res + 1e-9
+
+
 def test_bad_driver_arguments_are_refused(sphere_rest):
     driven = Simulation(sphere_rest, kappa=KAPPA, v=1e-3, dt=0.02, l_T1=0.002)
     with pytest.raises(ValueError, match="v = 0"):

@@ -187,3 +187,24 @@ def test_thousands_of_t1s_in_a_driven_run_keep_the_invariants():
         vf.validate(sim.tissue)
         assert np.all(np.isfinite(sim.tissue.traction))
     assert n >= 2000, n
+
+
+def test_flip_backs_are_the_t1s_that_undo_the_last_t1_of_the_same_four_cells():
+    from vertexflow.topology import flip_backs
+
+    # (step, bond, P, Q, A, B): P and Q lose contact, A and B gain it.
+    ev = np.array([
+        [10, 7, 5, 2, 74, 55],   # separates 2-5, joins 55-74
+        [11, 7, 74, 55, 2, 5],   # undoes it: a flip-back
+        [12, 7, 2, 5, 55, 74],   # and again (the four-fold vertex flips to and fro)
+        [40, 9, 1, 3, 8, 4],     # another bond: not a flip-back
+        [41, 9, 4, 8, 3, 6],     # separates 4-8 again, but joins 3-6, not 1-3: a new T1
+        [50, 7, 55, 74, 9, 2],   # separates 55-74, joins 2-9, not 2-5: a new T1
+    ])
+    want = [False, True, True, False, False, False]
+    np.testing.assert_array_equal(flip_backs(ev), want)
+    # Chunk by chunk through a shared record of the joined pairs: the same answer.
+    joined: dict = {}
+    got = np.concatenate([flip_backs(ev[:2], joined), flip_backs(ev[2:4], joined), flip_backs(ev[4:], joined)])
+    np.testing.assert_array_equal(got, want)
+    assert flip_backs(np.zeros((0, 6), dtype=np.int64)).shape == (0,)

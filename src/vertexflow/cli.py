@@ -184,8 +184,9 @@ def run(
     delta: Optional[float] = typer.Option(None, "--delta", help="Quasistatic anchor advance per load step [0.02]."),
     rest_tol: Optional[float] = typer.Option(None, "--rest-tol", help="Quasistatic rest: largest tangential vertex "
                                              "force [kappa delta / 100]."),
-    rest_max_time: Optional[float] = typer.Option(None, "--rest-max-time", help="Quasistatic: longest relaxation of "
-                                                  "one load step before it is recorded as not at rest [5000]."),
+    rest_max_time: Optional[float] = typer.Option(None, "--rest-max-time", help="Quasistatic: longest stretch of a "
+                                                  "relaxation without a new T1 before the load step is recorded as not at rest "
+                                                  "[5000]."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),

@@ -116,8 +116,9 @@ class RunConfig(BaseModel):
     Driver: ``driver`` ``driven`` (default: anchors dragged at speed ``v``) or ``quasistatic``
     (``vertexflow.quasistatic``: every anchor advanced by ``delta`` per load step, then the
     tissue relaxed at ``v = 0`` until its largest tangential vertex force is below ``rest_tol``,
-    default ``kappa delta / 100``, or for at most ``rest_max_time`` time units, default 5000,
-    after which the load step is recorded as not at rest). A quasistatic run is driven to the total anchor displacement
+    default ``kappa delta / 100``; a relaxation that goes ``rest_max_time`` time units, default
+    5000, without a new T1 (flip-backs do not count), or 20 times that in all, is recorded as not
+    at rest). A quasistatic run is driven to the total anchor displacement
     ``D = until`` and ignores ``v`` and ``record_every`` (one sample per load step);
     ``snapshot_every`` and ``steady_window`` are then displacements ``D``, like ``until``.
 

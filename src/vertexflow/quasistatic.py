@@ -59,6 +59,7 @@ from .dynamics import C_T1, P_DT, P_LT1
 from .geometry import disp
 from .minimise import net_force
 from .simulation import Simulation
+from .topology import flip_backs
 
 #: Rows of the ``load_steps`` store group, one per load step (see ``LoadStep``).
 LOAD_STEP_VARS = ("D", "F_before", "F_after", "n_t1", "relax_time", "residual", "converged")
@@ -66,8 +67,11 @@ LOAD_STEP_VARS = ("D", "F_before", "F_after", "n_t1", "relax_time", "residual", 
 CHECK_EVERY = 20
 #: Largest tangential vertex force at rest (K A0^(3/2)).
 REST_TOL = 1e-5
-#: Relaxation time after which a load step is given up as not at rest (time units).
+#: Relaxation time without a new T1 (flip-backs do not count) after which a load step is given
+#: up as not at rest (time units).
 MAX_RELAX_TIME = 5000.0
+#: However many T1s it makes, a relaxation is given up after this many ``max_relax_time``.
+MAX_AVALANCHE_FACTOR = 20.0
 #: A record stride the relaxation never reaches: the driver records per load step itself.
 _NO_RECORD = 1 << 62
 #: Adaptive steps: the largest is ``DT_CAP / (K + Lambda)``, half the explicit Euler bound of
@@ -98,7 +102,7 @@ class LoadStep:
     D : total anchor displacement after it (sqrt(A0)). F_before, F_after : mean traction just
     after the load and at rest (K A0^(3/2)). n_t1 : T1s in the relaxation. relax_time : time
     the dynamics ran (zeta/(K A0)). steps : its steps. residual : largest tangential force at
-    the end. converged : rest reached within ``max_relax_time``. events : (k, 6) int64 T1 rows
+    the end. converged : rest reached (see ``QuasistaticDriver``'s ``max_relax_time``). events : (k, 6) int64 T1 rows
     (``dynamics.EVENT_COLS``), with event_times (k,) their times on the relaxation clock.
     clock : the relaxation clock at its end (time units, all load steps so far).
     bond_lengths : (E,) float32 at rest after an avalanche (``n_t1 > 0``), else None.
@@ -183,7 +187,9 @@ class QuasistaticDriver:
     delta : anchor advance per load step (sqrt(A0)); ``kappa delta`` per step in ``F``.
     tol : largest tangential vertex force at rest (K A0^(3/2)), zero mode excluded.
     check_every : steps of the dynamics between rest checks (the resolution of the durations).
-    max_relax_time : time units after which a relaxation is given up (``converged`` False).
+    max_relax_time : time units without a new T1 (flip-backs do not count) after which a
+        relaxation is given up (``converged`` False); an avalanche that goes on making T1s runs on,
+        up to ``MAX_AVALANCHE_FACTOR`` times as long.
     adaptive : take adaptive steps (module docstring); False: every step is the simulation's dt.
     D, clock : total anchor displacement and relaxation clock so far (a resumed run passes its own).
     """
@@ -209,6 +215,8 @@ class QuasistaticDriver:
         self.max_relax_time = float(max_relax_time)
         self.adaptive = bool(adaptive)
         self.D, self.clock = float(D), float(clock)
+        #: Flip-backs (``topology.flip_backs``) in the relaxations so far.
+        self.flip_backs = 0
         self.dt = sim.dt
         t = sim.tissue
         # The floor of the adaptive steps: the run's dt, within the safe T1 bound. At the
@@ -267,8 +275,13 @@ class QuasistaticDriver:
         release_rigid_mode(sim.tissue, self.kappa)
         u = self.residual()
         quiet = True
+        # An avalanche runs as long as it makes new T1s; a flip-back undoes one, so it is no
+        # progress (a four-fold vertex flipping to and fro never rests).
+        progress_at = 0.0
+        joined: dict = {}
         try:
-            while not (u < self.tol and quiet) and elapsed < self.max_relax_time:
+            while not (u < self.tol and quiet) and elapsed - progress_at < self.max_relax_time \
+                    and elapsed < MAX_AVALANCHE_FACTOR * self.max_relax_time:
                 dt = self.step_size(u)
                 sim.fparams[P_DT] = dt
                 s0 = sim.step
@@ -276,6 +289,10 @@ class QuasistaticDriver:
                 if len(out.events):
                     events.append(out.events)
                     times.append(self.clock + elapsed + (out.events[:, 0] - s0 + 1) * dt)
+                    back = flip_backs(out.events, joined)
+                    self.flip_backs += int(back.sum())
+                    if not back.all():
+                        progress_at = elapsed + (int(out.events[~back][-1, 0]) - s0 + 1) * dt
                 steps += self.check_every
                 elapsed += self.check_every * dt
                 quiet = int(sim.counters[C_T1]) == n_t1

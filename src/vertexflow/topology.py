@@ -222,3 +222,29 @@ def t1(tissue, bond: int, l_new: float) -> tuple[int, int, int, int]:
     reproject_polarity(tissue.vertices, tissue.cell_vertices, tissue.cell_sides, g.kind, g.params,
                        tissue.polarity, out, 4)
     return tuple(int(c) for c in out)
+
+
+def flip_backs(events: np.ndarray, joined: dict | None = None) -> np.ndarray:
+    """Which T1s undo the previous T1 of the same four cells: a **flip-back**.
+
+    ``events`` : (k, 6) int rows in ``dynamics.EVENT_COLS`` order (step, bond, P, Q, A, B),
+    in the order they happened. A T1 separates P and Q and joins A and B; it is a flip-back when
+    the last T1 that joined P and Q had separated exactly A and B, so the two together leave
+    the network as it was. A bond that keeps flipping back is a four-fold vertex that neither
+    resolution lowers: the T1 rule cannot hold a four-fold vertex, so it flips it to and fro
+    about once per ``(t1_ratio - 1) l_T1 / (2 Lambda)`` time units.
+
+    ``joined`` : the pairs joined so far (``{(A, B): (P, Q)}``, each sorted), updated in place,
+    so that one can go through a run chunk by chunk. Returns (k,) bool.
+    """
+    joined = {} if joined is None else joined
+    ev = np.asarray(events)
+    out = np.zeros(len(ev), dtype=bool)
+    for k, row in enumerate(ev):
+        p, q, a, b = (int(x) for x in row[2:6])
+        sep = (p, q) if p < q else (q, p)
+        join = (a, b) if a < b else (b, a)
+        out[k] = joined.get(sep) == join
+        joined.pop(sep, None)
+        joined[join] = sep
+    return out
