@@ -76,3 +76,37 @@ def test_gradient_sums_to_zero():
     # W is translation invariant: the total force vanishes.
     t = vf.sphere_tissue(100, 5)
     assert np.abs(vf.energy_gradient(t).sum(axis=0)).max() < 1e-12
+
+
+def test_gradient_against_finite_differences_with_a_triangle_tilted_past_the_blend():
+    from tests.tilted import tilted_sphere
+
+    t = tilted_sphere()
+    assert_gradient_matches(t)
+    assert vf.energy(t) == pytest.approx(reference_energy(t), rel=1e-12)  # Tissue.areas: the same weight
+
+
+def test_the_area_is_continuous_where_a_centroid_triangle_turns_edge_on_on_the_sphere():
+    # A vertex pulled through its cell's centre: one centroid triangle goes from positive
+    # through edge-on (c.n = 0 at |c| of about 0.14) to inverted. A plain sign(c.n) |c| jumps
+    # there by |c| in area; the weighted area, its energy and its force change smoothly.
+    from tests.tilted import pull_vertex, triangle_tilts
+
+    t0 = vf.sphere_tissue(40, 11)
+    fs = np.linspace(0.8, 1.4, 601)
+    W, s_min, area, gv = [], [], [], []
+    for f in fs:
+        t, c = pull_vertex(t0, f)
+        s, r = triangle_tilts(t, c)
+        s_min.append(s.min())
+        W.append(vf.energy(t))
+        area.append(t.areas()[c])
+        v = int(t.cell_vertices[c, 0])
+        gv.append(vf.energy_gradient(t)[v])
+    s_min = np.array(s_min)
+    assert s_min.max() > 0.5 and s_min.min() < -0.5  # the path crosses the whole blend
+    for y in (np.array(W), np.array(area)):
+        d = np.abs(np.diff(y))
+        assert d.max() < 5 * np.median(d) + 1e-12
+    dg = np.linalg.norm(np.diff(np.array(gv), axis=0), axis=1)
+    assert dg.max() < 10 * np.median(dg) + 1e-12

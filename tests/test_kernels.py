@@ -27,10 +27,13 @@ def periodic_voronoi(n_cells: int, seed: int = 0) -> Tissue:
 
 @pytest.fixture(scope="module")
 def tissues():
+    from tests.tilted import tilted_sphere
+
     sph = sphere_tissue(120, seed=3)
     flat = periodic_voronoi(64, seed=2)
     out = []
-    for t in (sph, flat):
+    # The third: a centroid triangle tilted into the area's blend (geometry.tilt_weight).
+    for t in (sph, flat, tilted_sphere()):
         t = t.copy()
         t.traction[:] = np.random.default_rng(5).normal(0.0, 0.1, t.n_cells)
         out.append(t)
@@ -106,7 +109,7 @@ def _fast_step(t, dt, kappa, v, active, rot=1.0):
 
 
 @pytest.mark.parametrize("rot", [1.0, 0.0], ids=["corotate", "project"])
-@pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
+@pytest.mark.parametrize("which", [0, 1, 2], ids=["sphere", "periodic", "tilted"])
 @pytest.mark.parametrize("active", [True, False], ids=["active", "relax"])
 def test_fused_step_matches_reference(tissues, which, active, rot):
     t = tissues[which]

@@ -2,21 +2,29 @@
 
     W = sum_cells 1/2 K (A - A0)^2 + sum_cells 1/2 Lambda L
 
-with the centroid-triangulation area ``A = 1/2 sum_i s_i |a_i x a_{i+1}|``, ``a_i = X_i - Xc``,
-``Xc`` the vertex mean, and ``s_i = sign((a_i x a_{i+1}) . n)`` the orientation of triangle i
-about the tissue normal ``n`` at ``Xc``. For every cell whose centroid triangles are all
-positively oriented (every cell of a relaxed tissue) this is exactly MODEL.md's
-``1/2 sum_i |a_i x a_{i+1}|``. It differs only once a triangle inverts: MODEL.md's form then
-still counts it positively, so a cell can fold onto itself at no cost in energy (seen in the
-passive relaxation of ``sphere_tissue(100, 3)`` at t = 3.2, at every dt from 0.02 to 0.002),
-whereas the oriented area resists folding like the true area of a planar polygon
-(docs/model.md records this decision).
+with the centroid-triangulation area ``A = 1/2 sum_i h(s_i) |a_i x a_{i+1}|``, ``a_i = X_i - Xc``,
+``Xc`` the vertex mean, ``s_i = (a_i x a_{i+1}) . n / |a_i x a_{i+1}|`` the orientation of
+triangle i about the tissue normal ``n`` at ``Xc``, and ``h = geometry.tilt_weight``: the sign
+of ``s_i`` wherever ``|s_i| >= TILT = 0.5``. For every cell whose centroid triangles are all
+positively oriented and tilted by less than 60 degrees (every cell of a relaxed tissue) this is
+exactly MODEL.md's ``1/2 sum_i |a_i x a_{i+1}|``. It differs once a triangle inverts: MODEL.md's
+form then still counts it positively, so a cell can fold onto itself at no cost in energy (seen
+in the passive relaxation of ``sphere_tissue(100, 3)`` at t = 3.2, at every dt from 0.02 to
+0.002), whereas the oriented area resists folding like the true area of a planar polygon. The
+plain sign would jump on the sphere, where a triangle can turn edge-on (``s = 0``) at finite
+``|c|``; ``h`` passes through zero continuously there, with a continuous derivative
+(docs/model.md records both decisions).
 
 Writing ``t_i = s_i |a_i x a_{i+1}|/2`` and ``n_i = s_i (a_i x a_{i+1})/|a_i x a_{i+1}|``,
-``dt_i/da_i = (a_{i+1} x n_i)/2`` and ``dt_i/da_{i+1} = (n_i x a_i)/2``. Vertex k
-enters as ``a_k`` directly and, through ``Xc``, in every ``a_i`` with weight ``-1/M``, so
+``dt_i/da_i = (a_{i+1} x n_i)/2`` and ``dt_i/da_{i+1} = (n_i x a_i)/2``; with the weight,
+``n_i`` becomes ``w_i = (h - s h') c_i/|c_i| + h' n`` (``c_i/|c_i|`` times the sign when
+``h' = 0``). Vertex k enters as ``a_k`` directly and, through ``Xc``, in every ``a_i`` with
+weight ``-1/M``, so
 
-    dA/dX_k = g_k - mean_i(g_i),   g_k = (a_{k+1} x n_k + n_{k-1} x a_{k-1}) / 2.
+    dA/dX_k = g_k - mean_i(g_i) + d_n,   g_k = (a_{k+1} x w_k + w_{k-1} x a_{k-1}) / 2,
+
+where ``d_n = sum_i h'_i (I - n n^T) c_i / (2 M |Xc|)`` on the sphere (the normal turns with
+``Xc``), zero on the flat sheet and wherever no triangle is tilted past ``TILT``.
 
 The perimeter gives ``dL/dX_k = e_{k-1}/|e_{k-1}| - e_k/|e_k|`` with ``e_k = X_{k+1} - X_k``.
 """
@@ -26,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 from ._jit import kernel
 
-from .geometry import disp, normal
+from .geometry import disp, normal, tilt_weight
 
 
 @kernel
@@ -94,6 +102,10 @@ def energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, La
         area = 0.0
         sarea = 0.0
         perim = 0.0
+        # sum h'(s_k) (c_k - (c_k.n) n): the area's dependence on the normal, through Xc.
+        dnx = 0.0
+        dny = 0.0
+        dnz = 0.0
         for k in range(m):
             kp = k + 1 if k + 1 < m else 0
             ax = a[k, 0]
@@ -108,19 +120,20 @@ def energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, La
             cn = np.sqrt(cx * cx + cy * cy + cz * cz)
             cdn = cx * nx + cy * ny + cz * nz
             sarea += 0.5 * cdn
-            if cdn < 0.0:
-                # An inverted triangle counts negatively (oriented area; see the module doc).
-                cn = -cn
-            area += 0.5 * cn
-            if cn != 0.0:
-                ic = 1.0 / cn
-                tn[k, 0] = cx * ic
-                tn[k, 1] = cy * ic
-                tn[k, 2] = cz * ic
-            else:
-                tn[k, 0] = 0.0
-                tn[k, 1] = 0.0
-                tn[k, 2] = 0.0
+            # An inverted triangle counts negatively, a strongly tilted one in between
+            # (oriented area; see the module doc and geometry.tilt_weight).
+            ic = 1.0 / cn if cn != 0.0 else 0.0
+            so = cdn * ic
+            h, hp = tilt_weight(so)
+            area += 0.5 * cn * h
+            # d(|c| h)/dc = (h - s h') c/|c| + h' n
+            w = ic * (h - so * hp)
+            tn[k, 0] = cx * w + hp * nx
+            tn[k, 1] = cy * w + hp * ny
+            tn[k, 2] = cz * w + hp * nz
+            dnx += hp * (cx - cdn * nx)
+            dny += hp * (cy - cdn * ny)
+            dnz += hp * (cz - cdn * nz)
             ex = bx - ax
             ey = by - ay
             ez = bz - az
@@ -149,6 +162,13 @@ def energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, La
         gx *= inv_m
         gy *= inv_m
         gz *= inv_m
+        if len(params) == 1:
+            # The sphere's normal n = Xc/|Xc| turns with the centre: dn = (I - n n^T) dXc / |Xc|,
+            # dXc = sum dX / M, so every vertex gets sum h' (I - n n^T) c / (2 M |Xc|).
+            ir = inv_m / np.sqrt(cx0 * cx0 + cy0 * cy0 + cz0 * cz0)
+            gx -= 0.5 * dnx * ir
+            gy -= 0.5 * dny * ir
+            gz -= 0.5 * dnz * ir
         pref = K * (area - A0)
         half_lam = 0.5 * Lam
         for k in range(m):

@@ -32,6 +32,11 @@ from ._jit import kernel
 SPHERE = 0
 PERIODIC = 1
 
+#: A centroid triangle ``c = a_k x a_{k+1}`` whose orientation ``s = c.n / |c|`` about the cell
+#: normal is below this (tilted by more than 60 degrees, or inverted) has its area weighted by
+#: ``tilt_weight(s)`` instead of ``sign(s)``: see ``tilt_weight``.
+TILT = 0.5
+
 
 @kernel
 def disp(kind, params, ax, ay, az, bx, by, bz):
@@ -47,6 +52,24 @@ def disp(kind, params, ax, ay, az, bx, by, bz):
         dx -= ny * params[2]
         dx -= lx * np.floor(dx / lx + 0.5)
     return dx, dy, dz
+
+
+@kernel
+def tilt_weight(s):
+    """``(h(s), dh/ds)``: the weight of a centroid triangle's area ``|c|`` in the cell area.
+
+    ``s = c.n / |c|`` is its orientation about the cell normal. ``h = sign(s)`` (MODEL.md's
+    area, with inverted triangles counted negatively) whenever ``|s| >= TILT``; in between,
+    ``h = (3 x - x^3) / 2`` with ``x = s / TILT``, odd, with ``h`` and ``dh/ds`` continuous.
+    On a flat sheet ``s`` is always +-1. On the sphere a triangle can pass through
+    ``c.n = 0`` with ``|c|`` still finite (edge-on to the tangent plane, the curvature sag of a
+    concave cell): there ``sign(s) |c|`` jumps by ``2 |c|``, and the force with it. At ``v = 0``
+    a vertex then chatters across the jump for ever (measured: a concave 8-sided cell at
+    ``|c| = 0.19`` held an N = 100 tissue at a force of 0.04 to 0.13 for 80 000 time units).
+    """
+    x = s * (1.0 / TILT)
+    x = min(max(x, -1.0), 1.0)
+    return 0.5 * x * (3.0 - x * x), (1.5 / TILT) * (1.0 - x * x)
 
 
 @kernel
@@ -197,14 +220,17 @@ class PeriodicBox:
 
 
 def _polygon_area(y: np.ndarray, n: np.ndarray) -> float:
-    """Centroid-triangulation area ``1/2 sum s_i |(y_i - yc) x (y_{i+1} - yc)|`` of vertices y (M, 3).
-
-    ``s_i`` is the sign of triangle i about the normal ``n`` (3,): +1 for every triangle of an
-    unfolded cell, where this is MODEL.md's area exactly (see ``energy``).
+    """Centroid-triangulation area ``1/2 sum h(s_i) |c_i|`` of vertices y (M, 3), with
+    ``c_i = (y_i - yc) x (y_{i+1} - yc)`` and ``s_i = c_i . n / |c_i|`` about the unit normal
+    ``n`` (3,); ``h`` is ``tilt_weight``: 1 for every triangle of an unfolded cell, where this
+    is MODEL.md's area exactly (see ``energy``).
     """
     a = y - y.mean(axis=0)
     c = np.cross(a, np.roll(a, -1, axis=0))
-    return 0.5 * float(np.sum(np.sign(c @ n) * np.linalg.norm(c, axis=1)))
+    r = np.linalg.norm(c, axis=1)
+    s = np.divide(c @ n, r, out=np.zeros_like(r), where=r > 0)
+    sg = np.clip(s / TILT, -1.0, 1.0)
+    return 0.5 * float(np.sum(0.5 * sg * (3.0 - sg * sg) * r))
 
 
 def geometry_from_config(name: str, n_cells: int, A0: float = 1.0):

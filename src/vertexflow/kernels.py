@@ -30,14 +30,13 @@ same code serves the sphere and the flat box.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from numba import prange
 
 from ._jit import kernel
 from .active import rotate, solve3, tangent_unit
-from .geometry import disp, normal_dir, put_back, tangent_on
+from .geometry import disp, normal_dir, put_back, tangent_on, tilt_weight
 from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
                      SMALL_ANGLE_SQ, rotate_series, rsqrt)
 
@@ -61,10 +60,10 @@ def is_finite(x):
 
 # Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_cells``: mean offset,
 # centre, area, summed c.n, summed gradient, normal, rolling q, second moments, torque,
-# force coefficients, shortest edge.
-(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN) = (0, 3, 6, 7, 8, 11, 14,
-                                                                            17, 23, 26, 29, 30)
-ACC_ROWS = 31
+# force coefficients, shortest edge, 1/|normal|, the area's dependence on the normal.
+(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN, R_IN, R_DN) = (
+    0, 3, 6, 7, 8, 11, 14, 17, 23, 26, 29, 30, 31, 32)
+ACC_ROWS = 35
 
 
 @kernel
@@ -189,6 +188,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
         for r in range(R_Q, ACC_ROWS):
             acc[r * B + j] = 0.0
         acc[R_LMIN * B + j] = np.inf
+        acc[R_IN * B + j] = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
     # Triangle k = (a_k, a_{k+1}) with unit normal t_k gives a_{k+1} x t_k / 2 to corner k
     # and t_k x a_k / 2 to corner k+1 (dA/da); G_k = p_k + q_{k-1} sums both (times 2).
     # Bond k runs from corner k to k+1: its unit vector goes to E_k.
@@ -213,14 +213,25 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             cz = ax * by - ay * bx
             c2 = cx * cx + cy * cy + cz * cz
             cn = cx * acc[R_N * B + j] + cy * acc[(R_N + 1) * B + j] + cz * acc[(R_N + 2) * B + j]
-            # An inverted triangle counts negatively (oriented area, as in
-            # energy.energy_gradient_kernel); copysign keeps the loop free of branches.
-            ic = math.copysign(1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0, cn)
-            acc[R_AREA * B + j] += c2 * ic
+            # An inverted triangle counts negatively, a strongly tilted one in between (oriented
+            # area, as in energy.energy_gradient_kernel; geometry.tilt_weight, free of branches).
+            inn = acc[R_IN * B + j]
+            nux = acc[R_N * B + j] * inn
+            nuy = acc[(R_N + 1) * B + j] * inn
+            nuz = acc[(R_N + 2) * B + j] * inn
+            cnu = cn * inn
+            ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
+            so = cnu * ic
+            h, hp = tilt_weight(so)
+            acc[R_AREA * B + j] += c2 * ic * h
             acc[R_CN * B + j] += cn
-            tx = cx * ic
-            ty = cy * ic
-            tz = cz * ic
+            iw = ic * (h - so * hp)
+            tx = cx * iw + hp * nux
+            ty = cy * iw + hp * nuy
+            tz = cz * iw + hp * nuz
+            acc[R_DN * B + j] += hp * (cx - cnu * nux)
+            acc[(R_DN + 1) * B + j] += hp * (cy - cnu * nuy)
+            acc[(R_DN + 2) * B + j] += hp * (cz - cnu * nuz)
             px = by * tz - bz * ty
             py = bz * tx - bx * tz
             pz = bx * ty - by * tx
@@ -308,9 +319,11 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
         Lr[L_CN * B + j] = acc[R_CN * B + j]
         pref = K * (0.5 * acc[R_AREA * B + j] - A0)
         acc[R_H * B + j] = -0.5 * pref
-        kx = 0.5 * pref * inv_m * acc[R_GS * B + j]
-        ky = 0.5 * pref * inv_m * acc[(R_GS + 1) * B + j]
-        kz = 0.5 * pref * inv_m * acc[(R_GS + 2) * B + j]
+        # On the sphere the normal turns with the centre (energy.energy_gradient_kernel's d_n).
+        inr = acc[R_IN * B + j] if len(prm) == 1 else 0.0
+        kx = 0.5 * pref * inv_m * (acc[R_GS * B + j] - acc[R_DN * B + j] * inr)
+        ky = 0.5 * pref * inv_m * (acc[(R_GS + 1) * B + j] - acc[(R_DN + 1) * B + j] * inr)
+        kz = 0.5 * pref * inv_m * (acc[(R_GS + 2) * B + j] - acc[(R_DN + 2) * B + j] * inr)
         if active:
             s = f * inv_m
             kx += s * px

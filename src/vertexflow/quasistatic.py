@@ -56,7 +56,7 @@ import numpy as np
 from ._jit import kernel
 from .config import DT_SPRING, DT_STABLE
 from .dynamics import C_T1, P_DT, P_LT1
-from .geometry import disp
+from .geometry import disp, put_back
 from .minimise import net_force
 from .simulation import Simulation
 from .topology import flip_backs
@@ -139,42 +139,107 @@ def chord_centres(tissue) -> np.ndarray:
     return x[:, 0] + d.sum(axis=1) / m[:, None]
 
 
-def _rotation(theta: np.ndarray) -> np.ndarray:
-    """The rotation matrix of the rotation vector ``theta`` (3,) (Rodrigues)."""
-    a = float(np.linalg.norm(theta))
-    if a == 0.0:
-        return np.eye(3)
-    k = theta / a
-    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(a) * Kx + (1.0 - np.cos(a)) * (Kx @ Kx)
+@kernel
+def _release(X, cell_vertices, cell_sides, polarity, traction, kind, params, kappa, c):
+    """``release_rigid_mode`` in place; ``c`` (N, 3) is scratch. Returns the motion's size."""
+    N = cell_sides.shape[0]
+    if len(params) == 1:  # sphere: the rotation theta = (kappa sum c c^T)^-1 sum f c
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for a in range(N):
+            m = cell_sides[a]
+            x = 0.0
+            y = 0.0
+            z = 0.0
+            for k in range(m):
+                v = cell_vertices[a, k]
+                x += X[v, 0]
+                y += X[v, 1]
+                z += X[v, 2]
+            x /= m
+            y /= m
+            z /= m
+            px = polarity[a, 0]
+            py = polarity[a, 1]
+            pz = polarity[a, 2]
+            c[a, 0] = y * pz - z * py
+            c[a, 1] = z * px - x * pz
+            c[a, 2] = x * py - y * px
+            for i in range(3):
+                b[i] += traction[a] * c[a, i]
+                for j in range(3):
+                    A[i, j] += kappa * c[a, i] * c[a, j]
+        th = np.linalg.solve(A, b)
+        ang = np.sqrt(th[0] * th[0] + th[1] * th[1] + th[2] * th[2])
+        if ang == 0.0:
+            return 0.0
+        kx = th[0] / ang
+        ky = th[1] / ang
+        kz = th[2] / ang
+        sn = np.sin(ang)
+        cs = 1.0 - np.cos(ang)
+        # Rodrigues: R = I + sin K + (1 - cos) K^2, K the cross-product matrix of the axis.
+        R = np.empty((3, 3))
+        R[0, 0] = 1.0 - cs * (ky * ky + kz * kz)
+        R[0, 1] = -sn * kz + cs * kx * ky
+        R[0, 2] = sn * ky + cs * kx * kz
+        R[1, 0] = sn * kz + cs * kx * ky
+        R[1, 1] = 1.0 - cs * (kx * kx + kz * kz)
+        R[1, 2] = -sn * kx + cs * ky * kz
+        R[2, 0] = -sn * ky + cs * kx * kz
+        R[2, 1] = sn * kx + cs * ky * kz
+        R[2, 2] = 1.0 - cs * (kx * kx + ky * ky)
+        for v in range(X.shape[0]):
+            x = X[v, 0]
+            y = X[v, 1]
+            z = X[v, 2]
+            X[v, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
+            X[v, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
+            X[v, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
+            put_back(kind, params, X, v)
+        for a in range(N):
+            x = polarity[a, 0]
+            y = polarity[a, 1]
+            z = polarity[a, 2]
+            polarity[a, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
+            polarity[a, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
+            polarity[a, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
+            traction[a] -= kappa * (c[a, 0] * th[0] + c[a, 1] * th[1] + c[a, 2] * th[2])
+        return ang
+    # Flat sheet: the translation U = (kappa sum p p^T)^-1 sum f p, in the plane.
+    A2 = np.zeros((2, 2))
+    b2 = np.zeros(2)
+    for a in range(N):
+        for i in range(2):
+            b2[i] += traction[a] * polarity[a, i]
+            for j in range(2):
+                A2[i, j] += kappa * polarity[a, i] * polarity[a, j]
+    U = np.linalg.solve(A2, b2)
+    for v in range(X.shape[0]):
+        X[v, 0] += U[0]
+        X[v, 1] += U[1]
+        put_back(kind, params, X, v)
+    for a in range(N):
+        traction[a] -= kappa * (polarity[a, 0] * U[0] + polarity[a, 1] * U[1])
+    return np.sqrt(U[0] * U[0] + U[1] * U[1])
 
 
-def release_rigid_mode(tissue, kappa: float) -> float:
+def release_rigid_mode(tissue, kappa: float, scratch: np.ndarray | None = None) -> float:
     """Move ``tissue`` (in place) by the rigid motion that zeroes the net traction torque
     (sphere) or force (flat sheet), the springs following; returns its size (angle, or length).
 
-    Sphere: ``theta = (kappa sum c c^T)^-1 sum f c`` with ``c_alpha = Xc_alpha x p_alpha``;
-    vertices and polarities turn by ``theta``, ``f_alpha -= kappa theta . c_alpha``. Flat:
-    ``U = (kappa sum p p^T)^-1 sum f p`` (in the plane), vertices move by ``U``,
-    ``f_alpha -= kappa p_alpha . U``. See the module docstring for why this is exact.
+    Sphere: ``theta = (kappa sum c c^T)^-1 sum f c`` with ``c_alpha = Xc_alpha x p_alpha``
+    (``Xc`` the vertex mean); vertices and polarities turn by ``theta`` (Rodrigues),
+    ``f_alpha -= kappa theta . c_alpha``. Flat: ``U = (kappa sum p p^T)^-1 sum f p`` (in the
+    plane), vertices move by ``U``, ``f_alpha -= kappa p_alpha . U``. See the module docstring
+    for why this is exact. Compiled: the driver applies it before every rest check.
+    ``scratch`` : (N, 3) float64 work space, allocated when not given.
     """
     t = tissue
-    f, p = t.traction, t.polarity
-    if len(t.geometry.params) == 1:  # sphere
-        c = np.cross(chord_centres(t), p)
-        theta = np.linalg.solve(kappa * (c.T @ c), c.T @ f)
-        R = _rotation(theta)
-        t.vertices = np.ascontiguousarray(t.geometry.put_back(t.vertices @ R.T))
-        t.polarity = np.ascontiguousarray(p @ R.T)
-        t.traction = np.ascontiguousarray(f - kappa * (c @ theta))
-        return float(np.linalg.norm(theta))
-    q = p[:, :2]
-    U = np.linalg.solve(kappa * (q.T @ q), q.T @ f)
-    X = t.vertices.copy()
-    X[:, :2] += U
-    t.vertices = np.ascontiguousarray(t.geometry.put_back(X))
-    t.traction = np.ascontiguousarray(f - kappa * (q @ U))
-    return float(np.linalg.norm(U))
+    c = np.empty((t.n_cells, 3)) if scratch is None else scratch
+    g = t.geometry
+    return float(_release(t.vertices, t.cell_vertices, t.cell_sides, t.polarity, t.traction, g.kind, g.params,
+                          float(kappa), c))
 
 
 class QuasistaticDriver:
@@ -228,6 +293,7 @@ class QuasistaticDriver:
         sim.record_stride = _NO_RECORD
         n_side = t.cell_vertices.shape[1]
         V = t.n_vertices
+        self._c = np.zeros((t.n_cells, 3))
         self._buf = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((t.n_cells, 3)), np.zeros(t.n_cells),
                      np.zeros((4, n_side, 3)))
 
@@ -272,7 +338,7 @@ class QuasistaticDriver:
         elapsed = 0.0
         events, times = [], []
         n_t1 = int(sim.counters[C_T1])
-        release_rigid_mode(sim.tissue, self.kappa)
+        release_rigid_mode(sim.tissue, self.kappa, self._c)
         u = self.residual()
         quiet = True
         # An avalanche runs as long as it makes new T1s; a flip-back undoes one, so it is no
@@ -297,7 +363,7 @@ class QuasistaticDriver:
                 elapsed += self.check_every * dt
                 quiet = int(sim.counters[C_T1]) == n_t1
                 n_t1 = int(sim.counters[C_T1])
-                release_rigid_mode(sim.tissue, self.kappa)
+                release_rigid_mode(sim.tissue, self.kappa, self._c)
                 u = self.residual()
         finally:
             sim.fparams[P_DT] = self.dt
