@@ -589,13 +589,16 @@ def _print_plan(rows, out: Path, workers, scheduler) -> None:
     from . import sweep as sw
 
     table = Table(title=f"sweep into {out}")
-    for col in ("run", "state", "N", "v", "dt", "v t", "est. core-min"):
+    # A quasistatic run has a load step delta in place of v, and reaches a displacement D.
+    for col in ("run", "state", "N", "v (delta)", "dt", "v t (D)", "est. core-min"):
         table.add_column(col, justify="left" if col in ("run", "state") else "right")
     s = sw.calibrate()
     for r in rows:
         c = r.get("config")
         table.add_row(r["name"], r["state"] if r["state"] != "invalid" else f"invalid: {r['reason']}",
-                      *(("", "", "", "") if c is None else (str(c.n_cells), f"{c.v:g}", f"{c.dt:g}", f"{c.until:g}")),
+                      *(("", "", "", "") if c is None else
+                        (str(c.n_cells), f"delta {c.delta:g}" if c.quasistatic else f"{c.v:g}", f"{c.dt:g}",
+                         f"{c.until:g}")),
                       f"{(r['cell_steps'] * s + sw.RUN_OVERHEAD_S) / 60:.2f}" if r["state"] != "invalid" else "")
     Console().print(table)
     n = workers or (None if scheduler else os.cpu_count() or 1)

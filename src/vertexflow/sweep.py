@@ -197,10 +197,15 @@ def run_name(varied: dict) -> str:
 
 # --- cost -------------------------------------------------------------------------------------
 
-#: Time units a quasistatic load step takes to come to rest, for the cost estimate: the median
-#: at N = 100 through yielding (docs/quasistatic.md, "The limit so far"; between 50 and 170
-#: before yielding at N = 30 to 100). 120 underestimated the cost of those runs twofold.
+#: Steps times ``dt`` that a quasistatic load step takes to come to rest, for the cost estimate.
+#: Measured at N = 100 through yielding (docs/quasistatic.md): 217 at ``delta = 0.04`` and 243
+#: at 0.02 (mean relaxation times of about 300 and 400 time units, at adaptive steps of about
+#: 1.6 dt). 120 underestimated the cost of those runs twofold.
 QS_RELAX_TIME = 250.0
+#: A relaxation step costs this many driven steps: the rest check every ``CHECK_EVERY`` steps
+#: (largest force, shortest bond, rigid-mode release) and the short calls. Measured 1.26 at
+#: N = 100 and 1.22 at 200, side by side with a driven run.
+QS_STEP_COST = 1.25
 
 
 #: Moves per base step of an adaptive run, for the cost estimate: measured at N = 100 to
@@ -212,9 +217,9 @@ ADAPTIVE_MOVES_PER_STEP = 0.35
 def cell_steps(cfg: RunConfig) -> float:
     """Cells times steps of a run (relaxation and driving): what its cost is proportional to.
 
-    A quasistatic run counts ``QS_RELAX_TIME`` per load step, a typical relaxation; an adaptive
-    run ``ADAPTIVE_MOVES_PER_STEP`` moves per base step."""
-    drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME if cfg.quasistatic else cfg.duration
+    A quasistatic run counts ``QS_RELAX_TIME`` per load step, a typical relaxation, at
+    ``QS_STEP_COST`` per step; an adaptive run ``ADAPTIVE_MOVES_PER_STEP`` moves per base step."""
+    drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME * QS_STEP_COST if cfg.quasistatic else cfg.duration
     moves = ADAPTIVE_MOVES_PER_STEP if cfg.dt_mode == "adaptive" else 1.0
     return cfg.n_cells * (cfg.relax + drive) / cfg.dt * moves
 
