@@ -48,8 +48,15 @@ def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]
         av = next(iter(rep.objects["avalanches"].values())).results
         flow = rep.tables["flow_points"].iloc[0]
         wall = sum(float(r.status["status"].get("wall_seconds", math.nan)) for r in runs)
-        reach = min(float(r.series["vt"].values[-1]) for r in runs)
-        row = dict(protocol=key[0], param=key[1], n_runs=len(runs), n_avalanches=av.n_avalanches, reach=reach,
+        reach = ", ".join(f"{float(r.series['vt'].values[-1]):.0f}" for r in runs)
+        if key[0] == "quasistatic":
+            conv = np.concatenate([np.asarray(r.load_steps["converged"].values, bool) for r in runs])
+            not_at_rest = f"{int((~conv).sum())} of {len(conv)}"
+        else:
+            not_at_rest = "-"
+        versions = sorted({str(r.provenance.get("vertexflow", "?")) for r in runs})
+        row = dict(protocol=key[0], param=key[1], version=", ".join(versions), n_runs=len(runs),
+                   n_avalanches=av.n_avalanches, reach=reach, not_at_rest=not_at_rest,
                    F_mean=float(flow.F_mean), F_err=float(flow.F_err), core_seconds=wall,
                    s_per_avalanche=wall / av.n_avalanches if av.n_avalanches else math.nan,
                    dt_sample=rep.choices.get("dt_sample"), sizes=av.sizes.tolist())
@@ -61,14 +68,15 @@ def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| protocol | runs | reached v t (D) | avalanches | <F> | tau | z/d_f | delta_t | core s per avalanche |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| protocol | vertexflow | runs | reached v t (D) | avalanches | <F> | tau | z/d_f | delta_t "
+             "| core s per avalanche | load steps not at rest |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         what = f"quasistatic, delta = {r['param']:g}" if r["protocol"] == "quasistatic" else f"v = {r['param']:g}"
         dt = "none" if r["protocol"] == "quasistatic" else f"{r['dt_sample']:.3g}"
-        lines.append(f"| {what} | {r['n_runs']} | {r['reach']:.0f} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
+        lines.append(f"| {what} | {r.get('version', '?')} | {r['n_runs']} | {r['reach']} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
                      f"{r['tau']:.2f} ± {r['tau_err']:.2f} | {r['z_over_df']:.2f} ± {r['z_over_df_err']:.2f} | "
-                     f"{dt} | {r['s_per_avalanche']:.3g} |")
+                     f"{dt} | {r['s_per_avalanche']:.3g} | {r.get('not_at_rest', '-')} |")
     return "\n".join(lines)
 
 

@@ -88,25 +88,29 @@ def test_gradient_against_finite_differences_with_a_triangle_tilted_past_the_ble
 
 def test_the_area_is_continuous_where_a_centroid_triangle_turns_edge_on_on_the_sphere():
     # A vertex pulled through its cell's centre: one centroid triangle goes from positive
-    # through edge-on (c.n = 0 at |c| of about 0.14) to inverted. A plain sign(c.n) |c| jumps
-    # there by |c| in area; the weighted area, its energy and its force change smoothly.
+    # through edge-on (c.n = 0 at |c| of about 0.14) to inverted. Refining the path around that
+    # point shrinks the largest step of a continuous function tenfold, not that of a jump: the
+    # plain sign(c.n) |c| jumps there; the weighted area, the energy and the force do not.
     from tests.tilted import pull_vertex, triangle_tilts
 
     t0 = vf.sphere_tissue(40, 11)
-    fs = np.linspace(0.8, 1.4, 601)
-    W, s_min, area, gv = [], [], [], []
-    for f in fs:
-        t, c = pull_vertex(t0, f)
-        s, r = triangle_tilts(t, c)
-        s_min.append(s.min())
-        W.append(vf.energy(t))
-        area.append(t.areas()[c])
-        v = int(t.cell_vertices[c, 0])
-        gv.append(vf.energy_gradient(t)[v])
-    s_min = np.array(s_min)
+    fs = np.linspace(0.8, 1.4, 121)
+    s_min = np.array([triangle_tilts(*pull_vertex(t0, f))[0].min() for f in fs])
     assert s_min.max() > 0.5 and s_min.min() < -0.5  # the path crosses the whole blend
-    for y in (np.array(W), np.array(area)):
-        d = np.abs(np.diff(y))
-        assert d.max() < 5 * np.median(d) + 1e-12
-    dg = np.linalg.norm(np.diff(np.array(gv), axis=0), axis=1)
-    assert dg.max() < 10 * np.median(dg) + 1e-12
+    f0 = fs[np.flatnonzero(s_min < 0)[0]]  # just past edge-on
+
+    def along(n):
+        out = []
+        for f in np.linspace(f0 - 0.01, f0 + 0.01, n):
+            t, c = pull_vertex(t0, f)
+            s, r = triangle_tilts(t, c)
+            v = int(t.cell_vertices[c, 0])
+            out.append((vf.energy(t), t.areas()[c], 0.5 * np.sum(np.sign(s) * r), *vf.energy_gradient(t)[v]))
+        return np.abs(np.diff(np.array(out), axis=0)).max(axis=0)
+
+    coarse, fine = along(21), along(201)
+    W, area, plain, grad = 0, 1, 2, slice(3, 6)
+    assert fine[plain] > 0.5 * coarse[plain] > 0.05  # the plain sign jumps: refining does not help
+    for k in (W, area):
+        assert fine[k] < 0.2 * coarse[k], k
+    assert np.all(fine[grad] < 0.2 * coarse[grad] + 1e-12)

@@ -5,8 +5,8 @@
 with the centroid-triangulation area ``A = 1/2 sum_i h(s_i) |a_i x a_{i+1}|``, ``a_i = X_i - Xc``,
 ``Xc`` the vertex mean, ``s_i = (a_i x a_{i+1}) . n / |a_i x a_{i+1}|`` the orientation of
 triangle i about the tissue normal ``n`` at ``Xc``, and ``h = geometry.tilt_weight``: the sign
-of ``s_i`` wherever ``|s_i| >= TILT = 0.5``. For every cell whose centroid triangles are all
-positively oriented and tilted by less than 60 degrees (every cell of a relaxed tissue) this is
+of ``s_i`` wherever ``|s_i| >= TILT = 0.25``. For every cell whose centroid triangles are all
+positively oriented and more than 14 degrees from edge-on (every cell of a relaxed tissue) this is
 exactly MODEL.md's ``1/2 sum_i |a_i x a_{i+1}|``. It differs once a triangle inverts: MODEL.md's
 form then still counts it positively, so a cell can fold onto itself at no cost in energy (seen
 in the passive relaxation of ``sphere_tissue(100, 3)`` at t = 3.2, at every dt from 0.02 to

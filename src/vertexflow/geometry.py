@@ -33,9 +33,9 @@ SPHERE = 0
 PERIODIC = 1
 
 #: A centroid triangle ``c = a_k x a_{k+1}`` whose orientation ``s = c.n / |c|`` about the cell
-#: normal is below this (tilted by more than 60 degrees, or inverted) has its area weighted by
+#: normal is below this in magnitude (edge-on to within 14 degrees) has its area weighted by
 #: ``tilt_weight(s)`` instead of ``sign(s)``: see ``tilt_weight``.
-TILT = 0.5
+TILT = 0.25
 
 
 @kernel
@@ -59,7 +59,8 @@ def tilt_weight(s):
     """``(h(s), dh/ds)``: the weight of a centroid triangle's area ``|c|`` in the cell area.
 
     ``s = c.n / |c|`` is its orientation about the cell normal. ``h = sign(s)`` (MODEL.md's
-    area, with inverted triangles counted negatively) whenever ``|s| >= TILT``; in between,
+    area, with inverted triangles counted negatively) whenever ``|s| >= TILT`` (the triangle
+    is more than 14 degrees from edge-on); in between,
     ``h = (3 x - x^3) / 2`` with ``x = s / TILT``, odd, with ``h`` and ``dh/ds`` continuous.
     On a flat sheet ``s`` is always +-1. On the sphere a triangle can pass through
     ``c.n = 0`` with ``|c|`` still finite (edge-on to the tangent plane, the curvature sag of a

@@ -30,13 +30,14 @@ same code serves the sphere and the flat box.
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 from numba import prange
 
 from ._jit import kernel
 from .active import rotate, solve3, tangent_unit
-from .geometry import disp, normal_dir, put_back, tangent_on, tilt_weight
+from .geometry import TILT, disp, normal_dir, put_back, tangent_on, tilt_weight
 from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
                      SMALL_ANGLE_SQ, rotate_series, rsqrt)
 
@@ -223,9 +224,12 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
             so = cnu * ic
             h, hp = tilt_weight(so)
-            acc[R_AREA * B + j] += c2 * ic * h
+            # Outside the blend h = sign(s): the same value by copysign, so that the area sums
+            # round as they always did (a product with h may be contracted otherwise).
+            ich = ic * h if abs(so) < TILT else math.copysign(ic, cn)
+            acc[R_AREA * B + j] += c2 * ich
             acc[R_CN * B + j] += cn
-            iw = ic * (h - so * hp)
+            iw = ich - ic * so * hp
             tx = cx * iw + hp * nux
             ty = cy * iw + hp * nuy
             tz = cz * iw + hp * nuz
