@@ -61,10 +61,10 @@ def is_finite(x):
 
 # Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_cells``: mean offset,
 # centre, area, summed c.n, summed gradient, normal, rolling q, second moments, torque,
-# force coefficients, shortest edge, 1/|normal|, the area's dependence on the normal.
-(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN, R_IN, R_DN) = (
-    0, 3, 6, 7, 8, 11, 14, 17, 23, 26, 29, 30, 31, 32)
-ACC_ROWS = 35
+# force coefficients, shortest edge, TILT^2 |normal|^2.
+(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN, R_IN) = (
+    0, 3, 6, 7, 8, 11, 14, 17, 23, 26, 29, 30, 31)
+ACC_ROWS = 32
 
 
 @kernel
@@ -135,6 +135,75 @@ def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
 
 
 @kernel
+def tilt_correction(M, n, kind, prm, A, G, acc):
+    """The area weight of triangles near edge-on, for one batch of ``batch_cells``.
+
+    The main loop counts every triangle ``|s|`` below ``TILT`` with ``sign(s)``; for those
+    triangles this replaces it by ``geometry.tilt_weight`` (as ``energy.energy_gradient_kernel``
+    does): the area gains ``|c| (h - sign s)``, the triangle's ``t`` gains ``(h - s h' - sign s)
+    c/|c| + h' n``, which goes to the corner sums ``G`` and ``R_GS``, and on the sphere the
+    turning normal adds ``sum h' (I - n n^T) c / |Xc|`` to ``R_GS`` with a minus sign (the
+    uniform term of every corner). ``A`` holds the batch's corners ``a_k``.
+    """
+    B = BATCH
+    for j in range(n):
+        inn = TILT / np.sqrt(acc[R_IN * B + j])
+        nux = acc[R_N * B + j] * inn
+        nuy = acc[(R_N + 1) * B + j] * inn
+        nuz = acc[(R_N + 2) * B + j] * inn
+        dnx = 0.0
+        dny = 0.0
+        dnz = 0.0
+        for k in range(M):
+            kp = k + 1 if k + 1 < M else 0
+            ax = A[3 * k * B + j]
+            ay = A[(3 * k + 1) * B + j]
+            az = A[(3 * k + 2) * B + j]
+            bx = A[3 * kp * B + j]
+            by = A[(3 * kp + 1) * B + j]
+            bz = A[(3 * kp + 2) * B + j]
+            cx = ay * bz - az * by
+            cy = az * bx - ax * bz
+            cz = ax * by - ay * bx
+            c2 = cx * cx + cy * cy + cz * cz
+            cn = cx * nux + cy * nuy + cz * nuz
+            if not (c2 > 0.0 and cn * cn < TILT * TILT * c2):
+                continue
+            ic = 1.0 / np.sqrt(c2)
+            so = cn * ic
+            h, hp = tilt_weight(so)
+            sg = math.copysign(1.0, so)
+            acc[R_AREA * B + j] += c2 * ic * (h - sg)
+            w = ic * (h - so * hp - sg)
+            tx = cx * w + hp * nux
+            ty = cy * w + hp * nuy
+            tz = cz * w + hp * nuz
+            px = by * tz - bz * ty
+            py = bz * tx - bx * tz
+            pz = bx * ty - by * tx
+            qx = ty * az - tz * ay
+            qy = tz * ax - tx * az
+            qz = tx * ay - ty * ax
+            G[3 * k * B + j] += px
+            G[(3 * k + 1) * B + j] += py
+            G[(3 * k + 2) * B + j] += pz
+            G[3 * kp * B + j] += qx
+            G[(3 * kp + 1) * B + j] += qy
+            G[(3 * kp + 2) * B + j] += qz
+            acc[R_GS * B + j] += px + qx
+            acc[(R_GS + 1) * B + j] += py + qy
+            acc[(R_GS + 2) * B + j] += pz + qz
+            dnx += hp * (cx - cn * nux)
+            dny += hp * (cy - cn * nuy)
+            dnz += hp * (cz - cn * nuz)
+        if len(prm) == 1:
+            ir = inn
+            acc[R_GS * B + j] -= dnx * ir
+            acc[(R_GS + 1) * B + j] -= dny * ir
+            acc[(R_GS + 2) * B + j] -= dnz * ir
+
+
+@kernel
 def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short, active,
                 corotate, rot, G, E, acc):
     """The cell pass of one batch of BATCH cells with M sides (the first ``n`` lanes real).
@@ -156,6 +225,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
     B = BATCH
     inv_m = 1.0 / M
     n_short = 0
+    n_tilt = 0
     for j in range(B):
         acc[R_S * B + j] = 0.0
         acc[(R_S + 1) * B + j] = 0.0
@@ -189,7 +259,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
         for r in range(R_Q, ACC_ROWS):
             acc[r * B + j] = 0.0
         acc[R_LMIN * B + j] = np.inf
-        acc[R_IN * B + j] = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+        acc[R_IN * B + j] = TILT * TILT * (nx * nx + ny * ny + nz * nz)
     # Triangle k = (a_k, a_{k+1}) with unit normal t_k gives a_{k+1} x t_k / 2 to corner k
     # and t_k x a_k / 2 to corner k+1 (dA/da); G_k = p_k + q_{k-1} sums both (times 2).
     # Bond k runs from corner k to k+1: its unit vector goes to E_k.
@@ -214,28 +284,18 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             cz = ax * by - ay * bx
             c2 = cx * cx + cy * cy + cz * cz
             cn = cx * acc[R_N * B + j] + cy * acc[(R_N + 1) * B + j] + cz * acc[(R_N + 2) * B + j]
-            # An inverted triangle counts negatively, a strongly tilted one in between (oriented
-            # area, as in energy.energy_gradient_kernel; geometry.tilt_weight, free of branches).
-            inn = acc[R_IN * B + j]
-            nux = acc[R_N * B + j] * inn
-            nuy = acc[(R_N + 1) * B + j] * inn
-            nuz = acc[(R_N + 2) * B + j] * inn
-            cnu = cn * inn
-            ic = 1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0
-            so = cnu * ic
-            h, hp = tilt_weight(so)
-            # Outside the blend h = sign(s): the same value by copysign, so that the area sums
-            # round as they always did (a product with h may be contracted otherwise).
-            ich = ic * h if abs(so) < TILT else math.copysign(ic, cn)
-            acc[R_AREA * B + j] += c2 * ich
+            # An inverted triangle counts negatively (oriented area, as in
+            # energy.energy_gradient_kernel); copysign keeps the loop free of branches. A triangle
+            # near edge-on (|s| < TILT) is only counted here; ``tilt_correction`` then puts in
+            # its weight (geometry.tilt_weight), in the rare batches that have one.
+            ic = math.copysign(1.0 / np.sqrt(c2) if c2 > 0.0 else 0.0, cn)
+            acc[R_AREA * B + j] += c2 * ic
             acc[R_CN * B + j] += cn
-            iw = ich - ic * so * hp
-            tx = cx * iw + hp * nux
-            ty = cy * iw + hp * nuy
-            tz = cz * iw + hp * nuz
-            acc[R_DN * B + j] += hp * (cx - cnu * nux)
-            acc[(R_DN + 1) * B + j] += hp * (cy - cnu * nuy)
-            acc[(R_DN + 2) * B + j] += hp * (cz - cnu * nuz)
+            # (padding lanes copy a real cell: counting them too changes nothing)
+            n_tilt += np.int64(cn * cn < c2 * acc[R_IN * B + j])
+            tx = cx * ic
+            ty = cy * ic
+            tz = cz * ic
             px = by * tz - bz * ty
             py = bz * tx - bx * tz
             pz = bx * ty - by * tx
@@ -287,6 +347,8 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
         G[2 * B + j] += acc[(R_Q + 2) * B + j]
         if acc[R_LMIN * B + j] < l2min:
             l2min = acc[R_LMIN * B + j]
+    if n_tilt:
+        tilt_correction(M, n, kind, prm, A, G, acc)
     for j in range(B):
         px = Lr[L_P * B + j]
         py = Lr[(L_P + 1) * B + j]
@@ -323,11 +385,9 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
         Lr[L_CN * B + j] = acc[R_CN * B + j]
         pref = K * (0.5 * acc[R_AREA * B + j] - A0)
         acc[R_H * B + j] = -0.5 * pref
-        # On the sphere the normal turns with the centre (energy.energy_gradient_kernel's d_n).
-        inr = acc[R_IN * B + j] if len(prm) == 1 else 0.0
-        kx = 0.5 * pref * inv_m * (acc[R_GS * B + j] - acc[R_DN * B + j] * inr)
-        ky = 0.5 * pref * inv_m * (acc[(R_GS + 1) * B + j] - acc[(R_DN + 1) * B + j] * inr)
-        kz = 0.5 * pref * inv_m * (acc[(R_GS + 2) * B + j] - acc[(R_DN + 2) * B + j] * inr)
+        kx = 0.5 * pref * inv_m * acc[R_GS * B + j]
+        ky = 0.5 * pref * inv_m * acc[(R_GS + 1) * B + j]
+        kz = 0.5 * pref * inv_m * acc[(R_GS + 2) * B + j]
         if active:
             s = f * inv_m
             kx += s * px
