@@ -291,17 +291,18 @@ def test_analyze_takes_the_quasistatic_avalanches_without_a_delta_t_scan(qs_run)
 
 
 @pytest.mark.slow
-def test_invariants_hold_after_hundreds_of_quasistatic_steps_through_yielding(tmp_path):
-    # 500 load steps through the elastic rise, the first avalanches and yielding (a few
-    # minutes; a thousand took twice that).
+def test_invariants_hold_after_a_thousand_quasistatic_steps_through_yielding(tmp_path):
+    # 1000 load steps through the elastic rise, the first avalanches and yielding, with some
+    # ten thousand T1s (about half a minute; the next thousand, in the flow, take four times
+    # that). The experiment runs of docs/quasistatic.md go to 1500 and 2900 load steps.
     out = tmp_path / "soak"
-    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.05, Lambda=0.1, dt=0.02, delta=0.01, until=5.0,
-                      rest_tol=5e-5, relax=20.0, seed=7, snapshot_every=0.5)
+    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.05, Lambda=0.1, dt=0.02, delta=0.01, until=10.0,
+                      rest_tol=5e-5, relax=20.0, seed=7, snapshot_every=1.0)
     run_simulation(cfg, out, check_every=100)  # the full validator every 100 load steps
     r = open_run(out)
     ls = r.load_steps
-    assert len(ls["D"]) == 500
-    assert int(ls["n_t1"].values.sum()) >= 10 and int((ls["n_t1"].values > 0).sum()) >= 5
+    assert len(ls["D"]) == 1000
+    assert int(ls["n_t1"].values.sum()) >= 100 and int((ls["n_t1"].values > 0).sum()) >= 20
     assert r.n_snapshots == 11
     for i in range(r.n_snapshots):
         t = r.state(i)

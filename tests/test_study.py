@@ -209,14 +209,15 @@ def test_a_comparison_gives_each_difference_in_combined_errors(tmp_path):
 #: together up to v = 1e-2, so the speeds can be fast and the runs short), three speeds at
 #: N = 100 for the flow curve, a second size at the two slower ones for the finite-size rows and
 #: the speed check at the reference N (and a flow curve with more points than its N + 2
-#: parameters), two seeds for the errors. About 2.5 minutes on 2 cores; it fills what the quick
-#: preset fills.
+#: parameters), two seeds for the errors. Adaptive steps (docs/convergence.md), which the preset
+#: leaves at fixed ones: the machinery, not the step, is what this tests. About 2 minutes on 2
+#: cores; it fills what the quick preset fills.
 REDUCED_SPEEDS = (1e-2, 6e-3, 3.5e-3)
 
 
 @pytest.mark.slow
 def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, client):
-    base = {"relax": 20.0, "dt": 0.02, "steady_window": 20.0, "conventions": "authors"}
+    base = {"relax": 20.0, "dt": 0.02, "steady_window": 20.0, "conventions": "authors", "dt_mode": "adaptive"}
     runs = [{"n_cells": n, "v": v, "until": 90.0, "seed": seed, "snapshot_every": (2.0 if (n, seed) == (150, 1) else 10.0) / v}
             for v in REDUCED_SPEEDS for n in ((100,) if v == REDUCED_SPEEDS[0] else (100, 150)) for seed in (1, 2)]
     s = sw.Sweep.from_dict({"name": "reduced-authors", "name_keys": ["n_cells", "v", "seed"], "base": base,
