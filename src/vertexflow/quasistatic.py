@@ -56,6 +56,7 @@ import numpy as np
 from ._jit import kernel
 from .config import DT_SPRING, DT_STABLE
 from .dynamics import C_T1, P_DT, P_LT1
+from .active import rotate, solve3
 from .geometry import disp, put_back
 from .minimise import net_force
 from .simulation import Simulation
@@ -140,12 +141,13 @@ def chord_centres(tissue) -> np.ndarray:
 
 
 @kernel
-def _release(X, cell_vertices, cell_sides, polarity, traction, kind, params, kappa, c):
-    """``release_rigid_mode`` in place; ``c`` (N, 3) is scratch. Returns the motion's size."""
+def _release(X, cell_vertices, cell_sides, polarity, traction, kind, params, kappa):
+    """``release_rigid_mode`` in place. Returns the motion's size."""
     N = cell_sides.shape[0]
     if len(params) == 1:  # sphere: the rotation theta = (kappa sum c c^T)^-1 sum f c
-        A = np.zeros((3, 3))
-        b = np.zeros(3)
+        c = np.empty((N, 3))
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        b0 = b1 = b2 = 0.0
         for a in range(N):
             m = cell_sides[a]
             x = 0.0
@@ -159,53 +161,32 @@ def _release(X, cell_vertices, cell_sides, polarity, traction, kind, params, kap
             x /= m
             y /= m
             z /= m
-            px = polarity[a, 0]
-            py = polarity[a, 1]
-            pz = polarity[a, 2]
-            c[a, 0] = y * pz - z * py
-            c[a, 1] = z * px - x * pz
-            c[a, 2] = x * py - y * px
-            for i in range(3):
-                b[i] += traction[a] * c[a, i]
-                for j in range(3):
-                    A[i, j] += kappa * c[a, i] * c[a, j]
-        th = np.linalg.solve(A, b)
-        ang = np.sqrt(th[0] * th[0] + th[1] * th[1] + th[2] * th[2])
-        if ang == 0.0:
-            return 0.0
-        kx = th[0] / ang
-        ky = th[1] / ang
-        kz = th[2] / ang
-        sn = np.sin(ang)
-        cs = 1.0 - np.cos(ang)
-        # Rodrigues: R = I + sin K + (1 - cos) K^2, K the cross-product matrix of the axis.
-        R = np.empty((3, 3))
-        R[0, 0] = 1.0 - cs * (ky * ky + kz * kz)
-        R[0, 1] = -sn * kz + cs * kx * ky
-        R[0, 2] = sn * ky + cs * kx * kz
-        R[1, 0] = sn * kz + cs * kx * ky
-        R[1, 1] = 1.0 - cs * (kx * kx + kz * kz)
-        R[1, 2] = -sn * kx + cs * ky * kz
-        R[2, 0] = -sn * ky + cs * kx * kz
-        R[2, 1] = sn * kx + cs * ky * kz
-        R[2, 2] = 1.0 - cs * (kx * kx + ky * ky)
+            c0 = y * polarity[a, 2] - z * polarity[a, 1]
+            c1 = z * polarity[a, 0] - x * polarity[a, 2]
+            c2 = x * polarity[a, 1] - y * polarity[a, 0]
+            c[a, 0] = c0
+            c[a, 1] = c1
+            c[a, 2] = c2
+            f = traction[a]
+            b0 += f * c0
+            b1 += f * c1
+            b2 += f * c2
+            a00 += c0 * c0
+            a01 += c0 * c1
+            a02 += c0 * c2
+            a11 += c1 * c1
+            a12 += c1 * c2
+            a22 += c2 * c2
+        tx, ty, tz = solve3(kappa * a00, kappa * a01, kappa * a02, kappa * a11, kappa * a12, kappa * a22,
+                            b0, b1, b2)
         for v in range(X.shape[0]):
-            x = X[v, 0]
-            y = X[v, 1]
-            z = X[v, 2]
-            X[v, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
-            X[v, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
-            X[v, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
+            X[v, 0], X[v, 1], X[v, 2] = rotate(X[v, 0], X[v, 1], X[v, 2], tx, ty, tz)
             put_back(kind, params, X, v)
         for a in range(N):
-            x = polarity[a, 0]
-            y = polarity[a, 1]
-            z = polarity[a, 2]
-            polarity[a, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
-            polarity[a, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
-            polarity[a, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
-            traction[a] -= kappa * (c[a, 0] * th[0] + c[a, 1] * th[1] + c[a, 2] * th[2])
-        return ang
+            polarity[a, 0], polarity[a, 1], polarity[a, 2] = rotate(polarity[a, 0], polarity[a, 1],
+                                                                    polarity[a, 2], tx, ty, tz)
+            traction[a] -= kappa * (c[a, 0] * tx + c[a, 1] * ty + c[a, 2] * tz)
+        return np.sqrt(tx * tx + ty * ty + tz * tz)
     # Flat sheet: the translation U = (kappa sum p p^T)^-1 sum f p, in the plane.
     A2 = np.zeros((2, 2))
     b2 = np.zeros(2)
@@ -224,22 +205,20 @@ def _release(X, cell_vertices, cell_sides, polarity, traction, kind, params, kap
     return np.sqrt(U[0] * U[0] + U[1] * U[1])
 
 
-def release_rigid_mode(tissue, kappa: float, scratch: np.ndarray | None = None) -> float:
+def release_rigid_mode(tissue, kappa: float) -> float:
     """Move ``tissue`` (in place) by the rigid motion that zeroes the net traction torque
     (sphere) or force (flat sheet), the springs following; returns its size (angle, or length).
 
     Sphere: ``theta = (kappa sum c c^T)^-1 sum f c`` with ``c_alpha = Xc_alpha x p_alpha``
-    (``Xc`` the vertex mean); vertices and polarities turn by ``theta`` (Rodrigues),
+    (``Xc`` the vertex mean); vertices and polarities turn by ``theta`` (``active.rotate``),
     ``f_alpha -= kappa theta . c_alpha``. Flat: ``U = (kappa sum p p^T)^-1 sum f p`` (in the
     plane), vertices move by ``U``, ``f_alpha -= kappa p_alpha . U``. See the module docstring
     for why this is exact. Compiled: the driver applies it before every rest check.
-    ``scratch`` : (N, 3) float64 work space, allocated when not given.
     """
     t = tissue
-    c = np.empty((t.n_cells, 3)) if scratch is None else scratch
     g = t.geometry
     return float(_release(t.vertices, t.cell_vertices, t.cell_sides, t.polarity, t.traction, g.kind, g.params,
-                          float(kappa), c))
+                          float(kappa)))
 
 
 class QuasistaticDriver:
@@ -280,8 +259,6 @@ class QuasistaticDriver:
         self.max_relax_time = float(max_relax_time)
         self.adaptive = bool(adaptive)
         self.D, self.clock = float(D), float(clock)
-        #: Flip-backs (``topology.flip_backs``) in the relaxations so far.
-        self.flip_backs = 0
         self.dt = sim.dt
         t = sim.tissue
         # The floor of the adaptive steps: the run's dt, within the safe T1 bound. At the
@@ -293,7 +270,6 @@ class QuasistaticDriver:
         sim.record_stride = _NO_RECORD
         n_side = t.cell_vertices.shape[1]
         V = t.n_vertices
-        self._c = np.zeros((t.n_cells, 3))
         self._buf = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((t.n_cells, 3)), np.zeros(t.n_cells),
                      np.zeros((4, n_side, 3)))
 
@@ -338,7 +314,7 @@ class QuasistaticDriver:
         elapsed = 0.0
         events, times = [], []
         n_t1 = int(sim.counters[C_T1])
-        release_rigid_mode(sim.tissue, self.kappa, self._c)
+        release_rigid_mode(sim.tissue, self.kappa)
         u = self.residual()
         quiet = True
         # An avalanche runs as long as it makes new T1s; a flip-back undoes one, so it is no
@@ -356,14 +332,13 @@ class QuasistaticDriver:
                     events.append(out.events)
                     times.append(self.clock + elapsed + (out.events[:, 0] - s0 + 1) * dt)
                     back = flip_backs(out.events, joined)
-                    self.flip_backs += int(back.sum())
                     if not back.all():
                         progress_at = elapsed + (int(out.events[~back][-1, 0]) - s0 + 1) * dt
                 steps += self.check_every
                 elapsed += self.check_every * dt
                 quiet = int(sim.counters[C_T1]) == n_t1
                 n_t1 = int(sim.counters[C_T1])
-                release_rigid_mode(sim.tissue, self.kappa, self._c)
+                release_rigid_mode(sim.tissue, self.kappa)
                 u = self.residual()
         finally:
             sim.fparams[P_DT] = self.dt
