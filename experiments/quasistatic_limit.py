@@ -5,7 +5,9 @@
     python experiments/quasistatic_limit.py study-qs --partial  # runs not yet finished too
     python experiments/quasistatic_limit.py study-a study-b     # several study directories
 
-Each protocol (the quasistatic driver at each ``delta``, driven runs at each ``v``) is analysed
+    vertexflow sweep experiments/quasistatic_limit_n200.toml --out study-qs200   # N = 200
+
+Each size and protocol (the quasistatic driver at each ``delta``, driven runs at each ``v``) is analysed
 on its own by the standard pipeline (``analysis.report.analyze_runs``): steady state by the
 usual rule, ``delta_t`` from the scan for driven runs, none for the quasistatic ones. Writes
 ``limit.md`` (the table), ``limit.json`` and ``size_distributions.png``.
@@ -22,11 +24,13 @@ from pathlib import Path
 import numpy as np
 
 
-def protocol(run) -> tuple[str, float]:
+def protocol(run) -> tuple[int, str, float]:
+    """(N, driver, delta or v): the runs that are analysed together."""
     cfg = run.config
+    n = int(cfg["n_cells"])
     if cfg.get("driver", "driven") == "quasistatic":
-        return "quasistatic", float(cfg["delta"])
-    return "driven", float(cfg["v"])
+        return n, "quasistatic", float(cfg["delta"])
+    return n, "driven", float(cfg["v"])
 
 
 def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]:
@@ -40,7 +44,7 @@ def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]
         if state == "finished" or (partial and state in ("running", "stopped", "interrupted")):
             groups.setdefault(protocol(run), []).append(run)
     rows = []
-    for key in sorted(groups, key=lambda k: (k[0] != "quasistatic", -k[1])):
+    for key in sorted(groups, key=lambda k: (k[0], k[1] != "quasistatic", -k[2])):
         runs = groups[key]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -49,13 +53,13 @@ def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]
         flow = rep.tables["flow_points"].iloc[0]
         wall = sum(float(r.status["status"].get("wall_seconds", math.nan)) for r in runs)
         reach = ", ".join(f"{float(r.series['vt'].values[-1]):.0f}" for r in runs)
-        if key[0] == "quasistatic":
+        if key[1] == "quasistatic":
             conv = np.concatenate([np.asarray(r.load_steps["converged"].values, bool) for r in runs])
             not_at_rest = f"{int((~conv).sum())} of {len(conv)}"
         else:
             not_at_rest = "-"
         versions = sorted({str(r.provenance.get("vertexflow", "?")) for r in runs})
-        row = dict(protocol=key[0], param=key[1], version=", ".join(versions), n_runs=len(runs),
+        row = dict(n_cells=key[0], protocol=key[1], param=key[2], version=", ".join(versions), n_runs=len(runs),
                    n_avalanches=av.n_avalanches, reach=reach, not_at_rest=not_at_rest,
                    F_mean=float(flow.F_mean), F_err=float(flow.F_err), core_seconds=wall,
                    s_per_avalanche=wall / av.n_avalanches if av.n_avalanches else math.nan,
@@ -68,13 +72,13 @@ def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| protocol | vertexflow | runs | reached v t (D) | avalanches | <F> | tau | z/d_f | delta_t "
+    lines = ["| N | protocol | vertexflow | runs | reached v t (D) | avalanches | <F> | tau | z/d_f | delta_t "
              "| core s per avalanche | load steps not at rest |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         what = f"quasistatic, delta = {r['param']:g}" if r["protocol"] == "quasistatic" else f"v = {r['param']:g}"
         dt = "none" if r["protocol"] == "quasistatic" else f"{r['dt_sample']:.3g}"
-        lines.append(f"| {what} | {r.get('version', '?')} | {r['n_runs']} | {r['reach']} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
+        lines.append(f"| {r['n_cells']} | {what} | {r.get('version', '?')} | {r['n_runs']} | {r['reach']} | {r['n_avalanches']} | {r['F_mean']:.4f} ± {r['F_err']:.4f} | "
                      f"{r['tau']:.2f} ± {r['tau_err']:.2f} | {r['z_over_df']:.2f} ± {r['z_over_df_err']:.2f} | "
                      f"{dt} | {r['s_per_avalanche']:.3g} | {r.get('not_at_rest', '-')} |")
     return "\n".join(lines)
@@ -98,6 +102,7 @@ def figure(rows: list[dict], path: Path) -> None:
         dens = h / np.diff(edges) / len(S)
         ok = h > 0
         label = f"qs, delta={r['param']:g}" if r["protocol"] == "quasistatic" else f"v={r['param']:g}"
+        label = f"N={r['n_cells']} {label}"
         ax.loglog(mid[ok], dens[ok], "o-" if r["protocol"] == "quasistatic" else ".--", ms=3, lw=0.8, label=label)
     ax.set_xlabel("S")
     ax.set_ylabel("P(S)")

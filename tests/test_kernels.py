@@ -73,10 +73,10 @@ class FastPath:
         self.t, self.g = t, t.geometry
         self.dt, self.kappa, self.v, self.l2_short = dt, kappa, v, l2_short
         V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
-        (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.w,
-         self.lr, self.G, self.E, self.acc) = kn.batch_buffers(V, N, ms)
-        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, self.order, self.batches,
-                                   self.gv, self.vslot)
+        (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.cpos,
+         self.w, self.lr, self.G, self.E, self.acc) = kn.batch_buffers(V, N, ms)
+        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, self.order,
+                                   self.batches, self.gv, self.vslot, self.cpos)
 
     def cell_pass(self, X, pol, tr, active, corotate, rot=1.0):
         t = self.t
@@ -298,3 +298,71 @@ def test_large_rotations_use_the_exact_formula(tissues, angle):
     t1.vertices[:], t1.polarity[:], t1.traction[:] = X1, pol_r, tr_r
     ref = _reference_step(t1, dt, 0.01, 0.05, True)[0]
     assert np.abs(fp.forces() - ref).max() <= 1e-12 * np.abs(ref).max()
+
+
+def _plain_batch_tables(t):
+    """The batch tables by their definition, in plain Python: cells by (side number, index),
+    runs of BATCH lanes, padding lanes repeating lane 0, each vertex's corner positions as
+    met in layout order."""
+    B = kn.BATCH
+    order, rows, gv, vslot = [], [], {}, [[] for _ in range(t.n_vertices)]
+    base = 0
+    for M in range(3, t.cell_vertices.shape[1] + 1):
+        cells = [c for c in range(t.n_cells) if t.cell_sides[c] == M]
+        for s in range(0, len(cells), B):
+            lanes = cells[s:s + B]
+            rows.append((M, len(lanes), len(order), base))
+            for k in range(M):
+                for j in range(B):
+                    q = t.cell_vertices[lanes[j] if j < len(lanes) else lanes[0], k]
+                    gv[base // 3 + k * B + j] = q
+                    if j < len(lanes):
+                        vslot[q].append(base + 3 * k * B + j)
+            order += lanes
+            base += 3 * M * B
+    return np.array(order), np.array(rows), gv, np.array(vslot)
+
+
+@pytest.mark.parametrize("which", [0, 1, 2], ids=["sphere", "periodic", "tilted"])
+def test_batch_tables_follow_their_definition_serial_and_threaded(tissues, which):
+    t = _flipped(tissues[which]) if which < 2 else tissues[which]
+    fp = FastPath(t)
+    order, rows, gv, vslot = _plain_batch_tables(t)
+    nb = fp.nb
+    np.testing.assert_array_equal(fp.order[:t.n_cells], order)
+    np.testing.assert_array_equal(fp.batches[:nb], rows)
+    got_gv = {i: int(fp.gv[i]) for i in gv}
+    assert got_gv == gv
+    np.testing.assert_array_equal(fp.vslot, vslot)
+    # Each cell's lane, as the layout places it.
+    for b, (M, cnt, first, base) in enumerate(rows):
+        for j in range(cnt):
+            assert fp.cpos[order[first + j]] == base + j
+    # The threaded build writes the same tables, whatever the number of ranges.
+    for n_chunks in (2, 3, 7):
+        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1])
+        o, bt, g, vs, cp = bufs[0], bufs[1], bufs[2], bufs[6], bufs[7]
+        assert kn.build_batches_threads(t.cell_vertices, t.cell_sides, t.vertex_cells, o, bt, g, vs,
+                                        cp, n_chunks) == nb
+        for a, b in ((o, fp.order), (bt, fp.batches), (g, fp.gv), (vs, fp.vslot), (cp, fp.cpos)):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
+def test_threaded_bond_search_lists_the_serial_candidates(tissues, which):
+    t = tissues[which]
+    g = t.geometry
+    E = t.n_bonds
+    lengths = np.sort(t.bond_lengths())
+    for n_short in (0, 1, 9, 40):
+        lt1_sq = (0.5 * (lengths[n_short - 1] + lengths[n_short]) if n_short else 0.0) ** 2
+        c0, l0 = np.zeros(E, dtype=np.int64), np.zeros(E)
+        n0 = kn.short_bonds(t.vertices, t.bonds, g.kind, g.params, lt1_sq, c0, l0)
+        assert n0 == n_short
+        assert np.all(np.diff(l0[:n0]) >= 0)
+        for n_chunks in (2, 5, 16):
+            c1, l1 = np.zeros(E, dtype=np.int64), np.zeros(E)
+            n1 = kn.short_bonds_threads(t.vertices, t.bonds, g.kind, g.params, lt1_sq, c1, l1, n_chunks)
+            assert n1 == n0
+            np.testing.assert_array_equal(c1[:n1], c0[:n0])
+            np.testing.assert_array_equal(l1[:n1], l0[:n0])

@@ -27,8 +27,10 @@ from ._jit import kernel
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
-from .kernels import (batch_buffers, build_batches, gather_velocities, is_finite, move_by, move_pass,
-                      move_pass_threads, short_bonds, step_pass, step_pass_threads)
+from .kernels import (batch_buffers, build_batches, build_batches_threads, gather_velocities,
+                      gather_velocities_threads, is_finite, move_by, move_by_threads, move_pass,
+                      move_pass_threads, short_bonds, short_bonds_threads, step_pass,
+                      step_pass_threads)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -187,6 +189,15 @@ def cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
 
 
 @kernel
+def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos, n_chunks):
+    """``kernels.build_batches``, on threads when ``n_chunks`` > 1 (the same tables)."""
+    if n_chunks > 1:
+        return build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv,
+                                     vslot, cpos, n_chunks)
+    return build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos)
+
+
+@kernel
 def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction,
             kind, params, fparams, active, step0, n_steps, record_stride,
             counters, tracker, bl_prev,
@@ -219,8 +230,11 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     with fixed steps. The choice depends on the state alone, so a run gives the same steps
     however it is cut into calls, as long as the cuts are recording steps. ``max_moves`` >= 0
     stops after that many moves (tests step through a run one move at a time); -1: no limit.
-    ``n_chunks`` > 1 runs the cell and move passes on threads (``kernels.step_pass_threads``,
-    ``kernels.move_pass_threads``): the same result bit for bit; 0 or 1: serial.
+    ``n_chunks`` > 1 runs the cell and move passes, the search for short bonds and the
+    rebuild of the batch tables on threads (``kernels.step_pass_threads``,
+    ``kernels.move_pass_threads``, ``kernels.short_bonds_threads``,
+    ``kernels.build_batches_threads``, and their adaptive twins): the same result bit for bit;
+    0 or 1: serial. The T1 flips and the recording stay serial.
 
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
@@ -242,9 +256,10 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     l_T1 = fparams[P_LT1]
     E = bonds.shape[0]
     ms = cell_vertices.shape[1]
-    order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
+    order, batches, gv, ca, cs, fo, vslot, cpos, w, lr, gbuf, ebuf, acc = batch_buffers(
         X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
-    n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
+    n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
+                            cpos, n_chunks)
     bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                     traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
                                     active, False, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
@@ -262,7 +277,10 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             return s, STATUS_INVERTED, bad
         # 3-4. velocities and move (X is left unmoved when not finite).
         if adaptive:
-            u2max = gather_velocities(X, fo, vslot, kind, params, force)
+            if n_chunks > 1:
+                u2max = gather_velocities_threads(X, fo, vslot, kind, params, force)
+            else:
+                u2max = gather_velocities(X, fo, vslot, kind, params, force)
             if not is_finite(u2max):
                 return s, STATUS_NONFINITE, -1
             m = adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam)
@@ -272,7 +290,10 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             if m > to_record:
                 m = to_record
             h = m * dt
-            move_by(X, force, X_old, kind, params, h)
+            if n_chunks > 1:
+                move_by_threads(X, force, X_old, kind, params, h)
+            else:
+                move_by(X, force, X_old, kind, params, h)
         else:
             m = 1
             h = dt
@@ -288,7 +309,11 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                         active, True, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
         # 7. T1 on the new positions.
         if n_short > 0:
-            n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
+            if n_chunks > 1:
+                n_cand = short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len,
+                                             n_chunks)
+            else:
+                n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
             n_touched = 0
             for idx in range(n_cand):
                 b = cand[idx]
@@ -324,7 +349,8 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                 for q in range(n_touched):
                     touched[touched_cells[q]] = False
                 # New network: redo the forces of the next step.
-                n_batches = build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
+                n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches,
+                                        gv, vslot, cpos, n_chunks)
                 bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
                                                 polarity, traction, kind, params, K, A0, Lam,
                                                 kappa, v, dt, lt1_flag, active, False, rot, w,

@@ -75,62 +75,145 @@ def batch_buffers(n_vertices, n_cells, max_sides):
     ``order``, corner base), gv (bound,) int32, ca (3 bound,) float64 (each batch's corners
     ``a_k = X_k - Xc``, kept from one step to the next), cs ((N + max_sides) CS_ROWS BATCH,)
     float64 (their centres and inertia, kept too), fo (3 bound,) float64 (the force on each
-    corner, same layout as ca), vslot (V, 3) int32 (each vertex's corners in fo); scratch:
-    w, G, E (3 max_sides BATCH,), Lr (LR_ROWS BATCH,), acc (ACC_ROWS BATCH,) float64.
+    corner, same layout as ca), vslot (V, 3) int32 (each vertex's corners in fo), cpos (N,)
+    int64 (each cell's lane: its corner 0 in the layout); scratch: w, G, E (3 max_sides
+    BATCH,), Lr (LR_ROWS BATCH,), acc (ACC_ROWS BATCH,) float64.
     """
     nb = n_cells + max_sides
     bound = 3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
     ms = 3 * max_sides * BATCH
     return (np.zeros(n_cells + BATCH, dtype=np.int32), np.zeros((nb, 4), dtype=np.int32),
             np.zeros(bound, dtype=np.int32), np.zeros(3 * bound), np.zeros(nb * CS_ROWS * BATCH),
-            np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
+            np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32),
+            np.zeros(n_cells, dtype=np.int64), np.zeros(ms),
             np.zeros(LR_ROWS * BATCH), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH))
 
 
 @kernel
-def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
+def batch_rows(cell_sides, max_sides, order, batches):
+    """The batch table and ``order`` (a counting sort of the cells by side number, then index);
+    returns the number of batches. Cells with side numbers outside 3..max_sides are left out."""
+    N = cell_sides.shape[0]
+    count = np.zeros(max_sides + 1, dtype=np.int64)
+    for c in range(N):
+        M = cell_sides[c]
+        if M >= 3 and M <= max_sides:
+            count[M] += 1
+    fill = np.zeros(max_sides + 1, dtype=np.int64)
+    n = 0
+    for M in range(3, max_sides + 1):
+        fill[M] = n
+        n += count[M]
+    for c in range(N):
+        M = cell_sides[c]
+        if M >= 3 and M <= max_sides:
+            order[fill[M]] = c
+            fill[M] += 1
+    nb = 0
+    base = 0
+    s = 0
+    for M in range(3, max_sides + 1):
+        end = s + count[M]
+        while s < end:
+            cnt = min(BATCH, end - s)
+            batches[nb, 0] = M
+            batches[nb, 1] = cnt
+            batches[nb, 2] = s
+            batches[nb, 3] = base
+            base += 3 * M * BATCH
+            nb += 1
+            s += cnt
+    return nb
+
+
+@kernel
+def batch_corners(cell_vertices, order, batches, b0, b1, gv, cpos):
+    """Batches ``b0`` to ``b1``: their corners' vertices into ``gv`` and each cell's lane into
+    ``cpos`` (the position of its corner 0's x in the layout)."""
+    for b in range(b0, b1):
+        M = batches[b, 0]
+        cnt = batches[b, 1]
+        s = batches[b, 2]
+        base = batches[b, 3]
+        g0 = base // 3
+        for k in range(M):
+            for j in range(BATCH):
+                c = order[s + j] if j < cnt else order[s]
+                gv[g0 + k * BATCH + j] = cell_vertices[c, k]
+        for j in range(cnt):
+            cpos[order[s + j]] = base + j
+
+
+@kernel
+def vertex_slots(cell_vertices, cell_sides, vertex_cells, cpos, q0, q1, vslot):
+    """Vertices ``q0`` to ``q1``: the positions of their corners in the layout, ascending (the
+    order in which the move pass sums the corner forces), -1 after the last."""
+    B = BATCH
+    for q in range(q0, q1):
+        p0 = -1
+        p1 = -1
+        p2 = -1
+        for r in range(3):
+            c = vertex_cells[q, r]
+            if c < 0:
+                continue
+            M = cell_sides[c]
+            if M < 3 or M > cell_vertices.shape[1]:
+                continue
+            p = -1
+            for k in range(M):
+                if cell_vertices[c, k] == q:
+                    p = cpos[c] + 3 * k * B
+                    break
+            if p < 0:
+                continue
+            # Insert into p0 <= p1 <= p2 (unset = -1, at the end).
+            if p0 < 0 or p < p0:
+                p2 = p1
+                p1 = p0
+                p0 = p
+            elif p1 < 0 or p < p1:
+                p2 = p1
+                p1 = p
+            else:
+                p2 = p
+        vslot[q, 0] = p0
+        vslot[q, 1] = p1
+        vslot[q, 2] = p2
+
+
+@kernel
+def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos):
     """Group the cells by side number into batches of BATCH lanes; returns the number of batches.
 
     ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base):
     lane j < lanes is cell ``order[first + j]``, its corner k's vertex is
     ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0. ``vslot``
     (V, 3) gets, for each vertex, the positions ``base + 3 k BATCH + j`` of its three corners
-    in the batch layout (coordinate d at ``+ d BATCH``), so that the move pass can gather the
-    corner forces instead of the cell pass scattering them.
+    in the batch layout (coordinate d at ``+ d BATCH``), ascending, so that the move pass can
+    gather the corner forces instead of the cell pass scattering them. ``cpos`` (N,): each
+    cell's ``base + j``.
     """
-    N = cell_sides.shape[0]
-    ms = cell_vertices.shape[1]
-    vslot[:, :] = -1
-    n = 0
-    nb = 0
-    base = 0
-    for M in range(3, ms + 1):
-        start = n
-        for c in range(N):
-            if cell_sides[c] == M:
-                order[n] = c
-                n += 1
-        s = start
-        while s < n:
-            cnt = min(BATCH, n - s)
-            batches[nb, 0] = M
-            batches[nb, 1] = cnt
-            batches[nb, 2] = s
-            batches[nb, 3] = base
-            g0 = base // 3
-            for k in range(M):
-                for j in range(BATCH):
-                    c = order[s + j] if j < cnt else order[s]
-                    q = cell_vertices[c, k]
-                    gv[g0 + k * BATCH + j] = q
-                    if j < cnt:
-                        r = 0
-                        while vslot[q, r] >= 0:
-                            r += 1
-                        vslot[q, r] = base + 3 * k * BATCH + j
-            base += 3 * M * BATCH
-            nb += 1
-            s += cnt
+    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
+    batch_corners(cell_vertices, order, batches, 0, nb, gv, cpos)
+    vertex_slots(cell_vertices, cell_sides, vertex_cells, cpos, 0, vertex_cells.shape[0], vslot)
+    return nb
+
+
+@kernel(parallel=True)
+def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos,
+                          n_chunks):
+    """``build_batches`` with the corner tables filled in ``n_chunks`` ranges of batches, then of
+    vertices, in parallel; every entry is written by one range, so the tables are the serial
+    ones."""
+    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
+    for c in prange(n_chunks):
+        batch_corners(cell_vertices, order, batches, c * nb // n_chunks, (c + 1) * nb // n_chunks,
+                      gv, cpos)
+    V = vertex_cells.shape[0]
+    for c in prange(n_chunks):
+        vertex_slots(cell_vertices, cell_sides, vertex_cells, cpos, c * V // n_chunks,
+                     (c + 1) * V // n_chunks, vslot)
     return nb
 
 
@@ -653,12 +736,38 @@ def gather_velocities(X, fo, vslot, kind, params, U):
     return u2max if is_finite(s2) else s2
 
 
+@kernel(parallel=True)
+def gather_velocities_threads(X, fo, vslot, kind, params, U):
+    """``gather_velocities`` over the vertices in parallel: ``U`` and the largest ``|u|^2`` (a
+    maximum, whatever the order) are the serial ones bit for bit."""
+    prm = params
+    u2max = 0.0
+    s2 = 0.0
+    for m in prange(X.shape[0]):
+        ux, uy, uz = vertex_velocity(m, X, fo, vslot, kind, prm)
+        U[m, 0] = ux
+        U[m, 1] = uy
+        U[m, 2] = uz
+        u2 = ux * ux + uy * uy + uz * uz
+        s2 += u2
+        u2max = max(u2max, u2)
+    return u2max if is_finite(s2) else s2
+
+
 @kernel
 def move_by(X, U, X_old, kind, params, h):
     """``X <- put_back(X + U h)`` for the velocities ``U`` (V, 3) of ``gather_velocities``; the
     old positions go to ``X_old``. The same move as ``move_pass`` with a step ``h``."""
     prm = params
     for m in range(X.shape[0]):
+        displace_vertex(m, X, X_old, U[m, 0], U[m, 1], U[m, 2], h, kind, prm)
+
+
+@kernel(parallel=True)
+def move_by_threads(X, U, X_old, kind, params, h):
+    """``move_by`` over the vertices in parallel (each move is its own: the serial result)."""
+    prm = params
+    for m in prange(X.shape[0]):
         displace_vertex(m, X, X_old, U[m, 0], U[m, 1], U[m, 2], h, kind, prm)
 
 
@@ -683,4 +792,53 @@ def short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len):
             cand[p] = b
             cand_len[p] = l2
             n_cand += 1
+    return n_cand
+
+
+@kernel
+def sort_candidates(cand, cand_len, n_cand):
+    """Insertion sort of the first ``n_cand`` candidates by length, stable (ties keep their
+    order: by index when they were listed by index)."""
+    for i in range(1, n_cand):
+        b = cand[i]
+        l2 = cand_len[i]
+        p = i
+        while p > 0 and cand_len[p - 1] > l2:
+            cand[p] = cand[p - 1]
+            cand_len[p] = cand_len[p - 1]
+            p -= 1
+        cand[p] = b
+        cand_len[p] = l2
+
+
+@kernel(parallel=True)
+def short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks):
+    """``short_bonds`` with the bonds scanned in ``n_chunks`` ranges in parallel. Each range lists
+    its short bonds by index from its own start in ``cand``; they are then packed in range
+    order (so by index) and sorted stably by length: the serial list."""
+    E = bonds.shape[0]
+    counts = np.zeros(n_chunks, dtype=np.int64)
+    prm = params
+    for c in prange(n_chunks):
+        b0 = c * E // n_chunks
+        n = b0
+        for b in range(b0, (c + 1) * E // n_chunks):
+            i = bonds[b, 0]
+            j = bonds[b, 1]
+            dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+            l2 = dx * dx + dy * dy + dz * dz
+            if l2 < lt1_sq:
+                cand[n] = b
+                cand_len[n] = l2
+                n += 1
+        counts[c] = n - b0
+    n_cand = 0
+    for c in range(n_chunks):
+        b0 = c * E // n_chunks
+        for r in range(counts[c]):
+            # n_cand <= b0 + r: the packing only ever copies downwards.
+            cand[n_cand] = cand[b0 + r]
+            cand_len[n_cand] = cand_len[b0 + r]
+            n_cand += 1
+    sort_candidates(cand, cand_len, n_cand)
     return n_cand
