@@ -73,10 +73,10 @@ class FastPath:
         self.t, self.g = t, t.geometry
         self.dt, self.kappa, self.v, self.l2_short = dt, kappa, v, l2_short
         V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
-        (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.cpos,
-         self.w, self.lr, self.G, self.E, self.acc) = kn.batch_buffers(V, N, ms)
-        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, self.order,
-                                   self.batches, self.gv, self.vslot, self.cpos)
+        (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.w,
+         self.lr, self.G, self.E, self.acc) = kn.batch_buffers(V, N, ms)
+        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, self.order, self.batches,
+                                   self.gv, self.vslot)
 
     def cell_pass(self, X, pol, tr, active, corotate, rot=1.0):
         t = self.t
@@ -334,17 +334,14 @@ def test_batch_tables_follow_their_definition_serial_and_threaded(tissues, which
     got_gv = {i: int(fp.gv[i]) for i in gv}
     assert got_gv == gv
     np.testing.assert_array_equal(fp.vslot, vslot)
-    # Each cell's lane, as the layout places it.
-    for b, (M, cnt, first, base) in enumerate(rows):
-        for j in range(cnt):
-            assert fp.cpos[order[first + j]] == base + j
     # The threaded build writes the same tables, whatever the number of ranges.
     for n_chunks in (2, 3, 7):
         bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1])
-        o, bt, g, vs, cp = bufs[0], bufs[1], bufs[2], bufs[6], bufs[7]
+        o, bt, g, vs = bufs[0], bufs[1], bufs[2], bufs[6]
+        vs[:] = 7  # stale entries from another network
         assert kn.build_batches_threads(t.cell_vertices, t.cell_sides, t.vertex_cells, o, bt, g, vs,
-                                        cp, n_chunks) == nb
-        for a, b in ((o, fp.order), (bt, fp.batches), (g, fp.gv), (vs, fp.vslot), (cp, fp.cpos)):
+                                        n_chunks) == nb
+        for a, b in ((o, fp.order), (bt, fp.batches), (g, fp.gv), (vs, fp.vslot)):
             np.testing.assert_array_equal(a, b)
 
 

@@ -167,7 +167,7 @@ record_every = 0.5
 [product]
 n_cells = [80, 100]
 v = [0.02]
-seed = [1, 2]
+seed = [1, 2, 3]
 """
 
 

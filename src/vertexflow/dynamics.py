@@ -189,12 +189,12 @@ def cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
 
 
 @kernel
-def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos, n_chunks):
+def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, n_chunks):
     """``kernels.build_batches``, on threads when ``n_chunks`` > 1 (the same tables)."""
     if n_chunks > 1:
         return build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv,
-                                     vslot, cpos, n_chunks)
-    return build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos)
+                                     vslot, n_chunks)
+    return build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
 
 
 @kernel
@@ -256,10 +256,10 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     l_T1 = fparams[P_LT1]
     E = bonds.shape[0]
     ms = cell_vertices.shape[1]
-    order, batches, gv, ca, cs, fo, vslot, cpos, w, lr, gbuf, ebuf, acc = batch_buffers(
+    order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
         X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
     n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
-                            cpos, n_chunks)
+                            n_chunks)
     bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                     traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
                                     active, False, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
@@ -350,7 +350,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                     touched[touched_cells[q]] = False
                 # New network: redo the forces of the next step.
                 n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches,
-                                        gv, vslot, cpos, n_chunks)
+                                        gv, vslot, n_chunks)
                 bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
                                                 polarity, traction, kind, params, K, A0, Lam,
                                                 kappa, v, dt, lt1_flag, active, False, rot, w,

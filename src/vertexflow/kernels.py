@@ -75,17 +75,15 @@ def batch_buffers(n_vertices, n_cells, max_sides):
     ``order``, corner base), gv (bound,) int32, ca (3 bound,) float64 (each batch's corners
     ``a_k = X_k - Xc``, kept from one step to the next), cs ((N + max_sides) CS_ROWS BATCH,)
     float64 (their centres and inertia, kept too), fo (3 bound,) float64 (the force on each
-    corner, same layout as ca), vslot (V, 3) int32 (each vertex's corners in fo), cpos (N,)
-    int64 (each cell's lane: its corner 0 in the layout); scratch: w, G, E (3 max_sides
-    BATCH,), Lr (LR_ROWS BATCH,), acc (ACC_ROWS BATCH,) float64.
+    corner, same layout as ca), vslot (V, 3) int32 (each vertex's corners in fo); scratch:
+    w, G, E (3 max_sides BATCH,), Lr (LR_ROWS BATCH,), acc (ACC_ROWS BATCH,) float64.
     """
     nb = n_cells + max_sides
     bound = 3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
     ms = 3 * max_sides * BATCH
     return (np.zeros(n_cells + BATCH, dtype=np.int32), np.zeros((nb, 4), dtype=np.int32),
             np.zeros(bound, dtype=np.int32), np.zeros(3 * bound), np.zeros(nb * CS_ROWS * BATCH),
-            np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32),
-            np.zeros(n_cells, dtype=np.int64), np.zeros(ms),
+            np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
             np.zeros(LR_ROWS * BATCH), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH))
 
 
@@ -127,9 +125,8 @@ def batch_rows(cell_sides, max_sides, order, batches):
 
 
 @kernel
-def batch_corners(cell_vertices, order, batches, b0, b1, gv, cpos):
-    """Batches ``b0`` to ``b1``: their corners' vertices into ``gv`` and each cell's lane into
-    ``cpos`` (the position of its corner 0's x in the layout)."""
+def batch_corners(cell_vertices, order, batches, b0, b1, gv):
+    """Batches ``b0`` to ``b1``: their corners' vertices into ``gv``."""
     for b in range(b0, b1):
         M = batches[b, 0]
         cnt = batches[b, 1]
@@ -140,50 +137,67 @@ def batch_corners(cell_vertices, order, batches, b0, b1, gv, cpos):
             for j in range(BATCH):
                 c = order[s + j] if j < cnt else order[s]
                 gv[g0 + k * BATCH + j] = cell_vertices[c, k]
-        for j in range(cnt):
-            cpos[order[s + j]] = base + j
 
 
 @kernel
-def vertex_slots(cell_vertices, cell_sides, vertex_cells, cpos, q0, q1, vslot):
-    """Vertices ``q0`` to ``q1``: the positions of their corners in the layout, ascending (the
-    order in which the move pass sums the corner forces), -1 after the last."""
+def corner_slots(cell_vertices, order, batches, b0, b1, vslot):
+    """Batches ``b0`` to ``b1``: each real corner's position in the layout appended to its
+    vertex's row of ``vslot`` (reset to -1 before). Run over all batches in order, every row
+    comes out ascending."""
     B = BATCH
-    for q in range(q0, q1):
-        p0 = -1
-        p1 = -1
-        p2 = -1
-        for r in range(3):
-            c = vertex_cells[q, r]
-            if c < 0:
-                continue
-            M = cell_sides[c]
-            if M < 3 or M > cell_vertices.shape[1]:
-                continue
-            p = -1
-            for k in range(M):
-                if cell_vertices[c, k] == q:
-                    p = cpos[c] + 3 * k * B
-                    break
-            if p < 0:
-                continue
-            # Insert into p0 <= p1 <= p2 (unset = -1, at the end).
-            if p0 < 0 or p < p0:
-                p2 = p1
-                p1 = p0
-                p0 = p
-            elif p1 < 0 or p < p1:
-                p2 = p1
-                p1 = p
-            else:
-                p2 = p
-        vslot[q, 0] = p0
-        vslot[q, 1] = p1
-        vslot[q, 2] = p2
+    for b in range(b0, b1):
+        M = batches[b, 0]
+        cnt = batches[b, 1]
+        s = batches[b, 2]
+        base = batches[b, 3]
+        for k in range(M):
+            for j in range(cnt):
+                q = cell_vertices[order[s + j], k]
+                r = 0
+                while vslot[q, r] >= 0:
+                    r += 1
+                vslot[q, r] = base + 3 * k * B + j
 
 
 @kernel
-def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos):
+def corner_slots_by_cell(cell_vertices, vertex_cells, order, batches, b0, b1, vslot):
+    """``corner_slots`` where each corner goes to the column of its cell in ``vertex_cells``, so
+    that ranges of batches can run at the same time (no two corners share an entry); the rows
+    are then sorted by ``sort_slots``."""
+    B = BATCH
+    for b in range(b0, b1):
+        M = batches[b, 0]
+        cnt = batches[b, 1]
+        s = batches[b, 2]
+        base = batches[b, 3]
+        for k in range(M):
+            for j in range(cnt):
+                c = order[s + j]
+                q = cell_vertices[c, k]
+                r = 0
+                while r < 2 and vertex_cells[q, r] != c:
+                    r += 1
+                vslot[q, r] = base + 3 * k * B + j
+
+
+@kernel(inline="always")
+def _slot_key(p):
+    return p if p >= 0 else np.int64(1) << 62
+
+
+@kernel
+def sort_slots(vslot, q0, q1):
+    """Rows ``q0`` to ``q1`` of ``vslot`` ascending, the unset entries (-1) last."""
+    for q in range(q0, q1):
+        for a, b in ((0, 1), (1, 2), (0, 1)):
+            if _slot_key(vslot[q, a]) > _slot_key(vslot[q, b]):
+                p = vslot[q, a]
+                vslot[q, a] = vslot[q, b]
+                vslot[q, b] = p
+
+
+@kernel
+def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
     """Group the cells by side number into batches of BATCH lanes; returns the number of batches.
 
     ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base):
@@ -191,29 +205,34 @@ def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, v
     ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0. ``vslot``
     (V, 3) gets, for each vertex, the positions ``base + 3 k BATCH + j`` of its three corners
     in the batch layout (coordinate d at ``+ d BATCH``), ascending, so that the move pass can
-    gather the corner forces instead of the cell pass scattering them. ``cpos`` (N,): each
-    cell's ``base + j``.
+    gather the corner forces instead of the cell pass scattering them.
     """
     nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
-    batch_corners(cell_vertices, order, batches, 0, nb, gv, cpos)
-    vertex_slots(cell_vertices, cell_sides, vertex_cells, cpos, 0, vertex_cells.shape[0], vslot)
+    batch_corners(cell_vertices, order, batches, 0, nb, gv)
+    vslot[:, :] = -1
+    corner_slots(cell_vertices, order, batches, 0, nb, vslot)
     return nb
 
 
 @kernel(parallel=True)
-def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, cpos,
+def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
                           n_chunks):
     """``build_batches`` with the corner tables filled in ``n_chunks`` ranges of batches, then of
     vertices, in parallel; every entry is written by one range, so the tables are the serial
-    ones."""
+    ones (each vertex's corners go to the columns of their cells, then are sorted)."""
     nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
-    for c in prange(n_chunks):
-        batch_corners(cell_vertices, order, batches, c * nb // n_chunks, (c + 1) * nb // n_chunks,
-                      gv, cpos)
     V = vertex_cells.shape[0]
     for c in prange(n_chunks):
-        vertex_slots(cell_vertices, cell_sides, vertex_cells, cpos, c * V // n_chunks,
-                     (c + 1) * V // n_chunks, vslot)
+        q0 = c * V // n_chunks
+        q1 = (c + 1) * V // n_chunks
+        vslot[q0:q1, :] = -1
+    for c in prange(n_chunks):
+        b0 = c * nb // n_chunks
+        b1 = (c + 1) * nb // n_chunks
+        batch_corners(cell_vertices, order, batches, b0, b1, gv)
+        corner_slots_by_cell(cell_vertices, vertex_cells, order, batches, b0, b1, vslot)
+    for c in prange(n_chunks):
+        sort_slots(vslot, c * V // n_chunks, (c + 1) * V // n_chunks)
     return nb
 
 
