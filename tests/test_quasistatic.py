@@ -291,18 +291,18 @@ def test_analyze_takes_the_quasistatic_avalanches_without_a_delta_t_scan(qs_run)
 
 
 @pytest.mark.slow
-def test_invariants_hold_after_a_thousand_quasistatic_steps_through_yielding(tmp_path):
-    # 1000 load steps through the elastic rise, the first avalanches and yielding, with some
-    # ten thousand T1s (about half a minute; the next thousand, in the flow, take four times
-    # that). The experiment runs of docs/quasistatic.md go to 1500 and 2900 load steps.
+def test_invariants_hold_after_two_thousand_quasistatic_steps_through_yielding(tmp_path):
+    # 2000 load steps of delta = 0.005 through the elastic rise, the first avalanches and
+    # yielding, with some six thousand T1s (measured 6535; about 25 s). The experiment runs
+    # of docs/quasistatic.md go to 3000 load steps, and their final states pass the same checks.
     out = tmp_path / "soak"
-    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.05, Lambda=0.1, dt=0.02, delta=0.01, until=10.0,
+    cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.05, Lambda=0.1, dt=0.02, delta=0.005, until=10.0,
                       rest_tol=5e-5, relax=20.0, seed=7, snapshot_every=1.0)
     run_simulation(cfg, out, check_every=100)  # the full validator every 100 load steps
     r = open_run(out)
     ls = r.load_steps
-    assert len(ls["D"]) == 1000
-    assert int(ls["n_t1"].values.sum()) >= 100 and int((ls["n_t1"].values > 0).sum()) >= 20
+    assert len(ls["D"]) == 2000
+    assert int(ls["n_t1"].values.sum()) >= 1000 and int((ls["n_t1"].values > 0).sum()) >= 20
     assert r.n_snapshots == 11
     for i in range(r.n_snapshots):
         t = r.state(i)
