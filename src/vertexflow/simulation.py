@@ -71,8 +71,10 @@ class Simulation:
         ``"project"`` (the authors' code: only re-projected onto the tangent plane).
     dt_cap : None for fixed steps ``dt``; else adaptive steps, multiples of ``dt`` up to
         ``dt_cap`` (``dynamics.adaptive_moves``; the time stays ``step * dt``).
-    threads : threads of the cell and move passes (tissues of at least ``THREADS_MIN_CELLS``
-        cells); the result is the serial one bit for bit, so it is not part of the state.
+    threads : threads of the cell and move passes, the search for short bonds and the rebuild of
+        the batch tables (tissues of at least ``THREADS_MIN_CELLS`` cells; the T1 flips and the
+        recording stay serial); the result is the serial one bit for bit, so it is not part of
+        the state.
 
     The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``),
     so a run is reproducible from them alone.
