@@ -140,7 +140,8 @@ def _resume(run_dir: Path, checkpoint_every: float, check_every: Optional[int], 
 CHECKPOINT_HELP = "Wall-clock seconds between checkpoints."
 THREADS_HELP = ("Threads for one tissue's step (tissues of 2000 cells or more; the same result bit for bit) [1].")
 CHECK_HELP = "Run the full mesh validator every K steps [off]."
-STOP_HELP = "Checkpoint and stop when the run clock reaches T (negative: during the relaxation); resume later."
+STOP_HELP = ("Checkpoint and stop when the run clock reaches T (negative: during the relaxation; "
+             "quasistatic runs: when the anchor displacement D reaches T); resume later.")
 
 
 @app.command()

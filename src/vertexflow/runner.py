@@ -584,7 +584,8 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     holding the current ``vt``, ``F`` and ``n_t1``. ``checkpoint_every``: wall-clock seconds
     between checkpoints; ``check_every``: run ``check_state`` every this many steps;
     ``stop_at``: checkpoint and return once the run clock reaches this time (negative: during
-    the relaxation), to be continued by ``resume_run``; ``threads``: threads of one tissue's step
+    the relaxation; quasistatic runs: once the anchor displacement ``D`` reaches it, after the
+    load step that gets there), to be continued by ``resume_run``; ``threads``: threads of one tissue's step
     (``Simulation.threads``: the same result bit for bit). Returns the run directory.
 
     Raises ``RunExistsError`` or ``RunLockedError`` before writing anything; ``UnstableError``
