@@ -329,3 +329,29 @@ def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_
     assert isinstance(av[(30, 0.0)], QuasistaticAvalanches)
     assert not isinstance(av[(30, 0.004)], QuasistaticAvalanches) and av[(30, 0.004)].results.n_avalanches > 100
     assert sorted(rep.tables["flow_points"].v) == [0.0, 0.004, 0.016]
+
+
+def _stalled_state():
+    """The state before the first of the 30 load steps that stalled without a T1 in the N = 100,
+    delta = 0.02 run of docs/quasistatic.md ("the stall without T1s": seed 1, D = 36.62)."""
+    from pathlib import Path
+
+    from vertexflow.geometry import geometry_from_config
+
+    state = dict(np.load(Path(__file__).parent / "data" / "qs_stall_n100.npz"))
+    return Simulation.from_state(state, geometry_from_config("sphere", 100))
+
+
+@pytest.mark.parametrize("back_off", [True, False], ids=["back-off", "none"])
+def test_an_adaptive_step_above_a_stiff_modes_limit_is_backed_off(back_off):
+    sim = _stalled_state()
+    drv = QuasistaticDriver(sim, delta=0.02, tol=2e-6, max_relax_time=1500.0, back_off=back_off)
+    step = drv.load()
+    assert step.n_t1 == 0
+    if back_off:
+        # Measured: rest in 290 time units at fixed steps of 0.02.
+        assert step.converged and step.relax_time < 1000.0, step
+        assert step.residual < 2e-6
+    else:
+        # Without it, the adaptive steps (up to 0.068) keep one vertex's force near 2e-3.
+        assert not step.converged and step.residual > 1e-4, step

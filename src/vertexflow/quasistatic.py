@@ -45,6 +45,14 @@ Near a T1 it falls back to the run's ``dt``, or to the safe T1 bound ``l_T1 / (2
 where that is smaller: at the engine's limit ``dt = l_T1 / Lambda`` a collapsing bond can step
 through zero length and stall just above ``l_T1`` for ever at ``v = 0``. The clock adds up
 the steps actually taken.
+
+**Back-off.** These bounds do not see every stiff mode (measured: a small centroid triangle in
+the area's blend, ``geometry.tilt_weight``, held an N = 100 run for 30 load steps with the
+residual at ``2e-3``: stable at ``dt = 0.02``, not at 0.03). An explicit step above a mode's
+stability limit makes that mode grow by a factor ``|1 - lambda dt|`` per step, so over one
+stretch the residual grows by ``BACKOFF_GROWTH`` or more with no T1. When it does, the cap of
+the rest of this relaxation halves (down to ``dt'``); a relaxation that starts to slide also
+grows, and smaller steps only make it more accurate.
 """
 
 from __future__ import annotations
@@ -80,6 +88,9 @@ _NO_RECORD = 1 << 62
 #: of ``check_every`` steps that the step allows for.
 DT_CAP = 0.5 * DT_STABLE
 SAFETY = 4.0
+#: Growth of the residual over one stretch of ``check_every`` steps, with no new T1, that halves
+#: the cap of the adaptive steps for the rest of the relaxation (module docstring, "Back-off").
+BACKOFF_GROWTH = 1.5
 
 
 @kernel
@@ -235,12 +246,14 @@ class QuasistaticDriver:
         relaxation is given up (``converged`` False); an avalanche that goes on making T1s runs on,
         up to ``MAX_AVALANCHE_FACTOR`` times as long.
     adaptive : take adaptive steps (module docstring); False: every step is the simulation's dt.
+    back_off : halve the cap of the adaptive steps when the residual grows with no T1 (module
+        docstring, "Back-off"); False only to show what it prevents.
     D, clock : total anchor displacement and relaxation clock so far (a resumed run passes its own).
     """
 
     def __init__(self, sim: Simulation, *, delta: float, tol: float = REST_TOL,
                  check_every: int = CHECK_EVERY, max_relax_time: float = MAX_RELAX_TIME,
-                 adaptive: bool = True, D: float = 0.0, clock: float = 0.0):
+                 adaptive: bool = True, back_off: bool = True, D: float = 0.0, clock: float = 0.0):
         from .dynamics import P_V
 
         if sim.fparams[P_V] != 0.0:
@@ -258,6 +271,7 @@ class QuasistaticDriver:
         self.check_every = int(check_every)
         self.max_relax_time = float(max_relax_time)
         self.adaptive = bool(adaptive)
+        self.back_off = bool(back_off)
         self.D, self.clock = float(D), float(clock)
         self.dt = sim.dt
         t = sim.tissue
@@ -291,15 +305,17 @@ class QuasistaticDriver:
                           float(t.K), float(t.A0), float(t.Lambda), t.bonds, -1, 0.0, *self._buf)
         return float(np.sqrt(u2))
 
-    def step_size(self, u: float) -> float:
-        """The step for the next ``check_every`` steps, at largest vertex speed ``u``."""
+    def step_size(self, u: float, cap: float | None = None) -> float:
+        """The step for the next ``check_every`` steps, at largest vertex speed ``u``; ``cap``: the
+        largest step (default ``dt_cap``; lower after a back-off)."""
         if not self.adaptive:
             return self.dt
         t = self.sim.tissue
         g = t.geometry
         l_min = float(shortest_bond(t.vertices, t.bonds, g.kind, g.params))
         l_T1 = float(self.sim.fparams[P_LT1])
-        bound = min(self.dt_cap, 0.5 * l_min / t.Lambda if t.Lambda > 0 else np.inf)
+        cap = self.dt_cap if cap is None else cap
+        bound = min(cap, 0.5 * l_min / t.Lambda if t.Lambda > 0 else np.inf)
         if u > 0:
             bound = min(bound, (l_min - l_T1) / (SAFETY * 2.0 * self.check_every * u))
         return max(self.dt_floor, bound)
@@ -321,10 +337,11 @@ class QuasistaticDriver:
         # progress (a four-fold vertex flipping to and fro never rests).
         progress_at = 0.0
         joined: dict = {}
+        cap = self.dt_cap
         try:
             while not (u < self.tol and quiet) and elapsed - progress_at < self.max_relax_time \
                     and elapsed < MAX_AVALANCHE_FACTOR * self.max_relax_time:
-                dt = self.step_size(u)
+                dt = self.step_size(u, cap)
                 sim.fparams[P_DT] = dt
                 s0 = sim.step
                 out = sim.advance(self.check_every, active=True)
@@ -339,7 +356,9 @@ class QuasistaticDriver:
                 quiet = int(sim.counters[C_T1]) == n_t1
                 n_t1 = int(sim.counters[C_T1])
                 release_rigid_mode(sim.tissue, self.kappa)
-                u = self.residual()
+                u_before, u = u, self.residual()
+                if self.back_off and quiet and u > BACKOFF_GROWTH * u_before and dt > self.dt_floor:
+                    cap = max(self.dt_floor, 0.5 * dt)
         finally:
             sim.fparams[P_DT] = self.dt
         ev = np.concatenate(events) if events else np.zeros((0, 6), dtype=np.int64)
