@@ -51,7 +51,7 @@ the area's blend, ``geometry.tilt_weight``, held an N = 100 run for 30 load step
 residual at ``2e-3``: stable at ``dt = 0.02``, not at 0.03). An explicit step above a mode's
 stability limit makes that mode grow by a factor ``|1 - lambda dt|`` per step, until it
 saturates; a relaxation at stable steps with no T1 does not grow. So when the residual grows
-over one stretch (by more than ``BACKOFF_GROWTH``) with no new T1, the cap of the rest of this
+over one stretch by more than ``BACKOFF_GROWTH`` with no new T1, the cap of the rest of this
 relaxation halves (down to ``dt'``). A relaxation that starts to slide also grows, and for it
 smaller steps only cost a little time.
 """
@@ -91,10 +91,11 @@ DT_CAP = 0.5 * DT_STABLE
 SAFETY = 4.0
 #: Growth of the residual over one stretch of ``check_every`` steps, with no new T1, above which
 #: the cap of the adaptive steps halves for the rest of the relaxation (module docstring,
-#: "Back-off"). 1.0: any growth. Measured from a stalled state, 40 load steps: 1.5 left one of
-#: them in a saturated oscillation (the residual flat at 3.5e-3, the steps at 0.028, just above
-#: the mode's limit), 1.0 brought all 40 to rest.
-BACKOFF_GROWTH = 1.0
+#: "Back-off"). Measured from a stalled state, 40 load steps: 1.5 brought 39 of them to rest and
+#: left one in a saturated oscillation (the residual flat at 3.5e-3, the steps at 0.028); 1.0
+#: (any growth) brought all 40, but in the 2000-step quasistatic soak a cell then folded, which
+#: is not understood yet, so 1.5 it is.
+BACKOFF_GROWTH = 1.5
 
 
 @kernel
