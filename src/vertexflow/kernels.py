@@ -733,6 +733,16 @@ def move_pass_threads(X, fo, vslot, X_old, kind, params, dt):
     return s2
 
 
+@kernel(inline="always")
+def store_velocity(m, X, fo, vslot, kind, prm, U):
+    """Vertex ``m``'s velocity (``vertex_velocity``) into ``U[m]``; returns ``|u|^2``."""
+    ux, uy, uz = vertex_velocity(m, X, fo, vslot, kind, prm)
+    U[m, 0] = ux
+    U[m, 1] = uy
+    U[m, 2] = uz
+    return ux * ux + uy * uy + uz * uz
+
+
 @kernel
 def gather_velocities(X, fo, vslot, kind, params, U):
     """The velocity of every vertex into ``U`` (V, 3), as ``move_pass`` computes it (the sum of
@@ -743,11 +753,7 @@ def gather_velocities(X, fo, vslot, kind, params, U):
     u2max = 0.0
     s2 = 0.0
     for m in range(X.shape[0]):
-        ux, uy, uz = vertex_velocity(m, X, fo, vslot, kind, prm)
-        U[m, 0] = ux
-        U[m, 1] = uy
-        U[m, 2] = uz
-        u2 = ux * ux + uy * uy + uz * uz
+        u2 = store_velocity(m, X, fo, vslot, kind, prm, U)
         s2 += u2
         if u2 > u2max:
             u2max = u2
@@ -763,11 +769,7 @@ def gather_velocities_threads(X, fo, vslot, kind, params, U):
     u2max = 0.0
     s2 = 0.0
     for m in prange(X.shape[0]):
-        ux, uy, uz = vertex_velocity(m, X, fo, vslot, kind, prm)
-        U[m, 0] = ux
-        U[m, 1] = uy
-        U[m, 2] = uz
-        u2 = ux * ux + uy * uy + uz * uz
+        u2 = store_velocity(m, X, fo, vslot, kind, prm, U)
         s2 += u2
         u2max = max(u2max, u2)
     return u2max if is_finite(s2) else s2
@@ -790,6 +792,15 @@ def move_by_threads(X, U, X_old, kind, params, h):
         displace_vertex(m, X, X_old, U[m, 0], U[m, 1], U[m, 2], h, kind, prm)
 
 
+@kernel(inline="always")
+def bond_l2(b, X, bonds, kind, prm):
+    """Squared length of bond ``b``."""
+    i = bonds[b, 0]
+    j = bonds[b, 1]
+    dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+    return dx * dx + dy * dy + dz * dz
+
+
 @kernel
 def short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len):
     """Bonds with l^2 < ``lt1_sq`` into ``cand`` (squared lengths in ``cand_len``), sorted by
@@ -797,20 +808,12 @@ def short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len):
     prm = params
     n_cand = 0
     for b in range(bonds.shape[0]):
-        i = bonds[b, 0]
-        j = bonds[b, 1]
-        dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
-        l2 = dx * dx + dy * dy + dz * dz
+        l2 = bond_l2(b, X, bonds, kind, prm)
         if l2 < lt1_sq:
-            # Insertion sort by (length, index): candidates are few.
-            p = n_cand
-            while p > 0 and cand_len[p - 1] > l2:
-                cand[p] = cand[p - 1]
-                cand_len[p] = cand_len[p - 1]
-                p -= 1
-            cand[p] = b
-            cand_len[p] = l2
+            cand[n_cand] = b
+            cand_len[n_cand] = l2
             n_cand += 1
+    sort_candidates(cand, cand_len, n_cand)  # candidates are few
     return n_cand
 
 
@@ -842,10 +845,7 @@ def short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks
         b0 = c * E // n_chunks
         n = b0
         for b in range(b0, (c + 1) * E // n_chunks):
-            i = bonds[b, 0]
-            j = bonds[b, 1]
-            dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
-            l2 = dx * dx + dy * dy + dz * dz
+            l2 = bond_l2(b, X, bonds, kind, prm)
             if l2 < lt1_sq:
                 cand[n] = b
                 cand_len[n] = l2
