@@ -74,3 +74,27 @@ def test_bond_lengths_are_recorded_at_the_end_of_each_decrease(relaxed):
     assert out.bond_lengths.dtype == np.float32 and out.bond_lengths.shape == (3, relaxed.n_bonds)
     assert len({tuple(r) for r in out.bond_lengths}) == 3
     np.testing.assert_allclose(out.series[:, 2], F)
+
+
+@pytest.mark.parametrize("cap", [None, 0.05], ids=["fixed", "adaptive"])
+def test_the_overflow_batches_change_the_speed_never_the_result(cap):
+    # After a flip the four cells move to overflow batches and only the batches they left and
+    # joined are redone; a full rebuild comes when the overflow is full. Every capacity (0: a
+    # rebuild at every flip; 16: a rebuild every few flips; 10 000: never) gives the same run.
+    from vertexflow import kernels
+
+    t = vf.sphere_tissue(300, seed=4, points="lloyd")
+    runs = []
+    for cells in (-1, 0, 16, 10_000):
+        sim = Simulation(t, kappa=0.01, v=0.05, dt=0.005, l_T1=0.04, record_stride=50, dt_cap=cap)
+        sim.overflow_cells = cells
+        runs.append((sim, sim.advance(4000)))
+    (a, oa) = runs[0]
+    # Enough flips to fill the default capacity several times over.
+    assert 4 * a.counters[0] > 2 * kernels.overflow_share(t.n_cells)
+    for b, ob in runs[1:]:
+        for name in ("vertices", "polarity", "traction", "cell_vertices", "vertex_cells", "bonds"):
+            np.testing.assert_array_equal(getattr(a.tissue, name), getattr(b.tissue, name), err_msg=name)
+        np.testing.assert_array_equal(oa.series, ob.series)
+        np.testing.assert_array_equal(oa.events, ob.events)
+        np.testing.assert_array_equal(a.counters, b.counters)

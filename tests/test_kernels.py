@@ -74,16 +74,18 @@ class FastPath:
         self.dt, self.kappa, self.v, self.l2_short = dt, kappa, v, l2_short
         V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
         (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.w,
-         self.lr, self.G, self.E, self.acc) = kn.batch_buffers(V, N, ms)
-        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, self.order, self.batches,
-                                   self.gv, self.vslot)
+         self.lr, self.G, self.E, self.acc, self.lane_of, self.batch_of, self.open_batch, self.lay,
+         self.bint, self.bl2, self.affected) = kn.batch_buffers(V, N, ms, kn.overflow_share(N))
+        self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, self.order,
+                                   self.batches, self.gv, self.vslot, self.lane_of, self.batch_of,
+                                   self.open_batch, self.lay)
 
     def cell_pass(self, X, pol, tr, active, corotate, rot=1.0):
         t = self.t
         return kn.step_pass(X, self.order, self.batches, self.nb, self.gv, self.ca, self.cs,
                             self.fo, pol, tr, self.g.kind, self.g.params, t.K, t.A0, t.Lambda,
                             self.kappa, self.v, self.dt, self.l2_short, active, corotate, rot, self.w,
-                            self.lr, self.G, self.E, self.acc)
+                            self.lr, self.G, self.E, self.acc, self.bint, self.bl2)
 
     def forces(self):
         """The (V, 3) force gathered from the corner forces, as ``move_pass`` sums them."""
@@ -298,26 +300,31 @@ def test_large_rotations_use_the_exact_formula(tissues, angle):
     t1.vertices[:], t1.polarity[:], t1.traction[:] = X1, pol_r, tr_r
     ref = _reference_step(t1, dt, 0.01, 0.05, True)[0]
     assert np.abs(fp.forces() - ref).max() <= 1e-12 * np.abs(ref).max()
+    # Bit for bit the forces of a pass that starts at this state (as a resumed run does):
+    # the forces are a function of the state alone.
+    fo = fp.fo.copy()
+    fp.cell_pass(X1.copy(), pol.copy(), tr.copy(), True, False)
+    np.testing.assert_array_equal(fp.fo, fo)
 
 
 def _plain_batch_tables(t):
     """The batch tables by their definition, in plain Python: cells by (side number, index),
-    runs of BATCH lanes, padding lanes repeating lane 0, each vertex's corner positions as
-    met in layout order."""
+    runs of BATCH lanes, padding lanes repeating lane 0, each vertex's corner positions in the
+    order of its cells in ``vertex_cells``."""
     B = kn.BATCH
-    order, rows, gv, vslot = [], [], {}, [[] for _ in range(t.n_vertices)]
+    order, rows, gv, vslot = [], [], {}, [[-1] * 3 for _ in range(t.n_vertices)]
     base = 0
     for M in range(3, t.cell_vertices.shape[1] + 1):
         cells = [c for c in range(t.n_cells) if t.cell_sides[c] == M]
         for s in range(0, len(cells), B):
             lanes = cells[s:s + B]
-            rows.append((M, len(lanes), len(order), base))
+            rows.append((M, len(lanes), len(order), base, len(lanes)))
             for k in range(M):
                 for j in range(B):
                     q = t.cell_vertices[lanes[j] if j < len(lanes) else lanes[0], k]
                     gv[base // 3 + k * B + j] = q
                     if j < len(lanes):
-                        vslot[q].append(base + 3 * k * B + j)
+                        vslot[q][list(t.vertex_cells[q]).index(lanes[j])] = base + 3 * k * B + j
             order += lanes
             base += 3 * M * B
     return np.array(order), np.array(rows), gv, np.array(vslot)
@@ -336,12 +343,13 @@ def test_batch_tables_follow_their_definition_serial_and_threaded(tissues, which
     np.testing.assert_array_equal(fp.vslot, vslot)
     # The threaded build writes the same tables, whatever the number of ranges.
     for n_chunks in (2, 3, 7):
-        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1])
-        o, bt, g, vs = bufs[0], bufs[1], bufs[2], bufs[6]
+        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells))
+        o, bt, g, vs, lo, bo, ob, lay = (bufs[i] for i in (0, 1, 2, 6, 12, 13, 14, 15))
         vs[:] = 7  # stale entries from another network
         assert kn.build_batches_threads(t.cell_vertices, t.cell_sides, t.vertex_cells, o, bt, g, vs,
-                                        n_chunks) == nb
-        for a, b in ((o, fp.order), (bt, fp.batches), (g, fp.gv), (vs, fp.vslot)):
+                                        lo, bo, ob, lay, n_chunks) == nb
+        for a, b in ((o, fp.order), (bt, fp.batches), (g, fp.gv), (vs, fp.vslot), (lo, fp.lane_of),
+                     (bo, fp.batch_of), (lay, fp.lay)):
             np.testing.assert_array_equal(a, b)
 
 

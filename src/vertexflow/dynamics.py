@@ -27,10 +27,10 @@ from ._jit import kernel
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
-from .kernels import (batch_buffers, build_batches, build_batches_threads, gather_velocities,
+from .kernels import (Y_NB, batch_buffers, build_batches, build_batches_threads, gather_velocities,
                       gather_velocities_threads, is_finite, move_by, move_by_threads, move_pass,
-                      move_pass_threads, short_bonds, short_bonds_threads, step_pass,
-                      step_pass_threads)
+                      move_pass_threads, overflow_share, reduce_batches, relayout_flipped,
+                      short_bonds, short_bonds_threads, step_batches, step_pass, step_pass_threads)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -178,23 +178,27 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
 
 @kernel
 def cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K, A0,
-              Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc, max_sides, n_chunks):
+              Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc, bint, bl2,
+              max_sides, n_chunks):
     """``step_pass``, serial, or on threads over ``n_chunks`` ranges of batches when above 1."""
     if n_chunks > 1:
         return step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
                                  kind, params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate,
-                                 rot, max_sides, n_chunks)
+                                 rot, max_sides, n_chunks, bint, bl2)
     return step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params,
-                     K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc)
+                     K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc,
+                     bint, bl2)
 
 
 @kernel
-def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, n_chunks):
+def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, lane_of,
+                batch_of, open_batch, lay, n_chunks):
     """``kernels.build_batches``, on threads when ``n_chunks`` > 1 (the same tables)."""
     if n_chunks > 1:
         return build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv,
-                                     vslot, n_chunks)
-    return build_batches(cell_vertices, cell_sides, order, batches, gv, vslot)
+                                     vslot, lane_of, batch_of, open_batch, lay, n_chunks)
+    return build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
+                         lane_of, batch_of, open_batch, lay)
 
 
 @kernel
@@ -203,7 +207,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             counters, tracker, bl_prev,
             series, n_series, bl_buf, bl_step, n_bl, events, n_events,
             grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-            cells4, touched_cells, max_moves, n_chunks):
+            cells4, touched_cells, max_moves, n_chunks, overflow_cells):
     """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
 
     State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
@@ -220,7 +224,12 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     forces are redone for the new network, record (8). A call starts with a cell pass at
     step0 (forces only), so the state between calls (and at every return) is complete and a
     run is the same however it is cut into calls. The batch tables of the cell pass are built
-    at the start of the call and after steps with T1 flips.
+    at the start of the call; after a step with T1 flips the flipped cells move to overflow
+    batches and the cell pass is redone on the batches they left and joined alone
+    (``kernels.relayout_flipped``), until ``overflow_cells`` cells have moved (-1:
+    ``kernels.overflow_share``), when the tables are built afresh. The corner forces of a cell
+    do not depend on its batch, and each vertex sums its own in the order of ``vertex_cells``,
+    so where the cells sit changes the speed, never the result.
 
     **Adaptive steps** (``fparams[P_DTCAP] > dt``): each move spans ``m`` base steps ``dt``
     (``adaptive_moves``: from the largest vertex speed and the shortest bond), never past the
@@ -256,13 +265,16 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     l_T1 = fparams[P_LT1]
     E = bonds.shape[0]
     ms = cell_vertices.shape[1]
-    order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc = batch_buffers(
-        X.shape[0], cell_sides.shape[0], cell_vertices.shape[1])
+    N = cell_sides.shape[0]
+    over_cap = overflow_share(N) if overflow_cells < 0 else overflow_cells
+    (order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc, lane_of, batch_of, open_batch,
+     lay, bint, bl2, affected) = batch_buffers(X.shape[0], N, ms, over_cap)
     n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
-                            n_chunks)
+                            lane_of, batch_of, open_batch, lay, n_chunks)
     bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                     traction, kind, params, K, A0, Lam, kappa, v, dt, lt1_flag,
-                                    active, False, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
+                                    active, False, rot, w, lr, gbuf, ebuf, acc, bint, bl2, ms,
+                                    n_chunks)
     s = 0
     moves = 0
     while s < n_steps:
@@ -306,7 +318,8 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
         # 5-6 of this step, then 1-2 of the next.
         bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
                                         traction, kind, params, K, A0, Lam, kappa, v, h, lt1_flag,
-                                        active, True, rot, w, lr, gbuf, ebuf, acc, ms, n_chunks)
+                                        active, True, rot, w, lr, gbuf, ebuf, acc, bint, bl2, ms,
+                                        n_chunks)
         # 7. T1 on the new positions.
         if n_short > 0:
             if n_chunks > 1:
@@ -348,13 +361,27 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                    touched_cells, n_touched)
                 for q in range(n_touched):
                     touched[touched_cells[q]] = False
-                # New network: redo the forces of the next step.
-                n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches,
-                                        gv, vslot, n_chunks)
-                bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
-                                                polarity, traction, kind, params, K, A0, Lam,
-                                                kappa, v, dt, lt1_flag, active, False, rot, w,
-                                                lr, gbuf, ebuf, acc, ms, n_chunks)
+                # New network: redo the forces of the next step, on the batches that the
+                # flipped cells left and joined (or on all, after a full rebuild).
+                n_aff = relayout_flipped(touched_cells, n_touched, cell_vertices, cell_sides,
+                                         vertex_cells, order, batches, gv, vslot, lane_of,
+                                         batch_of, open_batch, lay, affected)
+                if n_aff < 0:
+                    n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order,
+                                            batches, gv, vslot, lane_of, batch_of, open_batch,
+                                            lay, n_chunks)
+                    bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
+                                                    polarity, traction, kind, params, K, A0, Lam,
+                                                    kappa, v, dt, lt1_flag, active, False, rot, w,
+                                                    lr, gbuf, ebuf, acc, bint, bl2, ms, n_chunks)
+                else:
+                    n_batches = lay[Y_NB]
+                    for a in range(n_aff):
+                        step_batches(X, order, batches, affected[a], affected[a] + 1, gv, ca, cs,
+                                     fo, polarity, traction, kind, params, K, A0, Lam, kappa, v,
+                                     dt, lt1_flag, active, False, rot, w, lr, gbuf, ebuf, acc,
+                                     bint, bl2)
+                    bad, n_short, l2min = reduce_batches(bint, bl2, n_batches)
         s += m
         moves += 1
         counters[C_MOVES] += 1

@@ -67,24 +67,57 @@ def is_finite(x):
 ACC_ROWS = 32
 
 
-@kernel
-def batch_buffers(n_vertices, n_cells, max_sides):
-    """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides``.
+# Entries of the int64 ``lay`` array of a batch layout: batches in use, positions of ``order``
+# in use, corner base in use (``ca`` units), cells put in overflow batches since the last
+# rebuild, and the capacities of the four.
+(Y_NB, Y_POS, Y_BASE, Y_OVER, Y_NB_CAP, Y_POS_CAP, Y_BASE_CAP, Y_OVER_CAP) = range(8)
+N_LAY = 8
+#: Batch table columns: side number, lanes (real cells and the copies of dead lanes), first
+#: position in ``order``, corner base, live lanes (0: the batch is skipped).
+BT_M, BT_N, BT_FIRST, BT_BASE, BT_LIVE = range(5)
 
-    order (N + BATCH,) int32, batch table (N + max_sides, 4) int32 (M, lanes, first cell in
-    ``order``, corner base), gv (bound,) int32, ca (3 bound,) float64 (each batch's corners
-    ``a_k = X_k - Xc``, kept from one step to the next), cs ((N + max_sides) CS_ROWS BATCH,)
-    float64 (their centres and inertia, kept too), fo (3 bound,) float64 (the force on each
-    corner, same layout as ca), vslot (V, 3) int32 (each vertex's corners in fo); scratch:
-    w, G, E (3 max_sides BATCH,), Lr (LR_ROWS BATCH,), acc (ACC_ROWS BATCH,) float64.
+
+@kernel
+def overflow_share(n_cells):
+    """Default capacity of the overflow batches (cells between two full rebuilds, see
+    ``relayout_flipped``): a 32nd of the tissue, at least 4 batches' worth."""
+    return max(4 * BATCH, n_cells // 32)
+
+
+@kernel
+def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
+    """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides`` and for
+    ``over_cap`` cells in overflow batches (``relayout_flipped``; 0: every flip rebuilds).
+
+    order (positions,) int32, batch table (rows, 5) int32 (columns ``BT_*``), gv (bound,)
+    int32, ca (3 bound,) float64 (each batch's corners ``a_k = X_k - Xc``, kept from one step
+    to the next), cs (rows CS_ROWS BATCH,) float64 (their centres and inertia, kept too), fo
+    (3 bound,) float64 (the force on each corner, same layout as ca), vslot (V, 3) int32 (each
+    vertex's corners in fo); scratch: w, G, E (3 max_sides BATCH,), Lr (LR_ROWS BATCH,), acc
+    (ACC_ROWS BATCH,) float64; the layout's bookkeeping: lane_of, batch_of (N,) int32 (each
+    cell's position in ``order`` and its batch), open_batch (max_sides + 1,) int32 (the
+    overflow batch of each side number that takes new cells), lay (N_LAY,) int64 (``Y_*``),
+    bint (rows, 2) int64 and bl2 (rows,) float64 (each batch's returns of the cell pass:
+    first inverted cell, short edges; shortest edge squared), affected (rows,) int32 scratch.
     """
-    nb = n_cells + max_sides
-    bound = 3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
+    n_over_batches = over_cap // BATCH + max_sides + 1
+    nb = n_cells + max_sides + n_over_batches
+    pos = n_cells + BATCH + BATCH * n_over_batches
+    bound = (3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
+             + BATCH * max_sides * n_over_batches)
     ms = 3 * max_sides * BATCH
-    return (np.zeros(n_cells + BATCH, dtype=np.int32), np.zeros((nb, 4), dtype=np.int32),
+    lay = np.zeros(N_LAY, dtype=np.int64)
+    lay[Y_NB_CAP] = nb
+    lay[Y_POS_CAP] = pos
+    lay[Y_BASE_CAP] = 3 * bound
+    lay[Y_OVER_CAP] = over_cap
+    return (np.zeros(pos, dtype=np.int32), np.zeros((nb, 5), dtype=np.int32),
             np.zeros(bound, dtype=np.int32), np.zeros(3 * bound), np.zeros(nb * CS_ROWS * BATCH),
             np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
-            np.zeros(LR_ROWS * BATCH), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH))
+            np.zeros(LR_ROWS * BATCH), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH),
+            np.zeros(n_cells, dtype=np.int32), np.zeros(n_cells, dtype=np.int32),
+            np.zeros(max_sides + 1, dtype=np.int32), lay, np.zeros((nb, 2), dtype=np.int64),
+            np.zeros(nb), np.zeros(nb, dtype=np.int32))
 
 
 @kernel
@@ -118,6 +151,7 @@ def batch_rows(cell_sides, max_sides, order, batches):
             batches[nb, 1] = cnt
             batches[nb, 2] = s
             batches[nb, 3] = base
+            batches[nb, 4] = cnt
             base += 3 * M * BATCH
             nb += 1
             s += cnt
@@ -139,87 +173,90 @@ def batch_corners(cell_vertices, order, batches, b0, b1, gv):
                 gv[g0 + k * BATCH + j] = cell_vertices[c, k]
 
 
-@kernel
-def corner_slots(cell_vertices, order, batches, b0, b1, vslot):
-    """Batches ``b0`` to ``b1``: each real corner's position in the layout appended to its
-    vertex's row of ``vslot`` (reset to -1 before). Run over all batches in order, every row
-    comes out ascending."""
-    B = BATCH
-    for b in range(b0, b1):
-        M = batches[b, 0]
-        cnt = batches[b, 1]
-        s = batches[b, 2]
-        base = batches[b, 3]
-        for k in range(M):
-            for j in range(cnt):
-                q = cell_vertices[order[s + j], k]
-                r = 0
-                while vslot[q, r] >= 0:
-                    r += 1
-                vslot[q, r] = base + 3 * k * B + j
+@kernel(inline="always")
+def cell_column(vertex_cells, q, c):
+    """The column of cell ``c`` in vertex ``q``'s row of ``vertex_cells``."""
+    r = 0
+    while r < 2 and vertex_cells[q, r] != c:
+        r += 1
+    return r
 
 
 @kernel
-def corner_slots_by_cell(cell_vertices, vertex_cells, order, batches, b0, b1, vslot):
-    """``corner_slots`` where each corner goes to the column of its cell in ``vertex_cells``, so
-    that ranges of batches can run at the same time (no two corners share an entry); the rows
-    are then sorted by ``sort_slots``."""
+def corner_slots(cell_vertices, vertex_cells, order, batches, b0, b1, vslot):
+    """Batches ``b0`` to ``b1``: each real corner's position in the layout into its vertex's row
+    of ``vslot``, in the column of its cell in ``vertex_cells``. A vertex sums its three corner
+    forces in that order, which does not depend on the layout, so a step is the same whatever
+    batches its cells sit in (``relayout_flipped`` moves cells between full rebuilds, and a
+    resumed run starts from a fresh layout). No two corners share an entry: ranges of batches
+    can run at the same time."""
     B = BATCH
     for b in range(b0, b1):
-        M = batches[b, 0]
-        cnt = batches[b, 1]
-        s = batches[b, 2]
-        base = batches[b, 3]
+        M = batches[b, BT_M]
+        cnt = batches[b, BT_N]
+        s = batches[b, BT_FIRST]
+        base = batches[b, BT_BASE]
         for k in range(M):
             for j in range(cnt):
                 c = order[s + j]
                 q = cell_vertices[c, k]
-                r = 0
-                while r < 2 and vertex_cells[q, r] != c:
-                    r += 1
-                vslot[q, r] = base + 3 * k * B + j
-
-
-@kernel(inline="always")
-def _slot_key(p):
-    return p if p >= 0 else np.int64(1) << 62
+                vslot[q, cell_column(vertex_cells, q, c)] = base + 3 * k * B + j
 
 
 @kernel
-def sort_slots(vslot, q0, q1):
-    """Rows ``q0`` to ``q1`` of ``vslot`` ascending, the unset entries (-1) last."""
-    for q in range(q0, q1):
-        for a, b in ((0, 1), (1, 2), (0, 1)):
-            if _slot_key(vslot[q, a]) > _slot_key(vslot[q, b]):
-                p = vslot[q, a]
-                vslot[q, a] = vslot[q, b]
-                vslot[q, b] = p
+def lane_table(order, batches, b0, b1, lane_of, batch_of):
+    """Batches ``b0`` to ``b1`` of a fresh layout: each cell's position and batch."""
+    for b in range(b0, b1):
+        s = batches[b, BT_FIRST]
+        for j in range(batches[b, BT_N]):
+            c = order[s + j]
+            lane_of[c] = s + j
+            batch_of[c] = b
 
 
 @kernel
-def build_batches(cell_vertices, cell_sides, order, batches, gv, vslot):
+def layout_top(batches, nb, open_batch, lay):
+    """``lay`` and ``open_batch`` of a fresh layout of ``nb`` batches (no overflow yet)."""
+    open_batch[:] = -1
+    lay[Y_NB] = nb
+    lay[Y_OVER] = 0
+    if nb > 0:
+        lay[Y_POS] = batches[nb - 1, BT_FIRST] + batches[nb - 1, BT_N]
+        lay[Y_BASE] = batches[nb - 1, BT_BASE] + 3 * batches[nb - 1, BT_M] * BATCH
+    else:
+        lay[Y_POS] = 0
+        lay[Y_BASE] = 0
+
+
+@kernel
+def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, lane_of,
+                  batch_of, open_batch, lay):
     """Group the cells by side number into batches of BATCH lanes; returns the number of batches.
 
-    ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base):
-    lane j < lanes is cell ``order[first + j]``, its corner k's vertex is
+    ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base,
+    live): lane j < lanes is cell ``order[first + j]``, its corner k's vertex is
     ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0. ``vslot``
     (V, 3) gets, for each vertex, the positions ``base + 3 k BATCH + j`` of its three corners
-    in the batch layout (coordinate d at ``+ d BATCH``), ascending, so that the move pass can
-    gather the corner forces instead of the cell pass scattering them.
+    in the batch layout (coordinate d at ``+ d BATCH``), in the order of its cells in
+    ``vertex_cells``, so that the move pass can gather the corner forces instead of the cell
+    pass scattering them. ``lane_of``, ``batch_of``, ``open_batch`` and ``lay`` start afresh
+    (no overflow batches).
     """
     nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
     batch_corners(cell_vertices, order, batches, 0, nb, gv)
     vslot[:, :] = -1
-    corner_slots(cell_vertices, order, batches, 0, nb, vslot)
+    corner_slots(cell_vertices, vertex_cells, order, batches, 0, nb, vslot)
+    lane_table(order, batches, 0, nb, lane_of, batch_of)
+    layout_top(batches, nb, open_batch, lay)
     return nb
 
 
 @kernel(parallel=True)
 def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
-                          n_chunks):
+                          lane_of, batch_of, open_batch, lay, n_chunks):
     """``build_batches`` with the corner tables filled in ``n_chunks`` ranges of batches, then of
     vertices, in parallel; every entry is written by one range, so the tables are the serial
-    ones (each vertex's corners go to the columns of their cells, then are sorted)."""
+    ones."""
     nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
     V = vertex_cells.shape[0]
     for c in prange(n_chunks):
@@ -230,10 +267,130 @@ def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batche
         b0 = c * nb // n_chunks
         b1 = (c + 1) * nb // n_chunks
         batch_corners(cell_vertices, order, batches, b0, b1, gv)
-        corner_slots_by_cell(cell_vertices, vertex_cells, order, batches, b0, b1, vslot)
-    for c in prange(n_chunks):
-        sort_slots(vslot, c * V // n_chunks, (c + 1) * V // n_chunks)
+        corner_slots(cell_vertices, vertex_cells, order, batches, b0, b1, vslot)
+        lane_table(order, batches, b0, b1, lane_of, batch_of)
+    layout_top(batches, nb, open_batch, lay)
     return nb
+
+
+@kernel(inline="always")
+def _add_unique(a, n, x):
+    for i in range(n):
+        if a[i] == x:
+            return n
+    a[n] = x
+    return n + 1
+
+
+@kernel
+def refill_batch(b, cell_vertices, order, batches, gv, lane_of):
+    """Batch ``b`` after cells left or joined it: its live lanes' corners from ``cell_vertices``,
+    and every other lane (dead, or padding) a copy of the first live one, in ``gv`` and, below
+    the lane count, in ``order`` (so that it computes and writes exactly what that lane does).
+    A lane is live when its cell's ``lane_of`` is its position."""
+    B = BATCH
+    M = batches[b, BT_M]
+    n = batches[b, BT_N]
+    s = batches[b, BT_FIRST]
+    g0 = batches[b, BT_BASE] // 3
+    L = -1
+    for j in range(n):
+        c = order[s + j]
+        if lane_of[c] == s + j:
+            if L < 0:
+                L = j
+            for k in range(M):
+                gv[g0 + k * B + j] = cell_vertices[c, k]
+    if L < 0:
+        return
+    cL = order[s + L]
+    for j in range(B):
+        if j >= n or lane_of[order[s + j]] != s + j:
+            if j < n:
+                order[s + j] = cL
+            for k in range(M):
+                gv[g0 + k * B + j] = gv[g0 + k * B + L]
+
+
+@kernel
+def relayout_flipped(cells, n, cell_vertices, cell_sides, vertex_cells, order, batches, gv,
+                     vslot, lane_of, batch_of, open_batch, lay, affected):
+    """After T1 flips: move the ``n`` flipped cells ``cells`` to overflow batches, in place.
+
+    A flip changes the side numbers of its four cells and moves only the two vertices of its
+    bond, which belong to those four cells alone: every other cell's forces stand. So instead of
+    a full rebuild, each flipped cell's lane dies (it becomes a copy of a live lane of its batch,
+    ``refill_batch``; a batch with no live lane is skipped) and the cell joins the open overflow
+    batch of its new side number (a fresh one when that is full), and the vertices of the
+    flipped cells get their new corner slots. The batches whose lanes changed are listed in
+    ``affected``; the cell pass must be redone on them alone. Returns their number, or -1 when
+    the overflow capacity (``lay``) is used up: then rebuild the layout from scratch.
+    """
+    B = BATCH
+    n_aff = 0
+    for i in range(n):
+        c = cells[i]
+        b = batch_of[c]
+        lane_of[c] = -1
+        batches[b, BT_LIVE] -= 1
+        n_aff = _add_unique(affected, n_aff, b)
+    for i in range(n):
+        c = cells[i]
+        M = cell_sides[c]
+        if lay[Y_OVER] >= lay[Y_OVER_CAP]:
+            return -1
+        ob = open_batch[M]
+        if ob < 0 or batches[ob, BT_N] == B:
+            nb = lay[Y_NB]
+            pos = lay[Y_POS]
+            base = lay[Y_BASE]
+            if nb + 1 > lay[Y_NB_CAP] or pos + B > lay[Y_POS_CAP] or base + 3 * M * B > lay[Y_BASE_CAP]:
+                return -1
+            batches[nb, BT_M] = M
+            batches[nb, BT_N] = 0
+            batches[nb, BT_FIRST] = pos
+            batches[nb, BT_BASE] = base
+            batches[nb, BT_LIVE] = 0
+            lay[Y_NB] = nb + 1
+            lay[Y_POS] = pos + B
+            lay[Y_BASE] = base + 3 * M * B
+            open_batch[M] = nb
+            ob = nb
+        p = batches[ob, BT_FIRST] + batches[ob, BT_N]
+        order[p] = c
+        lane_of[c] = p
+        batch_of[c] = ob
+        batches[ob, BT_N] += 1
+        batches[ob, BT_LIVE] += 1
+        lay[Y_OVER] += 1
+        n_aff = _add_unique(affected, n_aff, ob)
+    for a in range(n_aff):
+        refill_batch(affected[a], cell_vertices, order, batches, gv, lane_of)
+    for i in range(n):
+        c = cells[i]
+        b = batch_of[c]
+        j = lane_of[c] - batches[b, BT_FIRST]
+        base = batches[b, BT_BASE]
+        for k in range(cell_sides[c]):
+            q = cell_vertices[c, k]
+            vslot[q, cell_column(vertex_cells, q, c)] = base + 3 * k * B + j
+    return n_aff
+
+
+@kernel
+def reduce_batches(bint, bl2, nb):
+    """The cell pass's returns (first inverted cell or -1, short edges, shortest edge squared)
+    from its per-batch ones: a minimum and an integer sum, whatever the order."""
+    bad = -1
+    n_short = 0
+    l2min = np.inf
+    for b in range(nb):
+        if bint[b, 0] >= 0 and (bad < 0 or bint[b, 0] < bad):
+            bad = bint[b, 0]
+        n_short += bint[b, 1]
+        if bl2[b] < l2min:
+            l2min = bl2[b]
+    return bad, n_short, l2min
 
 
 @kernel
@@ -520,11 +677,25 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
     return n_short, l2min
 
 
+@kernel(inline="always")
+def load_lanes(order, c0, n, polarity, traction, Lr):
+    """A batch's polarities and tractions into its lanes (padding lanes: lane 0's)."""
+    B = BATCH
+    for j in range(B):
+        c = order[c0 + j] if j < n else order[c0]
+        Lr[L_P * B + j] = polarity[c, 0]
+        Lr[(L_P + 1) * B + j] = polarity[c, 1]
+        Lr[(L_P + 2) * B + j] = polarity[c, 2]
+        Lr[L_F * B + j] = traction[c]
+
+
 @kernel
 def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, kind, params, K,
-                 A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc):
-    """``step_pass`` over the batches ``b0 <= b < b1`` only (same returns): the batches write
-    disjoint parts of every output, so ranges of them can run on different threads."""
+                 A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc, bint,
+                 bl2):
+    """``step_pass`` over the batches ``b0 <= b < b1`` only (same returns, and each batch's own
+    in ``bint``, ``bl2``): the batches write disjoint parts of every output, so ranges of them
+    can run on different threads. A batch with no live lane is skipped."""
     prm = params  # a tuple: already in registers
     B = BATCH
     hl = 0.5 * Lam  # each bond is in two cells, Lambda/2 each
@@ -533,10 +704,15 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
     n_short = 0
     l2min = np.inf
     for b in range(b0, b1):
-        M = batches[b, 0]
-        n = batches[b, 1]
-        c0 = batches[b, 2]
-        base = batches[b, 3]
+        if batches[b, BT_LIVE] == 0:
+            bint[b, 0] = -1
+            bint[b, 1] = 0
+            bl2[b] = np.inf
+            continue
+        M = batches[b, BT_M]
+        n = batches[b, BT_N]
+        c0 = batches[b, BT_FIRST]
+        base = batches[b, BT_BASE]
         A = ca[base:base + 3 * M * B]
         Fo = fo[base:base + 3 * M * B]
         vv = gv[base // 3:base // 3 + M * B]
@@ -547,40 +723,32 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
                 w[3 * k * B + j] = X[q, 0]
                 w[(3 * k + 1) * B + j] = X[q, 1]
                 w[(3 * k + 2) * B + j] = X[q, 2]
-        for j in range(B):
-            c = order[c0 + j] if j < n else order[c0]
-            Lr[L_P * B + j] = polarity[c, 0]
-            Lr[(L_P + 1) * B + j] = polarity[c, 1]
-            Lr[(L_P + 2) * B + j] = polarity[c, 2]
-            Lr[L_F * B + j] = traction[c]
+        load_lanes(order, c0, n, polarity, traction, Lr)
         ns, lm = batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short,
                              active, corotate, rot, G, E, acc)
         n_short += ns
         if lm < l2min:
             l2min = lm
         inv_m = 1.0 / M
+        bad_b = -1
+        redo = False
         for j in range(n):
             c = order[c0 + j]
-            if not Lr[L_CN * B + j] > 0.0 and (bad < 0 or c < bad):
-                bad = c
+            if not Lr[L_CN * B + j] > 0.0 and (bad_b < 0 or c < bad_b):
+                bad_b = c
             px = Lr[L_PN * B + j]
             py = Lr[(L_PN + 1) * B + j]
             pz = Lr[(L_PN + 2) * B + j]
             f = Lr[L_FN * B + j]
             if corotate and Lr[L_TH * B + j] >= SMALL_ANGLE_SQ:
-                # Rare: an angle beyond the series, the exact formula (and its traction).
+                # Rare: an angle beyond the series, the exact formula (the forces redone below).
                 rx, ry, rz = rotate(Lr[L_P * B + j], Lr[(L_P + 1) * B + j],
                                     Lr[(L_P + 2) * B + j], Lr[L_W * B + j],
                                     Lr[(L_W + 1) * B + j], Lr[(L_W + 2) * B + j])
                 nx, ny, nz = normal_dir(kind, prm, C[S_XC * B + j], C[(S_XC + 1) * B + j],
                                         C[(S_XC + 2) * B + j])
                 rx, ry, rz = tangent_unit(rx, ry, rz, nx, ny, nz)
-                if active:
-                    s = f * inv_m
-                    for k in range(M):
-                        Fo[3 * k * B + j] += s * (rx - px)
-                        Fo[(3 * k + 1) * B + j] += s * (ry - py)
-                        Fo[(3 * k + 2) * B + j] += s * (rz - pz)
+                redo = True
                 px = rx
                 py = ry
                 pz = rz
@@ -589,12 +757,23 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
                 polarity[c, 1] = py
                 polarity[c, 2] = pz
                 traction[c] = f
+        if redo and active:
+            # The corner forces of the new polarities, as a pass at these positions computes
+            # them: the forces are a function of the state alone, however it was reached.
+            load_lanes(order, c0, n, polarity, traction, Lr)
+            batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_short,
+                        active, False, rot, G, E, acc)
+        bint[b, 0] = bad_b
+        bint[b, 1] = ns
+        bl2[b] = lm
+        if bad_b >= 0 and (bad < 0 or bad_b < bad):
+            bad = bad_b
     return bad, n_short, l2min
 
 
 @kernel
 def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params, K,
-              A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc):
+              A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc, bint, bl2):
     """Every cell's forces at the positions ``X``, and (``corotate``) the end of the last step.
 
     With ``corotate`` it first finishes the step that moved the vertices from the corners
@@ -614,12 +793,13 @@ def step_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
     """
     return step_batches(X, order, batches, 0, n_batches, gv, ca, cs, fo, polarity, traction, kind,
                         params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G,
-                        E, acc)
+                        E, acc, bint, bl2)
 
 
 @kernel(parallel=True)
 def step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, kind, params,
-                      K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, max_sides, n_chunks):
+                      K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, max_sides, n_chunks,
+                      bint, bl2):
     """``step_pass`` with the batches cut into ``n_chunks`` contiguous ranges run in parallel
     (``prange``), each with its own scratch. Every batch does the same arithmetic as in the
     serial pass and writes its own cells and corners; the returns combine by minimum and by an
@@ -639,7 +819,7 @@ def step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, tr
         acc = np.empty(ACC_ROWS * BATCH)
         bd, ns, l2 = step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, kind,
                                   params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w,
-                                  Lr, G, E, acc)
+                                  Lr, G, E, acc, bint, bl2)
         bads[c] = bd
         shorts[c] = ns
         l2s[c] = l2

@@ -104,6 +104,10 @@ class Simulation:
         self.fparams[dyn.P_DTCAP] = 0.0 if dt_cap is None else dt_cap
         self.record_stride = int(record_stride)
         self.threads = int(threads)
+        # Cells that flips may move to overflow batches between two full rebuilds of the batch
+        # layout (-1: ``kernels.overflow_share``; 0: every flip rebuilds). It changes the
+        # speed, never the result (tests/test_dynamics.py).
+        self.overflow_cells = -1
         self.step = 0
         # Kept for messages only: how big a cell that turns over was when this started.
         self._start = (0, t.vertices.copy(), t.cell_vertices.copy(), t.cell_sides.copy())
@@ -188,7 +192,8 @@ class Simulation:
                 t.polarity, t.traction, kind, params, self.fparams, active, self.step,
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
-                self._events, self._n_events, *self._work, moves_left, n_chunks)
+                self._events, self._n_events, *self._work, moves_left, n_chunks,
+                int(self.overflow_cells))
             self.step += int(done)
             done_total += int(done)
             if max_moves is not None and status == dyn.STATUS_DONE:
