@@ -80,8 +80,12 @@ BT_M, BT_N, BT_FIRST, BT_BASE, BT_LIVE = range(5)
 @kernel
 def overflow_share(n_cells):
     """Default capacity of the overflow batches (cells between two full rebuilds, see
-    ``relayout_flipped``): a 32nd of the tissue, at least 4 batches' worth."""
-    return max(4 * BATCH, n_cells // 32)
+    ``relayout_flipped``): a 16th of the tissue, at least 4 batches' worth. Between rebuilds the
+    pass computes up to twice that many lanes in vain (the dead lanes and the overflow's), on
+    average one 16th of the tissue; a rebuild costs about a full pass. Measured at N = 12 800
+    (about 3 flips per step): 333 ns per cell and step with a rebuild at every flip, 177 with a
+    64th, 166 with a 32nd, 149 with a 16th, 152 with an 8th (benchmarks/README.md)."""
+    return max(4 * BATCH, n_cells // 16)
 
 
 @kernel
