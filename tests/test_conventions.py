@@ -96,7 +96,7 @@ def test_a_cell_that_collapses_in_the_relaxation_is_named_without_traction_advic
     with pytest.raises(UnstableError) as err:
         sim.advance(500, active=False)
     msg = str(err.value)
-    assert "cell 45 (3 sides; area 0.0356 at t = 0)" in msg
+    assert "cell 61 (3 sides; area 0.0356 at t = 0)" in msg
     assert "passive relaxation" in msg and "Lambda = 0.2" in msg and "lloyd" in msg
     assert "lower v or kappa" not in msg
     assert "no traction acts" in msg  # says why traction is not the cause
@@ -204,7 +204,7 @@ def test_version_flag_prints_the_recorded_version():
 
 
 def test_a_fold_of_a_cell_drawn_out_into_a_tether_is_reported_as_a_tear():
-    t = vf.sphere_tissue(50, seed=1)
+    t = vf.sphere_tissue(50, seed=1, numbering="voronoi")  # cell 7 as chosen
     sim = Simulation(t, kappa=0.01, v=0.01, dt=0.01, l_T1=0.002)
     msg, cause = sim._inverted_message(7, True)
     assert cause == "crushed" and "lower v or kappa" in msg

@@ -93,7 +93,7 @@ def test_the_area_is_continuous_where_a_centroid_triangle_turns_edge_on_on_the_s
     # plain sign(c.n) |c| jumps there; the weighted area, the energy and the force do not.
     from tests.tilted import pull_vertex, triangle_tilts
 
-    t0 = vf.sphere_tissue(40, 11)
+    t0 = vf.sphere_tissue(40, 11, numbering="voronoi")  # the path below was chosen on this numbering
     fs = np.linspace(0.8, 1.4, 121)
     s_min = np.array([triangle_tilts(*pull_vertex(t0, f))[0].min() for f in fs])
     assert s_min.max() > 0.5 and s_min.min() < -0.5  # the path crosses the whole blend

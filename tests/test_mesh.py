@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.mesh import random_streams
+from vertexflow.mesh import random_streams, validate
 
 
 @pytest.mark.parametrize("n_cells,seed", [(12, 0), (50, 3), (200, 1), (801, 7)])
@@ -103,3 +103,49 @@ def test_periodic_tissue_invariants(n_cells, seed):
     vf.validate(t)
     with pytest.raises(ValueError, match="at least 16|>= 16"):
         periodic_tissue(9, 0)
+
+
+@pytest.mark.parametrize("make", [vf.sphere_tissue, vf.periodic_tissue], ids=["sphere", "periodic"])
+def test_the_spatial_numbering_renumbers_the_same_tissue(make):
+    a = make(200, 5, numbering="voronoi")
+    b = make(200, 5)
+    validate(b)
+    # The same cells: matched by their centres, with the same polygons, polarities and sides.
+    ca, cb = a.centres(), b.centres()
+    match = np.array([int(np.argmin(np.linalg.norm(a.geometry.displacement(ca, x), axis=1))) for x in cb])
+    assert sorted(match) == list(range(a.n_cells))
+    np.testing.assert_array_equal(b.cell_sides, a.cell_sides[match])
+    np.testing.assert_array_equal(b.polarity, a.polarity[match])
+    for k in (0, 17, 199):
+        np.testing.assert_array_equal(b.vertices[b.cells[k]], a.vertices[a.cells[match[k]]])
+    # Neighbours in space are near in memory: the mean index gap across a bond shrinks.
+    def gap(t):
+        cells = [sorted(set(t.vertex_cells[i]) & set(t.vertex_cells[j]))[:2] for i, j in t.bonds]
+        return np.mean([abs(p - q) for p, q in cells])
+    assert gap(b) < 0.5 * gap(a)
+    with pytest.raises(ValueError, match="numbering"):
+        make(200, 5, numbering="hilbert")
+
+
+def test_a_renumbered_tissue_takes_the_same_step():
+    # Positions compared after undoing the permutation: the same step to rounding, and the same
+    # T1s in the original cell ids.
+    from vertexflow.simulation import Simulation
+
+    t = vf.sphere_tissue(300, 4, points="lloyd", numbering="voronoi")
+    rng = np.random.default_rng(0)
+    cell_order = rng.permutation(t.n_cells)
+    r, vertex_order = t.renumbered(cell_order)
+    validate(r)
+    runs = []
+    for tis in (t, r):
+        sim = Simulation(tis, kappa=0.01, v=0.05, dt=0.005, l_T1=0.04, record_stride=50)
+        runs.append((sim, sim.advance(400)))
+    (a, oa), (b, ob) = runs
+    np.testing.assert_allclose(b.tissue.vertices, a.tissue.vertices[vertex_order], atol=1e-9)
+    np.testing.assert_allclose(b.tissue.traction, a.tissue.traction[cell_order], atol=1e-12)
+    ev_a = {tuple(sorted(e[2:])) for e in oa.events.tolist()}
+    ev_b = {tuple(sorted(cell_order[e[2:]])) for e in ob.events.tolist()}
+    assert len(ev_a) > 5 and ev_a == ev_b
+    with pytest.raises(ValueError, match="permutation"):
+        t.renumbered(np.zeros(t.n_cells, dtype=int))

@@ -21,7 +21,7 @@ def _loaded(tissue, f: float, seed: int):
 @pytest.fixture(scope="module", params=["sphere", "periodic"])
 def network(request):
     make = vf.sphere_tissue if request.param == "sphere" else vf.periodic_tissue
-    return _loaded(make(60, 3), 0.01, 1)
+    return _loaded(make(60, 3, numbering="voronoi"), 0.01, 1)  # tractions drawn in this cell order
 
 
 def _aligned(geometry, A, B):

@@ -160,7 +160,9 @@ def test_adaptive_steps_fall_back_to_the_safe_t1_bound_near_a_collapsing_bond(sp
     e = t.geometry.displacement(t.vertices[i], t.vertices[j])
     t.vertices[j] = t.geometry.put_back(t.vertices[i] + e * (0.0021 / np.linalg.norm(e)))
     assert qs.step_size(0.02) == pytest.approx(0.01)
-    assert qs.step_size(0.0) == pytest.approx(0.0105, rel=0.01)  # l_min / (2 Lambda) caps it
+    l_min = t.bond_lengths().min()
+    assert l_min < 0.0022
+    assert qs.step_size(0.0) == pytest.approx(l_min / (2 * t.Lambda))  # l_min / (2 Lambda) caps it
     assert QuasistaticDriver(Simulation(sphere_rest, kappa=KAPPA, v=0.0, dt=0.005, l_T1=0.002),
                              delta=0.01).dt_floor == pytest.approx(0.005)
 

@@ -129,7 +129,7 @@ def test_a_run_the_physics_stops_is_reported_kept_and_not_run_again(tmp_path, cl
     res = sw.run_sweep(s, out, client=client)
     assert len(res.finished) == 4 and not res.failed and not res.ok
     (unstable,) = res.stopped
-    assert unstable.startswith("N100-seed104") and "UnstableError: cell 45" in res.stopped[unstable]
+    assert unstable.startswith("N100-seed104") and "UnstableError: cell 61 (3 sides; area 0.0356" in res.stopped[unstable]
     (invalid,) = res.invalid
     assert "dt = 0.5 is too large" in res.invalid[invalid]
     log = [json.loads(x) for x in (out / sw.LOG_FILE).read_text().splitlines()]

@@ -32,7 +32,7 @@ def pull_vertex(t, f: float, seed: int = 11):
 def tilted_sphere(seed: int = 11, n_cells: int = 40):
     """A sphere tissue whose cell ``c`` has a triangle with ``|s| < TILT`` and finite ``|c|``
     (a vertex near its cell's centre: on the sphere that triangle turns edge-on)."""
-    t, c = pull_vertex(vf.sphere_tissue(n_cells, seed), 1.05)
+    t, c = pull_vertex(vf.sphere_tissue(n_cells, seed, numbering="voronoi"), 1.05)
     s, r = triangle_tilts(t, c)
     assert np.abs(s).min() < TILT and r[np.argmin(np.abs(s))] > 0.05
     return t

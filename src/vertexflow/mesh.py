@@ -125,6 +125,41 @@ class Tissue:
             out[k] = 0.5 * float(np.sum(np.cross(a, np.roll(a, -1, axis=0)) @ n))
         return out
 
+    def renumbered(self, cell_order) -> tuple["Tissue", np.ndarray]:
+        """The same tissue with its cells numbered in ``cell_order`` and its vertices in the
+        order those cells first meet them (bonds too: ``build_topology``).
+
+        Parameters
+        ----------
+        cell_order : (N,) a permutation: new cell ``k`` is old cell ``cell_order[k]``.
+
+        Returns
+        -------
+        (tissue, vertex_order): new vertex ``m`` is old vertex ``vertex_order[m]``. Positions,
+        polarities, tractions and the shape of every cell are those of the original, exactly;
+        only the numbering differs, so a step of one is a step of the other, to rounding.
+        """
+        cell_order = np.asarray(cell_order, dtype=np.int64)
+        if not np.array_equal(np.sort(cell_order), np.arange(self.n_cells)):
+            raise ValueError(f"cell_order must be a permutation of the {self.n_cells} cells")
+        new_of_old = np.full(self.n_vertices, -1, dtype=np.int64)
+        vertex_order = np.empty(self.n_vertices, dtype=np.int64)
+        nxt = 0
+        cells = []
+        for c in cell_order:
+            cell = self.cell_vertices[c, :self.cell_sides[c]]
+            for q in cell:
+                if new_of_old[q] < 0:
+                    new_of_old[q] = nxt
+                    vertex_order[nxt] = q
+                    nxt += 1
+            cells.append(new_of_old[cell])
+        cv, cs, vc, bonds, vb = build_topology(cells, self.n_vertices)
+        t = Tissue(self.vertices[vertex_order].copy(), cv, cs, vc, bonds, vb,
+                   self.polarity[cell_order].copy(), self.traction[cell_order].copy(), self.geometry,
+                   K=self.K, A0=self.A0, Lambda=self.Lambda, meta=dict(self.meta))
+        return t, vertex_order
+
     def neighbour_pairs(self) -> set[tuple[int, int]]:
         """Set of (alpha, beta), alpha < beta, of cells that share a bond."""
         pairs = set()
@@ -133,6 +168,38 @@ class Tissue:
             common = sorted(set(self.vertex_cells[i]) & set(self.vertex_cells[j]))
             pairs.add((int(common[0]), int(common[1])))
         return pairs
+
+
+def _spread_bits(x: np.ndarray, d: int) -> np.ndarray:
+    """The bits of ``x`` (uint64, below 2^(64 // d)) spread to every ``d``-th bit."""
+    out = np.zeros_like(x)
+    for b in range(64 // d):
+        out |= ((x >> np.uint64(b)) & np.uint64(1)) << np.uint64(d * b)
+    return out
+
+
+def morton_keys(points: np.ndarray) -> np.ndarray:
+    """Z-order (Morton) keys (n,) uint64 of ``points`` (n, d), d = 2 or 3: the coordinates
+    scaled to the points' bounding cube, 64 // d bits each, interleaved."""
+    P = np.asarray(points, dtype=np.float64)
+    d = P.shape[1]
+    bits = 64 // d
+    lo = P.min(axis=0)
+    span = float((P.max(axis=0) - lo).max()) or 1.0
+    q = np.minimum(((P - lo) / span * 2.0 ** bits).astype(np.uint64), np.uint64(2 ** bits - 1))
+    key = np.zeros(len(P), dtype=np.uint64)
+    for k in range(d):
+        key |= _spread_bits(q[:, k], d) << np.uint64(k)
+    return key
+
+
+def spatial_order(tissue: "Tissue") -> np.ndarray:
+    """The cells (N,) in Z-order of their centres (x, y on the flat sheet): numbered so, cells
+    that are neighbours in space are mostly neighbours in memory (``Tissue.renumbered``)."""
+    c = tissue.centres()
+    if isinstance(tissue.geometry, PeriodicBox):
+        c = c[:, :2]
+    return np.argsort(morton_keys(c), kind="stable")
 
 
 def build_topology(cells: list[np.ndarray], n_vertices: int):
@@ -260,6 +327,11 @@ def _tangent_unit(geometry, points: np.ndarray, rng: np.random.Generator) -> np.
 POINT_PROCESSES = ("voronoi", "lloyd")
 
 
+def _check_numbering(numbering: str) -> None:
+    if numbering not in NUMBERINGS:
+        raise ValueError(f"numbering must be one of {NUMBERINGS}, got {numbering!r}")
+
+
 def _check_points(points: str, lloyd_steps: int) -> None:
     if points not in POINT_PROCESSES:
         raise ValueError(f"points must be one of {', '.join(POINT_PROCESSES)}, got {points!r}")
@@ -326,7 +398,13 @@ def _periodic_cells(pts: np.ndarray, box: PeriodicBox) -> tuple[np.ndarray, list
     return np.array(verts), cells
 
 
-def _voronoi_tissue(pts, geometry, cells_of, points, lloyd_steps, seed, streams, K, A0, Lambda):
+#: Cell numberings of a built tissue: along the Z-order curve of the centres (the default), or
+#: as the Voronoi diagram lists them (the tissues of vertexflow before 0.9, exactly).
+NUMBERINGS = ("morton", "voronoi")
+
+
+def _voronoi_tissue(pts, geometry, cells_of, points, lloyd_steps, seed, streams, K, A0, Lambda,
+                    numbering):
     """The tissue of the Voronoi cells of ``pts``, after ``lloyd_steps`` Lloyd iterations
     (each generator moved to its cell's centroid) when ``points == 'lloyd'``."""
     X, cells = cells_of(pts)
@@ -342,12 +420,17 @@ def _voronoi_tissue(pts, geometry, cells_of, points, lloyd_steps, seed, streams,
     tissue = Tissue(X, cv, cs, vc, bonds, vb, np.zeros((n_cells, 3)), np.zeros(n_cells), geometry,
                     K=K, A0=A0, Lambda=Lambda, meta=meta)
     tissue.polarity = _tangent_unit(geometry, tissue.centres(), streams[STREAM_POLARITY])
+    if numbering == "morton":
+        # The same cells and polarities, numbered along a space-filling curve: large tissues
+        # then stay in cache (benchmarks/README.md).
+        tissue = tissue.renumbered(spatial_order(tissue))[0]
     validate(tissue)
     return tissue
 
 
 def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
-                  A0: float = 1.0, points: str = "voronoi", lloyd_steps: int = 1) -> Tissue:
+                  A0: float = 1.0, points: str = "voronoi", lloyd_steps: int = 1,
+                  numbering: str = "morton") -> Tissue:
     """A random spherical tissue: Voronoi cells of ``n_cells`` uniform random centres.
 
     Centres are uniform on the sphere of radius ``R = sqrt(N A0 / (4 pi))``; the cells are their
@@ -359,6 +442,11 @@ def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float 
     the tiny cells of a Poisson-Voronoi tissue (which collapse under line tension) while
     keeping the centres random (docs/conventions.md has the study).
 
+    ``numbering``: ``"morton"`` numbers the cells along the Z-order curve of their centres and
+    the vertices in the order those cells first meet them (``spatial_order``), which keeps
+    large tissues in cache; ``"voronoi"`` keeps the order of the Voronoi diagram, the numbering
+    of vertexflow before 0.9. The cells, positions and polarities are the same either way.
+
     >>> t = sphere_tissue(50, seed=1)
     >>> t.vertices.shape, t.bonds.shape
     ((96, 3), (144, 2))
@@ -366,23 +454,26 @@ def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float 
     if int(n_cells) != n_cells or n_cells < 4:
         raise ValueError(f"n_cells must be an integer >= 4 for a sphere, got {n_cells}")
     _check_points(points, lloyd_steps)
+    _check_numbering(numbering)
     n_cells = int(n_cells)
     geometry = Sphere.for_cells(n_cells, A0)
     streams = random_streams(seed)
     pts = streams[STREAM_CENTRES].normal(size=(n_cells, 3))
     pts *= geometry.radius / np.linalg.norm(pts, axis=1, keepdims=True)
     return _voronoi_tissue(pts, geometry, lambda p: _sphere_cells(p, geometry), points, lloyd_steps,
-                           seed, streams, K, A0, Lambda)
+                           seed, streams, K, A0, Lambda, numbering)
 
 
 def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float = 1.0,
-                    A0: float = 1.0, points: str = "voronoi", lloyd_steps: int = 1) -> Tissue:
+                    A0: float = 1.0, points: str = "voronoi", lloyd_steps: int = 1,
+                  numbering: str = "morton") -> Tissue:
     """A random flat tissue: periodic Voronoi cells of ``n_cells`` uniform random points.
 
     The box is the square of area ``n_cells * A0``; the periodic Voronoi diagram is taken from
     the 3 x 3 tiling of the points, keeping the cells of the central copy and identifying
     vertices modulo the box. Polarities are uniform unit vectors in the plane (independent
-    stream), tractions 0. Same random streams and ``points`` options as ``sphere_tissue``.
+    stream), tractions 0. Same random streams, ``points`` and ``numbering`` options as
+    ``sphere_tissue``.
 
     >>> t = periodic_tissue(50, seed=1)
     >>> t.vertices.shape, t.bonds.shape
@@ -391,12 +482,13 @@ def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: floa
     if int(n_cells) != n_cells or n_cells < 16:
         raise ValueError(f"n_cells must be an integer >= 16 for a periodic box, got {n_cells}")
     _check_points(points, lloyd_steps)
+    _check_numbering(numbering)
     n_cells = int(n_cells)
     box = PeriodicBox.for_cells(n_cells, A0)
     streams = random_streams(seed)
     pts = streams[STREAM_CENTRES].uniform(0.0, box.Lx, size=(n_cells, 2))
     return _voronoi_tissue(pts, box, lambda p: _periodic_cells(p, box), points, lloyd_steps,
-                           seed, streams, K, A0, Lambda)
+                           seed, streams, K, A0, Lambda, numbering)
 
 
 def make_tissue(geometry: str, n_cells: int, seed: int = 0, **kw) -> Tissue:
