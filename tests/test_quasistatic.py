@@ -295,7 +295,9 @@ def test_analyze_takes_the_quasistatic_avalanches_without_a_delta_t_scan(qs_run)
 @pytest.mark.slow
 def test_invariants_hold_after_two_thousand_quasistatic_steps_through_yielding(tmp_path):
     # 2000 load steps of delta = 0.005 through the elastic rise, the first avalanches and
-    # yielding, with some six thousand T1s (measured 6535; about 25 s). The experiment runs
+    # yielding (measured with 0.9.0: 32 avalanches, 548 460 T1s, nearly all flip-backs; about
+    # 50 s). The tissue loads to F = 0.22, near tearing, where any change of the trajectory
+    # can end the run in a fold or tear of the model's own (docs/quasistatic.md). The experiment runs
     # of docs/quasistatic.md go to 3000 load steps, and their final states pass the same checks.
     out = tmp_path / "soak"
     cfg = make_config(driver="quasistatic", n_cells=30, kappa=0.05, Lambda=0.1, dt=0.02, delta=0.005, until=10.0,
@@ -342,6 +344,27 @@ def _stalled_state():
 
     state = dict(np.load(Path(__file__).parent / "data" / "qs_stall_n100.npz"))
     return Simulation.from_state(state, geometry_from_config("sphere", 100))
+
+
+@pytest.mark.parametrize("patience", [10, 0], ids=["patience", "growth-only"])
+def test_a_saturated_oscillation_is_backed_off_too(monkeypatch, patience):
+    # The eighth of the 40 load steps from the stalled state: on growth alone the cap halves
+    # once and the residual then stays flat at 3.5e-3 with steps of 0.028; with no new low for
+    # ten stretches the cap halves again and the load step rests in about 110 time units.
+    from pathlib import Path
+
+    from vertexflow import quasistatic
+    from vertexflow.geometry import geometry_from_config
+
+    monkeypatch.setattr(quasistatic, "BACKOFF_PATIENCE", patience)
+    state = dict(np.load(Path(__file__).parent / "data" / "qs_saturated_n100.npz"))
+    sim = Simulation.from_state(state, geometry_from_config("sphere", 100))
+    step = QuasistaticDriver(sim, delta=0.02, tol=1e-5, max_relax_time=1500.0).load()
+    assert step.n_t1 == 0
+    if patience:
+        assert step.converged and step.relax_time < 500.0, step
+    else:
+        assert not step.converged and step.residual > 1e-3
 
 
 @pytest.mark.parametrize("back_off", [True, False], ids=["back-off", "none"])

@@ -53,7 +53,10 @@ stability limit makes that mode grow by a factor ``|1 - lambda dt|`` per step, u
 saturates; a relaxation at stable steps with no T1 does not grow. So when the residual grows
 over one stretch by more than ``BACKOFF_GROWTH`` with no new T1, the cap of the rest of this
 relaxation halves (down to ``dt'``). A relaxation that starts to slide also grows, and for it
-smaller steps only cost a little time.
+smaller steps only cost a little time. An oscillation that has saturated neither grows nor
+decays: so the cap also halves after ``BACKOFF_PATIENCE`` stretches in a row with no new T1 and
+no new low of the residual (a relaxation at stable steps sets a new low at almost every
+stretch).
 """
 
 from __future__ import annotations
@@ -92,10 +95,16 @@ SAFETY = 4.0
 #: Growth of the residual over one stretch of ``check_every`` steps, with no new T1, above which
 #: the cap of the adaptive steps halves for the rest of the relaxation (module docstring,
 #: "Back-off"). Measured from a stalled state, 40 load steps: 1.5 brought 39 of them to rest and
-#: left one in a saturated oscillation (the residual flat at 3.5e-3, the steps at 0.028); 1.0
-#: (any growth) brought all 40, but in the 2000-step quasistatic soak a cell then folded, which
-#: is not understood yet, so 1.5 it is.
+#: left one in a saturated oscillation (the residual flat at 3.5e-3, the steps at 0.028), which
+#: ``BACKOFF_PATIENCE`` catches; 1.0 (any growth) brought all 40 too, but also halves the steps
+#: of avalanches that merely slide (the 2000-step soak: 195 s against 30 s).
 BACKOFF_GROWTH = 1.5
+#: Stretches in a row with no new T1 and no new low of the residual after which the cap halves
+#: too (0: never): a saturated oscillation neither grows nor decays (module docstring,
+#: "Back-off"). Measured from the stalled state: 40 of 40 load steps at rest (4 491 time units)
+#: against 38 (14 219) on growth alone; 200 load steps with 891 T1s, 200 at rest against 198, in
+#: 34 775 time units against 45 771.
+BACKOFF_PATIENCE = 10
 
 
 @kernel
@@ -343,6 +352,7 @@ class QuasistaticDriver:
         progress_at = 0.0
         joined: dict = {}
         cap = self.dt_cap
+        u_low, stale = u, 0
         try:
             while not (u < self.tol and quiet) and elapsed - progress_at < self.max_relax_time \
                     and elapsed < MAX_AVALANCHE_FACTOR * self.max_relax_time:
@@ -362,8 +372,14 @@ class QuasistaticDriver:
                 n_t1 = int(sim.counters[C_T1])
                 release_rigid_mode(sim.tissue, self.kappa)
                 u_before, u = u, self.residual()
-                if self.back_off and quiet and u > BACKOFF_GROWTH * u_before and dt > self.dt_floor:
+                if not quiet or u < u_low:
+                    u_low, stale = u, 0
+                else:
+                    stale += 1
+                if self.back_off and quiet and dt > self.dt_floor and (
+                        u > BACKOFF_GROWTH * u_before or (BACKOFF_PATIENCE and stale >= BACKOFF_PATIENCE)):
                     cap = max(self.dt_floor, 0.5 * dt)
+                    stale = 0
         finally:
             sim.fparams[P_DT] = self.dt
         ev = np.concatenate(events) if events else np.zeros((0, 6), dtype=np.int64)
