@@ -733,7 +733,6 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
         n_short += ns
         if lm < l2min:
             l2min = lm
-        inv_m = 1.0 / M
         bad_b = -1
         redo = False
         for j in range(n):
