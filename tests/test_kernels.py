@@ -371,3 +371,54 @@ def test_threaded_bond_search_lists_the_serial_candidates(tissues, which):
             assert n1 == n0
             np.testing.assert_array_equal(c1[:n1], c0[:n0])
             np.testing.assert_array_equal(l1[:n1], l0[:n0])
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
+def test_flipped_cells_move_to_overflow_batches_with_the_forces_of_a_fresh_layout(tissues, which):
+    # Flips one after the other (and two at once), each followed by relayout_flipped and a pass
+    # over the affected batches alone: the tables stay consistent, and the gathered forces equal
+    # those of a layout built from scratch. To rounding here: step_batches called from Python is
+    # compiled apart from step_pass and may round differently; inside the time loop the two
+    # paths are the same to the bit (tests/test_dynamics.py).
+    from vertexflow.topology import t1
+
+    t = tissues[which].copy()
+    t.traction[:] = np.random.default_rng(2).normal(0.05, 0.02, t.n_cells)
+    fp = FastPath(t)
+    pol, tr = t.polarity, t.traction
+    fp.cell_pass(t.vertices, pol, tr, True, False)
+    used = set()
+    groups = []
+    for b in np.argsort(t.bond_lengths()):
+        cells = set(int(c) for c in t.vertex_cells[t.bonds[b]].ravel())
+        if cells & used:
+            continue
+        used |= cells
+        groups.append([int(b)])
+        if len(groups) == 6:
+            break
+    groups[-2:] = [groups[-2] + groups[-1]]  # the last two in one step
+    for group in groups:
+        cells = np.array([c for b in group for c in t1(t, b, 0.05)], dtype=np.int32)
+        n_aff = kn.relayout_flipped(cells, len(cells), t.cell_vertices, t.cell_sides, t.vertex_cells,
+                                    fp.order, fp.batches, fp.gv, fp.vslot, fp.lane_of, fp.batch_of,
+                                    fp.open_batch, fp.lay, fp.affected)
+        assert n_aff >= 2
+        for a in fp.affected[:n_aff]:
+            kn.step_batches(t.vertices, fp.order, fp.batches, a, a + 1, fp.gv, fp.ca, fp.cs, fp.fo, pol, tr,
+                            t.geometry.kind, t.geometry.params, t.K, t.A0, t.Lambda, fp.kappa, fp.v, fp.dt,
+                            fp.l2_short, True, False, 1.0, fp.w, fp.lr, fp.G, fp.E, fp.acc, fp.bint, fp.bl2)
+        nb = int(fp.lay[kn.Y_NB])
+        # Every cell sits in one live lane of a batch of its side number.
+        for c in range(t.n_cells):
+            p, b = fp.lane_of[c], fp.batch_of[c]
+            M, n, first = fp.batches[b, kn.BT_M], fp.batches[b, kn.BT_N], fp.batches[b, kn.BT_FIRST]
+            assert fp.order[p] == c and first <= p < first + n and M == t.cell_sides[c] and b < nb
+        live = sum(int(fp.batches[b, kn.BT_LIVE]) for b in range(nb))
+        assert live == t.n_cells
+        fresh = FastPath(t)
+        fresh.cell_pass(t.vertices, pol.copy(), tr.copy(), True, False)
+        np.testing.assert_allclose(fp.forces(), fresh.forces(), rtol=0, atol=1e-14)
+        bad, n_short, l2 = kn.reduce_batches(fp.bint, fp.bl2, nb)
+        assert bad == -1 and l2 == pytest.approx(t.bond_lengths().min() ** 2, rel=1e-9)
+    assert fp.lay[kn.Y_OVER] == 4 * 6 and fp.lay[kn.Y_NB] > fresh.nb  # overflow batches in use
