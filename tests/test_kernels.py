@@ -375,11 +375,12 @@ def test_threaded_bond_search_lists_the_serial_candidates(tissues, which):
 
 @pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
 def test_flipped_cells_move_to_overflow_batches_with_the_forces_of_a_fresh_layout(tissues, which):
-    # Flips one after the other (and two at once), each followed by relayout_flipped and a pass
-    # over the affected batches alone: the tables stay consistent, and the gathered forces equal
-    # those of a layout built from scratch. To rounding here: step_batches called from Python is
-    # compiled apart from step_pass and may round differently; inside the time loop the two
-    # paths are the same to the bit (tests/test_dynamics.py).
+    # Flips one after the other (and two at once), each followed by relayout_flipped: the tables
+    # stay consistent, and a pass over the layout with its overflow batches gathers the forces of
+    # a layout built from scratch, bit for bit. (That the time loop redoes only the affected
+    # batches is tested on whole runs, tests/test_dynamics.py; step_batches is not called from
+    # here, since a kernel the loop calls that is first compiled from Python can change the
+    # loop's last bits in this process.)
     from vertexflow.topology import t1
 
     t = tissues[which].copy()
@@ -404,11 +405,8 @@ def test_flipped_cells_move_to_overflow_batches_with_the_forces_of_a_fresh_layou
                                     fp.order, fp.batches, fp.gv, fp.vslot, fp.lane_of, fp.batch_of,
                                     fp.open_batch, fp.lay, fp.affected)
         assert n_aff >= 2
-        for a in fp.affected[:n_aff]:
-            kn.step_batches(t.vertices, fp.order, fp.batches, a, a + 1, fp.gv, fp.ca, fp.cs, fp.fo, pol, tr,
-                            t.geometry.kind, t.geometry.params, t.K, t.A0, t.Lambda, fp.kappa, fp.v, fp.dt,
-                            fp.l2_short, True, False, 1.0, fp.w, fp.lr, fp.G, fp.E, fp.acc, fp.bint, fp.bl2)
-        nb = int(fp.lay[kn.Y_NB])
+        nb = fp.nb = int(fp.lay[kn.Y_NB])
+        fp.cell_pass(t.vertices, pol, tr, True, False)
         # Every cell sits in one live lane of a batch of its side number.
         for c in range(t.n_cells):
             p, b = fp.lane_of[c], fp.batch_of[c]
@@ -418,7 +416,7 @@ def test_flipped_cells_move_to_overflow_batches_with_the_forces_of_a_fresh_layou
         assert live == t.n_cells
         fresh = FastPath(t)
         fresh.cell_pass(t.vertices, pol.copy(), tr.copy(), True, False)
-        np.testing.assert_allclose(fp.forces(), fresh.forces(), rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(fp.forces(), fresh.forces())
         bad, n_short, l2 = kn.reduce_batches(fp.bint, fp.bl2, nb)
         assert bad == -1 and l2 == pytest.approx(t.bond_lengths().min() ** 2, rel=1e-9)
     assert fp.lay[kn.Y_OVER] == 4 * 6 and fp.lay[kn.Y_NB] > fresh.nb  # overflow batches in use
