@@ -97,7 +97,7 @@ SAFETY = 4.0
 #: "Back-off"). Measured from a stalled state, 40 load steps: 1.5 brought 39 of them to rest and
 #: left one in a saturated oscillation (the residual flat at 3.5e-3, the steps at 0.028), which
 #: ``BACKOFF_PATIENCE`` catches; 1.0 (any growth) brought all 40 too, but also halves the steps
-#: of avalanches that merely slide (the 2000-step soak: 195 s against 30 s).
+#: of avalanches that merely slide.
 BACKOFF_GROWTH = 1.5
 #: Stretches in a row with no new T1 and no new low of the residual after which the cap halves
 #: too (0: never): a saturated oscillation neither grows nor decays (module docstring,
