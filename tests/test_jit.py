@@ -18,6 +18,21 @@ assert vf.__file__.startswith(__import__("os").environ.get("PYTHONPATH", "") or 
 print(hashlib.sha256(sim.tissue.vertices.tobytes() + sim.tissue.traction.tobytes()).hexdigest())
 """
 
+# Kernels that the time loop calls, called from Python first (as a test or an analysis would).
+DIRECT_CALLS_FIRST = """
+import numpy as np, vertexflow as vf
+from vertexflow import kernels as kn
+t = vf.sphere_tissue(40, seed=1)
+(order, batches, gv, ca, cs, fo, vslot, w, lr, G, E, acc, lane_of, batch_of, open_batch, lay, bint, bl2,
+ affected) = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells))
+nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, order, batches, gv, vslot, lane_of,
+                      batch_of, open_batch, lay)
+g = t.geometry
+kn.step_batches(t.vertices, order, batches, 0, nb, gv, ca, cs, fo, t.polarity, t.traction + 0.05, g.kind,
+                g.params, t.K, t.A0, t.Lambda, 0.01, 0.05, 0.01, 0.0, True, False, 1.0, w, lr, G, E, acc,
+                bint, bl2)
+""" + SCRIPT
+
 
 def _run(cache, **env):
     return _run_env({**os.environ, "NUMBA_CACHE_DIR": str(cache), **env})
@@ -27,12 +42,20 @@ def _run_default():
     return _run_env(dict(os.environ))
 
 
-def _run_env(e):
+def _run_env(e, script=SCRIPT):
     e.pop("VERTEXFLOW_WARMING", None)
-    r = subprocess.run([sys.executable, "-c", SCRIPT], env=e, capture_output=True, text=True, timeout=1800)
+    r = subprocess.run([sys.executable, "-c", script], env=e, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr
     assert "RuntimeWarning" not in r.stderr, r.stderr
     return r.stdout.strip()
+
+
+def test_a_kernel_called_from_python_first_does_not_change_the_time_loop():
+    # A kernel's cached code carries copies of the kernels it calls, and a process links each
+    # call to the first definition of a name it loaded: before the entry points were loaded at
+    # the first kernel call, calling step_batches first gave the loop its copy, and another
+    # trajectory (measured on a 4000-step run at N = 300).
+    assert _run_env(dict(os.environ), DIRECT_CALLS_FIRST) == _run_default()
 
 
 @pytest.mark.slow
@@ -52,7 +75,7 @@ def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     copy = tmp_path / "install"
     shutil.copytree(Path(vertexflow.__file__).parent, copy / "vertexflow")
     assert _run(cache, PYTHONPATH=str(copy)) == reference
-    assert sum(p.name.startswith(".complete-") for p in cache.iterdir()) == 1
+    assert sum(p.name.startswith(".entries-") for p in cache.iterdir()) == 1
     # A second process of that installation loads what the first one filled.
     assert _run(cache, PYTHONPATH=str(copy)) == reference
-    assert sum(p.name.startswith(".complete-") for p in cache.iterdir()) == 1
+    assert sum(p.name.startswith(".entries-") for p in cache.iterdir()) == 1

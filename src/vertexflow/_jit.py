@@ -15,6 +15,8 @@ of them starts a fresh cache. Setting ``NUMBA_CACHE_DIR`` overrides this.
 
 import hashlib
 import os
+import pickle
+import threading
 from pathlib import Path
 
 from numba import njit
@@ -60,12 +62,38 @@ def kernel(fn=None, **kw):
     run in a thread beside its event loop; a time loop that held the GIL for seconds froze that
     loop, and the scheduler's moves of queued runs between workers waited for it (a worker
     sat idle up to 6 s between runs; docs: benchmarks/README.md).
+
+    The first call from Python of any kernel in a process runs ``ensure_compiled`` first (below).
     """
     opts = dict(cache=True, error_model="numpy", fastmath=FASTMATH, nogil=True)
     opts.update(kw)
     if fn is None:
-        return njit(**opts)
-    return njit(**opts)(fn)
+        return lambda f: _loads_cache_first(njit(**opts)(f))
+    return _loads_cache_first(njit(**opts)(fn))
+
+
+def _loads_cache_first(dispatcher):
+    """Route the dispatcher's compile-on-call (Numba's ``_compile_for_args``, which its compiled
+    call path looks up on the instance whenever no loaded overload matches the arguments) through
+    ``ensure_compiled``; in the process that fills the cache, note the entry point and its new
+    signatures, in the order of first use."""
+    plain = dispatcher._compile_for_args
+
+    def compile_for_args(*args, **kws):
+        if not _warm_checked:
+            ensure_compiled()
+        if not _recording:
+            return plain(*args, **kws)
+        before = set(dispatcher.signatures)
+        try:
+            return plain(*args, **kws)
+        finally:
+            for sig in dispatcher.signatures:
+                if sig not in before:
+                    _entries.append((dispatcher.py_func.__module__, dispatcher.py_func.__qualname__, sig))
+
+    dispatcher._compile_for_args = compile_for_args
+    return dispatcher
 
 
 # --- the same compiled code in every process ---------------------------------------------------
@@ -78,10 +106,23 @@ def kernel(fn=None, **kw):
 # configuration gives one trajectory wherever it runs, the kernels are compiled once per cache in
 # a separate process (``vertexflow._warmup``), and every simulating process loads them from the
 # cache. A marker per CPU model says the cache is complete.
+#
+# The order in which a process loads its kernels matters too. A kernel's cached code carries its
+# own copies of the kernels it calls, and the process links each call to the first loaded
+# definition of that name: a kernel called from Python (a test, an analysis) before the time
+# loop lends the loop its copy, with other rounding (measured: a 4000-step run at N = 300 ends
+# at other positions when ``kernels.step_batches`` was called first; called after the loop, it
+# changes nothing). So the marker also lists the entry points in the order in which the filling
+# process first called them (a driven run first), and the first kernel call of every process
+# loads them all in that order before it goes on (``_preload``).
 
 WARMING_ENV = "VERTEXFLOW_WARMING"
 NO_WARMUP_ENV = "VERTEXFLOW_NO_WARMUP"
 _warm_checked = False
+_warm_lock = threading.RLock()
+#: In the filling process: (module, name, signature) of every kernel called from Python, in order.
+_recording = bool(os.environ.get(WARMING_ENV))
+_entries: list[tuple[str, str, tuple]] = []
 
 
 def _marker(cache: Path) -> Path:
@@ -89,7 +130,9 @@ def _marker(cache: Path) -> Path:
 
     Numba keeps the cache of each source directory apart and trusts an entry only while its
     source file keeps its modification time and size, so the marker names both: another
-    installation of the same sources (a fresh virtual environment) fills its own entries."""
+    installation of the same sources (a fresh virtual environment) fills its own entries. It
+    holds the entry points (pickled, see ``_preload``); a marker without them (written by an
+    earlier version) counts as missing."""
     from llvmlite import binding as llvm
 
     cpu = llvm.get_host_cpu_name()
@@ -98,25 +141,67 @@ def _marker(cache: Path) -> Path:
     for f, _ in _kernel_sources():
         st = f.stat()
         h.update(f"{f.name}:{st.st_mtime_ns}:{st.st_size}".encode())
-    return cache / f".complete-{cpu}-{h.hexdigest()[:16]}"
+    return cache / f".entries-{cpu}-{h.hexdigest()[:16]}.pkl"
+
+
+def _read_entries(mark: Path) -> list | None:
+    try:
+        entries = pickle.loads(mark.read_bytes())
+    except Exception:  # absent, truncated, or from another version: fill again
+        return None
+    return entries if isinstance(entries, list) and entries else None
+
+
+def write_entries(path: Path) -> None:
+    """Write the entry points noted in this (the filling) process to ``path``, atomically."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(pickle.dumps(_entries))
+    tmp.replace(path)
+
+
+def _preload(entries: list) -> None:
+    """Load the entry points from the cache, in the filling process's order (a signature whose
+    cache entry is gone is compiled here, as Numba would on the call)."""
+    import importlib
+
+    for module, name, sig in entries:
+        try:
+            getattr(importlib.import_module(module), name).compile(sig)
+        except Exception as e:  # a renamed kernel: its own first call compiles or loads it
+            import warnings
+
+            warnings.warn(f"vertexflow could not preload the kernel {module}.{name}: {e}", RuntimeWarning,
+                          stacklevel=3)
 
 
 def ensure_compiled() -> None:
-    """Make sure the kernels come from the cache in this process (see above): if the cache of
-    this CPU is not complete, fill it in a subprocess first (once per cache: a minute). Does
-    nothing without a cache directory, in the filling process itself, or when
+    """Make sure the kernels come from the cache in this process, loaded in one order (see above):
+    if the cache of this CPU is not complete, fill it in a subprocess first (once per cache: a
+    minute), then load the entry points. Runs once per process, at the first call of any kernel
+    from Python. Does nothing without a cache directory, in the filling process itself, or when
     ``VERTEXFLOW_NO_WARMUP`` is set; if filling fails, warns and compiles here."""
     global _warm_checked
-    if _warm_checked or os.environ.get(WARMING_ENV) or os.environ.get(NO_WARMUP_ENV):
+    if _warm_checked:
         return
-    _warm_checked = True
-    if not _numba_config.CACHE_DIR:
-        return
-    cache = Path(_numba_config.CACHE_DIR)
+    with _warm_lock:
+        if _warm_checked:
+            return
+        try:
+            if os.environ.get(WARMING_ENV) or os.environ.get(NO_WARMUP_ENV) or not _numba_config.CACHE_DIR:
+                return
+            entries = _fill(Path(_numba_config.CACHE_DIR))
+            if entries:
+                _preload(entries)
+        finally:
+            _warm_checked = True
+
+
+def _fill(cache: Path) -> list | None:
+    """The entry points of a complete cache, filling it first if needed (None: not possible)."""
     try:
         mark = _marker(cache)
-        if mark.exists():
-            return
+        if (entries := _read_entries(mark)) is not None:
+            return entries
         import fcntl
         import subprocess
         import sys
@@ -125,16 +210,16 @@ def ensure_compiled() -> None:
         cache.mkdir(parents=True, exist_ok=True)
         with open(cache / ".warmup.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits for the first to fill it
-            if mark.exists():
-                return
+            if (entries := _read_entries(mark)) is not None:
+                return entries
             env = {**os.environ, WARMING_ENV: "1", "NUMBA_CACHE_DIR": str(cache)}
-            r = subprocess.run([sys.executable, "-m", "vertexflow._warmup"], env=env, capture_output=True,
-                               text=True, timeout=3600)
-            if r.returncode != 0:
+            r = subprocess.run([sys.executable, "-m", "vertexflow._warmup", str(mark)], env=env,
+                               capture_output=True, text=True, timeout=3600)
+            if r.returncode != 0 or (entries := _read_entries(mark)) is None:
                 warnings.warn("vertexflow could not fill its kernel cache in a separate process, so the kernels "
                               "are compiled here; results may differ in the last bits from runs whose kernels "
-                              f"came from the cache:\n{r.stderr[-2000:]}", RuntimeWarning, stacklevel=3)
-                return
-            mark.write_text("complete\n")
+                              f"came from the cache:\n{r.stderr[-2000:]}", RuntimeWarning, stacklevel=4)
+                return None
+            return entries
     except OSError:
-        return  # an unwritable cache: Numba compiles in every process, consistently
+        return None  # an unwritable cache: Numba compiles in every process, consistently

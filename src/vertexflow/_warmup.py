@@ -3,13 +3,15 @@
 Run as ``python -m vertexflow._warmup`` by ``ensure_compiled``, with the cache directory in
 ``NUMBA_CACHE_DIR``. It goes through the same entry points with the same argument types as
 real runs: tiny runs on both geometries through the runner (relaxation, driving, recording,
-snapshots, T1s), a collapse-tension measurement (FIRE and overdamped relaxations) and the
-settling of a snapshot to rest.
+snapshots, T1s), a collapse-tension measurement (FIRE and overdamped relaxations), the
+settling of a snapshot to rest, and tiny quasistatic runs. With a path argument it writes there
+the entry points it called, in order (``_jit.write_entries``): the marker of a complete cache.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -17,6 +19,10 @@ from pathlib import Path
 def main() -> None:
     os.environ.setdefault("VERTEXFLOW_WARMING", "1")  # this process is the one that compiles
     import numpy as np
+
+    from . import _jit
+
+    _jit._recording = True
 
     from .collapse import CollapseTension, NoRestError, settle
     from .minimise import Relaxation
@@ -39,6 +45,12 @@ def main() -> None:
                 settle(state, kappa=0.01, dt=0.01, max_time=1.0, chunk_time=0.5)
             except NoRestError:
                 pass
+        for geometry in ("sphere", "periodic"):  # after the driven runs: they load their kernels first
+            cfg = make_config(geometry=geometry, n_cells=20, driver="quasistatic", delta=0.05, until=0.1,
+                              relax=1.0, dt=0.01, seed=1)
+            run_simulation(cfg, Path(tmp) / f"qs-{geometry}", checkpoint_every=1e9)
+    if len(sys.argv) > 1:
+        _jit.write_entries(Path(sys.argv[1]))
 
 
 if __name__ == "__main__":
