@@ -191,6 +191,39 @@ def cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction, 
 
 
 @kernel
+def velocities_of(X, fo, vslot, kind, params, force, n_chunks):
+    """``kernels.gather_velocities``, on threads when ``n_chunks`` > 1 (the same result)."""
+    if n_chunks > 1:
+        return gather_velocities_threads(X, fo, vslot, kind, params, force)
+    return gather_velocities(X, fo, vslot, kind, params, force)
+
+
+@kernel
+def move_all_by(X, force, X_old, kind, params, h, n_chunks):
+    """``kernels.move_by``, on threads when ``n_chunks`` > 1 (the same result)."""
+    if n_chunks > 1:
+        move_by_threads(X, force, X_old, kind, params, h)
+    else:
+        move_by(X, force, X_old, kind, params, h)
+
+
+@kernel
+def move_step(X, fo, vslot, X_old, kind, params, dt, n_chunks):
+    """``kernels.move_pass``, on threads when ``n_chunks`` > 1 (the same result)."""
+    if n_chunks > 1:
+        return move_pass_threads(X, fo, vslot, X_old, kind, params, dt)
+    return move_pass(X, fo, vslot, X_old, kind, params, dt)
+
+
+@kernel
+def bonds_below(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks):
+    """``kernels.short_bonds``, on threads when ``n_chunks`` > 1 (the same candidates)."""
+    if n_chunks > 1:
+        return short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks)
+    return short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
+
+
+@kernel
 def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, lane_of,
                 batch_of, open_batch, lay, n_chunks):
     """``kernels.build_batches``, on threads when ``n_chunks`` > 1 (the same tables)."""
@@ -289,10 +322,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             return s, STATUS_INVERTED, bad
         # 3-4. velocities and move (X is left unmoved when not finite).
         if adaptive:
-            if n_chunks > 1:
-                u2max = gather_velocities_threads(X, fo, vslot, kind, params, force)
-            else:
-                u2max = gather_velocities(X, fo, vslot, kind, params, force)
+            u2max = velocities_of(X, fo, vslot, kind, params, force, n_chunks)
             if not is_finite(u2max):
                 return s, STATUS_NONFINITE, -1
             m = adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam)
@@ -302,17 +332,11 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             if m > to_record:
                 m = to_record
             h = m * dt
-            if n_chunks > 1:
-                move_by_threads(X, force, X_old, kind, params, h)
-            else:
-                move_by(X, force, X_old, kind, params, h)
+            move_all_by(X, force, X_old, kind, params, h, n_chunks)
         else:
             m = 1
             h = dt
-            if n_chunks > 1:
-                s2 = move_pass_threads(X, fo, vslot, X_old, kind, params, dt)
-            else:
-                s2 = move_pass(X, fo, vslot, X_old, kind, params, dt)
+            s2 = move_step(X, fo, vslot, X_old, kind, params, dt, n_chunks)
             if not is_finite(s2):
                 return s, STATUS_NONFINITE, -1
         # 5-6 of this step, then 1-2 of the next.
@@ -322,11 +346,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                         n_chunks)
         # 7. T1 on the new positions.
         if n_short > 0:
-            if n_chunks > 1:
-                n_cand = short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len,
-                                             n_chunks)
-            else:
-                n_cand = short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
+            n_cand = bonds_below(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks)
             n_touched = 0
             for idx in range(n_cand):
                 b = cand[idx]

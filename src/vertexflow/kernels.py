@@ -151,11 +151,11 @@ def batch_rows(cell_sides, max_sides, order, batches):
         end = s + count[M]
         while s < end:
             cnt = min(BATCH, end - s)
-            batches[nb, 0] = M
-            batches[nb, 1] = cnt
-            batches[nb, 2] = s
-            batches[nb, 3] = base
-            batches[nb, 4] = cnt
+            batches[nb, BT_M] = M
+            batches[nb, BT_N] = cnt
+            batches[nb, BT_FIRST] = s
+            batches[nb, BT_BASE] = base
+            batches[nb, BT_LIVE] = cnt
             base += 3 * M * BATCH
             nb += 1
             s += cnt
@@ -166,10 +166,10 @@ def batch_rows(cell_sides, max_sides, order, batches):
 def batch_corners(cell_vertices, order, batches, b0, b1, gv):
     """Batches ``b0`` to ``b1``: their corners' vertices into ``gv``."""
     for b in range(b0, b1):
-        M = batches[b, 0]
-        cnt = batches[b, 1]
-        s = batches[b, 2]
-        base = batches[b, 3]
+        M = batches[b, BT_M]
+        cnt = batches[b, BT_N]
+        s = batches[b, BT_FIRST]
+        base = batches[b, BT_BASE]
         g0 = base // 3
         for k in range(M):
             for j in range(BATCH):
@@ -805,12 +805,10 @@ def step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, tr
                       bint, bl2):
     """``step_pass`` with the batches cut into ``n_chunks`` contiguous ranges run in parallel
     (``prange``), each with its own scratch. Every batch does the same arithmetic as in the
-    serial pass and writes its own cells and corners; the returns combine by minimum and by an
-    integer sum, which do not depend on the order, so the result is the serial one bit for bit.
+    serial pass, writes its own cells and corners and its own returns (``bint``, ``bl2``), which
+    ``reduce_batches`` combines by minimum and by an integer sum, whatever the order: the
+    result is the serial one bit for bit.
     """
-    bads = np.empty(n_chunks, dtype=np.int64)
-    shorts = np.empty(n_chunks, dtype=np.int64)
-    l2s = np.empty(n_chunks)
     ms = 3 * max_sides * BATCH
     for c in prange(n_chunks):
         b0 = c * n_batches // n_chunks
@@ -820,22 +818,10 @@ def step_pass_threads(X, order, batches, n_batches, gv, ca, cs, fo, polarity, tr
         E = np.empty(ms)
         Lr = np.empty(LR_ROWS * BATCH)
         acc = np.empty(ACC_ROWS * BATCH)
-        bd, ns, l2 = step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, kind,
-                                  params, K, A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w,
-                                  Lr, G, E, acc, bint, bl2)
-        bads[c] = bd
-        shorts[c] = ns
-        l2s[c] = l2
-    bad = -1
-    n_short = 0
-    l2min = np.inf
-    for c in range(n_chunks):
-        if bads[c] >= 0 and (bad < 0 or bads[c] < bad):
-            bad = bads[c]
-        n_short += shorts[c]
-        if l2s[c] < l2min:
-            l2min = l2s[c]
-    return bad, n_short, l2min
+        step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, kind, params, K,
+                     A0, Lam, kappa, v, dt, l2_short, active, corotate, rot, w, Lr, G, E, acc, bint,
+                     bl2)
+    return reduce_batches(bint, bl2, n_batches)
 
 
 @kernel
