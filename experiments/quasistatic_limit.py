@@ -9,8 +9,11 @@
 
 Each size and protocol (the quasistatic driver at each ``delta``, driven runs at each ``v``) is analysed
 on its own by the standard pipeline (``analysis.report.analyze_runs``): steady state by the
-usual rule, ``delta_t`` from the scan for driven runs, none for the quasistatic ones. Writes
-``limit.md`` (the table), ``limit.json`` and ``size_distributions.png``.
+usual rule, ``delta_t`` from the scan for driven runs, none for the quasistatic ones. Then, per
+size and quasistatic ``delta``, how the driven ``<F>`` approach the quasistatic one: the
+Herschel-Bulkley fit ``<F> = F_c + (v/A)^(1/beta)`` with the quasistatic mean as its ``v = 0``
+point (``analysis.FlowCurve``). Writes ``limit.md`` (both tables), ``limit.json`` and
+``size_distributions.png``.
 """
 
 from __future__ import annotations
@@ -84,6 +87,34 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def approach(rows: list[dict]) -> list[dict]:
+    """Per (N, delta): the fit of the driven <F> (two speeds or more) through the quasistatic one."""
+    from vertexflow.analysis import FlowCurve
+
+    out = []
+    for q in (r for r in rows if r["protocol"] == "quasistatic"):
+        driven = [r for r in rows if r["protocol"] == "driven" and r["n_cells"] == q["n_cells"]]
+        if len(driven) < 2:
+            continue
+        pts = [q, *driven]
+        c = FlowCurve([0.0] + [r["param"] for r in driven], [r["F_mean"] for r in pts],
+                      [r["F_err"] for r in pts], q["n_cells"]).run().results
+        out.append(dict(n_cells=q["n_cells"], delta=q["param"], speeds=[r["param"] for r in driven],
+                        beta=c.beta, beta_err=c.beta_err, inv_beta=1 / c.beta, inv_beta_err=c.beta_err / c.beta**2,
+                        F_c=c.F_c[q["n_cells"]], F_c_err=c.F_c_err[q["n_cells"]], chi2=c.chi2, dof=c.dof))
+    return out
+
+
+def approach_table(fits: list[dict]) -> str:
+    lines = ["| N | quasistatic delta | driven speeds | F_c | 1/beta (<F> - F_c ~ v^(1/beta)) | beta | chi2 (dof) |",
+             "|---|---|---|---|---|---|---|"]
+    for f in fits:
+        lines.append(f"| {f['n_cells']} | {f['delta']:g} | {', '.join(f'{v:g}' for v in f['speeds'])} | "
+                     f"{f['F_c']:.4f} ± {f['F_c_err']:.4f} | {f['inv_beta']:.2f} ± {f['inv_beta_err']:.2f} | "
+                     f"{f['beta']:.2f} ± {f['beta_err']:.2f} | {f['chi2']:.2f} ({f['dof']}) |")
+    return "\n".join(lines)
+
+
 def figure(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -121,8 +152,9 @@ def main(argv: list[str]) -> int:
     rows = [r for study in args for r in analyse(Path(study), partial=partial)]
     out = Path(args[0]) / "limit"
     out.mkdir(exist_ok=True)
-    (out / "limit.json").write_text(json.dumps(rows, indent=1))
-    md = table(rows)
+    fits = approach(rows)
+    (out / "limit.json").write_text(json.dumps(dict(protocols=rows, approach=fits), indent=1))
+    md = table(rows) + "\n\n" + approach_table(fits)
     (out / "limit.md").write_text(md + "\n")
     figure(rows, out / "size_distributions.png")
     print(md)

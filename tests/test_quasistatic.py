@@ -332,7 +332,15 @@ def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_
     av = rep.objects["avalanches"]
     assert isinstance(av[(30, 0.0)], QuasistaticAvalanches)
     assert not isinstance(av[(30, 0.004)], QuasistaticAvalanches) and av[(30, 0.004)].results.n_avalanches > 100
-    assert sorted(rep.tables["flow_points"].v) == [0.0, 0.004, 0.016]
+    fp = rep.tables["flow_points"]
+    assert sorted(fp.v) == [0.0, 0.004, 0.016]
+    # The flow curve through the limit: the quasistatic mean is the v = 0 point, so F_c is
+    # measured; with two driven speeds the fit has no freedom left and passes through all three.
+    got = {r["name"]: r for r in rep.exponents_rows}
+    assert "beta_qs" in got and got["beta_qs"]["notes"] == "dof 0"
+    f_qs = float(fp.F_mean[fp.v == 0].iloc[0])
+    assert rep.get("F_c_qs(N=30)")[0] == pytest.approx(f_qs, abs=1e-9)
+    assert "flow_curve_qs" in rep.figures
 
 
 def _stalled_state():

@@ -489,6 +489,8 @@ CAPTIONS = {
                         "largest runs, brought to rest at v = 0 and then held with their tractions frozen; "
                         "one colour per snapshot, the line the pooled power-law fit.",
     "flow_curve": "Flow curves v against <F> with the Herschel-Bulkley fits per N.",
+    "flow_curve_qs": "The Herschel-Bulkley fit through the quasistatic limit: each size's quasistatic steady "
+                     "<F> taken as F_c(N), and v against <F> - F_c of the driven runs.",
     "relations": "The scaling relations, both sides with their uncertainties.",
 }
 

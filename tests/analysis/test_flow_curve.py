@@ -80,3 +80,34 @@ def test_two_sizes_no_finite_size_fit_and_plots():
     three = FlowCurve(v, F, e, n).run()
     assert np.isfinite(three.results.nu)  # three sizes: exactly determined
     three.plot_fss()
+
+
+def test_a_quasistatic_point_at_v_0_measures_f_c_and_the_approach_gives_beta():
+    # One size, three slow speeds and the quasistatic limit, as the N = 200 experiment has
+    # (docs/quasistatic.md): <F> = F_c + (v/A)^(1/beta) with beta = 1.2, errors of 1 %.
+    beta, A, fc = 1.2, 1.0, 0.12
+    v = np.array([0.0, 3e-4, 1e-3, 3e-3])
+    pulls, errs = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        F = fc + (v / A) ** (1 / beta)
+        e = np.full(4, 0.1 * (1e-3 / A) ** (1 / beta))
+        F = F + e * rng.standard_normal(4)
+        r = FlowCurve(v, F, e, 200).run().results
+        assert r.dof == 1
+        pulls.append((r.beta - beta) / r.beta_err)
+        # The v = 0 point pins F_c to itself within its error, and the fit cannot do better.
+        assert abs(r.F_c[200] - F[0]) < 3 * e[0]
+        errs.append(r.F_c_err[200] / e[0])
+    pulls = np.abs(pulls)
+    assert np.sum(pulls < 2) >= 34, pulls
+    assert 0.5 < np.median(errs) <= 1.0 + 1e-9
+    # Without the quasistatic point three speeds leave F_c, A and beta no freedom to test.
+    no_qs = FlowCurve(v[1:], F[1:], e[1:], 200).run().results
+    assert no_qs.dof == 0
+    with pytest.raises(ValueError, match="at least one driven speed"):
+        FlowCurve([0.0], [0.1], [0.01], 200)
+    with pytest.raises(ValueError, match="v must be >= 0"):
+        FlowCurve([-1e-3, 1e-3], [0.1, 0.2], [0.01, 0.01], 200)
+    ax = FlowCurve(v, F, e, 200).run().plot()
+    assert len(ax.lines) >= 1

@@ -80,10 +80,15 @@ class FlowCurve(AnalysisBase):
     ``beta`` is optimised (grid + bounded Brent). ``F`` is centred on its mean before the
     solve, so float64 values that differ by ~1e-8 on ~0.1 keep their digits.
 
+    A point at ``v = 0`` is the quasistatic limit of its size (``vertexflow.quasistatic``: the
+    steady mean of a quasistatic run): the model gives ``<F> = F_c(N)`` there, so it measures
+    ``F_c(N)`` directly, and the driven points of that size then fix how ``<F>`` approaches it,
+    ``<F> - F_c ~ v^(1/beta)``.
+
     Parameters
     ----------
     v : array, shape (m,)
-        Driving speeds (> 0), one per (N, v) point.
+        Driving speeds (>= 0; 0 for a quasistatic point), one per (N, v) point.
     F_mean, F_err : array, shape (m,)
         Steady-state mean traction and its standard error (force units).
     n_cells : array, shape (m,) or int
@@ -118,8 +123,9 @@ class FlowCurve(AnalysisBase):
         self.N = np.broadcast_to(np.asarray(n_cells), self.v.shape).astype(int)
         if not (self.v.shape == self.F.shape == self.F_err.shape):
             raise ValueError("v, F_mean and F_err must have the same shape")
-        if np.any(self.v <= 0) or np.any(self.F_err <= 0):
-            raise ValueError("v and F_err must be positive")
+        if np.any(self.v < 0) or not np.any(self.v > 0) or np.any(self.F_err <= 0):
+            raise ValueError("v must be >= 0 (0: a quasistatic point) with at least one driven speed, "
+                             "and F_err positive")
         self.beta_fixed = beta
         if errors not in ("covariance", "bootstrap"):
             raise ValueError("errors must be 'covariance' or 'bootstrap'")
@@ -173,7 +179,9 @@ class FlowCurve(AnalysisBase):
         vb = self.v**e
         J = self._design(beta)
         if not r.beta_fixed:
-            J = np.column_stack([J, -B * vb * np.log(self.v) / beta**2])
+            driven = self.v > 0
+            log_v = np.log(np.where(driven, self.v, 1.0))  # v^e log v -> 0 at v = 0
+            J = np.column_stack([J, -B * vb * np.where(driven, log_v, 0.0) / beta**2])
         cov = _cov_from_jac(J / self.F_err[:, None])
         if self.errors == "bootstrap":
             rng = as_rng(self.seed)
@@ -272,10 +280,10 @@ class FlowCurve(AnalysisBase):
         ax = get_axis(ax)
         r = self.results
         for n in self.sizes:
-            m = self.N == n
+            m = (self.N == n) & (self.v > 0)  # a quasistatic point sits at F - F_c ~ 0, v = 0
             x = self.F[m] - r.F_c[int(n)]
             ax.errorbar(x, self.v[m], xerr=self.F_err[m], fmt="o", ms=4, label=f"N={int(n)}")
-        xs = self.F - np.array([r.F_c[int(n)] for n in self.N])
+        xs = (self.F - np.array([r.F_c[int(n)] for n in self.N]))[self.v > 0]
         xs = xs[xs > 0]
         if len(xs) and np.isfinite(r.A):
             g = np.geomspace(xs.min(), xs.max(), 50)

@@ -176,6 +176,37 @@ def _mean_loading_figure(rep: Report, runs: Sequence[RunData]) -> None:
     rep.figures["mean_loading"] = fig
 
 
+def _flow_curve_through_the_limit(rep: Report, flow_all: pd.DataFrame, opt) -> None:
+    """The Herschel-Bulkley fit with each size's quasistatic mean as its ``v = 0`` point
+    (``F_c(N)`` measured, not extrapolated), for the sizes that have one and at least two
+    driven speeds: ``beta_qs``, and ``F_c_qs(N)``, from how ``<F>`` approaches the limit."""
+    from .flow_curve import FlowCurve
+
+    if flow_all.empty or not (flow_all.v == 0).any():
+        return
+    driven = flow_all[flow_all.v > 0].groupby("n_cells").v.nunique()
+    sizes = [n for n in flow_all.n_cells[flow_all.v == 0].unique() if driven.get(n, 0) >= 2]
+    pts = flow_all[flow_all.n_cells.isin(sizes)].reset_index(drop=True)
+    if not sizes or not np.all(pts.F_err > 0):
+        rep.skipped["flow_curve_qs"] = "needs a quasistatic point and two or more v at one N (with errors)"
+        return
+    try:
+        fq = FlowCurve(pts.v, pts.F_mean, pts.F_err, pts.n_cells, d=opt.d, seed=opt.seed).run()
+    except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as e:
+        rep.skipped["flow_curve_qs"] = str(e)
+        return
+    c = fq.results
+    rep.add("beta_qs", c.beta, c.beta_err, "Herschel-Bulkley through the quasistatic F_c, covariance", len(pts),
+            f"dof {c.dof}")
+    for n, val in c.F_c.items():
+        rep.add(f"F_c_qs(N={n})", val, c.F_c_err[n], "Herschel-Bulkley through the quasistatic F_c", None)
+    rep.objects["flow_curve_qs"] = fq
+    fig, ax = _fig()
+    fq.plot(ax)
+    ax.set_title("through the quasistatic limit", fontsize=8)
+    rep.figures["flow_curve_qs"] = fig
+
+
 def block_mean(x: np.ndarray, n_blocks: int = 10) -> tuple[float, float]:
     """Mean of ``x`` (n,) and its standard error from ``n_blocks`` contiguous block means."""
     x = np.asarray(x, np.float64)
@@ -541,6 +572,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             rep.skipped["flow_curve"] = str(e)
     else:
         rep.skipped["flow_curve"] = "needs three or more v at one N (with errors)"
+    _flow_curve_through_the_limit(rep, flow_all, opt)
     _mean_loading_figure(rep, runs)
 
     # ---- scaling relations ----------------------------------------------------------
