@@ -32,8 +32,9 @@ def test_controller_bounds():
     dt, lt1, lam = 0.01, 0.002, 0.1
     # At rest only the cap and the shortest bond's stiffness bound count.
     assert dyn.adaptive_moves(0.0, 1.0, dt, CAP, lt1, lam) == 9
-    assert dyn.adaptive_moves(0.0, 0.01 ** 2, dt, CAP, lt1, lam) == 5  # 0.01 / (2 * 0.1)
-    # A bond at the threshold gives the fixed safe bound l_T1 / (2 Lambda) = dt: one step.
+    assert dyn.STIFF_SHARE == 0.7
+    assert dyn.adaptive_moves(0.0, 0.01 ** 2, dt, CAP, lt1, lam) == 7  # 0.7 * 0.01 / 0.1
+    # A bond at the threshold allows 1.4 dt: one step.
     assert dyn.adaptive_moves(0.0, lt1 ** 2, dt, CAP, lt1, lam) == 1
     # Speeds: 2 u h <= l_T1, whatever the bonds.
     u = 0.03
@@ -45,7 +46,52 @@ def test_controller_bounds():
             h = dyn.adaptive_moves(u2, l_min ** 2, dt, CAP, lt1, lam) * dt
             if h > dt:
                 assert 2 * np.sqrt(u2) * h <= lt1 * (1 + 1e-9)
-                assert h <= l_min / (2 * lam) * (1 + 1e-9) and h <= CAP
+                assert h <= dyn.STIFF_SHARE * l_min / lam * (1 + 1e-9) and h <= CAP
+
+
+def test_the_stiffest_mode_is_the_shortest_bonds_turn_and_the_steps_stay_stable_on_it(relaxed):
+    # The controller's stiffness bound rests on this: the largest eigenvalue of the Hessian of W
+    # is the turning mode of the shortest bond, 2 Lambda / l_min (power iteration on finite
+    # differences of the gradient, tangent to the sphere), so a step of STIFF_SHARE l_min /
+    # Lambda is within the explicit stability limit 2 / lambda_max with room to spare.
+    from vertexflow.energy import energy_gradient_kernel
+
+    # One bond of the relaxed tissue shortened to 0.005 about its middle, as a bond in the
+    # pseudo-gap is (the Hessian does not need a state at rest). Measured in a flowing N = 200
+    # tissue at v = 2e-4 over 40 states: lambda_max (0.975 to 1.07) 2 Lambda / l_min.
+    t = relaxed.copy()
+    g = t.geometry
+    b = int(np.argmin(t.bond_lengths()))
+    i, j = t.bonds[b]
+    mid, e = 0.5 * (t.vertices[i] + t.vertices[j]), t.vertices[j] - t.vertices[i]
+    e /= np.linalg.norm(e)
+    X = t.vertices.copy()
+    X[i], X[j] = mid - 0.0025 * e, mid + 0.0025 * e
+    X = g.put_back(X)
+    l_min = float(np.linalg.norm(X[j] - X[i]))
+    assert l_min == pytest.approx(0.005, rel=1e-3)
+
+    def grad(Y):
+        out = np.zeros_like(Y)
+        energy_gradient_kernel(Y, t.cell_vertices, t.cell_sides, g.kind, g.params, t.K, t.A0, t.Lambda, out,
+                               np.zeros((t.n_cells, 3)), np.zeros(t.n_cells),
+                               np.zeros((4, t.cell_vertices.shape[1], 3)))
+        return out
+
+    n = X / np.linalg.norm(X, axis=1, keepdims=True)
+
+    def tangent(w):
+        return w - (w * n).sum(1)[:, None] * n
+
+    w = tangent(np.random.default_rng(0).normal(size=X.shape))
+    w /= np.linalg.norm(w)
+    for _ in range(300):
+        Hw = tangent((grad(X + 1e-7 * w) - grad(X - 1e-7 * w)) / 2e-7)
+        lam_max = float((w * Hw).sum())
+        w = Hw / np.linalg.norm(Hw)
+    assert lam_max == pytest.approx(2 * t.Lambda / l_min, rel=0.1)  # 0.969
+    h = dyn.STIFF_SHARE * l_min / t.Lambda
+    assert abs(1 - lam_max * h) <= 0.6  # the mode decays by at least 40 % per step
 
 
 def test_config_options_and_errors():

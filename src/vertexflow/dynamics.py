@@ -143,6 +143,12 @@ def record_sample(step, X, cell_vertices, cell_sides, bonds, polarity, traction,
             bl_prev[b] = lengths[b]
 
 
+#: Share of the explicit stability limit ``l_min / Lambda`` of the shortest bond's turning mode
+#: that an adaptive step may take (``adaptive_moves``). 0.5 until 0.10 (the mode killed in one
+#: step); 0.7 keeps it decaying by half or more per step with the measured stiffness.
+STIFF_SHARE = 0.7
+
+
 @kernel
 def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
     """How many base steps ``dt`` the next adaptive step spans (at least 1).
@@ -151,10 +157,13 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
     largest vertex speed and ``l_min`` the shortest bond of the current state:
 
     * ``h <= dt_cap``: the area modes (``config.adaptive_dt_cap``);
-    * ``h <= max(l_min, l_T1) / (2 Lambda)``: a bond of length ``l`` has a transverse mode of
-      stiffness about ``Lambda / l`` (the line tension over the bond), so explicit steps stay
-      below half its stability limit; at ``l = l_T1`` this is the fixed bound
-      ``dt <= l_T1 / (2 Lambda)``;
+    * ``h <= STIFF_SHARE max(l_min, l_T1) / Lambda``: a bond of length ``l`` turns about its
+      middle in a mode of stiffness ``2 Lambda / l`` (its line tension over its length), the
+      stiffest of the network (measured in a flowing N = 200 tissue: the largest eigenvalue
+      of the Hessian of ``W`` is ``(0.975 to 1.07) 2 Lambda / l_min`` wherever this bound is
+      the one that binds, ``l_min < 0.013`` at the defaults), and an explicit step is stable
+      below ``h = 2 / lambda``, about ``l_min / Lambda``; ``STIFF_SHARE = 0.7`` stays within
+      three quarters of that limit (the mode shrinks by ``|1 - lambda h| <= 0.5`` per step);
     * ``2 u h <= l_T1``: an explicit step moves every vertex by exactly ``u_m h``, so no bond
       closes by more than ``l_T1`` in one step and a collapsing bond lands in the T1 window
       instead of stepping through zero length (the argument of the fixed bound, with the
@@ -166,8 +175,8 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
     h = dt_cap
     l_min = np.sqrt(l2min)
     lb = l_min if l_min > l_T1 else l_T1
-    if Lam > 0.0 and lb / (2.0 * Lam) < h:
-        h = lb / (2.0 * Lam)
+    if Lam > 0.0 and STIFF_SHARE * lb / Lam < h:
+        h = STIFF_SHARE * lb / Lam
     if u2max > 0.0:
         hb = l_T1 / (2.0 * np.sqrt(u2max))
         if hb < h:
