@@ -114,3 +114,25 @@ def test_the_area_is_continuous_where_a_centroid_triangle_turns_edge_on_on_the_s
     for k in (W, area):
         assert fine[k] < 0.2 * coarse[k], k
     assert np.all(fine[grad] < 0.2 * coarse[grad] + 1e-12)
+
+
+def test_the_blend_weight_is_odd_and_twice_continuously_differentiable():
+    # h(s) replaces sign(s) for |s| < TILT. Its stiffness (h'') must not jump at the edge of
+    # the blend: the cubic of 0.9 jumped there from -3/TILT^2 to 0, and a small triangle sitting
+    # at s = 0.249 held relaxations in an oscillation no step size damped.
+    from vertexflow.geometry import TILT, tilt_weight
+
+    s = np.linspace(-1.5 * TILT, 1.5 * TILT, 3001)
+    h = np.array([tilt_weight(x)[0] for x in s])
+    hp = np.array([tilt_weight(x)[1] for x in s])
+    np.testing.assert_allclose(h, -h[::-1], atol=1e-15)
+    np.testing.assert_array_equal(h[np.abs(s) >= TILT], np.sign(s[np.abs(s) >= TILT]))
+    ds = s[1] - s[0]
+    np.testing.assert_allclose(np.gradient(h, ds)[1:-1], hp[1:-1], atol=2e-3 * hp.max())
+    for edge in (-TILT, TILT):  # h, h', h'' continuous across the edge
+        e = 1e-6
+        assert abs(tilt_weight(edge - e)[0] - tilt_weight(edge + e)[0]) < 1e-9
+        assert abs(tilt_weight(edge - e)[1] - tilt_weight(edge + e)[1]) < 1e-6
+        hpp_in = (tilt_weight(np.sign(edge) * (TILT - e))[1] - tilt_weight(np.sign(edge) * (TILT - 2 * e))[1]) / e
+        assert abs(hpp_in) < 0.01, hpp_in  # h'' -> 0 from inside, as it is outside (the cubic: 48)
+    assert np.all(hp >= 0) and hp.max() == pytest.approx(1.875 / TILT)

@@ -169,7 +169,10 @@ def _reference_run(t, n_steps, dt, kappa, v, l_T1, t1_ratio, active, rot=1.0):
 
 @pytest.mark.parametrize("active", [True, False], ids=["active", "relax"])
 def test_short_run_matches_reference_loop(active):
-    t = sphere_tissue(200, seed=1)
+    # Seed 3: in seed 1's relaxation a tiny centroid triangle chatters across edge-on, and each
+    # pass through the area's blend multiplies the (summation-order) rounding difference of the
+    # two paths tenfold, to 2e-10 by step 36 and different T1s later.
+    t = sphere_tissue(200, seed=3)
     t.traction[:] = 0.05
     kw = dict(dt=0.01, kappa=0.01, v=0.01, l_T1=0.04, t1_ratio=1.25)
     ref, ref_events = _reference_run(t, 150, active=active, **kw)

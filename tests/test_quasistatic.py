@@ -343,48 +343,43 @@ def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_
     assert "flow_curve_qs" in rep.figures
 
 
-def _stalled_state():
-    """The state before the first of the 30 load steps that stalled without a T1 in the N = 100,
-    delta = 0.02 run of docs/quasistatic.md ("the stall without T1s": seed 1, D = 36.62)."""
+def _stored_state(name):
     from pathlib import Path
 
     from vertexflow.geometry import geometry_from_config
 
-    state = dict(np.load(Path(__file__).parent / "data" / "qs_stall_n100.npz"))
+    state = dict(np.load(Path(__file__).parent / "data" / name))
     return Simulation.from_state(state, geometry_from_config("sphere", 100))
 
 
-@pytest.mark.parametrize("patience", [10, 0], ids=["patience", "growth-only"])
-def test_a_saturated_oscillation_is_backed_off_too(monkeypatch, patience):
-    # The eighth of the 40 load steps from the stalled state: on growth alone the cap halves
-    # once and the residual then stays flat at 3.5e-3 with steps of 0.028; with no new low for
-    # ten stretches the cap halves again and the load step rests in about 110 time units.
-    from pathlib import Path
+# Three load steps of N = 100 runs that did not come to rest: in each, a small centroid
+# triangle sat at the edge of the area's blend (s = 0.249 against TILT = 0.25), where the
+# cubic blend of 0.9 had a jump in the stiffness, and held the relaxation in a step-to-step
+# oscillation with no T1 (docs/quasistatic.md). With the C2 blend of 0.10 (geometry.tilt_weight)
+# each rests, whatever the back-off rule: the back-off and its patience only shortened some.
+#   qs_stall_n100: seed 1, delta = 0.02, D = 36.62 (0.7.0); force near 2e-3 for 1500 time units.
+#   qs_saturated_n100: the eighth of 40 load steps from it; flat at 3.5e-3 on growth alone.
+#   qs_blend_kink_n100: seed 1, delta = 0.04, D = 48.40 (0.10.0 before the C2 blend): an
+#   avalanche of 11 T1s cut at 5061 time units, then ten load steps with no T1 at 1e-2 to 3e-2.
 
+@pytest.mark.parametrize("rule", ["back-off", "growth-only", "none"])
+def test_the_stored_stalls_come_to_rest_whatever_the_back_off(monkeypatch, rule):
     from vertexflow import quasistatic
-    from vertexflow.geometry import geometry_from_config
 
-    monkeypatch.setattr(quasistatic, "BACKOFF_PATIENCE", patience)
-    state = dict(np.load(Path(__file__).parent / "data" / "qs_saturated_n100.npz"))
-    sim = Simulation.from_state(state, geometry_from_config("sphere", 100))
-    step = QuasistaticDriver(sim, delta=0.02, tol=1e-5, max_relax_time=1500.0).load()
-    assert step.n_t1 == 0
-    if patience:
-        assert step.converged and step.relax_time < 500.0, step
-    else:
-        assert not step.converged and step.residual > 1e-3
+    if rule == "growth-only":
+        monkeypatch.setattr(quasistatic, "BACKOFF_PATIENCE", 0)
+    back_off = rule != "none"
+    step = QuasistaticDriver(_stored_state("qs_stall_n100.npz"), delta=0.02, tol=2e-6, max_relax_time=1500.0,
+                             back_off=back_off).load()
+    assert step.n_t1 == 0 and step.converged and step.relax_time < 1000.0, step
+    step = QuasistaticDriver(_stored_state("qs_saturated_n100.npz"), delta=0.02, tol=1e-5, max_relax_time=1500.0,
+                             back_off=back_off).load()
+    assert step.n_t1 == 0 and step.converged and step.relax_time < 1000.0, step
 
 
-@pytest.mark.parametrize("back_off", [True, False], ids=["back-off", "none"])
-def test_an_adaptive_step_above_a_stiff_modes_limit_is_backed_off(back_off):
-    sim = _stalled_state()
-    drv = QuasistaticDriver(sim, delta=0.02, tol=2e-6, max_relax_time=1500.0, back_off=back_off)
-    step = drv.load()
-    assert step.n_t1 == 0
-    if back_off:
-        # Measured: rest in 290 time units at fixed steps of 0.02.
-        assert step.converged and step.relax_time < 1000.0, step
-        assert step.residual < 2e-6
-    else:
-        # Without it, the adaptive steps (up to 0.068) keep one vertex's force near 2e-3.
-        assert not step.converged and step.residual > 1e-4, step
+def test_the_avalanche_held_at_the_blends_edge_comes_to_rest():
+    drv = QuasistaticDriver(_stored_state("qs_blend_kink_n100.npz"), delta=0.04, tol=4e-6, max_relax_time=2000.0)
+    first = drv.load()
+    assert first.n_t1 == 11 and first.converged and first.relax_time < 1500.0, first
+    second = drv.load()  # with the cubic blend: no T1, not at rest after 5000 time units
+    assert second.n_t1 == 0 and second.converged and second.relax_time < 1000.0, second

@@ -61,7 +61,14 @@ def tilt_weight(s):
     ``s = c.n / |c|`` is its orientation about the cell normal. ``h = sign(s)`` (MODEL.md's
     area, with inverted triangles counted negatively) whenever ``|s| >= TILT`` (the triangle
     is more than 14 degrees from edge-on); in between,
-    ``h = (3 x - x^3) / 2`` with ``x = s / TILT``, odd, with ``h`` and ``dh/ds`` continuous.
+    ``h = (15 x - 10 x^3 + 3 x^5) / 8`` with ``x = s / TILT``: odd, with ``h``, ``dh/ds`` and
+    ``d2h/ds2`` continuous. Until 0.10 it was ``(3 x - x^3) / 2``, whose second derivative
+    jumps from ``-3 / TILT^2`` to 0 at ``|s| = TILT``: the force was continuous but its
+    stiffness was not, and a small triangle (``|c|`` = 0.01 to 0.04) sitting at the edge of the
+    blend (``s = 0.249``) held relaxations at ``v = 0`` in a step-to-step oscillation that no
+    step size damped (measured: three stalls of the quasistatic driver, each with no T1, the
+    largest force 2e-3 to 3e-2 for thousands of time units; with this blend each comes to rest
+    in a few hundred). See docs/model.md.
     On a flat sheet ``s`` is always +-1. On the sphere a triangle can pass through
     ``c.n = 0`` with ``|c|`` still finite (edge-on to the tangent plane, the curvature sag of a
     concave cell): there ``sign(s) |c|`` jumps by ``2 |c|``, and the force with it. At ``v = 0``
@@ -70,7 +77,8 @@ def tilt_weight(s):
     """
     x = s * (1.0 / TILT)
     x = min(max(x, -1.0), 1.0)
-    return 0.5 * x * (3.0 - x * x), (1.5 / TILT) * (1.0 - x * x)
+    x2 = x * x
+    return 0.125 * x * (15.0 - x2 * (10.0 - 3.0 * x2)), (1.875 / TILT) * (1.0 - x2) * (1.0 - x2)
 
 
 @kernel
@@ -231,7 +239,8 @@ def _polygon_area(y: np.ndarray, n: np.ndarray) -> float:
     r = np.linalg.norm(c, axis=1)
     s = np.divide(c @ n, r, out=np.zeros_like(r), where=r > 0)
     sg = np.clip(s / TILT, -1.0, 1.0)
-    return 0.5 * float(np.sum(0.5 * sg * (3.0 - sg * sg) * r))
+    h = 0.125 * sg * (15.0 - sg * sg * (10.0 - 3.0 * sg * sg))  # tilt_weight's h, for arrays
+    return 0.5 * float(np.sum(h * r))
 
 
 def geometry_from_config(name: str, n_cells: int, A0: float = 1.0):
