@@ -461,7 +461,7 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
         lines += ["### Figures", ""]
         for p in s["figures"]:
             rel = p.relative_to(out)
-            lines += [f"![{p.stem}]({rel.as_posix()})", "", f"*{CAPTIONS.get(p.stem, p.stem)}*", ""]
+            lines += [f"![{p.stem}]({rel.as_posix()})", "", f"*{CAPTIONS.get(p.stem) or OPTIONAL_CAPTIONS.get(p.stem, p.stem)}*", ""]
         lines += ["### Choices", "", "```json", json.dumps(rep.choices, indent=1, default=str)[:6000], "```", ""]
     if meta.get("movie"):
         mv = meta["movie"]
@@ -489,9 +489,12 @@ CAPTIONS = {
                         "largest runs, brought to rest at v = 0 and then held with their tractions frozen; "
                         "one colour per snapshot, the line the pooled power-law fit.",
     "flow_curve": "Flow curves v against <F> with the Herschel-Bulkley fits per N.",
+    "relations": "The scaling relations, both sides with their uncertainties.",
+}
+#: Captions of the figures that only some studies have (quasistatic runs among them).
+OPTIONAL_CAPTIONS = {
     "flow_curve_qs": "The Herschel-Bulkley fit through the quasistatic limit: each size's quasistatic steady "
                      "<F> taken as F_c(N), and v against <F> - F_c of the driven runs.",
-    "relations": "The scaling relations, both sides with their uncertainties.",
 }
 
 
