@@ -178,3 +178,30 @@ def test_stricter_types_and_the_spring_bound():
         with pytest.raises(ConfigError, match=words):
             vf.make_config(**bad)
     assert vf.make_config(kappa=100.0, dt=0.03, l_T1=0.04).dt == 0.03
+
+
+@pytest.mark.parametrize("complete", [0, 1])
+def test_a_snapshot_append_cut_by_a_kill_is_dropped_on_reading(tmp_path, complete):
+    # kill -9 while a snapshot is appended leaves its arrays with different lengths (measured in
+    # the kill -9 test: cell_sides one row ahead of the others). The rows that status.toml
+    # records as complete are read; a group with none complete (the first append cut) is empty.
+    import tomli_w
+    import tomllib
+    import zarr
+
+    out = tmp_path / "x"
+    run_simulation(vf.make_config(**SMALL, snapshot_every=0.5), out)
+    before = vf.open_run(out)
+    assert before.n_snapshots >= 2
+    first = before.state(0)
+    arr = zarr.open_group(str(out / "run.zarr"), mode="r+", path="snapshots")["cell_sides"]
+    arr.resize((arr.shape[0] + 1,) + arr.shape[1:])  # one array a row ahead: a cut append
+    status = tomllib.loads((out / "status.toml").read_text())
+    status["status"]["rows"]["snapshots"] = complete
+    (out / "status.toml").write_text(tomli_w.dumps(status))
+    run = vf.open_run(out)
+    assert run.n_snapshots == complete
+    if complete:
+        np.testing.assert_array_equal(run.state(0).cell_sides, first.cell_sides)
+        np.testing.assert_array_equal(run.state(0).vertices, first.vertices)
+        vf.validate(run.state(0))

@@ -438,7 +438,9 @@ def _read_group(store: Path, group: str, rows: int | None = None):
     except Exception as err:  # zarr raises several types for a damaged store
         if "not found" in str(err).lower() or "nothing found" in str(err).lower():
             return None
-        if rows and "conflicting sizes" in str(err):
+        if rows is not None and "conflicting sizes" in str(err):
+            if rows == 0:  # killed while appending the group's first complete row: none of it counts
+                return None
             partial = _read_rows(store, group, rows)
             if partial is not None:
                 return partial
