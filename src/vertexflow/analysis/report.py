@@ -176,6 +176,10 @@ def _mean_loading_figure(rep: Report, runs: Sequence[RunData]) -> None:
     rep.figures["mean_loading"] = fig
 
 
+#: What a fit of the analysis may raise on data it cannot fit: the quantity is then skipped.
+FIT_ERRORS = (ValueError, np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError)
+
+
 def _flow_curve_through_the_limit(rep: Report, flow_all: pd.DataFrame, opt) -> None:
     """The Herschel-Bulkley fit with each size's quasistatic mean as its ``v = 0`` point
     (``F_c(N)`` measured, not extrapolated), for the sizes that have one and at least two
@@ -192,7 +196,7 @@ def _flow_curve_through_the_limit(rep: Report, flow_all: pd.DataFrame, opt) -> N
         return
     try:
         fq = FlowCurve(pts.v, pts.F_mean, pts.F_err, pts.n_cells, d=opt.d, seed=opt.seed).run()
-    except (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError) as e:
+    except FIT_ERRORS as e:
         rep.skipped["flow_curve_qs"] = str(e)
         return
     c = fq.results
@@ -319,7 +323,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         raise ValueError("no runs to analyse")
     rep = Report()
     rep.choices["options"] = asdict(opt)
-    caught = (ValueError, np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError)
+    caught = FIT_ERRORS
 
     # ---- steady state -------------------------------------------------------------
     steady = []
