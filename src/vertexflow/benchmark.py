@@ -161,3 +161,49 @@ def bench_protocol(n_cells: int = 200, v: float = 2e-4, until: float = 2.0, seed
     for r in rows:
         r["speedup"] = rows[0]["core_s"] / r["core_s"]
     return rows
+
+
+def bench_renumber(n_cells: int = 12800, v: float = 0.05, until: float = 8.0, seed: int = 1,
+                   steps: int | None = None, repeats: int = 2) -> list[dict]:
+    """What renumbering in memory wins back once a flow has scrambled a tissue's Z-order.
+
+    The benchmark's tissue (``bench``: random Voronoi sphere built in Z-order, ``dt = 0.005``,
+    ``l_T1 = 0.04``) is driven at ``v`` to ``v t = until`` without renumbering; from that same
+    state the step is then timed in the order the flow left, and renumbered afresh
+    (``mesh.Numbering``), alternated ``repeats`` times. Returns one dict per order:
+    ``order`` ('as flowed' or 'renumbered'), ``n_cells``, ``until``, ``n_t1`` (T1s of the
+    flow), ``bond_gap`` (mean index gap between the two cells of a bond: a measure of order),
+    ``ns_per_cell_step`` (best CPU time of the stepping thread) and ``speedup`` (as flowed
+    over this one).
+    """
+    from .mesh import Numbering
+
+    tissue = sphere_tissue(n_cells, seed)
+    flow = Simulation(tissue, kappa=0.01, v=v, dt=BENCH_DT, l_T1=BENCH_LT1, record_stride=100, renumber_every=0)
+    flow.advance(int(round(until / v / BENCH_DT)))
+    state = flow.get_state()
+    n_steps = int(steps) if steps is not None else max(50, _steps_for(n_cells))
+    sims = {}
+    for order in ("as flowed", "renumbered"):
+        sim = Simulation.from_state(state, tissue.geometry)
+        sim.renumber_every = 0
+        if order == "renumbered":
+            sim.numbering = Numbering.for_tissue(sim.tissue)
+        sim.advance(min(n_steps, 200))  # warm caches; the renumbered copy is made here
+        sims[order] = (sim, np.inf)
+    for _ in range(repeats):
+        for order, (sim, best) in sims.items():
+            t0 = time.thread_time()
+            sim.advance(n_steps)
+            sims[order] = (sim, min(best, time.thread_time() - t0))
+    rows = []
+    for order, (sim, best) in sims.items():
+        t = sim._working()[0]
+        cells = np.sort(t.vertex_cells[t.bonds[:, 0]], axis=1)
+        other = np.sort(t.vertex_cells[t.bonds[:, 1]], axis=1)
+        gap = [abs(int(a) - int(b)) for ra, rb in zip(cells, other) for a, b in [sorted(set(ra) & set(rb))[:2]]]
+        rows.append(dict(order=order, n_cells=int(n_cells), until=until, n_t1=int(flow.counters[dyn.C_T1]),
+                         bond_gap=float(np.mean(gap)), ns_per_cell_step=best / n_steps * 1e9 / n_cells))
+    for r in rows:
+        r["speedup"] = rows[0]["ns_per_cell_step"] / r["ns_per_cell_step"]
+    return rows

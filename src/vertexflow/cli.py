@@ -311,6 +311,8 @@ def bench(
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
     protocol_cells: int = typer.Option(200, "--protocol-cells", help="Cells of the --protocol run."),
     protocol_until: float = typer.Option(2.0, "--protocol-until", help="v t the --protocol run is driven to."),
+    renumber: str = typer.Option("", "--renumber", help="Comma-separated numbers of cells: drive each to v t = 8 "
+                                 "at v = 0.05, then time the step in the order the flow left and renumbered afresh."),
 ):
     """Microseconds per active step and steps per second on one core, JIT warm-up apart."""
     from rich.table import Table
@@ -335,6 +337,12 @@ def bench(
         _fail(f"--threads: every count must be between 1 and {cores} (the cores available), got {threads!r}")
     if protocol and not (protocol_cells >= 16 and 0 < protocol_until <= 100):
         _fail("--protocol-cells must be at least 16 and --protocol-until in (0, 100]")
+    try:
+        rn = [int(x) for x in renumber.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"--renumber must be comma-separated integers, got {renumber!r}")
+    if any(n < 100 for n in rn):
+        _fail(f"--renumber: every number of cells must be at least 100, got {renumber!r}")
     rows = run_bench(sizes=tuple(ns), threads=tuple(ks)) if ns else []
     table = Table(title="active step, sphere (serial: CPU time of the stepping thread; threaded: wall time)")
     for col in ("N", "threads", "µs/step", "ns/cell/step", "steps/s", "wall µs/step", "speed-up"):
@@ -356,6 +364,18 @@ def bench(
         for r in prow:
             t.add_row(r["mode"], f"{r['core_s']:.2f}", str(r["steps"]), str(r["moves"]), str(r["n_t1"]),
                       f"{r['F_end']:.5f}", f"{r['speedup']:.2f}")
+        Console().print(t)
+    if rn:
+        from .benchmark import bench_renumber
+
+        t = Table(title="after a flow to v t = 8 at v = 0.05: the step in the order the flow left, and renumbered "
+                        "(serial, CPU time)")
+        for col in ("N", "order", "T1s of the flow", "bond index gap", "ns/cell/step", "speed-up"):
+            t.add_column(col, justify="right")
+        for n in rn:
+            for r in bench_renumber(n_cells=n):
+                t.add_row(str(n), r["order"], str(r["n_t1"]), f"{r['bond_gap']:.0f}", f"{r['ns_per_cell_step']:.1f}",
+                          f"{r['speedup']:.3f}")
         Console().print(t)
 
 

@@ -15,6 +15,7 @@ On the sphere ``V = 2(N-2)`` and ``E = 3(N-2)``; on the torus ``V = 2N`` and ``E
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import SphericalVoronoi, Voronoi
@@ -168,6 +169,93 @@ class Tissue:
             common = sorted(set(self.vertex_cells[i]) & set(self.vertex_cells[j]))
             pairs.add((int(common[0]), int(common[1])))
         return pairs
+
+
+@dataclass(frozen=True, eq=False)
+class Numbering:
+    """The order in which a run keeps a tissue in memory, against the tissue's own ids.
+
+    Internal cell ``k`` is cell ``cells[k]`` of the tissue, internal vertex ``m`` is vertex
+    ``vertices[m]`` and internal bond ``e`` bond ``bonds[e]``. ``to_internal`` relabels a tissue
+    into that order and ``to_external`` back: a pure relabelling, with every table's columns
+    (the order in which a vertex sums its cells' forces, the direction of every bond) kept, so
+    the compiled step of the relabelled tissue is the step of the original bit for bit
+    (``tests/test_mesh.py``). Only sums over all cells taken in index order (``W`` and ``F``
+    of a recorded sample) differ, in the last bits.
+
+    ``for_tissue`` numbers the cells along the Z-order curve of their centres
+    (``spatial_order``), the vertices in the order those cells first meet them and the bonds
+    by their lower then upper vertex: neighbours in space are mostly neighbours in memory.
+    """
+
+    cells: np.ndarray
+    vertices: np.ndarray
+    bonds: np.ndarray
+
+    @classmethod
+    def for_tissue(cls, tissue: "Tissue") -> "Numbering":
+        cells = spatial_order(tissue)
+        cv = tissue.cell_vertices[cells]
+        flat = cv[cv >= 0]
+        _, first = np.unique(flat, return_index=True)
+        vertices = np.argsort(first, kind="stable")
+        new_v = _inverse(vertices)
+        b = new_v[tissue.bonds]
+        key = np.minimum(b[:, 0], b[:, 1]) * tissue.n_vertices + np.maximum(b[:, 0], b[:, 1])
+        return cls(cells.astype(np.int64), vertices.astype(np.int64),
+                   np.argsort(key, kind="stable").astype(np.int64))
+
+    def check(self, tissue: "Tissue") -> None:
+        """``ValueError`` unless the three orders are permutations of ``tissue``'s cells, vertices, bonds."""
+        for name, a, n in (("cells", self.cells, tissue.n_cells), ("vertices", self.vertices, tissue.n_vertices),
+                           ("bonds", self.bonds, tissue.n_bonds)):
+            if a.shape != (n,) or not np.array_equal(np.sort(a), np.arange(n)):
+                raise ValueError(f"numbering.{name} must be a permutation of the tissue's {n} {name}")
+
+    def to_internal(self, tissue: "Tissue") -> "Tissue":
+        """A relabelled copy of ``tissue`` (external ids) in this order."""
+        new_c, new_v, new_b = self._lookup
+        return replace(tissue, vertices=tissue.vertices[self.vertices],
+                       cell_vertices=new_v[tissue.cell_vertices[self.cells]],
+                       cell_sides=tissue.cell_sides[self.cells],
+                       vertex_cells=new_c[tissue.vertex_cells[self.vertices]],
+                       bonds=new_v[tissue.bonds[self.bonds]],
+                       vertex_bonds=new_b[tissue.vertex_bonds[self.vertices]],
+                       polarity=tissue.polarity[self.cells], traction=tissue.traction[self.cells],
+                       meta=tissue.meta)
+
+    def to_external(self, internal: "Tissue", into: "Tissue") -> None:
+        """Write ``internal`` (this order) into ``into``'s arrays, in place, in external ids."""
+        old_c, old_v, old_b = self._lookup_back
+        into.cell_vertices[self.cells] = old_v[internal.cell_vertices]
+        into.cell_sides[self.cells] = internal.cell_sides
+        into.vertices[self.vertices] = internal.vertices
+        into.vertex_cells[self.vertices] = old_c[internal.vertex_cells]
+        into.vertex_bonds[self.vertices] = old_b[internal.vertex_bonds]
+        into.bonds[self.bonds] = old_v[internal.bonds]
+        into.polarity[self.cells] = internal.polarity
+        into.traction[self.cells] = internal.traction
+
+    @cached_property
+    def _lookup(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """int32 tables from external to internal ids, each with -1 (padding) mapped to -1 last."""
+        return tuple(np.append(_inverse(a), -1).astype(np.int32) for a in (self.cells, self.vertices, self.bonds))
+
+    @cached_property
+    def _lookup_back(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tuple(np.append(a, -1).astype(np.int32) for a in (self.cells, self.vertices, self.bonds))
+
+    def cell_ids(self, internal_cells: np.ndarray) -> np.ndarray:
+        return self.cells[internal_cells]
+
+    def bond_ids(self, internal_bonds: np.ndarray) -> np.ndarray:
+        return self.bonds[internal_bonds]
+
+
+def _inverse(order: np.ndarray) -> np.ndarray:
+    inv = np.empty_like(order)
+    inv[order] = np.arange(order.shape[0], dtype=order.dtype)
+    return inv
 
 
 def _spread_bits(x: np.ndarray, d: int) -> np.ndarray:

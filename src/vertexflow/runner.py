@@ -498,10 +498,9 @@ class _Protocol:
             if self.check_every and self.done % self.check_every == 0:
                 check_state(sim)
             if self.progress is not None:
-                t = sim.tissue
                 vt = 0.0 if relax else (self.done * cfg.delta if self.qs else sim.fparams[4] * sim.time)
                 self.progress(self.phase, self.done, total,
-                              {"vt": vt, "F": float(t.traction.mean()), "n_t1": int(sim.counters[0]),
+                              {"vt": vt, "F": sim.mean_traction(), "n_t1": int(sim.counters[0]),
                                "xlabel": "D" if self.qs else "v t"})
             if relax and self.done == total:
                 self._start_drive()

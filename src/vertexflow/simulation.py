@@ -9,7 +9,7 @@ import numpy as np
 from . import dynamics as dyn
 from ._jit import ensure_compiled
 from .errors import TopologyError, UnstableError
-from .mesh import Tissue
+from .mesh import Numbering, Tissue
 
 SERIES_CAPACITY = 4096
 #: Below this many cells ``threads`` > 1 still runs serially: the threads do not pay (measured
@@ -18,6 +18,11 @@ THREADS_MIN_CELLS = 2000
 #: Ranges of batches per thread in the threaded cell pass (load balance: batches differ in cost).
 CHUNKS_PER_THREAD = 4
 BONDLENGTH_CAPACITY = 256
+#: Flows scramble the Z-order that tissues are built in, so large tissues are renumbered in
+#: memory this often (steps) by default; below ``RENUMBER_MIN_CELLS`` everything stays in cache
+#: and the order does not matter (benchmarks/README.md, "Renumbering during runs").
+RENUMBER_STEPS = 20_000
+RENUMBER_MIN_CELLS = 4000
 
 #: A cell whose perimeter exceeds this many sqrt(A0) when it folds was drawn out into a tether
 #: (a regular hexagon of the target area has 3.72; the most elongated cells of a flowing tissue
@@ -28,6 +33,8 @@ TEAR_PERIMETER = 8.0
 TISSUE_ARRAYS = ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds",
                  "polarity", "traction")
 ENGINE_ARRAYS = ("counters", "tracker", "bl_prev", "fparams")
+#: ``numbering.<name>``: the order the loop keeps the tissue in, when it is renumbered.
+NUMBERING_ARRAYS = ("cells", "vertices", "bonds")
 
 
 def check_threads(n) -> int:
@@ -71,6 +78,12 @@ class Simulation:
         ``"project"`` (the authors' code: only re-projected onto the tangent plane).
     dt_cap : None for fixed steps ``dt``; else adaptive steps, multiples of ``dt`` up to
         ``dt_cap`` (``dynamics.adaptive_moves``; the time stays ``step * dt``).
+    renumber_every : renumber the tissue in memory along the Z-order curve of its cell centres
+        every this many steps (rounded up to a multiple of ``record_stride``; 0: never; None:
+        ``RENUMBER_STEPS`` for tissues of at least ``RENUMBER_MIN_CELLS`` cells, else never).
+        The loop runs on the relabelled tissue and gives the same positions, events and
+        snapshots bit for bit, in the tissue's own ids (``mesh.Numbering``); only the sums
+        ``W`` and ``F`` of the recorded samples differ, in the last bits.
     threads : threads of the cell and move passes, the search for short bonds and the rebuild of
         the batch tables (tissues of at least ``THREADS_MIN_CELLS`` cells; the T1 flips and the
         recording stay serial); the result is the serial one bit for bit, so it is not part of
@@ -82,13 +95,17 @@ class Simulation:
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
                  t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate",
-                 dt_cap: float | None = None, threads: int = 1):
+                 dt_cap: float | None = None, threads: int = 1, renumber_every: int | None = None):
         ensure_compiled()
         if polarity_transport not in dyn.ROTATION_FACTOR:
             raise ValueError(f"polarity_transport must be one of {sorted(dyn.ROTATION_FACTOR)}, "
                              f"got {polarity_transport!r}")
-        self.tissue = tissue.copy()
-        t = self.tissue
+        self._own = tissue.copy()
+        t = self._own
+        # The loop's copy of the tissue in ``numbering`` (None until renumbered), and whether it
+        # is newer than ``_own``: kept between calls, so renumbering costs nothing per call.
+        self._inner: tuple[Tissue, np.ndarray] | None = None
+        self._inner_live = False
         self.fparams = np.zeros(dyn.N_FPARAMS)
         self.fparams[dyn.P_K] = t.K
         self.fparams[dyn.P_A0] = t.A0
@@ -104,6 +121,13 @@ class Simulation:
         self.fparams[dyn.P_DTCAP] = 0.0 if dt_cap is None else dt_cap
         self.record_stride = int(record_stride)
         self.threads = int(threads)
+        if renumber_every is None:
+            renumber_every = RENUMBER_STEPS if t.n_cells >= RENUMBER_MIN_CELLS else 0
+        if isinstance(renumber_every, bool) or not int(renumber_every) == renumber_every or renumber_every < 0:
+            raise ValueError(f"renumber_every must be a whole number of steps, 0 or more, got {renumber_every!r}")
+        self.renumber_every = int(renumber_every)
+        #: The order the loop keeps the tissue in (``mesh.Numbering``); None: the tissue's own.
+        self.numbering: Numbering | None = None
         # Cells that flips may move to overflow batches between two full rebuilds of the batch
         # layout (-1: ``kernels.overflow_share``; 0: every flip rebuilds). It changes the
         # speed, never the result (tests/test_dynamics.py).
@@ -115,7 +139,7 @@ class Simulation:
         self.tracker = np.array([0.0, 0.0, -1.0])
         V, N, E = t.n_vertices, t.n_cells, t.n_bonds
         ms = t.cell_vertices.shape[1]
-        self.bl_prev = np.zeros(E)
+        self._bl_prev = np.zeros(E)
         self._series = np.zeros((SERIES_CAPACITY, dyn.N_SERIES))
         self._n_series = np.zeros(1, dtype=np.int64)
         self._bl = np.zeros((BONDLENGTH_CAPACITY, E), dtype=np.float32)
@@ -146,7 +170,7 @@ class Simulation:
         return self.step * self.dt
 
     def _geometry(self):
-        g = self.tissue.geometry
+        g = self._own.geometry
         return g.kind, g.params
 
     def record(self, active: bool = True) -> None:
@@ -176,10 +200,41 @@ class Simulation:
         With adaptive steps, ``n_steps`` counts base steps ``dt`` and one move may span several;
         ``max_moves`` stops earlier, after that many moves (``self.step`` says where).
 
+        With ``renumber_stride`` > 0 the loop runs on the tissue relabelled in ``numbering``,
+        made afresh from the state at every multiple of ``renumber_stride`` steps; outputs and
+        ``self.tissue`` keep the tissue's own ids (``mesh.Numbering``).
+
         Raises ``UnstableError`` (NaN/inf, inverted cell) or ``TopologyError`` with the step
         and the offending cell or bond; the state is left as it was at the start of the bad step.
         """
-        t = self.tissue
+        stride = self.renumber_stride
+        if not stride:
+            return self._advance(n_steps, active, max_moves)
+        chunks = [self.drain()]  # a sample record() left, in the tissue's own ids
+        moves0 = int(self.counters[dyn.C_MOVES])
+        end = self.step + int(n_steps)
+        while self.step < end:
+            if self.step % stride == 0:  # a function of the state: the same on a resumed run
+                self.numbering = Numbering.for_tissue(self.tissue)
+                self._inner = None
+            left = None if max_moves is None else int(max_moves) - int(self.counters[dyn.C_MOVES] - moves0)
+            if left is not None and left <= 0:
+                break
+            chunks.append(self._advance(min(end, (self.step // stride + 1) * stride) - self.step, active, left))
+        return _concat(chunks)
+
+    @property
+    def renumber_stride(self) -> int:
+        """Steps between renumberings: ``renumber_every`` rounded up to a multiple of
+        ``record_stride`` (adaptive moves end on recording steps, so a renumbering never cuts
+        a move); 0: never."""
+        rs = self.record_stride
+        return -(-self.renumber_every // rs) * rs if self.renumber_every else 0
+
+    def _advance(self, n_steps: int, active: bool, max_moves: int | None) -> Chunk:
+        """``advance`` in the current ``numbering`` (None: the tissue's own)."""
+        num = self.numbering
+        t, bl_prev = self._working()
         kind, params = self._geometry()
         done_total = 0
         moves0 = int(self.counters[dyn.C_MOVES])
@@ -187,15 +242,19 @@ class Simulation:
         chunks = []
         while done_total < n_steps:
             moves_left = -1 if max_moves is None else int(max_moves) - int(self.counters[dyn.C_MOVES] - moves0)
+            rows = (int(self._n_events[0]), int(self._n_bl[0]))
             done, status, info = dyn.advance(
                 t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
                 t.polarity, t.traction, kind, params, self.fparams, active, self.step,
-                n_steps - done_total, self.record_stride, self.counters, self.tracker, self.bl_prev,
+                n_steps - done_total, self.record_stride, self.counters, self.tracker, bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
                 self._events, self._n_events, *self._work, moves_left, n_chunks,
                 int(self.overflow_cells))
             self.step += int(done)
             done_total += int(done)
+            if num is not None:
+                self._inner_live = True
+                self._to_own_ids(num, *rows)
             if max_moves is not None and status == dyn.STATUS_DONE:
                 break
             if status == dyn.STATUS_FLUSH:
@@ -205,11 +264,55 @@ class Simulation:
                 raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
                                     f"the time step dt = {self.dt:g} is probably too large", "nonfinite")
             if status == dyn.STATUS_INVERTED:
-                raise UnstableError(*self._inverted_message(int(info), active))
+                cell = int(info) if num is None else int(num.cells[info])
+                raise UnstableError(*self._inverted_message(cell, active))
             if status == dyn.STATUS_TOPOLOGY:
-                raise TopologyError(f"inconsistent topology around bond {info} at step {self.step}")
+                bond = int(info) if num is None else int(num.bonds[info])
+                raise TopologyError(f"inconsistent topology around bond {bond} at step {self.step}")
         chunks.append(self.drain())
         return _concat(chunks)
+
+    @property
+    def tissue(self) -> Tissue:
+        """The tissue now, in its own ids (read it afresh after ``advance``: when the tissue is
+        renumbered the loop runs on a copy, which this brings back)."""
+        self._sync_own()
+        return self._own
+
+    @property
+    def bl_prev(self) -> np.ndarray:
+        """(E,) bond lengths at the last sample, in the tissue's own bond ids."""
+        self._sync_own()
+        return self._bl_prev
+
+    @bl_prev.setter
+    def bl_prev(self, a: np.ndarray) -> None:
+        self._sync_own()
+        self._inner = None
+        self._bl_prev = a
+
+    def mean_traction(self) -> float:
+        """``F``, the mean traction now (without bringing a renumbered tissue back)."""
+        t = self._inner[0] if self._inner_live else self._own
+        return float(t.traction.mean())
+
+    def _sync_own(self) -> None:
+        if self._inner_live:
+            (t, bl), num = self._inner, self.numbering
+            num.to_external(t, self._own)
+            self._bl_prev[num.bonds] = bl
+            self._inner_live = False
+        # Whoever asked may change the tissue: the loop's copy is made afresh from it.
+        self._inner = None
+
+    def _working(self) -> tuple[Tissue, np.ndarray]:
+        """The tissue and ``bl_prev`` the loop runs on: ours, or the copy in ``numbering``."""
+        num = self.numbering
+        if num is None:
+            return self._own, self._bl_prev
+        if self._inner is None:
+            self._inner = (num.to_internal(self._own), self._bl_prev[num.bonds])
+        return self._inner
 
     @property
     def threads(self) -> int:
@@ -221,7 +324,7 @@ class Simulation:
 
     def _chunks(self) -> int:
         """``n_chunks`` of ``dynamics.advance``: 0 (serial) unless threads pay."""
-        if self._threads <= 1 or self.tissue.n_cells < THREADS_MIN_CELLS:
+        if self._threads <= 1 or self._own.n_cells < THREADS_MIN_CELLS:
             return 0
         import numba
 
@@ -273,6 +376,10 @@ class Simulation:
         out["step"] = np.array(self.step, dtype=np.int64)
         out["record_stride"] = np.array(self.record_stride, dtype=np.int64)
         out["geometry_params"] = np.array(t.geometry.params, dtype=np.float64)
+        out["renumber_every"] = np.array(self.renumber_every, dtype=np.int64)
+        if self.numbering is not None:
+            for k in NUMBERING_ARRAYS:
+                out[f"numbering.{k}"] = getattr(self.numbering, k).copy()
         return out
 
     @classmethod
@@ -310,7 +417,13 @@ class Simulation:
         sim = cls(tissue, kappa=float(fp[dyn.P_KAPPA]), v=float(fp[dyn.P_V]), dt=float(fp[dyn.P_DT]),
                   l_T1=float(fp[dyn.P_LT1]), record_stride=int(state["record_stride"]),
                   polarity_transport="corotate" if fp[dyn.P_ROT] == 1.0 else "project",
-                  dt_cap=float(fp[dyn.P_DTCAP]) if fp[dyn.P_DTCAP] > fp[dyn.P_DT] else None)
+                  dt_cap=float(fp[dyn.P_DTCAP]) if fp[dyn.P_DTCAP] > fp[dyn.P_DT] else None,
+                  # states written before renumbering existed were never renumbered
+                  renumber_every=int(state.get("renumber_every", 0)))
+        if "numbering.cells" in state:
+            num = Numbering(*(np.asarray(state[f"numbering.{k}"], dtype=np.int64).copy() for k in NUMBERING_ARRAYS))
+            num.check(tissue)
+            sim.numbering = num
         sim.fparams[:] = fp
         sim.step = int(state["step"])
         sim._start = (sim.step, *sim._start[1:])
@@ -334,6 +447,16 @@ class Simulation:
         self._n_bl[0] = 0
         self._n_events[0] = 0
         return out
+
+    def _to_own_ids(self, num: Numbering, ne0: int, nb0: int) -> None:
+        """Put the events and bond lengths that a loop in ``num`` buffered after rows ``ne0``,
+        ``nb0`` into the tissue's own ids."""
+        ne, nb = int(self._n_events[0]), int(self._n_bl[0])
+        ev = self._events[ne0:ne]
+        ev[:, 1] = num.bonds[ev[:, 1]]
+        ev[:, 2:6] = num.cells[ev[:, 2:6]]
+        bl = self._bl[nb0:nb].copy()
+        self._bl[nb0:nb, num.bonds] = bl
 
 
 def _concat(chunks: list[Chunk]) -> Chunk:
