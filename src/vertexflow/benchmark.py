@@ -163,14 +163,14 @@ def bench_protocol(n_cells: int = 200, v: float = 2e-4, until: float = 2.0, seed
     return rows
 
 
-def bench_renumber(n_cells: int = 12800, v: float = 0.05, until: float = 8.0, seed: int = 1,
+def bench_renumber(n_cells: int = 12800, v: float = 0.05, until: float = 16.0, seed: int = 1,
                    steps: int | None = None, repeats: int = 2) -> list[dict]:
     """What renumbering in memory wins back once a flow has scrambled a tissue's Z-order.
 
-    The benchmark's tissue (``bench``: random Voronoi sphere built in Z-order, ``dt = 0.005``,
-    ``l_T1 = 0.04``) is driven at ``v`` to ``v t = until`` without renumbering; from that same
-    state the step is then timed in the order the flow left, and renumbered afresh
-    (``mesh.Numbering``), alternated ``repeats`` times. Returns one dict per order:
+    A regularised (Lloyd) sphere, built in Z-order, is driven at ``v`` to ``v t = until``
+    (``dt = 0.01``, ``l_T1 = 0.04``, kappa = 0.01) without renumbering, well into the flow;
+    from that same state the step is then timed in the order the flow left, and renumbered
+    afresh (``mesh.Numbering``), alternated ``repeats`` times. Returns one dict per order:
     ``order`` ('as flowed' or 'renumbered'), ``n_cells``, ``until``, ``n_t1`` (T1s of the
     flow), ``bond_gap`` (mean index gap between the two cells of a bond: a measure of order),
     ``ns_per_cell_step`` (best CPU time of the stepping thread) and ``speedup`` (as flowed
@@ -178,9 +178,17 @@ def bench_renumber(n_cells: int = 12800, v: float = 0.05, until: float = 8.0, se
     """
     from .mesh import Numbering
 
-    tissue = sphere_tissue(n_cells, seed)
-    flow = Simulation(tissue, kappa=0.01, v=v, dt=BENCH_DT, l_T1=BENCH_LT1, record_stride=100, renumber_every=0)
-    flow.advance(int(round(until / v / BENCH_DT)))
+    for attempt in range(MAX_ATTEMPTS):
+        tissue = sphere_tissue(n_cells, seed + SEED_STRIDE * attempt, points="lloyd")
+        flow = Simulation(tissue, kappa=0.01, v=v, dt=0.01, l_T1=BENCH_LT1, record_stride=100, renumber_every=0)
+        try:
+            flow.advance(int(round(until / v / 0.01)))
+            break
+        except UnstableError:
+            continue
+    else:
+        raise UnstableError(f"no benchmark tissue of {n_cells} cells held together to v t = {until:g} "
+                            f"in {MAX_ATTEMPTS} seeds")
     state = flow.get_state()
     n_steps = int(steps) if steps is not None else max(50, _steps_for(n_cells))
     sims = {}

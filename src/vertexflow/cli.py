@@ -311,7 +311,7 @@ def bench(
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
     protocol_cells: int = typer.Option(200, "--protocol-cells", help="Cells of the --protocol run."),
     protocol_until: float = typer.Option(2.0, "--protocol-until", help="v t the --protocol run is driven to."),
-    renumber: str = typer.Option("", "--renumber", help="Comma-separated numbers of cells: drive each to v t = 8 "
+    renumber: str = typer.Option("", "--renumber", help="Comma-separated numbers of cells: drive each to v t = 16 "
                                  "at v = 0.05, then time the step in the order the flow left and renumbered afresh."),
 ):
     """Microseconds per active step and steps per second on one core, JIT warm-up apart."""
@@ -368,7 +368,7 @@ def bench(
     if rn:
         from .benchmark import bench_renumber
 
-        t = Table(title="after a flow to v t = 8 at v = 0.05: the step in the order the flow left, and renumbered "
+        t = Table(title="after a flow to v t = 16 at v = 0.05: the step in the order the flow left, and renumbered "
                         "(serial, CPU time)")
         for col in ("N", "order", "T1s of the flow", "bond index gap", "ns/cell/step", "speed-up"):
             t.add_column(col, justify="right")

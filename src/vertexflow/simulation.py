@@ -22,7 +22,7 @@ BONDLENGTH_CAPACITY = 256
 #: memory this often (steps) by default; below ``RENUMBER_MIN_CELLS`` everything stays in cache
 #: and the order does not matter (benchmarks/README.md, "Renumbering during runs").
 RENUMBER_STEPS = 20_000
-RENUMBER_MIN_CELLS = 4000
+RENUMBER_MIN_CELLS = 20_000
 
 #: A cell whose perimeter exceeds this many sqrt(A0) when it folds was drawn out into a tether
 #: (a regular hexagon of the target area has 3.72; the most elongated cells of a flowing tissue
