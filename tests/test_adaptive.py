@@ -29,24 +29,50 @@ def relaxed():
 # ----------------------------------------------------------------------------- controller
 
 def test_controller_bounds():
-    dt, lt1, lam = 0.01, 0.002, 0.1
-    # At rest only the cap and the shortest bond's stiffness bound count.
-    assert dyn.adaptive_moves(0.0, 1.0, dt, CAP, lt1, lam) == 9
-    assert dyn.STIFF_SHARE == 0.7
-    assert dyn.adaptive_moves(0.0, 0.01 ** 2, dt, CAP, lt1, lam) == 7  # 0.7 * 0.01 / 0.1
-    # A bond at the threshold allows 1.4 dt: one step.
-    assert dyn.adaptive_moves(0.0, lt1 ** 2, dt, CAP, lt1, lam) == 1
-    # Speeds: 2 u h <= l_T1, whatever the bonds.
+    dt, lt1 = 0.01, 0.002
+    # At rest only the cap counts: the short bonds' stiffness is taken implicitly.
+    assert dyn.adaptive_moves(0.0, dt, CAP, lt1) == 9
+    assert dyn.LAM_H_MAX == 2 * dyn.STIFF_SHARE == 1.4
+    # Speeds: 2 u h <= l_T1.
     u = 0.03
-    assert dyn.adaptive_moves(u * u, 0.3 ** 2, dt, CAP, lt1, lam) == int(lt1 / (2 * u) / dt)  # 3
-    assert dyn.adaptive_moves(0.1 ** 2, 0.3 ** 2, dt, CAP, lt1, lam) == 1  # at u = Lambda: the fixed dt
-    assert dyn.adaptive_moves(100.0, 0.3 ** 2, dt, CAP, lt1, lam) == 1  # never below dt
+    assert dyn.adaptive_moves(u * u, dt, CAP, lt1) == int(lt1 / (2 * u) / dt)  # 3
+    assert dyn.adaptive_moves(0.1 ** 2, dt, CAP, lt1) == 1  # at u = Lambda: the fixed dt
+    assert dyn.adaptive_moves(100.0, dt, CAP, lt1) == 1  # never below dt
     for u2 in (1e-8, 1e-4, 1e-2):
-        for l_min in (0.003, 0.02, 0.2):
-            h = dyn.adaptive_moves(u2, l_min ** 2, dt, CAP, lt1, lam) * dt
-            if h > dt:
-                assert 2 * np.sqrt(u2) * h <= lt1 * (1 + 1e-9)
-                assert h <= dyn.STIFF_SHARE * l_min / lam * (1 + 1e-9) and h <= CAP
+        h = dyn.adaptive_moves(u2, dt, CAP, lt1) * dt
+        if h > dt:
+            assert 2 * np.sqrt(u2) * h <= lt1 * (1 + 1e-9) and h <= CAP
+
+
+def _pair(l, u_i, u_j):
+    """Two vertices of one bond of length ``l`` along x on the flat sheet, with velocities."""
+    from vertexflow.geometry import PeriodicBox
+
+    X = np.array([[1.0, 1.0, 0.0], [1.0 + l, 1.0, 0.0]])
+    U = np.array([u_i, u_j], dtype=float)
+    g = PeriodicBox(10.0, 10.0)
+    return X, U, np.array([[0, 1]], dtype=np.int32), g
+
+
+def test_a_short_bond_turns_implicitly_and_keeps_its_mean_and_its_length_motion():
+    from vertexflow.kernels import implicit_short_bonds
+
+    lam, h = 0.1, 0.09
+    for l in (0.002, 0.005, 0.01):
+        X, U, bonds, g = _pair(l, [0.01, 0.03, 0.0], [-0.02, -0.05, 0.0])
+        U0 = U.copy()
+        implicit_short_bonds(X, U, bonds, g.kind, g.params, h, lam, dyn.LAM_H_MAX)
+        lh = 2 * lam * h / l
+        # the pair's mean velocity and the relative motion along the bond are kept
+        np.testing.assert_allclose(U.sum(0), U0.sum(0), atol=1e-15)
+        assert (U[1] - U[0])[0] == pytest.approx((U0[1] - U0[0])[0], abs=1e-15)
+        # the turn across it is divided by 1 + lambda h: linearly implicit Euler
+        assert (U[1] - U[0])[1] == pytest.approx((U0[1] - U0[0])[1] / (1 + lh), rel=1e-12)
+    # a bond whose mode is stable explicitly at this step is left alone
+    X, U, bonds, g = _pair(1.0, [0.01, 0.03, 0.0], [-0.02, -0.05, 0.0])
+    U0 = U.copy()
+    assert implicit_short_bonds(X, U, bonds, g.kind, g.params, h, lam, dyn.LAM_H_MAX) == 0.0
+    np.testing.assert_array_equal(U, U0)
 
 
 def test_the_stiffest_mode_is_the_shortest_bonds_turn_and_the_steps_stay_stable_on_it(relaxed):
@@ -90,8 +116,47 @@ def test_the_stiffest_mode_is_the_shortest_bonds_turn_and_the_steps_stay_stable_
         lam_max = float((w * Hw).sum())
         w = Hw / np.linalg.norm(Hw)
     assert lam_max == pytest.approx(2 * t.Lambda / l_min, rel=0.1)  # 0.969
+    # Explicitly, the largest step that keeps the mode decaying by 40 % per step is
+    # STIFF_SHARE l_min / Lambda; beyond it (lambda h > LAM_H_MAX) the bond turns implicitly.
     h = dyn.STIFF_SHARE * l_min / t.Lambda
-    assert abs(1 - lam_max * h) <= 0.6  # the mode decays by at least 40 % per step
+    assert abs(1 - lam_max * h) <= 0.6
+
+
+def test_steps_at_the_cap_relax_a_tissue_with_a_very_short_bond(relaxed):
+    # A bond of 0.005 turned off its rest direction: its mode has lambda = 40, so explicit
+    # steps at the cap (h = 0.09, lambda h = 3.6) would amplify the turn 2.6-fold per step.
+    # With the implicit turn the passive relaxation goes at the cap and W only falls.
+    t = relaxed.copy()
+    b = int(np.argmin(t.bond_lengths()))
+    i, j = t.bonds[b]
+    mid, e = 0.5 * (t.vertices[i] + t.vertices[j]), t.vertices[j] - t.vertices[i]
+    e /= np.linalg.norm(e)
+    n = mid / np.linalg.norm(mid)
+    side = np.cross(n, e)
+    t.vertices[i] = mid - 0.0025 * e - 0.001 * side
+    t.vertices[j] = mid + 0.0025 * e + 0.001 * side
+    t.vertices[:] = t.geometry.put_back(t.vertices)
+    sim = Simulation(t, kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002, dt_cap=CAP, record_stride=10 ** 6)
+    W = [sim.sample(active=False)[0]]
+    turn = []
+    for _ in range(40):
+        sim.advance(10 ** 5, active=False, max_moves=1)
+        W.append(sim.sample(active=False)[0])
+        x = sim.tissue.vertices
+        d = x[j] - x[i]
+        turn.append(abs(float(d @ side)) / np.linalg.norm(d))
+    assert sim.step >= 40 * 8  # moves of 8 and 9 base steps: the cap, not the bond, sets them
+    assert np.all(np.diff(W) <= 1e-12)
+    # The same relaxation at the fixed dt (explicitly stable: lambda dt = 0.4) turns the bond
+    # the same way.
+    ref = Simulation(t, kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002, record_stride=10 ** 6)
+    ref.advance(sim.step, active=False)
+    x = ref.tissue.vertices
+    d = x[j] - x[i]
+    # measured: 0.10 at the start, 0.005397 against 0.005381, positions within 5e-5
+    assert turn[-1] < 0.1 * turn[0]
+    assert turn[-1] == pytest.approx(abs(float(d @ side)) / np.linalg.norm(d), abs=0.01 * turn[0])
+    np.testing.assert_allclose(sim.tissue.vertices, ref.tissue.vertices, atol=5e-4)
 
 
 def test_config_options_and_errors():

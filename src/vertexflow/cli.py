@@ -302,6 +302,17 @@ def _demo_figure(run, png: Path) -> None:
     plt.close(fig)
 
 
+def _cell_counts(option: str, text: str, least: int) -> list[int]:
+    """``text`` as comma-separated numbers of cells of at least ``least``, or a clear error."""
+    try:
+        ns = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"{option} must be comma-separated integers, got {text!r}")
+    if any(n < least for n in ns):
+        _fail(f"{option}: every number of cells must be at least {least}, got {text!r}")
+    return ns
+
+
 @app.command()
 def bench(
     sizes: str = typer.Option("100,200,400,800,3200,12800,51200", "--sizes", help="Comma-separated numbers of cells "
@@ -320,12 +331,7 @@ def bench(
     from .benchmark import bench as run_bench
     from .benchmark import bench_protocol
 
-    try:
-        ns = [int(x) for x in sizes.split(",") if x.strip()]
-    except ValueError:
-        _fail(f"--sizes must be comma-separated integers, got {sizes!r}")
-    if any(n < 4 for n in ns):
-        _fail(f"--sizes: every number of cells must be at least 4, got {sizes!r}")
+    ns = _cell_counts("--sizes", sizes, 4)
     import numba
 
     cores = numba.config.NUMBA_NUM_THREADS
@@ -337,12 +343,7 @@ def bench(
         _fail(f"--threads: every count must be between 1 and {cores} (the cores available), got {threads!r}")
     if protocol and not (protocol_cells >= 16 and 0 < protocol_until <= 100):
         _fail("--protocol-cells must be at least 16 and --protocol-until in (0, 100]")
-    try:
-        rn = [int(x) for x in renumber.split(",") if x.strip()]
-    except ValueError:
-        _fail(f"--renumber must be comma-separated integers, got {renumber!r}")
-    if any(n < 100 for n in rn):
-        _fail(f"--renumber: every number of cells must be at least 100, got {renumber!r}")
+    rn = _cell_counts("--renumber", renumber, 100)
     rows = run_bench(sizes=tuple(ns), threads=tuple(ks)) if ns else []
     table = Table(title="active step, sphere (serial: CPU time of the stepping thread; threaded: wall time)")
     for col in ("N", "threads", "µs/step", "ns/cell/step", "steps/s", "wall µs/step", "speed-up"):

@@ -28,7 +28,7 @@ from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
 from .kernels import (Y_NB, batch_buffers, build_batches, build_batches_threads, gather_velocities,
-                      gather_velocities_threads, is_finite, move_by, move_by_threads, move_pass,
+                      gather_velocities_threads, implicit_short_bonds, is_finite, move_by, move_by_threads, move_pass,
                       move_pass_threads, overflow_share, reduce_batches, relayout_flipped,
                       short_bonds, short_bonds_threads, step_batches, step_pass, step_pass_threads)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
@@ -143,27 +143,22 @@ def record_sample(step, X, cell_vertices, cell_sides, bonds, polarity, traction,
             bl_prev[b] = lengths[b]
 
 
-#: Share of the explicit stability limit ``l_min / Lambda`` of the shortest bond's turning mode
-#: that an adaptive step may take (``adaptive_moves``). 0.5 until 0.10 (the mode killed in one
-#: step); 0.7 keeps it decaying by half or more per step with the measured stiffness.
+#: Share of the explicit stability limit ``l / Lambda`` of a bond's turning mode that an
+#: adaptive step takes explicitly: bonds whose mode has ``lambda h > 2 STIFF_SHARE`` are turned
+#: implicitly (``kernels.implicit_short_bonds``), the others decay by ``|1 - lambda h| <= 0.4``
+#: per step. Before 0.11 it bounded the step itself (0.5 until 0.10, 0.7 in 0.10).
 STIFF_SHARE = 0.7
+LAM_H_MAX = 2.0 * STIFF_SHARE
 
 
 @kernel
-def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
+def adaptive_moves(u2max, dt, dt_cap, l_T1):
     """How many base steps ``dt`` the next adaptive step spans (at least 1).
 
-    The step ``h = m dt`` is the largest multiple of ``dt`` within three bounds, with ``u`` the
-    largest vertex speed and ``l_min`` the shortest bond of the current state:
+    The step ``h = m dt`` is the largest multiple of ``dt`` within two bounds, with ``u`` the
+    largest vertex speed of the current state:
 
     * ``h <= dt_cap``: the area modes (``config.adaptive_dt_cap``);
-    * ``h <= STIFF_SHARE max(l_min, l_T1) / Lambda``: a bond of length ``l`` turns about its
-      middle in a mode of stiffness ``2 Lambda / l`` (its line tension over its length), the
-      stiffest of the network (measured in a flowing N = 200 tissue: the largest eigenvalue
-      of the Hessian of ``W`` is ``(0.975 to 1.07) 2 Lambda / l_min`` wherever this bound is
-      the one that binds, ``l_min < 0.013`` at the defaults), and an explicit step is stable
-      below ``h = 2 / lambda``, about ``l_min / Lambda``; ``STIFF_SHARE = 0.7`` stays within
-      three quarters of that limit (the mode shrinks by ``|1 - lambda h| <= 0.5`` per step);
     * ``2 u h <= l_T1``: an explicit step moves every vertex by exactly ``u_m h``, so no bond
       closes by more than ``l_T1`` in one step and a collapsing bond lands in the T1 window
       instead of stepping through zero length (the argument of the fixed bound, with the
@@ -171,12 +166,14 @@ def adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam):
       ``l_T1 / 2``, which is what the fixed default allows a vertex moving at ``Lambda``: where
       the tissue moves fast the steps are those of the fixed default, and thin cells are not
       stepped through.
+
+    The stiffest modes, the turning of short bonds (``lambda = 2 Lambda / l``, measured as the
+    largest eigenvalue of the Hessian of ``W`` in a flowing tissue: ``(0.975 to 1.07)
+    2 Lambda / l_min``), do not bound the step since 0.11: ``advance`` takes them implicitly
+    where ``lambda h > LAM_H_MAX`` (``kernels.implicit_short_bonds``). Until 0.10 they held the
+    step below ``STIFF_SHARE max(l_min, l_T1) / Lambda``, which set 70 % of the moves.
     """
     h = dt_cap
-    l_min = np.sqrt(l2min)
-    lb = l_min if l_min > l_T1 else l_T1
-    if Lam > 0.0 and STIFF_SHARE * lb / Lam < h:
-        h = STIFF_SHARE * lb / Lam
     if u2max > 0.0:
         hb = l_T1 / (2.0 * np.sqrt(u2max))
         if hb < h:
@@ -274,9 +271,13 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     so where the cells sit changes the speed, never the result.
 
     **Adaptive steps** (``fparams[P_DTCAP] > dt``): each move spans ``m`` base steps ``dt``
-    (``adaptive_moves``: from the largest vertex speed and the shortest bond), never past the
-    end of the call nor past the next recording step (a multiple of ``record_stride``), so the
-    samples land exactly on the recording grid. Steps are still counted in base steps: the time
+    (``adaptive_moves``: from the largest vertex speed and the cap), never past the end of the
+    call nor past the next recording step (a multiple of ``record_stride``), so the samples
+    land exactly on the recording grid. Bonds too short for that step to turn them stably
+    explicitly (``2 Lambda h / l > LAM_H_MAX``; the cell pass's shortest bond says whether
+    there is one) turn implicitly (``kernels.implicit_short_bonds``); if that made a vertex
+    faster than the T1 window allows, the move is shortened to fit and the velocities taken
+    afresh. Steps are still counted in base steps: the time
     is ``step dt`` and a T1 in a move that ends at step ``s + 1`` is an event of step ``s``, as
     with fixed steps. The choice depends on the state alone, so a run gives the same steps
     however it is cut into calls, as long as the cuts are recording steps. ``max_moves`` >= 0
@@ -334,13 +335,24 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             u2max = velocities_of(X, fo, vslot, kind, params, force, n_chunks)
             if not is_finite(u2max):
                 return s, STATUS_NONFINITE, -1
-            m = adaptive_moves(u2max, l2min, dt, dt_cap, l_T1, Lam)
+            m = adaptive_moves(u2max, dt, dt_cap, l_T1)
             if m > n_steps - s:
                 m = n_steps - s
             to_record = record_stride - step % record_stride
             if m > to_record:
                 m = to_record
             h = m * dt
+            ls = 2.0 * Lam * h / LAM_H_MAX
+            if l2min < ls * ls:
+                u2c = implicit_short_bonds(X, force, bonds, kind, params, h, Lam, LAM_H_MAX)
+                if m > 1 and 4.0 * u2c * h * h > l_T1 * l_T1:
+                    # a turned vertex got faster than the T1 window allows: the shorter step
+                    # that fits its new speed, from the velocities afresh
+                    m2 = adaptive_moves(u2c, dt, dt_cap, l_T1)
+                    m = m2 if m2 < m else m - 1
+                    h = m * dt
+                    velocities_of(X, fo, vslot, kind, params, force, n_chunks)
+                    implicit_short_bonds(X, force, bonds, kind, params, h, Lam, LAM_H_MAX)
             move_all_by(X, force, X_old, kind, params, h, n_chunks)
         else:
             m = 1

@@ -961,6 +961,59 @@ def move_by_threads(X, U, X_old, kind, params, h):
         displace_vertex(m, X, X_old, U[m, 0], U[m, 1], U[m, 2], h, kind, prm)
 
 
+@kernel
+def implicit_short_bonds(X, U, bonds, kind, params, h, Lam, lam_h_max):
+    """Take the turning mode of every short bond implicitly in a step ``h``: ``U`` (V, 3), the
+    velocities of ``gather_velocities``, becomes the displacement per unit time of a linearly
+    implicit Euler step for the line tension of each bond with ``lambda h > lam_h_max``.
+
+    A bond ``i -> j`` of length ``l`` pulls its ends together along ``e`` with the tension
+    ``Lambda``; turning it by ``d`` across ``e`` costs ``lambda = 2 Lambda / l`` in the relative
+    coordinate (the stiffest mode of the network: ``dynamics.adaptive_moves``), so an explicit
+    step is unstable beyond ``lambda h = 2``. Solving ``(1 + lambda h P) D = h u`` for the
+    relative displacement ``D`` (``P`` the projector across ``e``) keeps the pair's mean motion
+    and its motion along ``e`` (which makes the T1) explicit and divides the turn across ``e`` by
+    ``1 + lambda h``: each end moves ``k = (1 - 1 / (1 + lambda h)) / 2`` of the pair's relative
+    velocity across the bond towards the other's. Bonds are taken in index order (a vertex on
+    two short bonds gets both, one after the other). Returns the largest ``|u|^2`` of the
+    corrected vertices (0 if none): a vertex may end up to 12 % faster than before.
+    """
+    prm = params
+    ls = 2.0 * Lam * h / lam_h_max
+    ls2 = ls * ls
+    u2max = 0.0
+    for b in range(bonds.shape[0]):
+        i = bonds[b, 0]
+        j = bonds[b, 1]
+        dx, dy, dz = disp(kind, prm, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
+        l2 = dx * dx + dy * dy + dz * dz
+        if l2 >= ls2 or l2 <= 0.0:
+            continue
+        ln = np.sqrt(l2)
+        ex = dx / ln
+        ey = dy / ln
+        ez = dz / ln
+        k = 0.5 * (1.0 - 1.0 / (1.0 + 2.0 * Lam * h / ln))
+        rx = U[j, 0] - U[i, 0]
+        ry = U[j, 1] - U[i, 1]
+        rz = U[j, 2] - U[i, 2]
+        par = rx * ex + ry * ey + rz * ez
+        px = k * (rx - par * ex)
+        py = k * (ry - par * ey)
+        pz = k * (rz - par * ez)
+        U[i, 0] += px
+        U[i, 1] += py
+        U[i, 2] += pz
+        U[j, 0] -= px
+        U[j, 1] -= py
+        U[j, 2] -= pz
+        for m in (i, j):
+            u2 = U[m, 0] * U[m, 0] + U[m, 1] * U[m, 1] + U[m, 2] * U[m, 2]
+            if u2 > u2max:
+                u2max = u2
+    return u2max
+
+
 @kernel(inline="always")
 def bond_l2(b, X, bonds, kind, prm):
     """Squared length of bond ``b``."""
