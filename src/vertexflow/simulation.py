@@ -89,8 +89,8 @@ class Simulation:
         recording stay serial); the result is the serial one bit for bit, so it is not part of
         the state.
 
-    The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``),
-    so a run is reproducible from them alone.
+    The state is plain arrays (``tissue``, ``step``, ``counters``, ``tracker``, ``bl_prev``, and
+    ``numbering`` once renumbered), so a run is reproducible from them alone.
     """
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
@@ -364,8 +364,9 @@ class Simulation:
         """Copies of every array the next steps depend on, by name (see ``from_state``).
 
         ``tissue.<name>`` for ``TISSUE_ARRAYS``, the engine arrays ``counters``, ``tracker``,
-        ``bl_prev``, ``fparams``, and 0-d ``step``, ``record_stride`` and ``geometry_params``.
-        The output buffers must be empty (``drain()`` first): a state holds no pending output.
+        ``bl_prev``, ``fparams``, and 0-d ``step``, ``record_stride``, ``geometry_params`` and
+        ``renumber_every``; with a renumbered tissue also ``numbering.<name>`` for
+        ``NUMBERING_ARRAYS`` (the tissue arrays are in its own ids). The output buffers must be empty (``drain()`` first): a state holds no pending output.
         The engine draws no random numbers after the initial tissue, so this is the whole state.
         """
         if self._n_series[0] or self._n_bl[0] or self._n_events[0]:
