@@ -219,7 +219,7 @@ REDUCED_SPEEDS = (1e-2, 6e-3, 3.5e-3)
 def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, client):
     base = {"relax": 20.0, "dt": 0.02, "steady_window": 20.0, "conventions": "authors", "dt_mode": "adaptive"}
     runs = [{"n_cells": n, "v": v, "until": 90.0, "seed": seed, "snapshot_every": (2.0 if (n, seed) == (150, 1) else 10.0) / v}
-            for v in REDUCED_SPEEDS for n in ((100,) if v == REDUCED_SPEEDS[0] else (100, 150)) for seed in (1, 2)]
+            for v in REDUCED_SPEEDS for n in ((100,) if v == REDUCED_SPEEDS[0] else (100, 150)) for seed in (1, 2, 3)]
     s = sw.Sweep.from_dict({"name": "reduced-authors", "name_keys": ["n_cells", "v", "seed"], "base": base,
                             "runs": runs}, source="test")
     out = tmp_path / "study"
@@ -236,7 +236,8 @@ def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, clien
     want = {"tau", "tau_cutoff_fit", "z_over_df", "d_f", "tau_collapse", "d_f_collapse", "theta", "theta_mle",
             "beta", "F_c(N=100)", "F_c(N=150)"}
     assert want <= set(rows), want - set(rows)
-    assert all(np.isfinite(rows[k][0]) and np.isfinite(rows[k][1]) for k in want), rows
+    bad = {k: rows[k] for k in want if not (np.isfinite(rows[k][0]) and np.isfinite(rows[k][1]))}
+    assert not bad, bad
     assert "### Scaling relations" in md and "tau = 2 - theta/(1+theta) d/d_f" in md
     ct = summary["groups"]["authors"]["collapse_tension"]
     assert ct["measured"] >= 5 and np.isfinite(ct["slope"]) and ct["slope"] > 0

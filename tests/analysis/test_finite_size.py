@@ -78,3 +78,14 @@ def test_collapse_bootstrap_errors_and_plots():
 def test_needs_two_sizes():
     with pytest.raises(ValueError):
         FiniteSizeScaling({100: np.ones(10)})
+
+
+def test_a_collapse_whose_curves_never_overlap_is_not_measured():
+    # Twenty avalanches per size fill too few bins for any (tau, d_f) to overlap the curves in
+    # five points: the optimiser never leaves its start, and that start is no estimate.
+    data = {N: sample_power_law(1.4, 20, 1.0, cutoff=2.0 * N ** 0.6, rng=N) for N in (100, 150)}
+    fss = FiniteSizeScaling(data, n_boot=10).run()
+    assert all(fss.collapse_quality(t, d) == np.inf for t in (1.2, 1.4, 1.6) for d in (0.5, 1.0, 2.0))
+    r = fss.optimise_collapse(tau0=1.4, d_f0=1.2).results
+    assert np.isnan(r.collapse_tau) and np.isnan(r.collapse_d_f) and np.isnan(r.collapse_tau_err)
+    assert r.collapse_err_method.startswith("not measured")

@@ -227,7 +227,12 @@ class FiniteSizeScaling(AnalysisBase):
         d_f0 = r.d_f if d_f0 is None else d_f0
         tau, d_f, q = self._optimise(tau0, d_f0)
         r.collapse_tau, r.collapse_d_f, r.collapse_quality = tau, d_f, q
-        if n_boot > 0:
+        if not math.isfinite(q):
+            # The curves never overlap in enough points: the optimiser never left its start,
+            # which is no estimate at all.
+            r.collapse_tau = r.collapse_d_f = r.collapse_tau_err = r.collapse_d_f_err = math.nan
+            r.collapse_err_method = "not measured: the collapsed curves overlap in too few points"
+        elif n_boot > 0:
             rng = as_rng(seed)
             keep = self.sizes
             reps = []

@@ -463,7 +463,10 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
                     f"N={sorted(by_N)}")
             rep.tables["moment_ratios"] = f.ratios
             tau0 = pl.results.tau if pl is not None else 1.5
-            fss.optimise_collapse(tau0=tau0, d_f0=f.d_f)
+            # Two sizes whose cutoffs did not grow with N give a d_f <= 0, from which the
+            # collapsed curves do not overlap at all: start from the dimension instead.
+            d_f0 = f.d_f if np.isfinite(f.d_f) and f.d_f > 0 else float(opt.d)
+            fss.optimise_collapse(tau0=tau0, d_f0=d_f0)
             rep.add("tau_collapse", f.collapse_tau, f.collapse_tau_err, "collapse optimum",
                     len(by_N), f.collapse_err_method)
             rep.add("d_f_collapse", f.collapse_d_f, f.collapse_d_f_err, "collapse optimum",
