@@ -75,7 +75,7 @@ class FastPath:
         V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
         (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.w,
          self.lr, self.G, self.E, self.acc, self.lane_of, self.batch_of, self.open_batch, self.lay,
-         self.bint, self.bl2, self.affected) = kn.batch_buffers(V, N, ms, kn.overflow_share(N))
+         self.bint, self.bl2, self.affected) = kn.batch_buffers(V, N, ms, kn.overflow_share(N), kn.tile_share(N))
         self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, self.order,
                                    self.batches, self.gv, self.vslot, self.lane_of, self.batch_of,
                                    self.open_batch, self.lay)
@@ -346,7 +346,7 @@ def test_batch_tables_follow_their_definition_serial_and_threaded(tissues, which
     np.testing.assert_array_equal(fp.vslot, vslot)
     # The threaded build writes the same tables, whatever the number of ranges.
     for n_chunks in (2, 3, 7):
-        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells))
+        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells), kn.tile_share(t.n_cells))
         o, bt, g, vs, lo, bo, ob, lay = (bufs[i] for i in (0, 1, 2, 6, 12, 13, 14, 15))
         vs[:] = 7  # stale entries from another network
         assert kn.build_batches_threads(t.cell_vertices, t.cell_sides, t.vertex_cells, o, bt, g, vs,
@@ -357,7 +357,10 @@ def test_batch_tables_follow_their_definition_serial_and_threaded(tissues, which
 
 
 @pytest.mark.parametrize("which", [0, 1], ids=["sphere", "periodic"])
-def test_threaded_bond_search_lists_the_serial_candidates(tissues, which):
+def test_the_bond_search_of_the_flagged_batches_lists_what_a_scan_of_every_bond_lists(tissues, which):
+    # The loop searches only the batches whose cell pass counted an edge below l_T1 (with the
+    # margin of advance); the list, its order (length, then index) and its lengths must be
+    # those of the scan over all bonds, also with dead lanes after a relayout.
     t = tissues[which]
     g = t.geometry
     E = t.n_bonds
@@ -368,9 +371,21 @@ def test_threaded_bond_search_lists_the_serial_candidates(tissues, which):
         n0 = kn.short_bonds(t.vertices, t.bonds, g.kind, g.params, lt1_sq, c0, l0)
         assert n0 == n_short
         assert np.all(np.diff(l0[:n0]) >= 0)
-        for n_chunks in (2, 5, 16):
+        for relayout in (False, True):
+            fp = FastPath(t, l2_short=lt1_sq * (1.0 + 1e-9))
+            if relayout:
+                cells = np.arange(0, t.n_cells, 7, dtype=np.int32)
+                n_aff = kn.relayout_flipped(cells, len(cells), t.cell_vertices, t.cell_sides,
+                                            t.vertex_cells, fp.order, fp.batches, fp.gv, fp.vslot,
+                                            fp.lane_of, fp.batch_of, fp.open_batch, fp.lay, fp.affected)
+                assert n_aff > 0
+                fp.nb = int(fp.lay[kn.Y_NB])
+            X = t.vertices.copy()
+            fp.cell_pass(X, t.polarity.copy(), t.traction.copy(), True, False)
             c1, l1 = np.zeros(E, dtype=np.int64), np.zeros(E)
-            n1 = kn.short_bonds_threads(t.vertices, t.bonds, g.kind, g.params, lt1_sq, c1, l1, n_chunks)
+            n1 = kn.flagged_short_bonds(X, t.bonds, t.vertex_bonds, t.cell_vertices, t.cell_sides,
+                                        fp.order, fp.batches, fp.nb, fp.bint, g.kind, g.params,
+                                        lt1_sq, c1, l1)
             assert n1 == n0
             np.testing.assert_array_equal(c1[:n1], c0[:n0])
             np.testing.assert_array_equal(l1[:n1], l0[:n0])

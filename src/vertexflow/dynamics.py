@@ -27,10 +27,10 @@ from ._jit import kernel
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
 from .geometry import disp, normal
-from .kernels import (Y_NB, batch_buffers, build_batches, build_batches_threads, gather_velocities,
+from .kernels import (Y_NB, build_batches, build_batches_threads, gather_velocities,
                       gather_velocities_threads, implicit_short_bonds, is_finite, move_by, move_by_threads, move_pass,
-                      move_pass_threads, overflow_share, reduce_batches, relayout_flipped,
-                      short_bonds, short_bonds_threads, step_batches, step_pass, step_pass_threads)
+                      move_pass_threads, reduce_batches, relayout_flipped,
+                      flagged_short_bonds, step_batches, step_pass, step_pass_threads)
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.
@@ -222,14 +222,6 @@ def move_step(X, fo, vslot, X_old, kind, params, dt, n_chunks):
 
 
 @kernel
-def bonds_below(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks):
-    """``kernels.short_bonds``, on threads when ``n_chunks`` > 1 (the same candidates)."""
-    if n_chunks > 1:
-        return short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks)
-    return short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len)
-
-
-@kernel
 def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, lane_of,
                 batch_of, open_batch, lay, n_chunks):
     """``kernels.build_batches``, on threads when ``n_chunks`` > 1 (the same tables)."""
@@ -246,7 +238,7 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
             counters, tracker, bl_prev,
             series, n_series, bl_buf, bl_step, n_bl, events, n_events,
             grad, force, centres, sarea, scratch, X_old, lengths, cand, cand_len, touched,
-            cells4, touched_cells, max_moves, n_chunks, overflow_cells):
+            cells4, touched_cells, max_moves, n_chunks, layout):
     """Advance the state by up to ``n_steps`` steps from step ``step0``, in place.
 
     State (mutated): X (V, 3), the topology tables, polarity (N, 3), traction (N,), counters
@@ -254,7 +246,8 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     Outputs appended: series (cap, N_SERIES) float64 with counter n_series (1,); bl_buf
     (cap, E) float32 with bl_step (cap,) int64 and counter n_bl (1,); events (cap, 6) int64
     with counter n_events (1,). The loop returns before a buffer could overflow.
-    Work arrays: the rest.
+    Work arrays: the rest; ``layout`` is the tuple of ``kernels.batch_buffers`` (allocated
+    once by the caller and kept between calls: the tables are built afresh at every call).
 
     The step runs the fused kernels of ``kernels`` (the optimised twin of the reference
     kernels). The cell pass at the positions of step t + 1 also finishes step t (springs and
@@ -265,8 +258,8 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     run is the same however it is cut into calls. The batch tables of the cell pass are built
     at the start of the call; after a step with T1 flips the flipped cells move to overflow
     batches and the cell pass is redone on the batches they left and joined alone
-    (``kernels.relayout_flipped``), until ``overflow_cells`` cells have moved (-1:
-    ``kernels.overflow_share``), when the tables are built afresh. The corner forces of a cell
+    (``kernels.relayout_flipped``), until the overflow capacity of ``layout`` is used up
+    (``kernels.overflow_share`` by default), when the tables are built afresh. The corner forces of a cell
     do not depend on its batch, and each vertex sums its own in the order of ``vertex_cells``,
     so where the cells sit changes the speed, never the result.
 
@@ -282,11 +275,11 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     with fixed steps. The choice depends on the state alone, so a run gives the same steps
     however it is cut into calls, as long as the cuts are recording steps. ``max_moves`` >= 0
     stops after that many moves (tests step through a run one move at a time); -1: no limit.
-    ``n_chunks`` > 1 runs the cell and move passes, the search for short bonds and the
-    rebuild of the batch tables on threads (``kernels.step_pass_threads``,
-    ``kernels.move_pass_threads``, ``kernels.short_bonds_threads``,
+    ``n_chunks`` > 1 runs the cell and move passes and the rebuild of the batch tables on
+    threads (``kernels.step_pass_threads``, ``kernels.move_pass_threads``,
     ``kernels.build_batches_threads``, and their adaptive twins): the same result bit for bit;
-    0 or 1: serial. The T1 flips and the recording stay serial.
+    0 or 1: serial. The search for short bonds (over the batches the cell pass flagged,
+    ``kernels.flagged_short_bonds``), the T1 flips and the recording stay serial.
 
     Returns (steps_done, status, info): status is one of STATUS_*; info names the offending
     cell (inverted) or bond (topology) when there is one.
@@ -309,9 +302,8 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     E = bonds.shape[0]
     ms = cell_vertices.shape[1]
     N = cell_sides.shape[0]
-    over_cap = overflow_share(N) if overflow_cells < 0 else overflow_cells
     (order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc, lane_of, batch_of, open_batch,
-     lay, bint, bl2, affected) = batch_buffers(X.shape[0], N, ms, over_cap)
+     lay, bint, bl2, affected) = layout
     n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
                             lane_of, batch_of, open_batch, lay, n_chunks)
     bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity,
@@ -367,7 +359,9 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                         n_chunks)
         # 7. T1 on the new positions.
         if n_short > 0:
-            n_cand = bonds_below(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks)
+            n_cand = flagged_short_bonds(X, bonds, vertex_bonds, cell_vertices, cell_sides, order,
+                                         batches, n_batches, bint, kind, params, lt1_sq, cand,
+                                         cand_len)
             n_touched = 0
             for idx in range(n_cand):
                 b = cand[idx]

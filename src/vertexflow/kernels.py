@@ -11,8 +11,9 @@ that both give the same step to rounding. A step is two passes:
   polarity rotation and tangent re-projection, from the corners ``a_k(t)`` it kept) and then
   computes the centre, area, area gradient, the perimeter forces (``Lambda/2`` per cell and
   bond: each bond is in two cells) and the traction ``f_alpha p_alpha / M``, and writes the
-  force on each corner. It also counts the edges shorter than ``l_T1``, so that the T1 search
-  over bonds (``short_bonds``) runs only on steps that need it.
+  force on each corner. It also counts the edges shorter than ``l_T1`` per batch, so that the
+  T1 search (``flagged_short_bonds``) runs only on steps that need it, over the cells of the
+  batches that need it.
 * **Move pass** (``move_pass``): each vertex's force as the sum of its three corner forces
   (a gather, not a scatter), tangent projection, the move and ``put_back``, with ``n = X/R``
   on the sphere (``|X| = R`` there after ``put_back``).
@@ -69,9 +70,9 @@ ACC_ROWS = 32
 
 # Entries of the int64 ``lay`` array of a batch layout: batches in use, positions of ``order``
 # in use, corner base in use (``ca`` units), cells put in overflow batches since the last
-# rebuild, and the capacities of the four.
-(Y_NB, Y_POS, Y_BASE, Y_OVER, Y_NB_CAP, Y_POS_CAP, Y_BASE_CAP, Y_OVER_CAP) = range(8)
-N_LAY = 8
+# rebuild, the capacities of the four, and the cells per tile (``tile_share``).
+(Y_NB, Y_POS, Y_BASE, Y_OVER, Y_NB_CAP, Y_POS_CAP, Y_BASE_CAP, Y_OVER_CAP, Y_TILE) = range(9)
+N_LAY = 9
 #: Batch table columns: side number, lanes (real cells and the copies of dead lanes), first
 #: position in ``order``, corner base, live lanes (0: the batch is skipped).
 BT_M, BT_N, BT_FIRST, BT_BASE, BT_LIVE = range(5)
@@ -89,9 +90,23 @@ def overflow_share(n_cells):
 
 
 @kernel
-def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
-    """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides`` and for
-    ``over_cap`` cells in overflow batches (``relayout_flipped``; 0: every flip rebuilds).
+def tile_share(n_cells):
+    """Default cells per tile of the batch layout (``batch_rows``)."""
+    return 0
+
+
+@kernel
+def tile_cells_of(n_cells, tile_cells):
+    """Cells per tile of the layout: ``tile_cells`` when it cuts the tissue (0 < tile_cells <
+    n_cells), else the whole tissue (one tile)."""
+    return tile_cells if 0 < tile_cells < n_cells else max(n_cells, 1)
+
+
+@kernel
+def batch_buffers(n_vertices, n_cells, max_sides, over_cap, tile_cells):
+    """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides``, for
+    ``over_cap`` cells in overflow batches (``relayout_flipped``; 0: every flip rebuilds) and
+    for tiles of ``tile_cells`` cells (``batch_rows``; 0: one tile).
 
     order (positions,) int32, batch table (rows, 5) int32 (columns ``BT_*``), gv (bound,)
     int32, ca (3 bound,) float64 (each batch's corners ``a_k = X_k - Xc``, kept from one step
@@ -105,9 +120,13 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
     first inverted cell, short edges; shortest edge squared), affected (rows,) int32 scratch.
     """
     n_over_batches = over_cap // BATCH + max_sides + 1
-    nb = n_cells + max_sides + n_over_batches
+    T = tile_cells_of(n_cells, tile_cells)
+    n_tiles = (n_cells + T - 1) // T
+    # a fresh layout has at most one partly filled batch per tile and side number
+    nb = n_cells // BATCH + 1 + n_tiles * max_sides + n_over_batches
     pos = n_cells + BATCH + BATCH * n_over_batches
-    bound = (3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
+    # every tile pads the last batch of each side number
+    bound = (3 * n_vertices + n_tiles * BATCH * (max_sides * (max_sides + 1)) // 2
              + BATCH * max_sides * n_over_batches)
     ms = 3 * max_sides * BATCH
     lay = np.zeros(N_LAY, dtype=np.int64)
@@ -115,6 +134,7 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
     lay[Y_POS_CAP] = pos
     lay[Y_BASE_CAP] = 3 * bound
     lay[Y_OVER_CAP] = over_cap
+    lay[Y_TILE] = T
     return (np.zeros(pos, dtype=np.int32), np.zeros((nb, 5), dtype=np.int32),
             np.zeros(bound, dtype=np.int32), np.zeros(3 * bound), np.zeros(nb * CS_ROWS * BATCH),
             np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
@@ -125,30 +145,41 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
 
 
 @kernel
-def batch_rows(cell_sides, max_sides, order, batches):
-    """The batch table and ``order`` (a counting sort of the cells by side number, then index);
-    returns the number of batches. Cells with side numbers outside 3..max_sides are left out."""
+def batch_rows(cell_sides, max_sides, order, batches, tile):
+    """The batch table and ``order`` (a counting sort of the cells by tile, side number, then
+    index; tile ``c // tile`` holds the cells ``c`` of one range of ``tile`` ids, one region of
+    a tissue numbered along a space-filling curve); returns the number of batches. Cells with
+    side numbers outside 3..max_sides are left out.
+
+    Tiles keep what one pass reads and writes close in memory: the corners of a vertex's three
+    cells sit in one tile or two neighbouring ones, so the move pass gathers its corner forces
+    from a stretch of the arrays that is still in cache, and a tile's cells read positions from
+    one stretch of vertices. Which batch a cell sits in changes the speed, never the result."""
     N = cell_sides.shape[0]
-    count = np.zeros(max_sides + 1, dtype=np.int64)
+    S = max_sides + 1
+    n_keys = ((N + tile - 1) // tile) * S
+    count = np.zeros(n_keys, dtype=np.int64)
     for c in range(N):
         M = cell_sides[c]
         if M >= 3 and M <= max_sides:
-            count[M] += 1
-    fill = np.zeros(max_sides + 1, dtype=np.int64)
+            count[(c // tile) * S + M] += 1
+    fill = np.zeros(n_keys, dtype=np.int64)
     n = 0
-    for M in range(3, max_sides + 1):
-        fill[M] = n
-        n += count[M]
+    for key in range(n_keys):
+        fill[key] = n
+        n += count[key]
     for c in range(N):
         M = cell_sides[c]
         if M >= 3 and M <= max_sides:
-            order[fill[M]] = c
-            fill[M] += 1
+            key = (c // tile) * S + M
+            order[fill[key]] = c
+            fill[key] += 1
     nb = 0
     base = 0
     s = 0
-    for M in range(3, max_sides + 1):
-        end = s + count[M]
+    for key in range(n_keys):
+        M = key % S
+        end = s + count[key]
         while s < end:
             cnt = min(BATCH, end - s)
             batches[nb, BT_M] = M
@@ -235,9 +266,10 @@ def layout_top(batches, nb, open_batch, lay):
 @kernel
 def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, lane_of,
                   batch_of, open_batch, lay):
-    """Group the cells by side number into batches of BATCH lanes; returns the number of batches.
+    """Group the cells by tile and side number into batches of BATCH lanes (``batch_rows``);
+    returns the number of batches.
 
-    ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base,
+    ``order`` lists the cells by tile, side number, then index; batch row (M, lanes, first, base,
     live): lane j < lanes is cell ``order[first + j]``, its corner k's vertex is
     ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0. ``vslot``
     (V, 3) gets, for each vertex, the positions ``base + 3 k BATCH + j`` of its three corners
@@ -246,7 +278,7 @@ def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, v
     pass scattering them. ``lane_of``, ``batch_of``, ``open_batch`` and ``lay`` start afresh
     (no overflow batches).
     """
-    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
+    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches, lay[Y_TILE])
     batch_corners(cell_vertices, order, batches, 0, nb, gv)
     vslot[:, :] = -1
     corner_slots(cell_vertices, vertex_cells, order, batches, 0, nb, vslot)
@@ -261,7 +293,7 @@ def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batche
     """``build_batches`` with the corner tables filled in ``n_chunks`` ranges of batches, then of
     vertices, in parallel; every entry is written by one range, so the tables are the serial
     ones."""
-    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
+    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches, lay[Y_TILE])
     V = vertex_cells.shape[0]
     for c in prange(n_chunks):
         q0 = c * V // n_chunks
@@ -1055,31 +1087,63 @@ def sort_candidates(cand, cand_len, n_cand):
         cand_len[p] = l2
 
 
-@kernel(parallel=True)
-def short_bonds_threads(X, bonds, kind, params, lt1_sq, cand, cand_len, n_chunks):
-    """``short_bonds`` with the bonds scanned in ``n_chunks`` ranges in parallel. Each range lists
-    its short bonds by index from its own start in ``cand``; they are then packed in range
-    order (so by index) and sorted stably by length: the serial list."""
-    E = bonds.shape[0]
-    counts = np.zeros(n_chunks, dtype=np.int64)
+@kernel(inline="always")
+def bond_between(q0, q1, vertex_bonds, bonds):
+    """The bond joining vertices ``q0`` and ``q1`` (-1: none)."""
+    for r in range(3):
+        e = vertex_bonds[q0, r]
+        if e >= 0 and (bonds[e, 0] == q1 or bonds[e, 1] == q1):
+            return e
+    return -1
+
+
+@kernel
+def flagged_short_bonds(X, bonds, vertex_bonds, cell_vertices, cell_sides, order, batches,
+                        n_batches, bint, kind, params, lt1_sq, cand, cand_len):
+    """``short_bonds`` without a scan of every bond: the same list (bonds with l^2 <
+    ``lt1_sq``, sorted by length, then index), from the bonds of the cells of the batches whose
+    cell pass counted a short edge (``bint[b, 1] > 0``).
+
+    The cell pass counts an edge below ``lt1_sq (1 + 1e-9)``, a margin over the rounding
+    between its centred corners and ``bond_l2``, so both cells of every bond the scan would
+    list sit in counted batches; their bonds are measured with ``bond_l2`` as the scan measures
+    them. At 51 200 cells the scan cost about 6 ns per cell on almost every step (a flip is
+    due somewhere in the tissue on almost every step); this costs what the few counted batches
+    hold."""
     prm = params
-    for c in prange(n_chunks):
-        b0 = c * E // n_chunks
-        n = b0
-        for b in range(b0, (c + 1) * E // n_chunks):
-            l2 = bond_l2(b, X, bonds, kind, prm)
-            if l2 < lt1_sq:
-                cand[n] = b
-                cand_len[n] = l2
-                n += 1
-        counts[c] = n - b0
     n_cand = 0
-    for c in range(n_chunks):
-        b0 = c * E // n_chunks
-        for r in range(counts[c]):
-            # n_cand <= b0 + r: the packing only ever copies downwards.
-            cand[n_cand] = cand[b0 + r]
-            cand_len[n_cand] = cand_len[b0 + r]
-            n_cand += 1
-    sort_candidates(cand, cand_len, n_cand)
+    for b in range(n_batches):
+        if bint[b, 1] <= 0 or batches[b, BT_LIVE] == 0:
+            continue
+        s = batches[b, BT_FIRST]
+        for j in range(batches[b, BT_N]):
+            c = order[s + j]  # a dead lane repeats a live one: listed once below
+            M = cell_sides[c]
+            for k in range(M):
+                e = bond_between(cell_vertices[c, k], cell_vertices[c, (k + 1) % M], vertex_bonds,
+                                 bonds)
+                if e < 0:
+                    continue
+                l2 = bond_l2(e, X, bonds, kind, prm)
+                if l2 < lt1_sq:
+                    new = True
+                    for i in range(n_cand):
+                        if cand[i] == e:
+                            new = False
+                            break
+                    if new:
+                        cand[n_cand] = e
+                        cand_len[n_cand] = l2
+                        n_cand += 1
+    # by (length, index): what the stable sort of the scan's list by index gives
+    for i in range(1, n_cand):
+        e = cand[i]
+        l2 = cand_len[i]
+        p = i
+        while p > 0 and (cand_len[p - 1] > l2 or (cand_len[p - 1] == l2 and cand[p - 1] > e)):
+            cand[p] = cand[p - 1]
+            cand_len[p] = cand_len[p - 1]
+            p -= 1
+        cand[p] = e
+        cand_len[p] = l2
     return n_cand

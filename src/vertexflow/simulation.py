@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import dynamics as dyn
+from . import kernels as kn
 from ._jit import ensure_compiled
 from .errors import TopologyError, UnstableError
 from .mesh import Numbering, Tissue
@@ -132,6 +133,11 @@ class Simulation:
         # layout (-1: ``kernels.overflow_share``; 0: every flip rebuilds). It changes the
         # speed, never the result (tests/test_dynamics.py).
         self.overflow_cells = -1
+        # Cells per tile of the batch layout (-1: ``kernels.tile_share``; 0: one tile). It
+        # changes the speed, never the result.
+        self.tile_cells = -1
+        self._layout = None  # the cell pass's work arrays, kept between calls (``_batch_layout``)
+        self._layout_key = None
         self.step = 0
         # Kept for messages only: how big a cell that turns over was when this started.
         self._start = (0, t.vertices.copy(), t.cell_vertices.copy(), t.cell_sides.copy())
@@ -249,7 +255,7 @@ class Simulation:
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, bl_prev,
                 self._series, self._n_series, self._bl, self._bl_step, self._n_bl,
                 self._events, self._n_events, *self._work, moves_left, n_chunks,
-                int(self.overflow_cells))
+                self._batch_layout())
             self.step += int(done)
             done_total += int(done)
             if num is not None:
@@ -304,6 +310,20 @@ class Simulation:
             self._inner_live = False
         # Whoever asked may change the tissue: the loop's copy is made afresh from it.
         self._inner = None
+
+    def _batch_layout(self) -> tuple:
+        """The work arrays of the cell pass (``kernels.batch_buffers``), allocated once for the
+        current ``overflow_cells`` and ``tile_cells``: at 51 200 cells they take 26 MB, whose
+        allocation alone cost 20 to 60 ms a call when every call made its own."""
+        t = self._own
+        N = t.n_cells
+        key = (int(self.overflow_cells), int(self.tile_cells))
+        if self._layout_key != key:
+            over = kn.overflow_share(N) if key[0] < 0 else key[0]
+            tile = kn.tile_share(N) if key[1] < 0 else key[1]
+            self._layout = kn.batch_buffers(t.n_vertices, N, t.cell_vertices.shape[1], over, tile)
+            self._layout_key = key
+        return self._layout
 
     def _working(self) -> tuple[Tissue, np.ndarray]:
         """The tissue and ``bl_prev`` the loop runs on: ours, or the copy in ``numbering``."""
