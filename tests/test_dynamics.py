@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.simulation import Simulation
+from vertexflow.simulation import Simulation, _concat
 
 
 @pytest.fixture(scope="module")
@@ -77,21 +77,20 @@ def test_bond_lengths_are_recorded_at_the_end_of_each_decrease(relaxed):
 
 
 @pytest.mark.parametrize("cap", [None, 0.05], ids=["fixed", "adaptive"])
-def test_the_overflow_batches_and_tiles_change_the_speed_never_the_result(cap):
+def test_the_overflow_batches_change_the_speed_never_the_result(cap):
     # After a flip the four cells move to overflow batches and only the batches they left and
     # joined are redone; a full rebuild comes when the overflow is full. Every capacity (0: a
     # rebuild at every flip; 16: a rebuild every few flips; 10 000: never) gives the same run.
     from vertexflow import kernels
 
-    # Tiles of the layout (cells grouped by ranges of ids before side numbers) do not change
-    # it either.
+    # The work arrays are kept between calls: the run is also cut into calls here.
     t = vf.sphere_tissue(300, seed=4, points="lloyd")
     runs = []
-    for cells, tile in ((-1, -1), (0, -1), (16, -1), (10_000, -1), (-1, 64), (16, 37)):
+    for cells in (-1, 0, 16, 10_000):
         sim = Simulation(t, kappa=0.01, v=0.05, dt=0.005, l_T1=0.04, record_stride=50, dt_cap=cap)
         sim.overflow_cells = cells
-        sim.tile_cells = tile
-        runs.append((sim, sim.advance(4000)))
+        out = [sim.advance(n) for n in ((4000,) if cells == -1 else (1000, 50, 2950))]
+        runs.append((sim, _concat(out)))
     (a, oa) = runs[0]
     # Enough flips to fill the default capacity several times over.
     assert 4 * a.counters[0] > 2 * kernels.overflow_share(t.n_cells)

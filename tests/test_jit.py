@@ -24,7 +24,7 @@ import numpy as np, vertexflow as vf
 from vertexflow import kernels as kn
 t = vf.sphere_tissue(40, seed=1)
 (order, batches, gv, ca, cs, fo, vslot, w, lr, G, E, acc, lane_of, batch_of, open_batch, lay, bint, bl2,
- affected) = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells), kn.tile_share(t.n_cells))
+ affected) = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells))
 nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, order, batches, gv, vslot, lane_of,
                       batch_of, open_batch, lay)
 g = t.geometry

@@ -75,7 +75,7 @@ class FastPath:
         V, N, ms = t.n_vertices, t.n_cells, t.cell_vertices.shape[1]
         (self.order, self.batches, self.gv, self.ca, self.cs, self.fo, self.vslot, self.w,
          self.lr, self.G, self.E, self.acc, self.lane_of, self.batch_of, self.open_batch, self.lay,
-         self.bint, self.bl2, self.affected) = kn.batch_buffers(V, N, ms, kn.overflow_share(N), kn.tile_share(N))
+         self.bint, self.bl2, self.affected) = kn.batch_buffers(V, N, ms, kn.overflow_share(N))
         self.nb = kn.build_batches(t.cell_vertices, t.cell_sides, t.vertex_cells, self.order,
                                    self.batches, self.gv, self.vslot, self.lane_of, self.batch_of,
                                    self.open_batch, self.lay)
@@ -346,7 +346,7 @@ def test_batch_tables_follow_their_definition_serial_and_threaded(tissues, which
     np.testing.assert_array_equal(fp.vslot, vslot)
     # The threaded build writes the same tables, whatever the number of ranges.
     for n_chunks in (2, 3, 7):
-        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells), kn.tile_share(t.n_cells))
+        bufs = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells))
         o, bt, g, vs, lo, bo, ob, lay = (bufs[i] for i in (0, 1, 2, 6, 12, 13, 14, 15))
         vs[:] = 7  # stale entries from another network
         assert kn.build_batches_threads(t.cell_vertices, t.cell_sides, t.vertex_cells, o, bt, g, vs,

@@ -54,7 +54,8 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     sizes : numbers of cells N (sphere).
     steps : steps per timed repeat (default: about 4e6 / N, between 50 and 20000).
     seed : seed of the tissues.
-    repeats : timed repeats per size; the fastest is reported.
+    repeats : timed rounds over all cases (sizes and thread counts in turn); each case's
+        fastest is reported.
     threads : thread counts to time (``Simulation.threads``); counts above 1 only for sizes of
         at least ``simulation.THREADS_MIN_CELLS``, below which the step stays serial.
 
@@ -73,41 +74,60 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     """
     from .simulation import THREADS_MIN_CELLS
 
-    rows = []
-    warmup = None
-    cache_hit = None
-    cases = [(int(n), int(k)) for n in sizes for k in threads if k == 1 or int(n) >= THREADS_MIN_CELLS]
-    for n, k in cases:
-        n_steps = int(steps) if steps is not None else _steps_for(int(n))
-        for attempt in range(MAX_ATTEMPTS):
+    warm = {}
+
+    def ready(n, k, attempt0):
+        """A simulation of ``n`` cells on ``k`` threads past its first steps (another seed when a
+        cell of the random tissue folds); the first one made times the JIT warm-up."""
+        for attempt in range(attempt0, MAX_ATTEMPTS):
             s = seed + SEED_STRIDE * attempt
             sim = _simulation(int(n), s, k)
-            if warmup is None:
+            if not warm:
                 loaded = bool(dyn.advance.signatures)
                 hits = _cache_hits()
                 t0 = time.perf_counter()
                 sim.advance(1)
-                warmup = time.perf_counter() - t0
-                cache_hit = None if loaded else _cache_hits() > hits
+                warm["s"] = time.perf_counter() - t0
+                warm["hit"] = None if loaded else _cache_hits() > hits
             try:
-                sim.advance(min(n_steps, 200))  # warm caches and branch predictors
-                best = np.inf
-                best_wall = np.inf
-                for _ in range(repeats):
-                    w0 = time.perf_counter()
-                    t0 = time.thread_time()
-                    sim.advance(n_steps)
-                    best = min(best, time.thread_time() - t0)
-                    best_wall = min(best_wall, time.perf_counter() - w0)
-                break
+                sim.advance(200)  # warm caches and branch predictors
+                return sim, attempt
             except UnstableError:
                 continue  # a cell of this random tissue folded: time another one
-        else:
-            raise UnstableError(f"no stable benchmark tissue of {n} cells in {MAX_ATTEMPTS} seeds")
-        us = (best if k == 1 else best_wall) / n_steps * 1e6
-        rows.append(dict(n_cells=int(n), threads=k, n_vertices=sim.tissue.n_vertices, seed=s, steps=n_steps,
-                         us_per_step=us, ns_per_cell_step=us * 1e3 / n,
-                         steps_per_second=1e6 / us, wall_us_per_step=best_wall / n_steps * 1e6))
+        raise UnstableError(f"no stable benchmark tissue of {n} cells in {MAX_ATTEMPTS} seeds")
+
+    cases = [(int(n), int(k)) for n in sizes for k in threads if k == 1 or int(n) >= THREADS_MIN_CELLS]
+    sims = {c: ready(*c, 0) for c in cases}
+    best = {c: np.inf for c in cases}
+    best_wall = {c: np.inf for c in cases}
+    n_steps = {c: int(steps) if steps is not None else _steps_for(c[0]) for c in cases}
+    # Repeats go round all cases in turn, so that a slow spell of a shared machine (its memory
+    # bandwidth and caches are shared with other guests) hits every size alike: the ratios
+    # between sizes are what the bench is for.
+    timed = {c: 0 for c in cases}
+    while min(timed.values()) < repeats:  # a tissue started afresh needs its own repeats
+        for c in cases:
+            sim, attempt = sims[c]
+            try:
+                w0 = time.perf_counter()
+                t0 = time.thread_time()
+                sim.advance(n_steps[c])
+                best[c] = min(best[c], time.thread_time() - t0)
+                best_wall[c] = min(best_wall[c], time.perf_counter() - w0)
+                timed[c] += 1
+            except UnstableError:
+                sims[c] = ready(*c, attempt + 1)
+                best[c] = best_wall[c] = np.inf
+                timed[c] = 0
+    rows = []
+    for c in cases:
+        n, k = c
+        sim, attempt = sims[c]
+        us = (best[c] if k == 1 else best_wall[c]) / n_steps[c] * 1e6
+        rows.append(dict(n_cells=n, threads=k, n_vertices=sim.tissue.n_vertices, seed=seed + SEED_STRIDE * attempt,
+                         steps=n_steps[c], us_per_step=us, ns_per_cell_step=us * 1e3 / n,
+                         steps_per_second=1e6 / us, wall_us_per_step=best_wall[c] / n_steps[c] * 1e6))
+    warmup, cache_hit = warm.get("s"), warm.get("hit")
     serial = {r["n_cells"]: r["us_per_step"] for r in rows if r["threads"] == 1}
     for r in rows:
         r["jit_warmup_s"] = warmup

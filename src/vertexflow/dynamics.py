@@ -301,7 +301,6 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
     l_T1 = fparams[P_LT1]
     E = bonds.shape[0]
     ms = cell_vertices.shape[1]
-    N = cell_sides.shape[0]
     (order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc, lane_of, batch_of, open_batch,
      lay, bint, bl2, affected) = layout
     n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,

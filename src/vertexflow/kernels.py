@@ -70,9 +70,9 @@ ACC_ROWS = 32
 
 # Entries of the int64 ``lay`` array of a batch layout: batches in use, positions of ``order``
 # in use, corner base in use (``ca`` units), cells put in overflow batches since the last
-# rebuild, the capacities of the four, and the cells per tile (``tile_share``).
-(Y_NB, Y_POS, Y_BASE, Y_OVER, Y_NB_CAP, Y_POS_CAP, Y_BASE_CAP, Y_OVER_CAP, Y_TILE) = range(9)
-N_LAY = 9
+# rebuild, and the capacities of the four.
+(Y_NB, Y_POS, Y_BASE, Y_OVER, Y_NB_CAP, Y_POS_CAP, Y_BASE_CAP, Y_OVER_CAP) = range(8)
+N_LAY = 8
 #: Batch table columns: side number, lanes (real cells and the copies of dead lanes), first
 #: position in ``order``, corner base, live lanes (0: the batch is skipped).
 BT_M, BT_N, BT_FIRST, BT_BASE, BT_LIVE = range(5)
@@ -89,24 +89,12 @@ def overflow_share(n_cells):
     return max(4 * BATCH, n_cells // 16)
 
 
-@kernel
-def tile_share(n_cells):
-    """Default cells per tile of the batch layout (``batch_rows``)."""
-    return 0
 
 
 @kernel
-def tile_cells_of(n_cells, tile_cells):
-    """Cells per tile of the layout: ``tile_cells`` when it cuts the tissue (0 < tile_cells <
-    n_cells), else the whole tissue (one tile)."""
-    return tile_cells if 0 < tile_cells < n_cells else max(n_cells, 1)
-
-
-@kernel
-def batch_buffers(n_vertices, n_cells, max_sides, over_cap, tile_cells):
-    """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides``, for
-    ``over_cap`` cells in overflow batches (``relayout_flipped``; 0: every flip rebuilds) and
-    for tiles of ``tile_cells`` cells (``batch_rows``; 0: one tile).
+def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
+    """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides`` and for
+    ``over_cap`` cells in overflow batches (``relayout_flipped``; 0: every flip rebuilds).
 
     order (positions,) int32, batch table (rows, 5) int32 (columns ``BT_*``), gv (bound,)
     int32, ca (3 bound,) float64 (each batch's corners ``a_k = X_k - Xc``, kept from one step
@@ -120,13 +108,10 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap, tile_cells):
     first inverted cell, short edges; shortest edge squared), affected (rows,) int32 scratch.
     """
     n_over_batches = over_cap // BATCH + max_sides + 1
-    T = tile_cells_of(n_cells, tile_cells)
-    n_tiles = (n_cells + T - 1) // T
-    # a fresh layout has at most one partly filled batch per tile and side number
-    nb = n_cells // BATCH + 1 + n_tiles * max_sides + n_over_batches
+    # a fresh layout has at most one partly filled batch per side number
+    nb = n_cells // BATCH + 1 + max_sides + n_over_batches
     pos = n_cells + BATCH + BATCH * n_over_batches
-    # every tile pads the last batch of each side number
-    bound = (3 * n_vertices + n_tiles * BATCH * (max_sides * (max_sides + 1)) // 2
+    bound = (3 * n_vertices + BATCH * (max_sides * (max_sides + 1)) // 2
              + BATCH * max_sides * n_over_batches)
     ms = 3 * max_sides * BATCH
     lay = np.zeros(N_LAY, dtype=np.int64)
@@ -134,7 +119,6 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap, tile_cells):
     lay[Y_POS_CAP] = pos
     lay[Y_BASE_CAP] = 3 * bound
     lay[Y_OVER_CAP] = over_cap
-    lay[Y_TILE] = T
     return (np.zeros(pos, dtype=np.int32), np.zeros((nb, 5), dtype=np.int32),
             np.zeros(bound, dtype=np.int32), np.zeros(3 * bound), np.zeros(nb * CS_ROWS * BATCH),
             np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
@@ -145,41 +129,30 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap, tile_cells):
 
 
 @kernel
-def batch_rows(cell_sides, max_sides, order, batches, tile):
-    """The batch table and ``order`` (a counting sort of the cells by tile, side number, then
-    index; tile ``c // tile`` holds the cells ``c`` of one range of ``tile`` ids, one region of
-    a tissue numbered along a space-filling curve); returns the number of batches. Cells with
-    side numbers outside 3..max_sides are left out.
-
-    Tiles keep what one pass reads and writes close in memory: the corners of a vertex's three
-    cells sit in one tile or two neighbouring ones, so the move pass gathers its corner forces
-    from a stretch of the arrays that is still in cache, and a tile's cells read positions from
-    one stretch of vertices. Which batch a cell sits in changes the speed, never the result."""
+def batch_rows(cell_sides, max_sides, order, batches):
+    """The batch table and ``order`` (a counting sort of the cells by side number, then index);
+    returns the number of batches. Cells with side numbers outside 3..max_sides are left out."""
     N = cell_sides.shape[0]
-    S = max_sides + 1
-    n_keys = ((N + tile - 1) // tile) * S
-    count = np.zeros(n_keys, dtype=np.int64)
+    count = np.zeros(max_sides + 1, dtype=np.int64)
     for c in range(N):
         M = cell_sides[c]
         if M >= 3 and M <= max_sides:
-            count[(c // tile) * S + M] += 1
-    fill = np.zeros(n_keys, dtype=np.int64)
+            count[M] += 1
+    fill = np.zeros(max_sides + 1, dtype=np.int64)
     n = 0
-    for key in range(n_keys):
-        fill[key] = n
-        n += count[key]
+    for M in range(3, max_sides + 1):
+        fill[M] = n
+        n += count[M]
     for c in range(N):
         M = cell_sides[c]
         if M >= 3 and M <= max_sides:
-            key = (c // tile) * S + M
-            order[fill[key]] = c
-            fill[key] += 1
+            order[fill[M]] = c
+            fill[M] += 1
     nb = 0
     base = 0
     s = 0
-    for key in range(n_keys):
-        M = key % S
-        end = s + count[key]
+    for M in range(3, max_sides + 1):
+        end = s + count[M]
         while s < end:
             cnt = min(BATCH, end - s)
             batches[nb, BT_M] = M
@@ -266,10 +239,9 @@ def layout_top(batches, nb, open_batch, lay):
 @kernel
 def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot, lane_of,
                   batch_of, open_batch, lay):
-    """Group the cells by tile and side number into batches of BATCH lanes (``batch_rows``);
-    returns the number of batches.
+    """Group the cells by side number into batches of BATCH lanes; returns the number of batches.
 
-    ``order`` lists the cells by tile, side number, then index; batch row (M, lanes, first, base,
+    ``order`` lists the cells by side number (then index); batch row (M, lanes, first, base,
     live): lane j < lanes is cell ``order[first + j]``, its corner k's vertex is
     ``gv[base/3 + k BATCH + j]``; lanes from ``lanes`` to BATCH repeat lane 0. ``vslot``
     (V, 3) gets, for each vertex, the positions ``base + 3 k BATCH + j`` of its three corners
@@ -278,7 +250,7 @@ def build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, v
     pass scattering them. ``lane_of``, ``batch_of``, ``open_batch`` and ``lay`` start afresh
     (no overflow batches).
     """
-    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches, lay[Y_TILE])
+    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
     batch_corners(cell_vertices, order, batches, 0, nb, gv)
     vslot[:, :] = -1
     corner_slots(cell_vertices, vertex_cells, order, batches, 0, nb, vslot)
@@ -293,7 +265,7 @@ def build_batches_threads(cell_vertices, cell_sides, vertex_cells, order, batche
     """``build_batches`` with the corner tables filled in ``n_chunks`` ranges of batches, then of
     vertices, in parallel; every entry is written by one range, so the tables are the serial
     ones."""
-    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches, lay[Y_TILE])
+    nb = batch_rows(cell_sides, cell_vertices.shape[1], order, batches)
     V = vertex_cells.shape[0]
     for c in prange(n_chunks):
         q0 = c * V // n_chunks

@@ -48,6 +48,8 @@ RELAX_SAMPLES = 200
 FLUSH_SECONDS = 10.0
 #: Default wall-clock seconds between checkpoints.
 CHECKPOINT_EVERY = 300.0
+#: Wall-clock seconds the loop aims at per call of ``Simulation.advance`` (0.25 until 0.11).
+CALL_SECONDS = 1.0
 
 _PHASES = ("relax", "drive", "done")
 
@@ -494,7 +496,10 @@ class _Protocol:
                 self.done += k
                 self.rec.add(out, self.phase, -cfg.relax if relax else 0.0)
                 if el > 0:
-                    self.chunk = int(np.clip(k * 0.25 / el, 50, 1_000_000))
+                    # about a second a call: the progress bar and a signal wait at most that
+                    # long, and a call's fixed cost (the batch tables and a cell pass, 17 ms at
+                    # 51 200 cells) stays near 2 % of it
+                    self.chunk = int(np.clip(k * CALL_SECONDS / el, 50, 1_000_000))
             if self.check_every and self.done % self.check_every == 0:
                 check_state(sim)
             if self.progress is not None:

@@ -133,9 +133,6 @@ class Simulation:
         # layout (-1: ``kernels.overflow_share``; 0: every flip rebuilds). It changes the
         # speed, never the result (tests/test_dynamics.py).
         self.overflow_cells = -1
-        # Cells per tile of the batch layout (-1: ``kernels.tile_share``; 0: one tile). It
-        # changes the speed, never the result.
-        self.tile_cells = -1
         self._layout = None  # the cell pass's work arrays, kept between calls (``_batch_layout``)
         self._layout_key = None
         self.step = 0
@@ -313,15 +310,14 @@ class Simulation:
 
     def _batch_layout(self) -> tuple:
         """The work arrays of the cell pass (``kernels.batch_buffers``), allocated once for the
-        current ``overflow_cells`` and ``tile_cells``: at 51 200 cells they take 26 MB, whose
-        allocation alone cost 20 to 60 ms a call when every call made its own."""
+        current ``overflow_cells``: at 51 200 cells they take 26 MB, whose allocation alone cost
+        20 to 60 ms a call when every call made its own."""
         t = self._own
         N = t.n_cells
-        key = (int(self.overflow_cells), int(self.tile_cells))
+        key = int(self.overflow_cells)
         if self._layout_key != key:
-            over = kn.overflow_share(N) if key[0] < 0 else key[0]
-            tile = kn.tile_share(N) if key[1] < 0 else key[1]
-            self._layout = kn.batch_buffers(t.n_vertices, N, t.cell_vertices.shape[1], over, tile)
+            over = kn.overflow_share(N) if key < 0 else key
+            self._layout = kn.batch_buffers(t.n_vertices, N, t.cell_vertices.shape[1], over)
             self._layout_key = key
         return self._layout
 

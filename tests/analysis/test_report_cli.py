@@ -118,7 +118,9 @@ def test_cli_writes_plots_and_tables(tmp_path, monkeypatch):
     assert payload["choices"]["pseudogap_window_rule"].startswith("straightest 1 decade")
     assert payload["choices"]["xmin"] == 2.0
     assert payload["skipped"]["finite_size"].startswith("fewer than two system sizes")
-    assert "flow_curve" in payload["skipped"]  # three points for one N: nothing left to fit
+    # three points for one N: nothing left to judge the fit by, and the reason says so
+    assert payload["skipped"]["flow_curve"].startswith("needs three or more v at one N and 4 or more points")
+    assert payload["skipped"]["flow_curve"].endswith("has 3")
     csv = pd.read_csv(out / "exponents.csv")
     assert list(csv.columns[:3]) == ["name", "value", "err"]
     assert (out / "avalanche_scan.csv").exists()

@@ -578,7 +578,10 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         except caught as e:
             rep.skipped["flow_curve"] = str(e)
     else:
-        rep.skipped["flow_curve"] = "needs three or more v at one N (with errors)"
+        # F_c per size, the amplitude and beta, and a degree of freedom to judge the fit
+        rep.skipped["flow_curve"] = (f"needs three or more v at one N and {n_sizes + 3} or more "
+                                     f"points with errors ({n_sizes} sizes: an F_c each, the "
+                                     f"amplitude, beta and one degree of freedom); has {len(flow)}")
     _flow_curve_through_the_limit(rep, flow_all, opt)
     _mean_loading_figure(rep, runs)
 
