@@ -169,9 +169,10 @@ class Sphere:
         """Radially project points (..., 3) onto the sphere."""
         return self.radius * self.normal(x)
 
-    def cell_area(self, x: np.ndarray) -> float:
-        """Centroid-triangulation area of one polygon ``x`` (M, 3), vertices in cyclic order."""
-        return _polygon_area(self.displacement(x[0], x), self.normal(np.mean(x, axis=0)))
+    def cell_area(self, x: np.ndarray):
+        """Centroid-triangulation area of polygons ``x`` (..., M, 3), vertices in cyclic order:
+        a float for one polygon (M, 3), an array (...) for a stack of them."""
+        return _polygon_area(self.displacement(x[..., :1, :], x), self.normal(np.mean(x, axis=-2)))
 
 
 @dataclass(frozen=True)
@@ -224,23 +225,26 @@ class PeriodicBox:
         x[..., 2] = 0.0
         return x
 
-    def cell_area(self, x: np.ndarray) -> float:
-        return _polygon_area(self.displacement(x[0], x), np.array([0.0, 0.0, 1.0]))
+    def cell_area(self, x: np.ndarray):
+        return _polygon_area(self.displacement(x[..., :1, :], x), np.array([0.0, 0.0, 1.0]))
 
 
-def _polygon_area(y: np.ndarray, n: np.ndarray) -> float:
-    """Centroid-triangulation area ``1/2 sum h(s_i) |c_i|`` of vertices y (M, 3), with
+def _polygon_area(y: np.ndarray, n: np.ndarray):
+    """Centroid-triangulation area ``1/2 sum h(s_i) |c_i|`` of vertices y (..., M, 3), with
     ``c_i = (y_i - yc) x (y_{i+1} - yc)`` and ``s_i = c_i . n / |c_i|`` about the unit normal
-    ``n`` (3,); ``h`` is ``tilt_weight``: 1 for every triangle of an unfolded cell, where this
-    is MODEL.md's area exactly (see ``energy``).
+    ``n`` (..., 3); ``h`` is ``tilt_weight``: 1 for every triangle of an unfolded cell, where this
+    is MODEL.md's area exactly (see ``energy``). A float for one polygon, else an array (...).
     """
-    a = y - y.mean(axis=0)
-    c = np.cross(a, np.roll(a, -1, axis=0))
-    r = np.linalg.norm(c, axis=1)
-    s = np.divide(c @ n, r, out=np.zeros_like(r), where=r > 0)
+    a = y - y.mean(axis=-2, keepdims=True)
+    c = np.cross(a, np.roll(a, -1, axis=-2))
+    r = np.linalg.norm(c, axis=-1)
+    nn = np.asarray(n)[..., None, :]
+    cn = c[..., 0] * nn[..., 0] + c[..., 1] * nn[..., 1] + c[..., 2] * nn[..., 2]
+    s = np.divide(cn, r, out=np.zeros_like(r), where=r > 0)
     sg = np.clip(s / TILT, -1.0, 1.0)
     h = 0.125 * sg * (15.0 - sg * sg * (10.0 - 3.0 * sg * sg))  # tilt_weight's h, for arrays
-    return 0.5 * float(np.sum(h * r))
+    area = 0.5 * np.sum(h * r, axis=-1)
+    return float(area) if np.ndim(area) == 0 else area
 
 
 def geometry_from_config(name: str, n_cells: int, A0: float = 1.0):

@@ -18,12 +18,17 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import SphericalVoronoi, Voronoi
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import SphericalVoronoi, Voronoi, cKDTree
 
 from .errors import TopologyError
 from .geometry import PeriodicBox, Sphere
 
 MAX_SIDES = 24
+
+#: Vertices of a periodic Voronoi diagram closer than this times the box side are one vertex.
+SAME_VERTEX_RTOL = 1e-9
 
 #: Independent random streams spawned from one seed; the index of each is fixed forever so
 #: adding a stream never changes the others.
@@ -92,22 +97,23 @@ class Tissue:
     def centres(self) -> np.ndarray:
         """Cell centres ``Xc`` (N, 3): the plain vertex mean (minimum image on the torus)."""
         out = np.empty((self.n_cells, 3))
-        for c, cell in enumerate(self.cells):
-            x = self.vertices[cell]
-            out[c] = x[0] + self.geometry.displacement(x[0], x).mean(axis=0)
+        for idx, x in _cells_by_sides(self.vertices, self.cell_vertices, self.cell_sides):
+            out[idx] = x[:, 0] + self.geometry.displacement(x[:, :1], x).mean(axis=1)
         return out
 
     def areas(self) -> np.ndarray:
         """Cell areas (N,) by the centroid triangulation of MODEL.md."""
-        return np.array([self.geometry.cell_area(self.vertices[c]) for c in self.cells])
+        out = np.empty(self.n_cells)
+        for idx, x in _cells_by_sides(self.vertices, self.cell_vertices, self.cell_sides):
+            out[idx] = self.geometry.cell_area(x)
+        return out
 
     def perimeters(self) -> np.ndarray:
         """Cell perimeters (N,)."""
         out = np.empty(self.n_cells)
-        for k, cell in enumerate(self.cells):
-            x = self.vertices[cell]
-            d = self.geometry.displacement(x, np.roll(x, -1, axis=0))
-            out[k] = np.linalg.norm(d, axis=1).sum()
+        for idx, x in _cells_by_sides(self.vertices, self.cell_vertices, self.cell_sides):
+            d = self.geometry.displacement(x, np.roll(x, -1, axis=1))
+            out[idx] = np.linalg.norm(d, axis=2).sum(axis=1)
         return out
 
     def bond_lengths(self) -> np.ndarray:
@@ -118,12 +124,12 @@ class Tissue:
     def signed_areas(self) -> np.ndarray:
         """Signed centroid-triangulation areas (N,): positive for a counter-clockwise cell."""
         out = np.empty(self.n_cells)
-        for k, cell in enumerate(self.cells):
-            x = self.vertices[cell]
-            y = self.geometry.displacement(x[0], x)
-            a = y - y.mean(axis=0)
-            n = self.geometry.normal(x[0] + y.mean(axis=0))
-            out[k] = 0.5 * float(np.sum(np.cross(a, np.roll(a, -1, axis=0)) @ n))
+        for idx, x in _cells_by_sides(self.vertices, self.cell_vertices, self.cell_sides):
+            y = self.geometry.displacement(x[:, :1], x)
+            m = y.mean(axis=1, keepdims=True)
+            a = y - m
+            n = self.geometry.normal(x[:, :1] + m)
+            out[idx] = 0.5 * _dot3(np.cross(a, np.roll(a, -1, axis=1)), n).sum(axis=1)
         return out
 
     def renumbered(self, cell_order) -> tuple["Tissue", np.ndarray]:
@@ -143,19 +149,15 @@ class Tissue:
         cell_order = np.asarray(cell_order, dtype=np.int64)
         if not np.array_equal(np.sort(cell_order), np.arange(self.n_cells)):
             raise ValueError(f"cell_order must be a permutation of the {self.n_cells} cells")
-        new_of_old = np.full(self.n_vertices, -1, dtype=np.int64)
-        vertex_order = np.empty(self.n_vertices, dtype=np.int64)
-        nxt = 0
-        cells = []
-        for c in cell_order:
-            cell = self.cell_vertices[c, :self.cell_sides[c]]
-            for q in cell:
-                if new_of_old[q] < 0:
-                    new_of_old[q] = nxt
-                    vertex_order[nxt] = q
-                    nxt += 1
-            cells.append(new_of_old[cell])
-        cv, cs, vc, bonds, vb = build_topology(cells, self.n_vertices)
+        sides = self.cell_sides[cell_order].astype(np.int64)
+        flat = self.cell_vertices[cell_order][np.arange(self.cell_vertices.shape[1]) < sides[:, None]]
+        first = _first_occurrences(flat)
+        vertex_order = flat[first].astype(np.int64)
+        if vertex_order.size != self.n_vertices:
+            raise TopologyError(f"{self.n_vertices - vertex_order.size} vertices belong to no cell")
+        new_of_old = np.empty(self.n_vertices, dtype=np.int64)
+        new_of_old[vertex_order] = np.arange(self.n_vertices)
+        cv, cs, vc, bonds, vb = _topology_from_flat(new_of_old[flat], sides, self.n_vertices)
         t = Tissue(self.vertices[vertex_order].copy(), cv, cs, vc, bonds, vb,
                    self.polarity[cell_order].copy(), self.traction[cell_order].copy(), self.geometry,
                    K=self.K, A0=self.A0, Lambda=self.Lambda, meta=dict(self.meta))
@@ -301,44 +303,102 @@ def build_topology(cells: list[np.ndarray], n_vertices: int):
     Returns
     -------
     cell_vertices (N, MAX_SIDES), cell_sides (N,), vertex_cells (V, 3), bonds (E, 2),
-    vertex_bonds (V, 3), all int32.
+    vertex_bonds (V, 3), all int32. Bonds are numbered in the order the cells, each in its
+    cyclic order, first meet them; a vertex lists its cells in the order of the cells, and
+    its bonds in the order of the bonds.
     """
-    n = len(cells)
+    sides = np.fromiter((len(c) for c in cells), dtype=np.int64, count=len(cells))
+    flat = (np.concatenate([np.asarray(c, dtype=np.int64).ravel() for c in cells]) if len(cells)
+            else np.zeros(0, dtype=np.int64))
+    return _topology_from_flat(flat, sides, n_vertices)
+
+
+def _topology_from_flat(flat: np.ndarray, sides: np.ndarray, n_vertices: int):
+    """``build_topology`` of the cells whose vertices are ``flat`` (sum(sides),) int, cell after
+    cell, cell ``c`` having ``sides[c]`` (N,) of them."""
+    n = sides.shape[0]
+    if n and sides.min() < 3:
+        c = int(np.argmax(sides < 3))
+        raise TopologyError(f"cell {c} has {sides[c]} sides; every cell needs at least 3")
+    if n and sides.max() > MAX_SIDES:
+        c = int(np.argmax(sides > MAX_SIDES))
+        raise TopologyError(f"cell {c} has {sides[c]} sides; at most {MAX_SIDES} are supported")
+    if flat.size and (flat.min() < 0 or flat.max() >= n_vertices):
+        k = int(np.argmax((flat < 0) | (flat >= n_vertices)))
+        raise TopologyError(f"a cell names vertex {int(flat[k])}; the vertices are 0 to {n_vertices - 1}")
+    owner = np.repeat(np.arange(n), sides)
+    start = np.repeat(np.cumsum(sides) - sides, sides)
+    pos = np.arange(flat.size) - start
     cell_vertices = np.full((n, MAX_SIDES), -1, dtype=np.int32)
-    cell_sides = np.zeros(n, dtype=np.int32)
-    vertex_cells = np.full((n_vertices, 3), -1, dtype=np.int32)
-    filled = np.zeros(n_vertices, dtype=np.int64)
-    bond_index: dict[tuple[int, int], int] = {}
-    for c, cell in enumerate(cells):
-        m = len(cell)
-        if m < 3:
-            raise TopologyError(f"cell {c} has {m} sides; every cell needs at least 3")
-        if m > MAX_SIDES:
-            raise TopologyError(f"cell {c} has {m} sides; at most {MAX_SIDES} are supported")
-        cell_vertices[c, :m] = cell
-        cell_sides[c] = m
-        for k in range(m):
-            v = int(cell[k])
-            if filled[v] >= 3:
-                raise TopologyError(f"vertex {v} belongs to more than 3 cells; the network must be trivalent")
-            vertex_cells[v, filled[v]] = c
-            filled[v] += 1
-            w = int(cell[(k + 1) % m])
-            key = (min(v, w), max(v, w))
-            bond_index.setdefault(key, len(bond_index))
+    cell_vertices[owner, pos] = flat
+    cell_sides = sides.astype(np.int32)
+    # Each vertex's cells in the order the cells meet it.
+    at, rank = _ranks(flat)
+    v4 = _fourth(flat, at, rank)
+    if v4 >= 0:
+        raise TopologyError(f"vertex {v4} belongs to more than 3 cells; the network must be trivalent")
+    filled = np.bincount(flat, minlength=n_vertices)
     if np.any(filled != 3):
         v = int(np.flatnonzero(filled != 3)[0])
         raise TopologyError(f"vertex {v} belongs to {filled[v]} cells; the network must be trivalent")
-    bonds = np.array(sorted(bond_index, key=bond_index.get), dtype=np.int32).reshape(-1, 2)
+    vertex_cells = np.full((n_vertices, 3), -1, dtype=np.int32)
+    vertex_cells[flat[at], rank] = owner[at]
+    # Bonds numbered by their first meeting, as (smaller, larger) vertex.
+    nxt = flat[np.where(pos + 1 < np.repeat(sides, sides), np.arange(flat.size) + 1, start)]
+    lo, hi = np.minimum(flat, nxt), np.maximum(flat, nxt)
+    key = lo * n_vertices + hi
+    first = _first_occurrences(key)
+    bonds = np.stack([lo[first], hi[first]], axis=1).astype(np.int32).reshape(-1, 2)
+    ends = bonds.ravel().astype(np.int64)
+    at, rank = _ranks(ends)
+    v4 = _fourth(ends, at, rank)
+    if v4 >= 0:
+        raise TopologyError(f"vertex {v4} has more than 3 bonds")
     vertex_bonds = np.full((n_vertices, 3), -1, dtype=np.int32)
-    nb = np.zeros(n_vertices, dtype=np.int64)
-    for b, (i, j) in enumerate(bonds):
-        for v in (i, j):
-            if nb[v] >= 3:
-                raise TopologyError(f"vertex {v} has more than 3 bonds")
-            vertex_bonds[v, nb[v]] = b
-            nb[v] += 1
+    vertex_bonds[ends[at], rank] = at // 2
     return cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds
+
+
+def _first_occurrences(values: np.ndarray) -> np.ndarray:
+    """Indices (K,) of the first occurrence of each distinct value of ``values`` (n,), in the
+    order of those first occurrences."""
+    _, first = np.unique(values, return_index=True)
+    return np.sort(first)
+
+
+def _ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(at, rank): ``at`` (n,) the indices of ``values`` (n,) int, sorted by value and then by
+    index; ``rank[i]`` how many equal values come before ``values[at[i]]``."""
+    at = np.argsort(values, kind="stable")
+    v = values[at]
+    rank = np.arange(v.size) - np.searchsorted(v, v, side="left")
+    return at, rank
+
+
+def _fourth(values: np.ndarray, at: np.ndarray, rank: np.ndarray) -> int:
+    """The value whose fourth occurrence comes first in ``values``, or -1 if none occurs four times."""
+    over = rank >= 3
+    if not over.any():
+        return -1
+    return int(values[at[over].min()])
+
+
+def _cells_by_sides(X: np.ndarray, cell_vertices: np.ndarray, cell_sides: np.ndarray):
+    """The cells grouped by side number: yields (idx, x) for each side number M present, with
+    ``idx`` (n,) the cells of M sides (ascending) and ``x = X[cell_vertices[idx, :M]]``
+    (n, M, 3). Per-cell sums over such groups take the order of a loop over each cell alone."""
+    sides = np.asarray(cell_sides)
+    order = np.argsort(sides, kind="stable")
+    bounds = np.flatnonzero(np.diff(sides[order])) + 1
+    for idx in np.split(order, bounds):
+        if idx.size:
+            m = int(sides[idx[0]])
+            yield idx, X[cell_vertices[idx, :m]]
+
+
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of vectors (..., 3), summed as ``a0 b0 + a1 b1 + a2 b2``."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def expected_counts(n_cells: int, geometry) -> tuple[int, int]:
@@ -374,29 +434,43 @@ def validate(tissue: Tissue, *, geometry: bool = True) -> None:
     if not np.all(np.isfinite(t.vertices)):
         raise TopologyError("non-finite vertex positions")
     # Rebuild the tables from the cell lists and compare as sets.
-    cv, cs, vc, bonds, vb = build_topology(t.cells, V)
-    for v in range(V):
-        if set(vc[v]) != set(t.vertex_cells[v]):
-            raise TopologyError(f"vertex_cells of vertex {v} is {sorted(t.vertex_cells[v])}, cells say {sorted(vc[v])}")
-    want_bonds = {tuple(sorted(map(int, b))) for b in bonds}
-    have_bonds = {tuple(sorted(map(int, b))) for b in t.bonds}
-    if want_bonds != have_bonds or len(have_bonds) != E:
+    sides = sides.astype(np.int64)
+    inside = np.arange(t.cell_vertices.shape[1])[None, :] < sides[:, None]
+    cells = np.where(inside, t.cell_vertices, -1)
+    if np.any(t.cell_vertices[inside] < 0) or np.any(t.cell_vertices[inside] >= V):
+        c = int(np.flatnonzero(((t.cell_vertices < 0) | (t.cell_vertices >= V)) & inside)[0] // inside.shape[1])
+        raise TopologyError(f"cell {c} names a vertex outside 0 to {V - 1}")
+    flat = t.cell_vertices[inside].astype(np.int64)
+    cv, cs, vc, bonds, vb = _topology_from_flat(flat, sides, V)
+    differ = np.any(np.sort(vc, axis=1) != np.sort(t.vertex_cells, axis=1), axis=1)
+    if differ.any():
+        v = int(np.flatnonzero(differ)[0])
+        raise TopologyError(f"vertex_cells of vertex {v} is {sorted(t.vertex_cells[v].tolist())}, "
+                            f"cells say {sorted(vc[v].tolist())}")
+    want_bonds = np.unique(np.sort(bonds, axis=1), axis=0)
+    have_bonds = np.unique(np.sort(t.bonds, axis=1), axis=0)
+    if want_bonds.shape != have_bonds.shape or np.any(want_bonds != have_bonds) or len(have_bonds) != E:
         raise TopologyError("bond table disagrees with the cell polygons")
-    for v in range(V):
-        for b in t.vertex_bonds[v]:
-            if v not in t.bonds[b]:
-                raise TopologyError(f"vertex_bonds of vertex {v} lists bond {b}, which does not touch it")
+    ends = t.bonds[t.vertex_bonds]                                   # (V, 3, 2)
+    here = np.arange(V)[:, None]
+    off = ~((ends[..., 0] == here) | (ends[..., 1] == here))
+    if off.any():
+        v, k = (int(i) for i in np.argwhere(off)[0])
+        raise TopologyError(f"vertex_bonds of vertex {v} lists bond {t.vertex_bonds[v, k]}, which does not touch it")
     # Each directed edge appears once: the two cells of a bond traverse it oppositely.
-    directed = set()
-    for c, cell in enumerate(t.cells):
-        m = len(cell)
-        if len(set(cell.tolist())) != m:
-            raise TopologyError(f"cell {c} repeats a vertex")
-        for k in range(m):
-            e = (int(cell[k]), int(cell[(k + 1) % m]))
-            if e in directed:
-                raise TopologyError(f"edge {e} traversed twice in the same direction (cell {c}): orientation broken")
-            directed.add(e)
+    srt = np.sort(cells, axis=1)
+    repeat = np.any((srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0), axis=1)
+    if repeat.any():
+        raise TopologyError(f"cell {int(np.flatnonzero(repeat)[0])} repeats a vertex")
+    owner = np.repeat(np.arange(n), sides)
+    start = np.repeat(np.cumsum(sides) - sides, sides)
+    pos = np.arange(flat.size) - start
+    nxt = flat[np.where(pos + 1 < np.repeat(sides, sides), np.arange(flat.size) + 1, start)]
+    at, rank = _ranks(flat * V + nxt)
+    if np.any(rank >= 1):
+        k = int(at[rank >= 1].min())
+        raise TopologyError(f"edge {(int(flat[k]), int(nxt[k]))} traversed twice in the same direction "
+                            f"(cell {int(owner[k])}): orientation broken")
     if not geometry:
         return
     sa = t.signed_areas()
@@ -430,15 +504,24 @@ def _check_points(points: str, lloyd_steps: int) -> None:
 def _polygon_centroids(X: np.ndarray, cells: list[np.ndarray], geometry) -> np.ndarray:
     """Area centroids (N, 3) of the polygons ``X[cell]``, by the fan of triangles about the
     vertex mean (minimum image on the torus); on the sphere pushed back onto it."""
+    cv, cs = _padded(cells)
     out = np.empty((len(cells), 3))
-    for c, cell in enumerate(cells):
-        x = X[cell]
-        y = x[0] + geometry.displacement(x[0], x)
-        m = y.mean(axis=0)
-        a, b = y - m, np.roll(y, -1, axis=0) - m
-        w = np.linalg.norm(np.cross(a, b), axis=1)
-        out[c] = m + ((a + b) / 3.0 * w[:, None]).sum(axis=0) / w.sum()
+    for idx, x in _cells_by_sides(X, cv, cs):
+        y = x[:, :1] + geometry.displacement(x[:, :1], x)
+        m = y.mean(axis=1, keepdims=True)
+        a, b = y - m, np.roll(y, -1, axis=1) - m
+        w = np.linalg.norm(np.cross(a, b), axis=2)
+        out[idx] = m[:, 0] + ((a + b) / 3.0 * w[..., None]).sum(axis=1) / w.sum(axis=1)[:, None]
     return geometry.put_back(out)
+
+
+def _padded(cells: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The cells of a list (N arrays of vertex indices) as a table (N, max sides) int64 padded
+    with -1, and their side numbers (N,)."""
+    sides = np.fromiter((len(c) for c in cells), dtype=np.int64, count=len(cells))
+    table = np.full((len(cells), max(int(sides.max(initial=0)), 1)), -1, dtype=np.int64)
+    table[np.arange(table.shape[1])[None, :] < sides[:, None]] = np.concatenate(cells) if cells else []
+    return table, sides
 
 
 def _sphere_cells(pts: np.ndarray, geometry: Sphere) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -446,14 +529,13 @@ def _sphere_cells(pts: np.ndarray, geometry: Sphere) -> tuple[np.ndarray, list[n
     sv = SphericalVoronoi(pts, radius=geometry.radius)
     sv.sort_vertices_of_regions()
     X = geometry.put_back(np.asarray(sv.vertices, float))
-    cells = []
-    for region in sv.regions:
-        cell = np.asarray(region, dtype=np.int64)
-        x = X[cell]
-        a = x - x.mean(axis=0)
-        if np.sum(np.cross(a, np.roll(a, -1, axis=0)) @ x.mean(axis=0)) < 0:
-            cell = cell[::-1]
-        cells.append(cell)
+    cells = [np.asarray(region, dtype=np.int64) for region in sv.regions]
+    cv, cs = _padded(cells)
+    for idx, x in _cells_by_sides(X, cv, cs):
+        a = x - x.mean(axis=1, keepdims=True)
+        flip = _dot3(np.cross(a, np.roll(a, -1, axis=1)), x.mean(axis=1, keepdims=True)).sum(axis=1) < 0
+        for c in idx[flip]:
+            cells[c] = cells[c][::-1]
     return X, cells
 
 
@@ -464,26 +546,35 @@ def _periodic_cells(pts: np.ndarray, box: PeriodicBox) -> tuple[np.ndarray, list
     L = box.Lx
     shifts = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], float) * L
     vor = Voronoi(np.concatenate([pts + sh for sh in shifts]))  # shift (0, 0) is block 4
-    grid = 1e-7 * L
-    n_grid = int(round(L / grid))
-    keys: dict[tuple[int, int], int] = {}
-    verts: list[np.ndarray] = []
-    cells = []
-    for c in range(n_cells):
-        region = vor.regions[vor.point_region[4 * n_cells + c]]
-        raw = np.array([[*vor.vertices[r], 0.0] for r in region])
-        cell = []
-        for p in box.put_back(raw):
-            key = tuple(int(k) % n_grid for k in np.round(p[:2] / grid).astype(np.int64))
-            if key not in keys:
-                keys[key] = len(verts)
-                verts.append(p)
-            cell.append(keys[key])
-        a = raw - raw.mean(axis=0)
-        if np.cross(a, np.roll(a, -1, axis=0))[:, 2].sum() < 0:
-            cell = cell[::-1]
-        cells.append(np.array(cell))
-    return np.array(verts), cells
+    regions = [np.asarray(vor.regions[vor.point_region[4 * n_cells + c]], dtype=np.int64)
+               for c in range(n_cells)]
+    table, sides = _padded(regions)
+    flat = np.concatenate(regions)
+    raw = np.zeros((flat.size, 3))
+    raw[:, :2] = vor.vertices[flat]
+    # The copies of a vertex in the copies of the box are one vertex: points within
+    # SAME_VERTEX_RTOL L of each other modulo the box (rounding puts copies ~1e-15 L apart;
+    # distinct vertices that close are never met), numbered in the order the cells meet them.
+    put = box.put_back(raw)
+    xy = put[:, :2].copy()
+    xy[xy >= L] -= L
+    pairs = cKDTree(xy, boxsize=(L, L)).query_pairs(SAME_VERTEX_RTOL * L, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(flat.size,) * 2)
+    _, label = connected_components(graph, directed=False)
+    _, first, inverse = np.unique(label, return_index=True, return_inverse=True)
+    number = np.empty(first.size, dtype=np.int64)
+    number[np.argsort(first, kind="stable")] = np.arange(first.size)
+    ids = number[inverse.ravel()]
+    cells = np.split(ids, np.cumsum(sides)[:-1])
+    raw_cells = np.zeros(table.shape + (3,))
+    raw_cells[:, :, :2] = vor.vertices[np.where(table >= 0, table, 0)]
+    for idx, x in _cells_by_sides(raw_cells.reshape(-1, 3), np.arange(table.size).reshape(table.shape),
+                                  sides):
+        a = x - x.mean(axis=1, keepdims=True)
+        flip = np.cross(a, np.roll(a, -1, axis=1))[..., 2].sum(axis=1) < 0
+        for c in idx[flip]:
+            cells[c] = cells[c][::-1]
+    return put[np.sort(first)], cells
 
 
 #: Cell numberings of a built tissue: along the Z-order curve of the centres (the default), or
