@@ -35,3 +35,31 @@ def test_bench_goes_round_its_cases_and_starts_a_folded_tissue_afresh(monkeypatc
     for r in rows:
         assert np.isfinite(r["us_per_step"]) and r["us_per_step"] > 0
         assert r["ns_per_cell_step"] == r["us_per_step"] * 1e3 / r["n_cells"]
+
+
+def test_every_size_is_timed_over_the_same_steps_and_counts_its_t1s(monkeypatch):
+    # The same stretch of the run for every size (the default: the steps of the largest), so
+    # that the sizes compare the same T1 rate per cell; each row says what that rate was.
+    seen = []
+    real = bm._simulation
+
+    def spy(n, seed, threads=1):
+        sim = real(n, seed, threads)
+        advance = sim.advance
+
+        def timed(steps, *a, **kw):
+            seen.append((n, steps))
+            return advance(steps, *a, **kw)
+
+        sim.advance = timed
+        return sim
+
+    monkeypatch.setattr(bm, "_simulation", spy)
+    rows = bm.bench(sizes=(100, 400), repeats=2)
+    timed = {(n, k) for n, k in seen if k not in (1, bm.WARMUP_STEPS)}
+    assert timed == {(100, bm._steps_for(400)), (400, bm._steps_for(400))}
+    for r in rows:
+        assert r["steps"] == bm._steps_for(400)
+        assert np.isfinite(r["t1_per_kcell_step"]) and r["t1_per_kcell_step"] >= 0
+    # a fresh random Voronoi tissue flips its shortest bonds in its first steps
+    assert max(r["t1_per_kcell_step"] for r in rows) > 0

@@ -129,6 +129,8 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
     (["bench", "--protocol", "--protocol-until", "0"], 2, "--protocol-until"),
     (["bench", "--sizes", "", "--renumber", "50"], 2, "--renumber"),
     (["bench", "--sizes", "", "--renumber", "1x"], 2, "--renumber"),
+    (["bench", "--sizes", "100", "--steps", "0"], 2, "--steps"),
+    (["bench", "--sizes", "100", "--repeats", "0"], 2, "--repeats"),
 ])
 def test_study_commands_answer_bad_input_in_one_line(tmp_path, monkeypatch, args, code, words):
     monkeypatch.chdir(tmp_path)

@@ -2,7 +2,8 @@
 
 ``bench()`` builds a random spherical tissue per size (tractions 0, as at the start of a run), warms the loop up, then times
 ``Simulation.advance`` (active: traction on, springs loading, T1s on) and reports the best
-of a few repeats. The first call in the process also measures the JIT warm-up: compile
+of a few repeats. Every size is timed over the same stretch of the run (the same steps from
+the same start), where a fresh tissue makes the same number of T1s per cell whatever its size. The first call in the process also measures the JIT warm-up: compile
 time, or the load of the on-disk cache (``cache=True``) when it hits.
 """
 
@@ -41,6 +42,10 @@ def _cache_hits() -> int:
     return int(sum(dyn.advance.stats.cache_hits.values()))
 
 
+#: Steps of every tissue before it is timed (caches, branch predictors).
+WARMUP_STEPS = 200
+
+
 def _steps_for(n_cells: int) -> int:
     """About 0.4 s of stepping per repeat at ~100 ns per cell and step."""
     return int(np.clip(4_000_000 // n_cells, 50, 20_000))
@@ -52,7 +57,12 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     Parameters
     ----------
     sizes : numbers of cells N (sphere).
-    steps : steps per timed repeat (default: about 4e6 / N, between 50 and 20000).
+    steps : steps per timed repeat, the same for every size (default: about 4e6 / N for the
+        largest N, between 50 and 20000). A fresh tissue relaxes its shortest bonds through a
+        burst of T1s that fades over the first thousands of steps, and the T1s cost the step
+        more in a large tissue (serial, and out of cache): sizes timed over different stretches
+        of the run (0.11 gave each about 4e6 / N steps) compare different T1 rates, 0.004 T1s
+        per 1000 cells and step at N = 3 200 against 0.13 at 51 200 (benchmarks/README.md).
     seed : seed of the tissues.
     repeats : timed rounds over all cases (sizes and thread counts in turn); each case's
         fastest is reported.
@@ -65,7 +75,8 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     ``us_per_step`` (CPU time of the stepping thread per step, so that other processes on a
     shared machine do not inflate it; the loop is single-threaded), ``ns_per_cell_step``,
     ``steps_per_second``, ``wall_us_per_step`` (wall clock; equal to ``us_per_step`` on an
-    idle machine), and, the same on every row, ``jit_warmup_s``
+    idle machine), ``t1_per_kcell_step`` (the T1s of the timed steps per 1000 cells and step),
+    and, the same on every row, ``jit_warmup_s``
     (the first ``advance`` call of this process: compilation, or loading the on-disk cache)
     and ``cache_hit`` (whether that first call loaded the compiled loop from the cache; None
     when the loop was already loaded in this process before ``bench`` ran), and ``threads``.
@@ -90,7 +101,7 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
                 warm["s"] = time.perf_counter() - t0
                 warm["hit"] = None if loaded else _cache_hits() > hits
             try:
-                sim.advance(200)  # warm caches and branch predictors
+                sim.advance(WARMUP_STEPS)
                 return sim, attempt
             except UnstableError:
                 continue  # a cell of this random tissue folded: time another one
@@ -100,7 +111,9 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     sims = {c: ready(*c, 0) for c in cases}
     best = {c: np.inf for c in cases}
     best_wall = {c: np.inf for c in cases}
-    n_steps = {c: int(steps) if steps is not None else _steps_for(c[0]) for c in cases}
+    common = int(steps) if steps is not None else _steps_for(max(n for n, _ in cases))
+    n_steps = {c: common for c in cases}
+    flips = {c: 0 for c in cases}
     # Repeats go round all cases in turn, so that a slow spell of a shared machine (its memory
     # bandwidth and caches are shared with other guests) hits every size alike: the ratios
     # between sizes are what the bench is for.
@@ -109,16 +122,18 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
         for c in cases:
             sim, attempt = sims[c]
             try:
+                k0 = int(sim.counters[dyn.C_T1])
                 w0 = time.perf_counter()
                 t0 = time.thread_time()
                 sim.advance(n_steps[c])
                 best[c] = min(best[c], time.thread_time() - t0)
                 best_wall[c] = min(best_wall[c], time.perf_counter() - w0)
+                flips[c] += int(sim.counters[dyn.C_T1]) - k0
                 timed[c] += 1
             except UnstableError:
                 sims[c] = ready(*c, attempt + 1)
                 best[c] = best_wall[c] = np.inf
-                timed[c] = 0
+                timed[c] = flips[c] = 0
     rows = []
     for c in cases:
         n, k = c
@@ -126,7 +141,8 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
         us = (best[c] if k == 1 else best_wall[c]) / n_steps[c] * 1e6
         rows.append(dict(n_cells=n, threads=k, n_vertices=sim.tissue.n_vertices, seed=seed + SEED_STRIDE * attempt,
                          steps=n_steps[c], us_per_step=us, ns_per_cell_step=us * 1e3 / n,
-                         steps_per_second=1e6 / us, wall_us_per_step=best_wall[c] / n_steps[c] * 1e6))
+                         steps_per_second=1e6 / us, wall_us_per_step=best_wall[c] / n_steps[c] * 1e6,
+                         t1_per_kcell_step=flips[c] * 1e3 / (timed[c] * n_steps[c] * n)))
     warmup, cache_hit = warm.get("s"), warm.get("hit")
     serial = {r["n_cells"]: r["us_per_step"] for r in rows if r["threads"] == 1}
     for r in rows:
@@ -139,11 +155,12 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
 def format_table(rows: list[dict]) -> str:
     """A plain-text table of ``bench`` rows."""
     lines = [f"{'N':>7} {'thr':>4} {'V':>7} {'steps':>7} {'us/step':>10} {'ns/cell':>9} {'steps/s':>10} "
-             f"{'wall us':>10} {'speed-up':>9}"]
+             f"{'wall us':>10} {'speed-up':>9} {'T1/kcell':>9}"]
     for r in rows:
         lines.append(f"{r['n_cells']:>7} {r.get('threads', 1):>4} {r['n_vertices']:>7} {r['steps']:>7} "
                      f"{r['us_per_step']:>10.2f} {r['ns_per_cell_step']:>9.1f} "
-                     f"{r['steps_per_second']:>10.0f} {r['wall_us_per_step']:>10.2f} {r.get('speedup', 1.0):>9.2f}")
+                     f"{r['steps_per_second']:>10.0f} {r['wall_us_per_step']:>10.2f} {r.get('speedup', 1.0):>9.2f} "
+                     f"{r['t1_per_kcell_step']:>9.4f}")
     if rows:
         hit = rows[0]["cache_hit"]
         how = "already loaded" if hit is None else ("cache hit" if hit else "compiled")

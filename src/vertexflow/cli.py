@@ -318,6 +318,9 @@ def bench(
     sizes: str = typer.Option("100,200,400,800,3200,12800,51200", "--sizes", help="Comma-separated numbers of cells "
                               "('' with --protocol: the protocol run only)."),
     threads: str = typer.Option("", "--threads", help="Comma-separated thread counts to time [1 and all cores]."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Steps per timed repeat, the same for every size "
+                                        "[about 4e6 / N of the largest N, 50 to 20000]."),
+    repeats: int = typer.Option(3, "--repeats", help="Timed rounds over all cases; each case's fastest is kept."),
     protocol: bool = typer.Option(False, "--protocol", help="Also time one short slow-driving run (N = 200, "
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
     protocol_cells: int = typer.Option(200, "--protocol-cells", help="Cells of the --protocol run."),
@@ -344,13 +347,19 @@ def bench(
     if protocol and not (protocol_cells >= 16 and 0 < protocol_until <= 100):
         _fail("--protocol-cells must be at least 16 and --protocol-until in (0, 100]")
     rn = _cell_counts("--renumber", renumber, 100)
-    rows = run_bench(sizes=tuple(ns), threads=tuple(ks)) if ns else []
+    if steps is not None and not 1 <= steps <= 1_000_000:
+        _fail(f"--steps must be from 1 to 1000000, got {steps}")
+    if not 1 <= repeats <= 100:
+        _fail(f"--repeats must be from 1 to 100, got {repeats}")
+    rows = run_bench(sizes=tuple(ns), steps=steps, repeats=repeats, threads=tuple(ks)) if ns else []
     table = Table(title="active step, sphere (serial: CPU time of the stepping thread; threaded: wall time)")
-    for col in ("N", "threads", "µs/step", "ns/cell/step", "steps/s", "wall µs/step", "speed-up"):
+    for col in ("N", "threads", "µs/step", "ns/cell/step", "steps/s", "wall µs/step", "speed-up",
+                "T1s/1000 cells/step"):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(str(r["n_cells"]), str(r["threads"]), f"{r['us_per_step']:.1f}", f"{r['ns_per_cell_step']:.0f}",
-                      f"{r['steps_per_second']:.0f}", f"{r['wall_us_per_step']:.1f}", f"{r['speedup']:.2f}")
+                      f"{r['steps_per_second']:.0f}", f"{r['wall_us_per_step']:.1f}", f"{r['speedup']:.2f}",
+                      f"{r['t1_per_kcell_step']:.3f}")
     if rows:
         Console().print(table)
         hit = rows[0]["cache_hit"]
