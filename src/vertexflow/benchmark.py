@@ -111,8 +111,7 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     sims = {c: ready(*c, 0) for c in cases}
     best = {c: np.inf for c in cases}
     best_wall = {c: np.inf for c in cases}
-    common = int(steps) if steps is not None else _steps_for(max(n for n, _ in cases))
-    n_steps = {c: common for c in cases}
+    n_steps = int(steps) if steps is not None else _steps_for(max(n for n, _ in cases))
     flips = {c: 0 for c in cases}
     # Repeats go round all cases in turn, so that a slow spell of a shared machine (its memory
     # bandwidth and caches are shared with other guests) hits every size alike: the ratios
@@ -125,7 +124,7 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
                 k0 = int(sim.counters[dyn.C_T1])
                 w0 = time.perf_counter()
                 t0 = time.thread_time()
-                sim.advance(n_steps[c])
+                sim.advance(n_steps)
                 best[c] = min(best[c], time.thread_time() - t0)
                 best_wall[c] = min(best_wall[c], time.perf_counter() - w0)
                 flips[c] += int(sim.counters[dyn.C_T1]) - k0
@@ -138,11 +137,11 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     for c in cases:
         n, k = c
         sim, attempt = sims[c]
-        us = (best[c] if k == 1 else best_wall[c]) / n_steps[c] * 1e6
+        us = (best[c] if k == 1 else best_wall[c]) / n_steps * 1e6
         rows.append(dict(n_cells=n, threads=k, n_vertices=sim.tissue.n_vertices, seed=seed + SEED_STRIDE * attempt,
-                         steps=n_steps[c], us_per_step=us, ns_per_cell_step=us * 1e3 / n,
-                         steps_per_second=1e6 / us, wall_us_per_step=best_wall[c] / n_steps[c] * 1e6,
-                         t1_per_kcell_step=flips[c] * 1e3 / (timed[c] * n_steps[c] * n)))
+                         steps=n_steps, us_per_step=us, ns_per_cell_step=us * 1e3 / n,
+                         steps_per_second=1e6 / us, wall_us_per_step=best_wall[c] / n_steps * 1e6,
+                         t1_per_kcell_step=flips[c] * 1e3 / (timed[c] * n_steps * n)))
     warmup, cache_hit = warm.get("s"), warm.get("hit")
     serial = {r["n_cells"]: r["us_per_step"] for r in rows if r["threads"] == 1}
     for r in rows:

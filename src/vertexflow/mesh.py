@@ -323,12 +323,11 @@ def _topology_from_flat(flat: np.ndarray, sides: np.ndarray, n_vertices: int):
     if n and sides.max() > MAX_SIDES:
         c = int(np.argmax(sides > MAX_SIDES))
         raise TopologyError(f"cell {c} has {sides[c]} sides; at most {MAX_SIDES} are supported")
+    owner, pos, nxt = _cyclic_next(flat, sides)
     if flat.size and (flat.min() < 0 or flat.max() >= n_vertices):
         k = int(np.argmax((flat < 0) | (flat >= n_vertices)))
-        raise TopologyError(f"a cell names vertex {int(flat[k])}; the vertices are 0 to {n_vertices - 1}")
-    owner = np.repeat(np.arange(n), sides)
-    start = np.repeat(np.cumsum(sides) - sides, sides)
-    pos = np.arange(flat.size) - start
+        raise TopologyError(f"cell {int(owner[k])} names a vertex outside 0 to {n_vertices - 1} "
+                            f"(vertex {int(flat[k])})")
     cell_vertices = np.full((n, MAX_SIDES), -1, dtype=np.int32)
     cell_vertices[owner, pos] = flat
     cell_sides = sides.astype(np.int32)
@@ -344,7 +343,6 @@ def _topology_from_flat(flat: np.ndarray, sides: np.ndarray, n_vertices: int):
     vertex_cells = np.full((n_vertices, 3), -1, dtype=np.int32)
     vertex_cells[flat[at], rank] = owner[at]
     # Bonds numbered by their first meeting, as (smaller, larger) vertex.
-    nxt = flat[np.where(pos + 1 < np.repeat(sides, sides), np.arange(flat.size) + 1, start)]
     lo, hi = np.minimum(flat, nxt), np.maximum(flat, nxt)
     key = lo * n_vertices + hi
     first = _first_occurrences(key)
@@ -357,6 +355,17 @@ def _topology_from_flat(flat: np.ndarray, sides: np.ndarray, n_vertices: int):
     vertex_bonds = np.full((n_vertices, 3), -1, dtype=np.int32)
     vertex_bonds[ends[at], rank] = at // 2
     return cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds
+
+
+def _cyclic_next(flat: np.ndarray, sides: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the vertices ``flat`` of cells of ``sides`` (N,) vertices each, cell after cell:
+    each entry's cell (owner), its place in that cell (pos), and the vertex after it in the
+    cell's cyclic order (nxt), all (sum(sides),)."""
+    owner = np.repeat(np.arange(sides.shape[0]), sides)
+    start = np.repeat(np.cumsum(sides) - sides, sides)
+    pos = np.arange(flat.size) - start
+    nxt = flat[np.where(pos + 1 < sides[owner], np.arange(flat.size) + 1, start)]
+    return owner, pos, nxt
 
 
 def _first_occurrences(values: np.ndarray) -> np.ndarray:
@@ -437,9 +446,6 @@ def validate(tissue: Tissue, *, geometry: bool = True) -> None:
     sides = sides.astype(np.int64)
     inside = np.arange(t.cell_vertices.shape[1])[None, :] < sides[:, None]
     cells = np.where(inside, t.cell_vertices, -1)
-    if np.any(t.cell_vertices[inside] < 0) or np.any(t.cell_vertices[inside] >= V):
-        c = int(np.flatnonzero(((t.cell_vertices < 0) | (t.cell_vertices >= V)) & inside)[0] // inside.shape[1])
-        raise TopologyError(f"cell {c} names a vertex outside 0 to {V - 1}")
     flat = t.cell_vertices[inside].astype(np.int64)
     cv, cs, vc, bonds, vb = _topology_from_flat(flat, sides, V)
     differ = np.any(np.sort(vc, axis=1) != np.sort(t.vertex_cells, axis=1), axis=1)
@@ -462,10 +468,7 @@ def validate(tissue: Tissue, *, geometry: bool = True) -> None:
     repeat = np.any((srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0), axis=1)
     if repeat.any():
         raise TopologyError(f"cell {int(np.flatnonzero(repeat)[0])} repeats a vertex")
-    owner = np.repeat(np.arange(n), sides)
-    start = np.repeat(np.cumsum(sides) - sides, sides)
-    pos = np.arange(flat.size) - start
-    nxt = flat[np.where(pos + 1 < np.repeat(sides, sides), np.arange(flat.size) + 1, start)]
+    owner, _, nxt = _cyclic_next(flat, sides)
     at, rank = _ranks(flat * V + nxt)
     if np.any(rank >= 1):
         k = int(at[rank >= 1].min())
@@ -550,8 +553,9 @@ def _periodic_cells(pts: np.ndarray, box: PeriodicBox) -> tuple[np.ndarray, list
                for c in range(n_cells)]
     table, sides = _padded(regions)
     flat = np.concatenate(regions)
-    raw = np.zeros((flat.size, 3))
-    raw[:, :2] = vor.vertices[flat]
+    vertices = np.zeros((vor.vertices.shape[0], 3))
+    vertices[:, :2] = vor.vertices
+    raw = vertices[flat]
     # The copies of a vertex in the copies of the box are one vertex: points within
     # SAME_VERTEX_RTOL L of each other modulo the box (rounding puts copies ~1e-15 L apart;
     # distinct vertices that close are never met), numbered in the order the cells meet them.
@@ -566,10 +570,7 @@ def _periodic_cells(pts: np.ndarray, box: PeriodicBox) -> tuple[np.ndarray, list
     number[np.argsort(first, kind="stable")] = np.arange(first.size)
     ids = number[inverse.ravel()]
     cells = np.split(ids, np.cumsum(sides)[:-1])
-    raw_cells = np.zeros(table.shape + (3,))
-    raw_cells[:, :, :2] = vor.vertices[np.where(table >= 0, table, 0)]
-    for idx, x in _cells_by_sides(raw_cells.reshape(-1, 3), np.arange(table.size).reshape(table.shape),
-                                  sides):
+    for idx, x in _cells_by_sides(vertices, table, sides):
         a = x - x.mean(axis=1, keepdims=True)
         flip = np.cross(a, np.roll(a, -1, axis=1))[..., 2].sum(axis=1) < 0
         for c in idx[flip]:
