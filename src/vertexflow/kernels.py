@@ -89,8 +89,6 @@ def overflow_share(n_cells):
     return max(4 * BATCH, n_cells // 16)
 
 
-
-
 @kernel
 def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
     """Work arrays of ``step_pass``, sized for any side numbers up to ``max_sides`` and for
@@ -1045,13 +1043,13 @@ def short_bonds(X, bonds, kind, params, lt1_sq, cand, cand_len):
 
 @kernel
 def sort_candidates(cand, cand_len, n_cand):
-    """Insertion sort of the first ``n_cand`` candidates by length, stable (ties keep their
-    order: by index when they were listed by index)."""
+    """Insertion sort of the first ``n_cand`` candidates by length, then index (for a list
+    made by index, the stable sort by length)."""
     for i in range(1, n_cand):
         b = cand[i]
         l2 = cand_len[i]
         p = i
-        while p > 0 and cand_len[p - 1] > l2:
+        while p > 0 and (cand_len[p - 1] > l2 or (cand_len[p - 1] == l2 and cand[p - 1] > b)):
             cand[p] = cand[p - 1]
             cand_len[p] = cand_len[p - 1]
             p -= 1
@@ -1107,15 +1105,5 @@ def flagged_short_bonds(X, bonds, vertex_bonds, cell_vertices, cell_sides, order
                         cand[n_cand] = e
                         cand_len[n_cand] = l2
                         n_cand += 1
-    # by (length, index): what the stable sort of the scan's list by index gives
-    for i in range(1, n_cand):
-        e = cand[i]
-        l2 = cand_len[i]
-        p = i
-        while p > 0 and (cand_len[p - 1] > l2 or (cand_len[p - 1] == l2 and cand[p - 1] > e)):
-            cand[p] = cand[p - 1]
-            cand_len[p] = cand_len[p - 1]
-            p -= 1
-        cand[p] = e
-        cand_len[p] = l2
+    sort_candidates(cand, cand_len, n_cand)  # by (length, index), as the scan's list
     return n_cand
