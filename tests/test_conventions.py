@@ -27,7 +27,11 @@ def test_model_conventions_are_the_field_defaults():
     assert cfg.conventions == "model" and CONVENTIONS["model"] == {}
     assert cfg.polarity_transport == "corotate" and cfg.Lambda == 0.1 and cfg.l_T1 == 0.002
     # The one default that departs from MODEL.md's text, by the study of docs/conventions.md.
-    assert (cfg.initial_points, cfg.lloyd_steps) == ("lloyd", 1)
+    assert (cfg.initial_points, cfg.lloyd_steps) == ("lloyd", None)
+    # Lloyd steps by the size rule: one below 400 cells (the tissues of earlier versions), two
+    # from there on; an explicit value wins.
+    assert [vf.make_config(n_cells=n).resolved().lloyd_steps for n in (100, 399, 400, 1600)] == [1, 1, 2, 2]
+    assert vf.make_config(n_cells=800, lloyd_steps=1).resolved().lloyd_steps == 1
 
 
 def test_authors_preset_sets_every_item_and_explicit_values_win():
@@ -140,6 +144,40 @@ def test_lloyd_tissues_survive_the_authors_relaxation():
             sim.advance(2500, active=False)
         except UnstableError as err:
             stops.append((seed, str(err)))
+    assert stops == []
+
+
+def _relax_default_tissue(job):
+    """The passive relaxation of a preset run (relax 100, dt 0.02) of the default tissue of
+    ``(conventions, n_cells, seed)``; None or the stop message."""
+    conventions, n, seed = job
+    cfg = vf.make_config(n_cells=n, seed=seed, conventions=conventions, v=2e-4, until=120.0, dt=0.02,
+                         relax=100.0).resolved()
+    from vertexflow.runner import initial_tissue
+
+    sim = Simulation(initial_tissue(cfg), kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
+                     t1_ratio=cfg.t1_ratio, record_stride=10 ** 6)
+    try:
+        sim.advance(cfg.steps(cfg.relax), active=False)
+    except UnstableError as err:
+        return f"{conventions} N = {n} seed {seed}: {err}"
+    return None
+
+
+@pytest.mark.slow
+def test_every_preset_size_survives_its_relaxation_over_50_seeds():
+    """The default initial tissue of every size of every preset (100 to 1600 cells) under both
+    conventions, 50 seeds each, relaxed as the presets relax: no stop. With one Lloyd step at
+    every size, seed 3 at N = 800 and seed 5 at 1600 stopped under the authors' conventions."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from vertexflow.study import PRESETS
+
+    sizes = sorted({n for p in PRESETS.values() for n in p.sizes})
+    assert max(sizes) >= 1600
+    jobs = [(c, n, seed) for c in ("authors", "model") for n in sizes for seed in range(1, 51)]
+    with ProcessPoolExecutor(2) as ex:
+        stops = [s for s in ex.map(_relax_default_tissue, jobs, chunksize=5) if s]
     assert stops == []
 
 

@@ -25,22 +25,45 @@ TINY = st.Preset("tiny", (30, 40), ((0.05, 3.0), (0.02, 2.0)), 2,
 def test_presets_are_valid_sweeps(name, conventions):
     s = st.preset_sweep(name, conventions)
     p = st.PRESETS[name]
-    assert len(s.runs) == len(p.sizes) * len(p.speeds_for(conventions)) * p.seeds
     cfgs = [r.config for r in s.runs]
     assert {c.conventions for c in cfgs} == {conventions}
-    assert all(re.fullmatch(r"N\d+-v[0-9.e-]+-seed\d+", r.name) for r in s.runs)
     if conventions == "authors":
         assert {c.Lambda for c in cfgs} == {0.2} and {c.polarity_transport for c in cfgs} == {"project"}
-    speeds = sorted({c.v for c in cfgs})
+    driven = [c for c in cfgs if not c.quasistatic]
+    speeds = sorted({c.v for c in driven})
     # The paper's fastest speed under the authors' conventions; below the tearing limit of
     # Lambda = 0.1 (F ~ 2.3 Lambda, reached near v = 5e-3) under MODEL.md's.
     assert speeds[-1] == pytest.approx(1e-2 if conventions == "authors" else 3e-3)
-    if name != "quick":
-        assert len(speeds) >= 6 and speeds[0] == pytest.approx(2e-4)
-        assert 400 in {c.n_cells for c in cfgs}
     # Every run is driven until steady long enough, and the cap leaves room for it beyond the
-    # start of the steady state (v t = 2 <F>/kappa ~ 30-40).
-    assert all(c.steady_window >= 20 and c.until >= 40 + c.steady_window for c in cfgs)
+    # start of the steady state (v t = 2 <F>/kappa ~ 30-40; D ~ 25 quasistatic).
+    assert all(c.steady_window >= 20 and c.until >= 40 + c.steady_window for c in driven)
+    assert all(c.steady_window >= 20 and c.until >= 25 + c.steady_window for c in cfgs if c.quasistatic)
+    if p.blocks is None:
+        assert len(s.runs) == len(p.sizes) * len(p.speeds_for(conventions)) * p.seeds
+        assert all(re.fullmatch(r"N\d+-v[0-9.e-]+-seed\d+", r.name) for r in s.runs)
+        return
+    # What the paper-type presets must measure (docs/study.md, "The presets"):
+    adaptive = [c for c in driven if c.dt_mode == "adaptive"]
+    slowest = min(c.v for c in adaptive)
+    assert slowest == pytest.approx(2e-4)
+    at_slowest = sorted({c.n_cells for c in adaptive if c.v == slowest})
+    assert len(at_slowest) >= 4 and at_slowest[-1] >= 8 * at_slowest[0]          # d_f
+    per_size = {n: {c.v for c in adaptive if c.n_cells == n} for n in at_slowest}
+    assert sum(len(v) >= 6 for v in per_size.values()) >= 2                        # beta, F_c(N)
+    qs = {c.n_cells for c in cfgs if c.quasistatic}
+    assert len(qs) >= 2 and qs <= {n for n, v in per_size.items() if len(v) >= 6}  # F_qs(N) on the flow curve
+    # The fixed-step runs repeat adaptive runs, same seed and all, but for the step.
+    keys = {(c.n_cells, c.v, c.seed) for c in adaptive}
+    fixed = [c for c in driven if c.dt_mode == "fixed"]
+    assert fixed and all((c.n_cells, c.v, c.seed) in keys for c in fixed)
+    assert any(c.v == slowest for c in fixed)
+    assert all(re.fullmatch(r"N\d+(-v[0-9.e-]+)?-seed\d+-(adaptive|fixed|quasistatic)", r.name) for r in s.runs)
+    # One movie run, the slowest and largest.
+    movie = [c for c in cfgs if not c.quasistatic and c.snapshot_every * c.v < 1.0]
+    assert len(movie) == 1 and (movie[0].v, movie[0].n_cells) == (slowest, max(at_slowest))
+
+
+def test_unknown_preset_is_refused():
     with pytest.raises(sw.SweepError, match="preset: must be one of"):
         st.preset_sweep("full")
 

@@ -87,6 +87,20 @@ def stable_dt(Lambda: float, kappa: float, K: float = 1.0) -> float:
     return min(DT_STABLE / (K + Lambda), DT_SPRING / kappa)
 
 
+#: From this many cells on, random tissues take two Lloyd steps by default, below it one. The
+#: chance that a Voronoi tissue holds a triangle small enough to collapse in the passive
+#: relaxation under Lambda = 0.2 grows with N: after one step, 0 of 260 tissues at N = 100-200
+#: and 0 of 20 at 400 stopped, but 1 of 50 at N = 800 and 1 of 20 at 1600; after two, none of
+#: 50 at 400, 800 or 1600 under either conventions (docs/conventions.md). Below the threshold the
+#: tissues, and so every run of earlier versions, stay as they were.
+LLOYD_TWO_STEPS_FROM = 400
+
+
+def default_lloyd_steps(n_cells: int) -> int:
+    """Lloyd steps of a random initial tissue of ``n_cells`` cells when none are given."""
+    return 1 if n_cells < LLOYD_TWO_STEPS_FROM else 2
+
+
 class RunConfig(BaseModel):
     """Parameters of one run of the reference protocol (units: A0 = K = zeta = 1).
 
@@ -108,7 +122,8 @@ class RunConfig(BaseModel):
     ``project``: only re-projected onto the tangent plane, the authors' code) and
     ``conventions``, the preset (``CONVENTIONS``) whose values fill the fields not given.
     Initial tissue: ``initial_points`` (``voronoi``: Voronoi cells of uniform random centres,
-    MODEL.md's text; ``lloyd``, the default: the same after ``lloyd_steps`` Lloyd iterations,
+    MODEL.md's text; ``lloyd``, the default: the same after ``lloyd_steps`` Lloyd iterations
+    (default: one below ``LLOYD_TWO_STEPS_FROM`` = 400 cells, two from there on),
     see ``mesh.sphere_tissue``; docs/conventions.md has the study behind the default),
     or a tissue file ``initial_file`` (``initial_format`` from its extension when not given;
     ``initial_sha256`` is filled in from the file and checked when the run starts).
@@ -152,9 +167,10 @@ class RunConfig(BaseModel):
     steady_avalanches: int | None = Field(None, ge=1, le=10**9)
     polarity_transport: Literal["corotate", "project"] = "corotate"
     conventions: Literal["model", "authors"] = "model"
-    # One Lloyd step by default: no tiny cell collapses in the relaxation (docs/conventions.md).
+    # Lloyd steps by default: no tiny cell collapses in the relaxation (docs/conventions.md);
+    # ``lloyd_steps`` None is the size rule ``default_lloyd_steps``.
     initial_points: Literal["voronoi", "lloyd"] = "lloyd"
-    lloyd_steps: int = Field(1, ge=1, le=100)
+    lloyd_steps: int | None = Field(None, ge=1, le=100)
     initial_file: str | None = None
     initial_format: Literal["topospam", "vtu", "vtk"] | None = None
     initial_sha256: str | None = None
@@ -275,6 +291,8 @@ class RunConfig(BaseModel):
             data["rest_tol"] = self.kappa * self.delta / 100.0
         if self.dt_mode == "adaptive" and self.dt_cap is None:
             data["dt_cap"] = max(self.dt, adaptive_dt_cap(self.Lambda, self.kappa))
+        if self.lloyd_steps is None:
+            data["lloyd_steps"] = default_lloyd_steps(self.n_cells)
         return RunConfig(**data)
 
     @property

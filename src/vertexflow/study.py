@@ -30,7 +30,7 @@ import json
 import platform
 import time
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,11 +51,33 @@ TEAR_MARGIN = 500.0
 
 
 @dataclass(frozen=True)
+class Block:
+    """A block of a preset's runs: every size x speed x seed of it, with ``extra`` parameters.
+
+    ``speeds``: ``"all"`` (every speed of the preset), ``"slowest"``, ``"faster"`` (all but the
+    slowest), ``"near:V"`` (the preset's speed nearest ``V`` in ratio) or ``"none"`` (a
+    quasistatic block: ``extra`` names the driver).
+    ``seeds``: how many (seeds 1..n) or which.
+    """
+
+    sizes: tuple[int, ...]
+    speeds: str
+    seeds: int | tuple[int, ...]
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def seed_list(self) -> tuple[int, ...]:
+        return tuple(range(1, self.seeds + 1)) if isinstance(self.seeds, int) else tuple(self.seeds)
+
+
+@dataclass(frozen=True)
 class Preset:
     """A preset: sizes, speeds with the ``v t`` each is driven to, seeds, and the rest.
 
     ``speeds`` is a tuple of ``(v, until)``, or a dict of such tuples by conventions (``model``,
-    ``authors``) where the conventions need different speeds.
+    ``authors``) where the conventions need different speeds. Without ``blocks`` the preset is
+    every size x speed x seed (``seeds`` of them); with ``blocks`` it is the union of the blocks
+    (``sizes`` and ``seeds`` then only describe it).
     """
 
     name: str
@@ -64,6 +86,7 @@ class Preset:
     seeds: int
     base: dict
     purpose: str
+    blocks: tuple[Block, ...] | None = None
 
     def speeds_for(self, conventions: str) -> tuple[tuple[float, float], ...]:
         return self.speeds[conventions] if isinstance(self.speeds, dict) else self.speeds
@@ -76,20 +99,43 @@ def _speeds(fast: float, slow: float, n: int, until_fast: float, until_slow: flo
                  for v in np.geomspace(fast, slow, n))
 
 
+#: The quasistatic runs of a preset: load steps of delta = 0.04 (converged for <F> and tau at
+#: N = 100, docs/quasistatic.md), driven to D = 60 and ended once steady for D = 30 (the onset,
+#: 2 <F>/kappa, lies near D = 24-27 at <F> = 0.12-0.135).
+QUASISTATIC = {"driver": "quasistatic", "delta": 0.04, "until": 60.0, "steady_window": 30.0}
+
+
+def _paper_blocks(slow: dict[int, int], others: tuple[int, ...], other_seeds: int, qs: dict[int, int],
+                  pairs: tuple[Block, ...]) -> tuple[Block, ...]:
+    """The blocks of a paper-type preset: adaptive steps at the slowest speed for ``slow``
+    (size -> seeds), every speed at the sizes ``others`` with ``other_seeds`` seeds (the slowest
+    speed's seeds of those sizes are those of ``slow``), the quasistatic limit at ``qs`` (size ->
+    seeds), and the fixed-step ``pairs`` that license the adaptive steps."""
+    adaptive = {"dt_mode": "adaptive"}
+    blocks = [Block((n,), "slowest", k, adaptive) for n, k in slow.items()]
+    blocks += [Block(others, "faster", other_seeds, adaptive)]
+    blocks += [Block((n,), "none", k, QUASISTATIC) for n, k in qs.items()]
+    return (*blocks, *pairs)
+
+
+_FIXED = {"dt_mode": "fixed"}
+
 #: Each run is driven until it has been in steady state for ``steady_window`` loading lengths
 #: (the onset: the analysis's 2 <F>_late / kappa on the run so far, about v t = 30-37 for
 #: <F> = 0.15-0.18 at kappa = 0.01), with the speed's ``until`` only as a cap: the yield itself
 #: comes near v t = 15-20 (Lambda = 0.1) and 22-28 (Lambda = 0.2) at v = 1e-3, and later at
 #: faster driving. The windows come from the avalanche counts of the quick preset (docs/study.md):
 #: 4-5 avalanches per loading length per run at N = 100-200, v = 1e-3, a third of them above the
-#: power-law fit's xmin. 40 loading lengths x 20 seeds give the reference group 3000-6000
-#: avalanches, 1000-2000 in the fit: tau to +-0.01-0.015; paper+ doubles the window and the seeds.
+#: power-law fit's xmin.
 #: The speeds of MODEL.md's conventions stop at 3e-3: a tissue of Lambda = 0.1 tears faster the
 #: harder it is driven (all runs at 1e-2 within v t = 40; 4 of 6 at 3e-3 within 60; none of 6 at
 #: 2.1e-3), while the authors' (Lambda = 0.2) reach the paper's 1e-2. Runs that tear enter the
 #: analysis up to their tear (``TEAR_MARGIN``).
 #: dt = 0.02: the convergence study moves the late <F> by 0.05 % and the T1 rate by 5 +- 8 %
-#: from dt = 0.0025 to 0.02 (docs/convergence.md), at half the cost of the default 0.01.
+#: from dt = 0.0025 to 0.02 (docs/convergence.md). ``paper`` and ``paper+`` take adaptive steps
+#: on that floor and license them themselves: a paired subset of their runs (same seeds) is
+#: repeated at fixed steps, and the report's time-stepping section compares the two
+#: (docs/study.md has the composition and the error budget behind it).
 PRESETS: dict[str, Preset] = {
     # N >= 100: small spheres (N = 30-50) crush cells under driving at kappa = 0.01 within a
     # few thousand time units; N = 100 and 200 ran 162 convergence runs without a fold.
@@ -98,18 +144,48 @@ PRESETS: dict[str, Preset] = {
                     {"relax": 50.0, "dt": 0.02, "steady_window": 20.0, "snapshot_every_vt": 10.0,
                      "movie_every_vt": 0.5},
                     "every figure and every row of the table on a laptop, with wide error bars"),
-    "paper": Preset("paper", (100, 200, 400),
+    # d_f needs sizes (four, a factor of 8) at the slowest speed, where the avalanches are those
+    # of the quasistatic limit; beta and F_c need speeds (six) at two sizes, with the limit
+    # itself measured (quasistatic runs); tau, z/d_f and theta come from the slowest, largest
+    # group. Seeds go where the error budget needs them: most at the small sizes of the slowest
+    # speed (a run of N = 800 holds about as many avalanches as four of N = 200).
+    "paper": Preset("paper", (100, 200, 400, 800),
                     {"model": _speeds(3e-3, 2e-4, 6, 100.0, 120.0), "authors": _speeds(1e-2, 2e-4, 6, 100.0, 120.0)},
-                    20, {"relax": 100.0, "dt": 0.02, "steady_window": 40.0, "snapshot_every_vt": 10.0,
-                     "movie_every_vt": 0.5},
-                    "the paper's protocol: N = 100, 200, 400; six speeds down to 2e-4"),
-    "paper+": Preset("paper+", (100, 200, 400, 800),
+                    6, {"relax": 100.0, "dt": 0.02, "steady_window": 40.0, "snapshot_every_vt": 10.0,
+                        "movie_every_vt": 0.5},
+                    "the yielding study on a laptop: d_f from N = 100-800 at v = 2e-4, the flow curve from six "
+                    "speeds at N = 100 and 200 with the quasistatic limit, adaptive steps licensed by fixed pairs",
+                    blocks=_paper_blocks({100: 6, 200: 4, 400: 3, 800: 2}, (100, 200), 3, {100: 1, 200: 1},
+                                         (Block((100,), "slowest", 2, _FIXED), Block((200,), "slowest", 1, _FIXED),
+                                          Block((200,), "near:1e-3", 3, _FIXED)))),
+    "paper+": Preset("paper+", (100, 200, 400, 800, 1600),
                      {"model": _speeds(3e-3, 2e-4, 6, 140.0, 160.0), "authors": _speeds(1e-2, 2e-4, 6, 140.0, 160.0)},
-                     40, {"relax": 100.0, "dt": 0.02, "steady_window": 80.0, "snapshot_every_vt": 10.0,
-                     "movie_every_vt": 0.5},
-                     "error bars at least twice tighter than paper: N up to 800, longer windows, more seeds"),
+                     16, {"relax": 100.0, "dt": 0.02, "steady_window": 80.0, "snapshot_every_vt": 10.0,
+                          "movie_every_vt": 0.5},
+                     "the cluster study: N up to 1600, windows twice and seeds three to four times paper's",
+                     blocks=_paper_blocks({100: 16, 200: 12, 400: 8, 800: 6, 1600: 4}, (100, 200, 400), 8,
+                                          {100: 3, 200: 3, 400: 2},
+                                          (Block((100,), "slowest", 6, _FIXED), Block((200,), "slowest", 4, _FIXED),
+                                           Block((400,), "slowest", 2, _FIXED),
+                                           Block((100, 200), "near:1e-3", 6, _FIXED)))),
 }
 CONVENTION_NAMES = ("model", "authors")
+
+
+def _block_speeds(block: Block, speeds: tuple) -> list:
+    slowest = min(speeds)
+    if block.speeds == "all":
+        return list(speeds)
+    if block.speeds == "slowest":
+        return [slowest]
+    if block.speeds == "faster":
+        return [s for s in speeds if s != slowest]
+    if block.speeds == "none":
+        return [None]
+    if block.speeds.startswith("near:"):
+        target = float(block.speeds[5:])
+        return [min(speeds, key=lambda s: abs(np.log(s[0] / target)))]
+    raise ValueError(f"unknown block speeds {block.speeds!r}")
 
 
 def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
@@ -124,14 +200,38 @@ def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
     runs = []
     speeds = p.speeds_for(conventions)
     slowest = min(v for v, _ in speeds)
-    for v, until in speeds:
-        for n in p.sizes:
-            for seed in range(1, p.seeds + 1):
-                every = p.base.get("snapshot_every_vt", until)
-                if v == slowest and n == max(p.sizes) and seed == 1 and "movie_every_vt" in p.base:
-                    every = p.base["movie_every_vt"]  # the run of the report's movie
-                runs.append({"n_cells": n, "v": v, "until": until, "seed": seed, "snapshot_every": every / v})
-    spec = {"name": f"{p.name}-{conventions}", "description": p.purpose, "name_keys": ["n_cells", "v", "seed"],
+    largest = max(p.sizes)
+    movie_done = False
+
+    def every_of(v, until, n, seed):
+        nonlocal movie_done
+        if (v == slowest and n == largest and seed == 1 and "movie_every_vt" in p.base and not movie_done):
+            movie_done = True
+            return p.base["movie_every_vt"]  # the run of the report's movie
+        return p.base.get("snapshot_every_vt", until)
+
+    if p.blocks is None:
+        for v, until in speeds:
+            for n in p.sizes:
+                for seed in range(1, p.seeds + 1):
+                    runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
+                                 "snapshot_every": every_of(v, until, n, seed) / v})
+        name_keys = ["n_cells", "v", "seed"]
+    else:
+        for block in p.blocks:
+            for sp in _block_speeds(block, speeds):
+                for n in block.sizes:
+                    for seed in block.seed_list:
+                        if sp is None:  # quasistatic: snapshots every 10 of displacement D
+                            runs.append({"n_cells": n, "seed": seed, "snapshot_every": 10.0, **block.extra})
+                            continue
+                        v, until = sp
+                        fixed = block.extra.get("dt_mode") == "fixed"
+                        every = p.base.get("snapshot_every_vt", until) if fixed else every_of(v, until, n, seed)
+                        runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
+                                     "snapshot_every": every / v, **block.extra})
+        name_keys = ["n_cells", "v", "seed", "driver", "dt_mode"]
+    spec = {"name": f"{p.name}-{conventions}", "description": p.purpose, "name_keys": name_keys,
             "base": base, "runs": runs}
     return Sweep.from_dict(spec, source=f"preset {p.name}")
 
