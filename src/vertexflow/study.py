@@ -99,6 +99,12 @@ def _speeds(fast: float, slow: float, n: int, until_fast: float, until_slow: flo
                  for v in np.geomspace(fast, slow, n))
 
 
+#: The slowest speed records F every 2 time units (1 elsewhere): the springs load the tissue by
+#: N v 2 = 0.04-0.32 in units of S per record at N = 100-800, v = 2e-4, far below the sizes the
+#: fits use, and the delta_t scan starts there; it halves the samples of the longest runs, which
+#: are most of a study's digests.
+SLOWEST_RECORDING = {"record_every": 2.0}
+
 #: The quasistatic runs of a preset: load steps of delta = 0.04 (converged for <F> and tau at
 #: N = 100, docs/quasistatic.md), driven to D = 60 and ended once steady for D = 30 (the onset,
 #: 2 <F>/kappa, lies near D = 24-27 at <F> = 0.12-0.135).
@@ -112,13 +118,14 @@ def _paper_blocks(slow: dict[int, int], others: tuple[int, ...], other_seeds: in
     speed's seeds of those sizes are those of ``slow``), the quasistatic limit at ``qs`` (size ->
     seeds), and the fixed-step ``pairs`` that license the adaptive steps."""
     adaptive = {"dt_mode": "adaptive"}
-    blocks = [Block((n,), "slowest", k, adaptive) for n, k in slow.items()]
+    blocks = [Block((n,), "slowest", k, {**adaptive, **SLOWEST_RECORDING}) for n, k in slow.items()]
     blocks += [Block(others, "faster", other_seeds, adaptive)]
     blocks += [Block((n,), "none", k, QUASISTATIC) for n, k in qs.items()]
     return (*blocks, *pairs)
 
 
 _FIXED = {"dt_mode": "fixed"}
+_FIXED_SLOWEST = {**_FIXED, **SLOWEST_RECORDING}
 
 #: Each run is driven until it has been in steady state for ``steady_window`` loading lengths
 #: (the onset: the analysis's 2 <F>_late / kappa on the run so far, about v t = 30-37 for
@@ -156,7 +163,7 @@ PRESETS: dict[str, Preset] = {
                     "the yielding study on a laptop: d_f from N = 100-800 at v = 2e-4, the flow curve from six "
                     "speeds at N = 100 and 200 with the quasistatic limit, adaptive steps licensed by fixed pairs",
                     blocks=_paper_blocks({100: 6, 200: 4, 400: 3, 800: 2}, (100, 200), 3, {100: 1, 200: 1},
-                                         (Block((100,), "slowest", 2, _FIXED), Block((200,), "slowest", 1, _FIXED),
+                                         (Block((100,), "slowest", 2, _FIXED_SLOWEST), Block((200,), "slowest", 1, _FIXED_SLOWEST),
                                           Block((200,), "near:1e-3", 3, _FIXED)))),
     "paper+": Preset("paper+", (100, 200, 400, 800, 1600),
                      {"model": _speeds(3e-3, 2e-4, 6, 140.0, 160.0), "authors": _speeds(1e-2, 2e-4, 6, 140.0, 160.0)},
@@ -165,8 +172,9 @@ PRESETS: dict[str, Preset] = {
                      "the cluster study: N up to 1600, windows twice and seeds three to four times paper's",
                      blocks=_paper_blocks({100: 16, 200: 12, 400: 8, 800: 6, 1600: 4}, (100, 200, 400), 8,
                                           {100: 3, 200: 3, 400: 2},
-                                          (Block((100,), "slowest", 6, _FIXED), Block((200,), "slowest", 4, _FIXED),
-                                           Block((400,), "slowest", 2, _FIXED),
+                                          (Block((100,), "slowest", 6, _FIXED_SLOWEST),
+                                           Block((200,), "slowest", 4, _FIXED_SLOWEST),
+                                           Block((400,), "slowest", 2, _FIXED_SLOWEST),
                                            Block((100, 200), "near:1e-3", 6, _FIXED)))),
 }
 CONVENTION_NAMES = ("model", "authors")
