@@ -142,6 +142,8 @@ THREADS_HELP = ("Threads for one tissue's step (tissues of 2000 cells or more; t
 CHECK_HELP = "Run the full mesh validator every K steps [off]."
 STOP_HELP = ("Checkpoint and stop when the run clock reaches T (negative: during the relaxation; "
              "quasistatic runs: when the anchor displacement D reaches T); resume later.")
+HOURS_HELP = ("Wall-clock budget in hours: at its end the running runs checkpoint and pause, the rest wait; "
+              "the same command again continues.")
 
 
 @app.command()
@@ -402,12 +404,14 @@ def sweep(
     queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs and their estimated cost; run nothing."),
     checkpoint_every: float = typer.Option(120.0, "--checkpoint-every", help=CHECKPOINT_HELP),
+    hours: Optional[float] = typer.Option(None, "--hours", help=HOURS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run every run of a sweep on Dask: finished runs are skipped, partial ones resumed."""
     from . import sweep as sw
 
     _run_options(checkpoint_every, None)
+    _check_hours(hours)
     if workers is not None and workers < 1:
         _fail(f"--workers must be >= 1 (got {workers})")
     try:
@@ -429,7 +433,7 @@ def sweep(
 
         def progress(info):
             text = (f"running {info['running']}  failed {info['failed']}  stopped {info['stopped']}  "
-                    f"pending {info['pending']}  "
+                    + (f"paused {info['paused']}  " if info["paused"] else "") + f"pending {info['pending']}  "
                     f"{info['core_hours']:.3g} core-h  eta {sw.format_duration(info['eta_seconds'])}")
             if not bar.tasks:
                 bar.add_task("sweep", total=info["total"], info=text)
@@ -439,10 +443,10 @@ def sweep(
         if bar is not None:
             with bar:
                 res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                                   checkpoint_every=checkpoint_every, progress=progress)
+                                   checkpoint_every=checkpoint_every, progress=progress, hours=hours)
         else:
             res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                               checkpoint_every=checkpoint_every)
+                               checkpoint_every=checkpoint_every, hours=hours)
     except ConfigError as e:
         _fail(str(e))
     except KeyboardInterrupt:
@@ -456,8 +460,31 @@ def sweep(
                       f"{sw.format_duration(res.wall_seconds)} of wall time; index in {out / sw.INDEX_FILE}",
                       highlight=False)
     _print_outcomes(res)
+    if res.paused:
+        _print_budget(res, len(spec.runs), hours, out)
     if not res.ok:
         raise typer.Exit(1)
+
+
+def _check_hours(hours: Optional[float]) -> None:
+    import math
+
+    if hours is not None and not (math.isfinite(hours) and hours > 0):
+        _fail(f"--hours must be a finite number of hours > 0 (got {hours:g})")
+
+
+def _print_budget(res, n_runs: int, hours: float, out: Path, report: bool = False) -> None:
+    """The one line of a sweep that its wall-clock budget ended with runs left."""
+    from . import sweep as sw
+
+    # Paused: a checkpoint to continue from; not started: nothing written yet.
+    fresh = sum(sw.run_state(sw.run_dir(out, n)) == "new" for n in res.paused)
+    done = len(res.finished) + len(res.skipped) + len(res.stopped)
+    line = (f"budget of {hours:g} h reached: {done} of {n_runs} runs done ({len(res.paused) - fresh} paused, "
+            f"{fresh} not started); run the same command again to continue")
+    if report:
+        line += f"; the report is written when every run is done (from the finished runs now: vertexflow report {out})"
+    err_console.print(line, highlight=False)
 
 
 def _cluster_client(cluster, jobs, cores_per_job, walltime, queue):
@@ -495,6 +522,7 @@ def reproduce(
     walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
     queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
+    hours: Optional[float] = typer.Option(None, "--hours", help=HOURS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run a preset of the study (a sweep) and write its report: figures and the table of exponents."""
@@ -503,6 +531,7 @@ def reproduce(
     from . import study as st
     from . import sweep as sw
 
+    _check_hours(hours)
     try:
         spec = st.preset_sweep(preset, conventions)
         n = jobs * cores_per_job if cluster else workers or (1 if scheduler else os.cpu_count() or 1)
@@ -524,13 +553,16 @@ def reproduce(
         client = _cluster_client(cluster, jobs, cores_per_job, walltime, queue)
         try:
             res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                               progress=None if quiet else _sweep_progress_printer())
+                               progress=None if quiet else _sweep_progress_printer(), hours=hours)
         except ConfigError as e:
             _fail(str(e))
         except KeyboardInterrupt:
             err_console.print("interrupted; run the same command again to continue", highlight=False)
             raise typer.Exit(130)
         _print_outcomes(res)
+        if res.paused:  # the report is made of every run: not yet
+            _print_budget(res, len(spec.runs), hours, out, report=True)
+            return
     _report(out, quiet)
 
 
@@ -557,7 +589,9 @@ def _sweep_progress_printer():
             return
         state["last"] = _t.monotonic()
         err_console.print(f"runs {info['done']}/{info['total']} done, {info['running']} running, {info['failed']} "
-                          f"failed, {info['stopped']} stopped; {info['core_hours']:.3g} core-h; eta {sw.format_duration(info['eta_seconds'])}",
+                          f"failed, {info['stopped']} stopped"
+                          + (f", {info['paused']} paused" if info["paused"] else "")
+                          + f"; {info['core_hours']:.3g} core-h; eta {sw.format_duration(info['eta_seconds'])}",
                           highlight=False)
 
     return progress

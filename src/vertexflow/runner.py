@@ -11,7 +11,8 @@ buffered output to the store and then writes a checkpoint (``vertexflow.checkpoi
 the two always agree. ``resume_run`` continues from the last checkpoint, first cutting each
 store group back to the checkpoint's rows; because ``Simulation.advance`` gives the same
 result however the steps are chunked, the resumed run is bit-identical to an uninterrupted
-one. SIGINT and SIGTERM write a checkpoint and raise ``RunInterrupted``. ``UnstableError``
+one. SIGINT and SIGTERM write a checkpoint and raise ``RunInterrupted``; a ``deadline`` (a
+sweep's wall-clock budget) writes one with the state "paused" and returns. ``UnstableError``
 and ``TopologyError`` stop the run, keep the last good checkpoint and record the reason in
 status.toml. One process at a time writes a run directory (``io.RunLock``).
 """
@@ -308,7 +309,8 @@ def _self_intersecting(t) -> np.ndarray:
     return np.flatnonzero(bad)
 
 
-def _check_options(checkpoint_every: float, check_every: int | None, threads: int = 1) -> None:
+def _check_options(checkpoint_every: float, check_every: int | None, threads: int = 1,
+                   deadline: float | None = None) -> None:
     try:
         check_threads(threads)
     except ValueError as err:
@@ -318,6 +320,9 @@ def _check_options(checkpoint_every: float, check_every: int | None, threads: in
     if check_every is not None and (isinstance(check_every, bool) or not isinstance(check_every, (int, np.integer))
                                     or check_every < 1):
         raise ConfigError(f"check_every: must be a whole number of steps >= 1 (got {check_every!r})")
+    if deadline is not None and (isinstance(deadline, bool) or not isinstance(deadline, (int, float))
+                                 or not np.isfinite(deadline)):
+        raise ConfigError(f"deadline: must be a finite time in seconds since the epoch, or None (got {deadline!r})")
 
 
 class _Protocol:
@@ -325,7 +330,8 @@ class _Protocol:
 
     def __init__(self, cfg: RunConfig, out: Path, sim: Simulation, rec: _Recorder, *, phase: str, done: int,
                  relax_t1: int, wall_before: float, checkpoint_every: float, check_every: int | None,
-                 stop_at: float | None, progress: ProgressFn | None, resumes: int = 0):
+                 stop_at: float | None, progress: ProgressFn | None, resumes: int = 0,
+                 deadline: float | None = None):
         self.cfg, self.out, self.sim, self.rec = cfg, out, sim, rec
         self.phase, self.done, self.relax_t1 = phase, done, relax_t1
         self.wall_before = wall_before
@@ -354,6 +360,9 @@ class _Protocol:
         self.last_checkpoint = _time.monotonic()
         self.checkpoint_time: float | None = None
         self._signal: int | None = None
+        # Epoch seconds (time.time(), not the monotonic clock): a sweep's deadline is set by its
+        # driver and read by workers on other nodes.
+        self.deadline = deadline
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -475,6 +484,11 @@ class _Protocol:
                 self.checkpoint("stopped", f"stopped at t = {self.time:.6g} as asked; continue with "
                                            f"'{resume_command(self.out)}'")
                 return
+            # Between calls, where every checkpoint is written: resumes bit for bit.
+            if self.deadline is not None and _time.time() >= self.deadline:
+                self.checkpoint("paused", f"paused at the wall-clock budget at t = {self.time:.6g}; continue "
+                                          "with the same command")
+                return
             relax = self.phase == "relax"
             total = self.relax_steps if relax else self.drive_steps
             limit = total
@@ -581,7 +595,8 @@ class _Protocol:
 
 def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
                    progress: ProgressFn | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
-                   check_every: int | None = None, stop_at: float | None = None, threads: int = 1) -> Path:
+                   check_every: int | None = None, stop_at: float | None = None, threads: int = 1,
+                   deadline: float | None = None) -> Path:
     """Run the reference protocol for ``config``, writing the run directory ``out``.
 
     ``progress(phase, steps_done, steps_total, info)`` is called now and then with ``info``
@@ -590,21 +605,24 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     ``stop_at``: checkpoint and return once the run clock reaches this time (negative: during
     the relaxation; quasistatic runs: once the anchor displacement ``D`` reaches it, after the
     load step that gets there), to be continued by ``resume_run``; ``threads``: threads of one tissue's step
-    (``Simulation.threads``: the same result bit for bit). Returns the run directory.
+    (``Simulation.threads``: the same result bit for bit); ``deadline``: seconds since the epoch
+    (``time.time()``) after which the run checkpoints between two calls with the state "paused"
+    and returns, to be continued by ``resume_run``. Returns the run directory.
 
     Raises ``RunExistsError`` or ``RunLockedError`` before writing anything; ``UnstableError``
     or ``TopologyError`` if the integration breaks (status.toml says why, the last good
     checkpoint stays); ``RunInterrupted`` on SIGINT/SIGTERM after writing a checkpoint.
     """
     cfg = config.resolved()
-    _check_options(checkpoint_every, check_every, threads)
+    _check_options(checkpoint_every, check_every, threads, deadline)
     # Built before the directory: a missing, changed or broken tissue file is refused before
     # anything is written, and the file is read once.
     tissue = initial_tissue(cfg)
     out = Path(out)
     lock = prepare_run_dir(out, force)
     try:
-        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, tissue=tissue, threads=threads)
+        _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, tissue=tissue, threads=threads,
+                     deadline=deadline)
     finally:
         lock.release()
     return out
@@ -669,7 +687,8 @@ def _rescaled(tissue, geometry):
     return t
 
 
-def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0, tissue=None, threads=1):
+def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0, tissue=None, threads=1,
+                 deadline=None):
     if tissue is None:
         tissue = initial_tissue(cfg)
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
@@ -682,7 +701,7 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
                      threads=threads)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
                       checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
-                      progress=progress, resumes=resumes)
+                      progress=progress, resumes=resumes, deadline=deadline)
     try:
         proto.begin()
     except Exception as err:
@@ -698,16 +717,17 @@ def is_finished(out: str | Path) -> bool:
 
 def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
                checkpoint_every: float = CHECKPOINT_EVERY, check_every: int | None = None,
-               stop_at: float | None = None, threads: int = 1) -> Path:
+               stop_at: float | None = None, threads: int = 1, deadline: float | None = None) -> Path:
     """Continue the run in ``out`` from its last checkpoint, with the configuration it was started with.
 
     A finished run is left alone. Output a killed process appended after its last checkpoint
     is dropped first; the result is bit-identical to the uninterrupted run. A run directory
     killed before its first checkpoint starts again from its config.toml. Raises
     ``RunStoreError`` (not a run, corrupt checkpoint or store), ``ConfigError`` (a config.toml
-    this version cannot use), ``RunLockedError``, and whatever ``run_simulation`` raises.
+    this version cannot use), ``RunLockedError``, and whatever ``run_simulation`` raises. The
+    options are ``run_simulation``'s.
     """
-    _check_options(checkpoint_every, check_every, threads)
+    _check_options(checkpoint_every, check_every, threads, deadline)
     out = Path(out)
     if not (out / CONFIG_FILE).is_file():
         raise RunStoreError(f"{out} is not a run directory (no {CONFIG_FILE}); nothing to resume")
@@ -724,7 +744,8 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
                     shutil.rmtree(p)
                 elif p.exists():
                     p.unlink()
-            _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes, threads=threads)
+            _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes, threads=threads,
+                         deadline=deadline)
             return out
         _check_checkpoint_config(ck, cfg, out)
         geometry = geometry_from_config(cfg.geometry, cfg.n_cells)
@@ -738,7 +759,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
         proto = _Protocol(cfg, out, sim, _StatusRows(ck.rows), phase=ck.phase, done=ck.done,
                           relax_t1=ck.relax_t1, wall_before=ck.wall_seconds,
                           checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
-                          progress=progress, resumes=resumes)
+                          progress=progress, resumes=resumes, deadline=deadline)
         proto.checkpoint_time = ck.time
         if ck.phase == "done":  # killed between its last checkpoint and status.toml
             proto.write_status("finished")

@@ -41,6 +41,10 @@ physics stops (``UnstableError``: a cell folded, the tissue tore; or a ``Topolog
 would stop it at the same step. It is reported with its reason and cause, kept with its output
 up to the stop, and not run again (remove its directory to run it anew). Nothing is ever
 silently dropped or overwritten: ``study/sweep.log`` (JSON lines) keeps every attempt.
+
+A sweep can be given a wall-clock budget (``hours``): at its deadline every running run
+checkpoints between two calls and returns *paused*, runs not yet started return at once, and
+the same sweep run again continues them (bit for bit, as from any checkpoint).
 """
 
 from __future__ import annotations
@@ -252,7 +256,8 @@ def run_dir(out: Path, name: str) -> Path:
 
 
 def run_state(path: Path) -> str:
-    """``new`` (nothing there), ``finished``, ``partial`` (resumable), ``stopped`` (stopped by
+    """``new`` (nothing there), ``finished``, ``partial`` (resumable: killed, interrupted, or
+    paused at a sweep's wall-clock budget), ``stopped`` (stopped by
     the physics, ``UnstableError`` or ``TopologyError``: deterministic, so not run again) or
     ``failed`` (stopped by another error: it will be resumed from its last good checkpoint)."""
     from .io import CONFIG_FILE, read_status
@@ -266,7 +271,7 @@ def run_state(path: Path) -> str:
         return "stopped"
     if st.get("state") == "failed":
         return "failed"
-    return "partial"
+    return "partial"  # "paused", "interrupted", "running" (killed), ...: resume from the checkpoint
 
 
 def write_index(sweep: Sweep, out: Path) -> None:
@@ -333,27 +338,40 @@ def _log(out: Path, **entry) -> None:
 
 # --- one task ---------------------------------------------------------------------------------
 
-def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY) -> dict:
+def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY,
+             deadline: float | None = None) -> dict:
     """Run (or resume) one run of a sweep in ``path``; never raises: returns what happened.
 
-    Returns a dict: ``state`` ('finished', 'stopped', 'failed'), ``reason`` and ``cause`` (when
-    not finished), ``cpu_seconds`` (of this attempt), ``wall_seconds`` (of the whole run, from
-    its status).
+    ``deadline``: seconds since the epoch (``time.time()``, the same on every node) at which
+    the run checkpoints and returns 'paused'; a task that starts after it returns 'paused' at
+    once without touching ``path`` (the tasks still queued when a sweep's budget ends).
+
+    Returns a dict: ``state`` ('finished', 'paused', 'stopped', 'failed'), ``reason`` and
+    ``cause`` (when not finished), ``cpu_seconds`` (of this attempt), ``wall_seconds`` (of the
+    whole run, from its status).
     """
     from .errors import TopologyError, UnstableError
     from .io import read_status
     from .runner import resume_run, run_simulation
 
     path = Path(path)
+    if deadline is not None and time.time() >= deadline:
+        return {"state": "paused", "reason": "not started: the wall-clock budget had ended", "cpu_seconds": 0.0,
+                "seconds": 0.0, "wall_seconds": float(read_status(path).get("wall_seconds", 0.0)),
+                "pid": os.getpid()}
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         cfg = make_config(**values)
         state = run_state(path)
         if state == "new":
-            run_simulation(cfg, path, checkpoint_every=checkpoint_every)
+            run_simulation(cfg, path, checkpoint_every=checkpoint_every, deadline=deadline)
         elif state != "finished":
-            resume_run(path, checkpoint_every=checkpoint_every)
-        result = {"state": "finished"}
+            resume_run(path, checkpoint_every=checkpoint_every, deadline=deadline)
+        st = read_status(path)
+        if not st.get("finished") and st.get("state") == "paused":  # the runner returned at the deadline
+            result = {"state": "paused", "reason": st.get("reason")}
+        else:
+            result = {"state": "finished"}
     except (UnstableError, TopologyError) as err:
         result = {"state": "stopped", "reason": f"{type(err).__name__}: {err}", "cause": getattr(err, "cause", None)}
     except VertexflowError as err:
@@ -378,6 +396,9 @@ class SweepResult:
     #: the study, not an error of the sweep.
     stopped: dict[str, str] = field(default_factory=dict)
     failed: dict[str, str] = field(default_factory=dict)
+    #: Runs the wall-clock budget left (checkpointed mid-way, or not started): the same sweep
+    #: run again continues them. Not an error: ``ok`` does not count them.
+    paused: list[str] = field(default_factory=list)
     invalid: dict[str, str] = field(default_factory=dict)
     core_seconds: float = 0.0
     wall_seconds: float = 0.0
@@ -407,15 +428,22 @@ ProgressFn = Callable[[dict], None]
 
 def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None = None,
               scheduler: str | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
-              progress: ProgressFn | None = None) -> SweepResult:
+              progress: ProgressFn | None = None, hours: float | None = None) -> SweepResult:
     """Execute every run of ``sweep`` under ``out`` on Dask; return what happened.
 
     ``client``: a ``distributed.Client`` to use; else one of ``scheduler`` (an address); else a
     new ``LocalCluster`` of ``workers`` single-threaded processes (default: one per core),
     closed at the end. ``progress(info)`` is called after every event and about once a second
-    with ``info``: counts (``done``, ``running``, ``failed``, ``stopped``, ``pending``, ``total``),
-    ``core_hours`` so far and ``eta_seconds``.
+    with ``info``: counts (``done``, ``running``, ``failed``, ``stopped``, ``paused``, ``pending``,
+    ``total``), ``core_hours`` so far and ``eta_seconds``. ``hours``: a wall-clock budget from
+    now; at its end the runs still going checkpoint and stop, those not started are not started
+    (both in ``SweepResult.paused``), and the same call again continues them.
     """
+    if hours is not None and (isinstance(hours, bool) or not isinstance(hours, (int, float))
+                              or not (math.isfinite(hours) and hours > 0)):
+        raise SweepError(f"hours: must be a finite number of hours > 0 (got {hours!r})")
+    # Epoch seconds, not the monotonic clock: the workers may be on other nodes.
+    deadline = None if hours is None else time.time() + hours * 3600.0
     out = Path(out)
     write_index(sweep, out)
     rows = plan(sweep, out)
@@ -438,7 +466,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
         client, cluster = _client(workers, scheduler)
     t_start = time.perf_counter()
     try:
-        _execute(client, out, todo, res, checkpoint_every, progress, t_start)
+        _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline)
     finally:
         if own:
             client.close()
@@ -494,7 +522,7 @@ def local_cluster(n_workers: int, dashboard: bool = True, **kwargs):
                             silence_logs=kwargs.pop("silence_logs", 40), **kwargs)
 
 
-def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> None:
+def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline=None) -> None:
     from distributed import as_completed
 
     total_cost = sum(r["cell_steps"] for r in todo) or 1.0
@@ -508,7 +536,7 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
         attempts[row["name"]] = attempts.get(row["name"], 0) + 1
         _log(out, run=row["name"], event="submitted", attempt=attempts[row["name"]])
         f = client.submit(run_task, row["config"].model_dump(), str(run_dir(out, row["name"])),
-                          checkpoint_every, key=f"vertexflow_run-{row['name']}-{attempts[row['name']]}-{tag}",
+                          checkpoint_every, deadline, key=f"vertexflow_run-{row['name']}-{attempts[row['name']]}-{tag}",
                           priority=int(row["cell_steps"] // 1000), pure=False)
         futures[f] = row
         return f
@@ -522,10 +550,11 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
             return
         elapsed = time.perf_counter() - t_start
         rate = done_cost / elapsed if elapsed > 0 and done_cost > 0 else None
-        pending = len(todo) - len(res.finished) - len(res.failed) - len(new_stops)
+        pending = len(todo) - len(res.finished) - len(res.failed) - len(new_stops) - len(res.paused)
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
         progress({"done": len(res.finished) + len(res.skipped), "running": min(pending, n_workers),
                   "failed": len(res.failed) + len(res.invalid), "stopped": len(res.stopped),
+                  "paused": len(res.paused),
                   "pending": max(0, pending - n_workers),
                   "total": len(res.skipped) + len(todo) + len(res.invalid) + len(res.stopped) - len(new_stops),
                   "core_hours": res.core_seconds / 3600.0,
@@ -553,6 +582,9 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start) -> Non
                 new_stops.add(name)
                 res.core_seconds += r.get("wall_seconds", 0.0)
                 done_cost += row["cell_steps"]
+            elif r["state"] == "paused":  # the budget ended: the next sweep continues it
+                res.paused.append(name)
+                res.core_seconds += r.get("wall_seconds", 0.0)
             elif attempts[name] < 2:
                 ac.add(submit(row))  # once more, from the last good checkpoint
             else:
