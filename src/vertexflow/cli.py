@@ -178,7 +178,7 @@ def run(
     polarity_transport: Optional[str] = typer.Option(None, "--polarity-transport",
                                                      help="'corotate' (turn with the cell) or 'project' (re-project only) [corotate]."),
     points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [lloyd]."),
-    lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [1]."),
+    lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [1 below 400 cells, 2 from 400]."),
     initial: Optional[Path] = typer.Option(None, "--initial", help="Start from this tissue file (.txt: the authors' format, .vtu, .vtk)."),
     initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [from the extension]."),
     driver: Optional[str] = typer.Option(None, "--driver", help="'driven' (anchors at speed v) or 'quasistatic' "
@@ -597,19 +597,21 @@ def _sweep_progress_printer():
     return progress
 
 
-def _report(out: Path, quiet: bool) -> None:
+def _report(out: Path, quiet: bool, to: Optional[Path] = None) -> None:
     from . import study as st
+    from .digest import DigestError
 
     try:
-        summary = st.build_report(out)
-    except ConfigError as e:
+        summary = st.build_report(out, to=to)
+    except (ConfigError, DigestError) as e:
         _fail(str(e))
     if not quiet:
         for label, g in summary["groups"].items():
             ex = ", ".join(f"{k} = {v[0]:.3g} ± {v[1]:.2g}" for k, v in g["exponents"].items()
                            if k in ("tau", "d_f", "z_over_df", "theta", "beta", "nu"))
             err_console.print(f"{label} ({g['runs']} runs): {ex or g.get('error') or 'no exponent'}", highlight=False)
-    err_console.print(f"report in [bold]{out / 'report.md'}[/] and {out / 'report.html'}")
+    dest = to if to is not None else out
+    err_console.print(f"report in [bold]{dest / 'report.md'}[/] and {dest / 'report.html'}")
 
 
 @app.command("compare")
@@ -637,13 +639,15 @@ def compare_cmd(
 
 @app.command("report")
 def report_cmd(
-    study_dir: Path = typer.Argument(..., help="Study directory written by 'vertexflow sweep' or 'reproduce'."),
+    study_dir: Path = typer.Argument(..., help="Study directory written by 'vertexflow sweep' or 'reproduce', or a "
+                                               "directory of its digests (such as studies/paper-authors)."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the report here [into the study directory]."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ):
-    """Write a study's report (report.md, report.html, figures, exponents) from its runs, without simulating."""
+    """Write a study's report (report.md, report.html, figures, exponents) from its runs' digests, without simulating."""
     if not study_dir.is_dir():
         _fail(f"{study_dir} does not exist or is not a study directory")
-    _report(study_dir, quiet)
+    _report(study_dir, quiet, to=out)
 
 
 def _print_plan(rows, out: Path, workers, scheduler) -> None:

@@ -34,7 +34,7 @@ import numpy as np
 from . import __version__
 from . import checkpoint as ckpt_mod
 from .checkpoint import Checkpoint
-from .config import FORMAT_VERSION, RunConfig, read_run_config
+from .config import FORMAT_VERSION, RunConfig, default_lloyd_steps, read_run_config
 from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
                      VertexflowError)
 from .geometry import Sphere, geometry_from_config
@@ -639,8 +639,8 @@ def initial_tissue(cfg: RunConfig):
     polarity stream as for a random tissue.
     """
     if cfg.initial_file is None:
-        return make_tissue(cfg.geometry, cfg.n_cells, cfg.seed, Lambda=cfg.Lambda,
-                           points=cfg.initial_points, lloyd_steps=cfg.lloyd_steps)
+        return make_tissue(cfg.geometry, cfg.n_cells, cfg.seed, Lambda=cfg.Lambda, points=cfg.initial_points,
+                           lloyd_steps=cfg.lloyd_steps or default_lloyd_steps(cfg.n_cells))
     from .mesh import STREAM_POLARITY, _tangent_unit, random_streams
     from .tissue_io import TissueFileError, file_sha256, read_tissue
 

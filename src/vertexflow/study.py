@@ -28,6 +28,7 @@ import base64
 import html
 import json
 import platform
+import shutil
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -37,8 +38,7 @@ import numpy as np
 
 from . import __version__
 from .collapse import MEASURED
-from .errors import VertexflowError
-from .sweep import INDEX_FILE, Sweep, SweepError, run_dir, run_state
+from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, run_dir, run_state
 
 REPORT_DIR = "report"
 
@@ -246,53 +246,118 @@ def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
 
 # --- the report -------------------------------------------------------------------------------
 
-def _finished_runs(out: Path) -> tuple[list, list[str]]:
-    import vertexflow as vf
-
-    index = Path(out) / INDEX_FILE
+def _index_names(root: Path) -> tuple[dict, list[str]]:
+    index = Path(root) / INDEX_FILE
     if not index.is_file():
-        raise SweepError(f"{out} is not a study directory (no {INDEX_FILE}); make one with 'vertexflow sweep' "
+        raise SweepError(f"{root} is not a study directory (no {INDEX_FILE}); make one with 'vertexflow sweep' "
                          "or 'vertexflow reproduce'")
     try:
-        names = [r["name"] for r in tomllib.loads(index.read_text()).get("runs", [])]
+        data = tomllib.loads(index.read_text())
+        names = [r["name"] for r in data.get("runs", [])]
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, KeyError, TypeError) as err:
         raise SweepError(f"{index} is not a usable study index ({err})") from None
-    runs, missing = [], []
-    for name in names:
-        path = run_dir(out, name)
-        if run_state(path) != "finished":
-            missing.append(name)
-            continue
-        runs.append(vf.open_run(path))
-    return runs, missing
-
-
-def _stopped_runs(out: Path, names: list[str]) -> list[dict]:
-    """The runs among ``names`` that the physics stopped: name, cause, where (v t) and why."""
-    from .io import read_status
-    from .sweep import _read_run_values
-
-    rows = []
-    for name in names:
-        path = run_dir(out, name)
-        if run_state(path) != "stopped":
-            continue
-        st = read_status(path)
-        v = float((_read_run_values(out, name) or {}).get("v", float("nan")))
-        rows.append({"name": name, "cause": st.get("cause", "unstable"), "vt": v * float(st.get("time", 0.0)),
-                     "time": float(st.get("time", 0.0)), "reason": str(st.get("reason", ""))})
-    return rows
+    return data, names
 
 
 def trim_run_data(d, t_end: float):
-    """``d`` (``analysis.report.RunData``) cut to the samples at times <= ``t_end``."""
+    """``d`` (``analysis.report.RunData``, not reduced) cut to the samples at times <= ``t_end``."""
     from dataclasses import replace
+
+    from .analysis.pseudogap import BondHistogram
 
     keep = d.time <= t_end
     bkeep = d.bond_time <= t_end if len(d.bond_time) else np.zeros(0, bool)
     return replace(d, time=d.time[keep], F=d.F[keep], vt=d.vt[keep],
-                   bond_lengths=d.bond_lengths[bkeep] if len(bkeep) else d.bond_lengths,
-                   bond_time=d.bond_time[bkeep] if len(bkeep) else d.bond_time)
+                   bond_hist=BondHistogram(d.bond_hist.counts[bkeep]), bond_time=d.bond_time[bkeep],
+                   n_t1=None if d.n_t1 is None else np.asarray(d.n_t1)[keep])
+
+
+def censor_time(stop_time: float, v: float) -> float:
+    """The time up to which a torn run is analysed: ``TEAR_MARGIN`` before its tear, or one
+    loading length (``1/v``) if that is longer."""
+    return stop_time - max(TEAR_MARGIN, 1.0 / v) if v > 0 else stop_time - TEAR_MARGIN
+
+
+def digest_of_run(out: Path, name: str):
+    """The digest of the run ``name`` of the study ``out`` (finished or stopped by the physics),
+    or None if it is neither. A torn run is censored (``censor_time``); a run stopped for
+    another cause, or torn too early, gets a digest that only records the stop."""
+    import vertexflow as vf
+
+    from .digest import Digest, DigestError, make_digest
+    from .io import read_status
+
+    path = run_dir(out, name)
+    state = run_state(path)
+    if state not in ("finished", "stopped"):
+        return None
+    run = vf.open_run(path)
+    if state == "finished":
+        return make_digest(run, name=name)
+    st = read_status(path)
+    stop = {"cause": st.get("cause") or "unstable", "time": float(st.get("time", 0.0)),
+            "reason": str(st.get("reason", ""))}
+    if stop["cause"] == "torn":
+        try:
+            return make_digest(run, name=name, censor_before=censor_time(stop["time"], float(run.config["v"])),
+                               stop=stop)
+        except DigestError:
+            pass
+    from .analysis._base import jsonable
+
+    header = {"format": "vertexflow-digest", "format_version": 1, "name": name, "vertexflow": __version__,
+              "config": dict(run.config), "status": {"state": "stopped", **stop}, "analysed": False}
+    return Digest(jsonable(header), {})
+
+
+def study_digests(out: str | Path, *, write: bool = True) -> tuple[dict, list, list[str]]:
+    """The index, the digests and the names of the runs without one (not finished) of the
+    study or digest directory ``out``. A study with run directories makes the digests its
+    finished and stopped runs lack first, in ``out/digests`` (``write``)."""
+    from .digest import DIGESTS_DIR, SUFFIX, read_digest, status_sha256, write_digest
+
+    out = Path(out)
+    index, names = _index_names(out)
+    folder = out / DIGESTS_DIR
+    digests, missing = [], []
+    for name in names:
+        path = folder / f"{name}{SUFFIX}"
+        rdir = out / RUNS_DIR / name
+        have = read_digest(path) if path.is_file() else None
+        if rdir.is_dir() and (have is None or have.header.get("status_sha256") != status_sha256(rdir)):
+            # No digest yet, or the run went on or stopped since: a new one from the run.
+            d = digest_of_run(out, name)
+            if d is not None:
+                d.header["status_sha256"] = status_sha256(rdir)
+                if write:
+                    write_digest(d, folder, replace=have is not None)
+                have = d
+            elif have is not None:
+                have = None  # the run is being run again: its old digest is not its result
+        if have is not None:
+            digests.append(have)
+        else:
+            missing.append(name)
+    return index, digests, missing
+
+
+def _analysed(d) -> bool:
+    return d.header.get("analysed", True)
+
+
+def _stopped_rows(digests) -> list[dict]:
+    rows = []
+    for d in digests:
+        if d.state != "stopped":
+            continue
+        st = d.header["status"]
+        v = float(d.config.get("v", float("nan")))
+        row = {"name": d.name, "cause": st.get("cause") or "unstable", "vt": v * float(st.get("time", 0.0)),
+               "time": float(st.get("time", 0.0)), "reason": str(st.get("reason", ""))}
+        if _analysed(d) and d.header.get("censor"):
+            row["used_vt"] = float(d.header["censor"]["used_vt"])
+        rows.append(row)
+    return rows
 
 
 def group_label(config: dict) -> str:
@@ -306,62 +371,77 @@ def group_label(config: dict) -> str:
     return name + (" (" + ", ".join(extra) + ")" if extra else "")
 
 
-def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bool = True) -> dict:
-    """Analyse the finished runs of the study in ``out`` and write its report; return a summary.
+def _twin_key(config: dict) -> tuple:
+    """What a run computes but for its time stepping: adaptive runs and their fixed twins share it."""
+    return tuple(sorted((k, str(v)) for k, v in config.items() if k not in ("dt_mode", "dt_cap")))
 
-    One analysis (``vertexflow.analysis.analyze_runs``) per set of conventions in the study.
-    Writes ``out/report/<label>/`` (figures, exponents.csv/json, tables), ``out/report.md`` and
-    ``out/report.html``. Raises ``SweepError`` if ``out`` is not a study or has no finished run.
+
+def split_pairs(digests: list) -> tuple[list, list[tuple]]:
+    """The runs of the main analysis and the (adaptive, fixed) pairs: a fixed-step run with an
+    adaptive twin (same configuration but for the step) licenses the adaptive steps and stays
+    out of the main analysis; a study of fixed steps only is its own main analysis."""
+    adaptive = {_twin_key(d.config): d for d in digests if d.config.get("dt_mode") == "adaptive"}
+    main, pairs = [], []
+    for d in digests:
+        twin = adaptive.get(_twin_key(d.config)) if d.config.get("dt_mode", "fixed") == "fixed" else None
+        if twin is not None:
+            pairs.append((twin, d))
+        else:
+            main.append(d)
+    return main, pairs
+
+
+def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bool = True,
+                 to: str | Path | None = None) -> dict:
+    """Analyse the study (or digest directory) ``out`` and write its report; return a summary.
+
+    The analysis reads the runs' digests (``study_digests``: made first for the runs of a study
+    that lack one), one analysis (``vertexflow.analysis.analyze_runs``) per set of conventions,
+    fixed-step twins of adaptive runs apart (``split_pairs``; the time-stepping section).
+    Writes into ``to`` (default ``out``): ``report/<label>/`` (figures, exponents.csv/json,
+    tables), ``report.md`` and ``report.html``. Raises ``SweepError`` if ``out`` is not a study
+    or has no run to report on.
     """
     import matplotlib
 
     matplotlib.use("Agg")
-    import vertexflow as vf
-
-    from .analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
+    from .analysis.report import AnalysisOptions, analyze_runs
 
     out = Path(out)
+    dest = Path(to) if to is not None else out
     t0 = time.perf_counter()
-    runs, missing = _finished_runs(out)
-    stopped = _stopped_runs(out, missing)
-    censored = {}
-    for info in stopped:
-        if info["cause"] != "torn":
-            continue
-        try:
-            censored[info["name"]] = (vf.open_run(run_dir(out, info["name"])), info)
-        except VertexflowError:
-            continue
-    if not runs and not censored:
+    index, digests, missing = study_digests(out)
+    stopped = _stopped_rows(digests)
+    usable = [d for d in digests if _analysed(d)]
+    if not usable:
         raise SweepError(f"{out} has no finished run to report on ({len(missing)} not finished)")
     groups: dict[str, list] = {}
-    for r in [*runs, *(c[0] for c in censored.values())]:
-        groups.setdefault(group_label(r.config), []).append(r)
+    for d in usable:
+        groups.setdefault(group_label(d.config), []).append(d)
     sections = []
-    for label, rs in sorted(groups.items()):
-        data = []
-        for r in rs:
-            d = run_data_from_run(r, label=r.path.name)
-            if r.path.name in censored:
-                info = censored[r.path.name][1]
-                d = trim_run_data(d, info["time"] - max(TEAR_MARGIN, 1.0 / d.v))
-                if len(d.time) < 10:  # torn before it had a loading curve to speak of
-                    continue
-                info["used_vt"] = float(d.vt[-1])
-            data.append(d)
+    for label, ds in sorted(groups.items()):
+        main, pairs = split_pairs(ds)
         # The pseudo-gap window from C(l) itself (PseudoGap.auto_window), not a multiple of l_T1:
         # with the authors' l_T1 = 0.04, [5, 50] l_T1 would be the bulk of the distribution.
         opts = AnalysisOptions(n_boot=n_boot, seed=seed)
-        folder = out / REPORT_DIR / _slug(label)
+        folder = dest / REPORT_DIR / _slug(label)
+        data = [d.run_data() for d in main]
         try:
             rep = analyze_runs(data, opts)
         except ValueError as err:
-            sections.append({"label": label, "runs": len(rs), "error": str(err), "folder": folder})
+            sections.append({"label": label, "runs": len(main), "error": str(err), "folder": folder})
             continue
-        snap = _snapshot_figure(rs)
+        stepping = None
+        if pairs:
+            from .analysis.stepping import time_stepping
+
+            stepping = time_stepping(rep, data, pairs, opts)
+            rep.tables["time_stepping"] = stepping.table
+        snap = _snapshot_figure(main)
         if snap is not None:
             rep.figures["tissue"] = snap
-        collapse = _collapse_survey([r for r in rs if r.path.name not in censored], folder, seed=seed)
+        collapse = _collapse_survey(out, [d for d in main if d.state == "finished"], out / REPORT_DIR / _slug(label),
+                                    seed=seed)
         if collapse is not None and not collapse.table.empty:
             rep.tables["collapse_tension"] = collapse.table
             if (collapse.table["status"].isin(MEASURED)).any():
@@ -370,24 +450,34 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
                 fig, ax = plt.subplots(figsize=(4.5, 3.5))
                 collapse.plot(ax)
                 rep.figures["collapse_tension"] = fig
+        if collapse is not None and dest != out:
+            _copy_cache(out / REPORT_DIR / _slug(label) / COLLAPSE_CACHE, folder / COLLAPSE_CACHE)
         written = rep.write(folder)
-        sections.append({"label": label, "runs": len(rs), "report": rep, "folder": folder, "collapse": collapse,
+        sections.append({"label": label, "runs": len(main), "pairs": len(pairs), "report": rep, "folder": folder,
+                         "collapse": collapse, "stepping": stepping,
                          "figures": sorted(p for p in written if p.suffix == ".png")})
-    movie = _movie(out, runs)
-    meta = _study_meta(out, runs)
+    movie = _movie(out, dest, usable)
+    meta = _study_meta(index, digests)
     meta["movie"] = movie
     meta["report_seconds"] = time.perf_counter() - t0
     meta["stopped"] = stopped  # torn runs that were analysed carry "used_vt"
-    md = _markdown(out, sections, missing, meta)
-    (out / "report.md").write_text(md)
-    (out / "report.html").write_text(_html(md, out))
+    md = _markdown(out, dest, sections, missing, meta)
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "report.md").write_text(md)
+    (dest / "report.html").write_text(_html(md, dest))
     summary = {"groups": {s["label"]: {"runs": s["runs"], "error": s.get("error"),
                                        "exponents": _exponents(s.get("report")),
                                        "collapse_tension": _collapse_summary(s.get("collapse"))} for s in sections},
-               "missing": missing, **meta}
-    (out / REPORT_DIR).mkdir(exist_ok=True)
-    (out / REPORT_DIR / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    return summary
+               "missing": missing, **{k: v for k, v in meta.items() if k != "report_seconds"}}
+    (dest / REPORT_DIR).mkdir(exist_ok=True)
+    (dest / REPORT_DIR / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    return {**summary, "report_seconds": meta["report_seconds"]}
+
+
+def _copy_cache(src: Path, dst: Path) -> None:
+    if src.is_file() and src.resolve() != dst.resolve():
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
 
 
 #: The collapse-tension survey of a report: snapshots from the slowest, largest runs of a group
@@ -397,30 +487,50 @@ COLLAPSE_SNAPSHOTS = 6
 COLLAPSE_BONDS = 20
 
 
-def _collapse_survey(runs, folder: Path, seed: int = 0):
+#: The file the collapse-tension survey of a group is kept in (``report/<label>/``).
+COLLAPSE_CACHE = "collapse_tension.json"
+
+
+def _n_snapshots(d) -> int:
+    snap = d.header.get("snapshot")
+    return int(snap["index"]) + 1 if snap else 0
+
+
+def _collapse_survey(out: Path, digests, folder: Path, seed: int = 0):
     """``collapse.survey`` over steady-state snapshots of the runs at the slowest ``v`` and the
-    largest ``N`` (the nearest to the quasistatic limit), cached in ``folder`` under the names
-    of those runs, their snapshot counts and the package version; ``None`` without runs."""
+    largest ``N`` (the nearest to the quasistatic limit), kept in ``folder`` under the names
+    of those runs, their snapshot counts and the package version; ``None`` without runs. The
+    survey simulates, so a study of digests only (no run directories) reads what was kept,
+    whichever version kept it, and has none if nothing was."""
+    import vertexflow as vf
+
     from .collapse import Survey, survey
 
-    if not runs:
+    if not digests:
         return None
-    key = max((-r.config["v"], r.config["n_cells"]) for r in runs)
-    chosen = sorted((r for r in runs if (-r.config["v"], r.config["n_cells"]) == key), key=lambda r: r.path.name)
-    source = {"vertexflow": __version__, "seed": seed, "runs": [[r.path.name, r.n_snapshots] for r in chosen],
+    key = max((-d.config["v"], d.config["n_cells"]) for d in digests)
+    chosen = sorted((d for d in digests if (-d.config["v"], d.config["n_cells"]) == key), key=lambda d: d.name)
+    source = {"vertexflow": __version__, "seed": seed, "runs": [[d.name, _n_snapshots(d)] for d in chosen],
               "per_run": COLLAPSE_PER_RUN, "snapshots": COLLAPSE_SNAPSHOTS, "bonds": COLLAPSE_BONDS}
-    cache = folder / "collapse_tension.json"
+    have_runs = all(run_dir(out, d.name).is_dir() for d in chosen)
+    cache = folder / COLLAPSE_CACHE
     if cache.is_file():
         try:
             saved = json.loads(cache.read_text())
-            if saved.get("source") == source:
+            same = saved.get("source") == source or (
+                not have_runs and {k: v for k, v in saved.get("source", {}).items() if k != "vertexflow"}
+                == {k: v for k, v in source.items() if k != "vertexflow"})
+            if same:
                 import pandas as pd
 
                 return Survey(pd.DataFrame(saved["table"]), saved["slope"], saved["slope_err"],
                               [tuple(x) for x in saved["skipped"]])
         except (ValueError, KeyError, TypeError):
             pass
-    res = survey(chosen, per_run=COLLAPSE_PER_RUN, max_snapshots=COLLAPSE_SNAPSHOTS, n_bonds=COLLAPSE_BONDS, seed=seed)
+    if not have_runs:
+        return None
+    runs = [vf.open_run(run_dir(out, d.name)) for d in chosen]
+    res = survey(runs, per_run=COLLAPSE_PER_RUN, max_snapshots=COLLAPSE_SNAPSHOTS, n_bonds=COLLAPSE_BONDS, seed=seed)
     folder.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps({"source": source, "slope": res.slope, "slope_err": res.slope_err,
                                  "skipped": res.skipped, "table": res.table.to_dict(orient="list")}, default=str))
@@ -474,22 +584,27 @@ def _slug(label: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in label).strip("_")
 
 
-def _snapshot_figure(runs):
-    """The last snapshot of the slowest, largest run, with traction arrows, and its F(v t)."""
+def _snapshot_figure(digests):
+    """The last snapshot of the slowest, largest run, with traction arrows (the cells of the T1s
+    since the snapshot before outlined), and its F(v t)."""
     import matplotlib.pyplot as plt
 
-    from .viz import plot_state
+    from .viz.tissue import plot_tissue
 
-    best = max(runs, key=lambda r: (-r.config["v"], r.config["n_cells"]))
+    cands = [d for d in digests if "snap_vertices" in d.arrays]
+    if not cands:
+        return None
+    best = max(cands, key=lambda d: (-d.config["v"], d.config["n_cells"], d.name))
     fig = plt.figure(figsize=(8.0, 3.4))
     ax0 = fig.add_subplot(1, 2, 1)
-    plot_state(best, -1, ax=ax0, arrows=True)
+    hl = best.snapshot_highlight
+    plot_tissue(best.tissue(), ax=ax0, color_by="sides", arrows=True, highlight_cells=hl if len(hl) else None,
+                time=float(best.header["snapshot"]["time"]))
     ax = fig.add_subplot(1, 2, 2)
-    s = best.series
-    ax.plot(s["vt"], s["F"], lw=0.7)
+    ax.plot(best.arrays["coarse_vt"], best.arrays["coarse_F"], lw=0.7)
     ax.set_xlabel("v t")
     ax.set_ylabel("F")
-    ax.set_title(f"{best.path.name}", fontsize=8)
+    ax.set_title(best.name, fontsize=8)
     return fig
 
 
@@ -497,41 +612,48 @@ def _snapshot_figure(runs):
 MOVIE_FRAMES = 80
 
 
-def _movie(out: Path, runs) -> dict | None:
+def _movie(out: Path, dest: Path, digests) -> dict | None:
     """The movie of the finished run with the most snapshots (at least 10), as a GIF in
-    ``out/report/movie.gif``; made again only when the run is newer. Returns its run and path."""
+    ``out/report/movie.gif``, made again only when the run is newer (a study of digests only
+    keeps the one it has), and copied to ``dest``. Returns its run and path."""
+    import vertexflow as vf
+
     from .viz import movie
 
-    cands = [r for r in runs if r.n_snapshots >= 10]
+    cands = [d for d in digests if d.state == "finished" and _n_snapshots(d) >= 10]
     if not cands:
         return None
-    best = max(cands, key=lambda r: (r.n_snapshots, r.config["n_cells"], r.path.name))
+    best = max(cands, key=lambda d: (_n_snapshots(d), d.config["n_cells"], d.name))
     path = out / REPORT_DIR / "movie.gif"
     stamp = out / REPORT_DIR / "movie.source"
-    source = f"{best.path.name} {best.n_snapshots}"
+    source = f"{best.name} {_n_snapshots(best)}"
     fresh = path.is_file() and stamp.is_file() and stamp.read_text() == source
     if not fresh:
+        if not run_dir(out, best.name).is_dir():
+            return None
+        run = vf.open_run(run_dir(out, best.name))
         path.parent.mkdir(parents=True, exist_ok=True)
-        every = max(1, -(-best.n_snapshots // MOVIE_FRAMES))
-        written = movie(best, path, fps=8.0, jobs=1, every=every, size=(720, 315), dpi=90, progress=False)
+        every = max(1, -(-run.n_snapshots // MOVIE_FRAMES))
+        written = movie(run, path, fps=8.0, jobs=1, every=every, size=(720, 315), dpi=90, progress=False)
         if Path(written) != path:
             return None
         stamp.write_text(source)
-    return {"run": best.path.name, "path": path.relative_to(out).as_posix(), "frames": best.n_snapshots}
+    _copy_cache(path, dest / REPORT_DIR / "movie.gif")
+    return {"run": best.name, "path": (REPORT_DIR + "/movie.gif"), "frames": _n_snapshots(best)}
 
 
-def _study_meta(out: Path, runs) -> dict:
+def _study_meta(index: dict, digests) -> dict:
     import numba
     import scipy
 
-    wall = sum(float(r.status.get("status", {}).get("wall_seconds", 0.0)) for r in runs)
-    index = tomllib.loads((out / INDEX_FILE).read_text())
+    wall = sum(float(d.header["status"].get("wall_seconds") or 0.0) for d in digests)
     return {"vertexflow": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "scipy": scipy.__version__, "numba": numba.__version__, "runs": len(runs),
+            "scipy": scipy.__version__, "numba": numba.__version__,
+            "runs": sum(d.state == "finished" for d in digests),
             "core_hours": wall / 3600.0, "study": index.get("study", {}), "sweep": index.get("sweep", {})}
 
 
-def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
+def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
     from .analysis.report import summary_markdown
 
     stopped = meta.get("stopped", [])
@@ -555,7 +677,8 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
         lines += [f"**{len(others)} runs are not finished** and are left out: {', '.join(others[:20])}"
                   + (" ..." if len(others) > 20 else ""), ""]
     for s in sections:
-        lines += [f"## Conventions: {s['label']} ({s['runs']} runs)", ""]
+        pairs = f", and {s['pairs']} fixed-step twins of adaptive runs" if s.get("pairs") else ""
+        lines += [f"## Conventions: {s['label']} ({s['runs']} runs{pairs})", ""]
         if "error" in s:
             lines += [f"Not analysed: {s['error']}", ""]
             continue
@@ -565,10 +688,12 @@ def _markdown(out: Path, sections: list[dict], missing: list[str], meta: dict) -
             lines += ["Not measured: " + "; ".join(f"{k}: {v}" for k, v in rep.skipped.items()), ""]
         if rep.relations_markdown:
             lines += ["### Scaling relations", "", rep.relations_markdown, ""]
+        if s.get("stepping") is not None:
+            lines += ["### Time stepping", "", s["stepping"].markdown, ""]
         lines += _collapse_markdown(s.get("collapse"))
         lines += ["### Figures", ""]
         for p in s["figures"]:
-            rel = p.relative_to(out)
+            rel = p.relative_to(dest)
             lines += [f"![{p.stem}]({rel.as_posix()})", "", f"*{CAPTIONS.get(p.stem) or OPTIONAL_CAPTIONS.get(p.stem, p.stem)}*", ""]
         lines += ["### Choices", "", "```json", json.dumps(rep.choices, indent=1, default=str)[:6000], "```", ""]
     if meta.get("movie"):

@@ -74,7 +74,7 @@ CHECKPOINT_EVERY = 120.0
 
 #: Short names of parameters in run names (the rest keep their own name).
 SHORT = {"n_cells": "N", "Lambda": "Lambda", "polarity_transport": "", "conventions": "",
-         "initial_points": "", "geometry": "", "initial_file": ""}
+         "initial_points": "", "geometry": "", "initial_file": "", "driver": "", "dt_mode": ""}
 
 _SECTIONS = {"name", "description", "name_keys", "base", "product", "zip", "runs"}
 
@@ -378,10 +378,29 @@ def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY
         result = {"state": "failed", "reason": f"{type(err).__name__}: {err}"}
     except Exception as err:  # a worker must report, not die: the sweep decides what is next
         result = {"state": "failed", "reason": f"{type(err).__name__}: {err}"}
+    if result["state"] in ("finished", "stopped"):
+        result["digest"] = _write_digest(path)
     st = read_status(path)
     result.update(cpu_seconds=time.process_time() - c0, seconds=time.perf_counter() - t0,
                   wall_seconds=float(st.get("wall_seconds", 0.0)), pid=os.getpid())
     return result
+
+
+def _write_digest(path: Path) -> str:
+    """Write the digest of the finished or stopped run ``path`` into its study's ``digests/``
+    (``study.study_digests`` does what a sweep missed); the digest's path, or why not."""
+    from .digest import DIGESTS_DIR, status_sha256, write_digest
+    from .study import digest_of_run
+
+    out, name = path.parent.parent, path.name
+    try:
+        d = digest_of_run(out, name)
+        if d is None:
+            return "no digest: the run is not finished"
+        d.header["status_sha256"] = status_sha256(path)
+        return str(write_digest(d, out / DIGESTS_DIR, replace=True))
+    except Exception as err:  # the run is done either way; the report makes the digest again
+        return f"no digest: {type(err).__name__}: {err}"
 
 
 # --- the sweep --------------------------------------------------------------------------------

@@ -90,7 +90,10 @@ def test_run_adapter(fake_run_arrays):
     d = fake_run_arrays[0]
     rd = run_data_from_run(_fake_run_object(d), label="x")
     assert rd.n_cells == 100 and rd.kappa == 0.01 and rd.l_T1 == 0.002
-    assert rd.F.dtype == np.float64 and rd.bond_lengths.shape == d["bond_lengths"].shape
+    assert rd.F.dtype == np.float64
+    # the bond lengths are counted per sample on the pseudo-gap grid, every one of them
+    assert rd.bond_hist.n_samples == d["bond_lengths"].shape[0]
+    assert np.array_equal(rd.bond_hist.totals, np.isfinite(d["bond_lengths"]).sum(axis=1))
     np.testing.assert_array_equal(rd.vt, d["vt"])
 
 

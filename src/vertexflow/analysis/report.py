@@ -45,7 +45,7 @@ import pandas as pd
 
 from ._base import jsonable, to_markdown_table
 
-__all__ = ["RunData", "AnalysisOptions", "Report", "analyze_runs", "run_data_from_run",
+__all__ = ["RunData", "AnalysisOptions", "Report", "analyze_runs", "run_data_from_run", "reduce_run_data",
            "steady_state_start", "block_mean", "summary_markdown"]
 
 
@@ -55,7 +55,14 @@ class RunData:
 
     time (n,) and F (n,) float64 of the driving phase; vt (n,) the spring displacement
     ``v t`` (default ``v * time``); bond_lengths (n_samples, n_bonds) with bond_time
-    (n_samples,): bond lengths recorded just after avalanches.
+    (n_samples,): bond lengths recorded just after avalanches, counted per sample on the
+    pseudo-gap grid as ``bond_hist`` (a ``BondHistogram``; give it instead of the lengths);
+    n_t1 (n,) the cumulative T1 count, when known.
+
+    ``reduce_run_data`` keeps the steady state of a run (``reduced`` then says how it was
+    chosen), a coarse loading curve (``coarse``: v t and F) and the T1s of the steady state
+    (``t1_steady``); every measurement of :func:`analyze_runs` reads only that reduction, which
+    is what a study's digest holds (``vertexflow.digest``).
     """
 
     n_cells: int
@@ -72,20 +79,72 @@ class RunData:
     #: A quasistatic run's load steps (columns D, F_before, F_after, n_t1, relax_time); its
     #: ``v`` is 0, ``vt`` the displacement D, and its avalanches those of the load steps.
     load_steps: pd.DataFrame | None = None
+    bond_hist: Any = None
+    n_t1: np.ndarray | None = None
+    reduced: dict | None = None
+    coarse: tuple | None = None
+    t1_steady: dict | None = None
 
     @property
     def quasistatic(self) -> bool:
         return self.load_steps is not None
 
     def __post_init__(self):
+        from .pseudogap import N_COLS, BondHistogram
+
         self.time = np.asarray(self.time, np.float64)
         self.F = np.asarray(self.F, np.float64)
         self.vt = self.v * self.time if self.vt is None else np.asarray(self.vt, np.float64)
-        if self.bond_lengths is None:
-            self.bond_lengths = np.zeros((0, 0), np.float32)
-            self.bond_time = np.zeros(0)
-        self.bond_lengths = np.asarray(self.bond_lengths)
+        if self.bond_hist is None:
+            if self.bond_lengths is None or np.size(self.bond_lengths) == 0:
+                n = 0 if self.bond_lengths is None else int(np.shape(self.bond_lengths)[0])
+                self.bond_hist = BondHistogram(np.zeros((n, N_COLS), np.int64))
+            else:
+                self.bond_hist = BondHistogram.from_lengths(np.asarray(self.bond_lengths))
+        if self.bond_time is None:
+            self.bond_time = np.zeros(self.bond_hist.n_samples)
         self.bond_time = np.asarray(self.bond_time, np.float64)
+        self.bond_lengths = None  # counted: the histogram is what the analysis reads
+
+
+#: Points of the coarse loading curve that the figures draw (every k-th record and the last).
+COARSE_POINTS = 4000
+
+
+def reduce_run_data(d: RunData, steady_from: float | None = None, steady_factor: float = 2.0) -> RunData:
+    """The reduction of ``d`` that every measurement reads: its steady state (by
+    ``steady_state_start``), a coarse loading curve and the T1s of the steady state. A run
+    already reduced with the same rule is returned as it is; with another rule,
+    ``ValueError`` (its transient is gone)."""
+    from .pseudogap import BondHistogram
+
+    if d.reduced is not None:
+        if (d.reduced.get("steady_from"), d.reduced.get("steady_factor")) != (steady_from, steady_factor):
+            raise ValueError(f"{d.label or 'a run'} holds only its steady state by the rule steady_from = "
+                             f"{d.reduced.get('steady_from')}, steady_factor = {d.reduced.get('steady_factor')}; "
+                             "another rule needs the full run")
+        return d
+    vts, rule = steady_state_start(d.vt, d.F, d.kappa, steady_from, steady_factor)
+    m = d.vt >= vts
+    t_start = float(d.time[m][0]) if m.any() else math.inf
+    bm = d.bond_time >= t_start if len(d.bond_time) else np.zeros(0, bool)
+    step = max(1, len(d.vt) // COARSE_POINTS)
+    idx = np.arange(0, len(d.vt), step)
+    if len(d.vt) and idx[-1] != len(d.vt) - 1:
+        idx = np.append(idx, len(d.vt) - 1)
+    t1 = None
+    if d.n_t1 is not None and m.sum() >= 2:
+        n = np.asarray(d.n_t1)[m]
+        t1 = {"n": int(round(float(n[-1] - n[0]))), "time": float(d.time[m][-1] - d.time[m][0])}
+    ls = None if d.load_steps is None else d.load_steps[d.load_steps.D >= vts].reset_index(drop=True)
+    out = RunData(n_cells=d.n_cells, kappa=d.kappa, v=d.v, time=d.time[m], F=d.F[m], vt=d.vt[m],
+                  bond_hist=BondHistogram(d.bond_hist.counts[bm]), bond_time=d.bond_time[bm], l_T1=d.l_T1,
+                  label=d.label, config=d.config, load_steps=ls)
+    out.reduced = {"vt_start": float(vts), "rule": rule, "n_samples": int(m.sum()), "t_start": t_start,
+                   "steady_from": steady_from, "steady_factor": steady_factor}
+    out.coarse = (d.vt[idx].copy(), d.F[idx].copy())
+    out.t1_steady = t1
+    return out
 
 
 def run_data_from_run(run, label: str = "") -> RunData:
@@ -108,7 +167,8 @@ def run_data_from_run(run, label: str = "") -> RunData:
                    time=time, F=np.asarray(s["F"].values, np.float64), vt=vt,
                    bond_lengths=np.asarray(bl.values), bond_time=bt,
                    l_T1=float(cfg["l_T1"]) if "l_T1" in cfg else None,
-                   label=label or str(getattr(run, "path", "")), config=cfg)
+                   label=label or str(getattr(run, "path", "")), config=cfg,
+                   n_t1=np.asarray(s["n_t1"].values, np.float64) if "n_t1" in s else None)
 
 
 @dataclass
@@ -153,17 +213,17 @@ def _mean_loading_figure(rep: Report, runs: Sequence[RunData]) -> None:
     """<F>(v t) over the runs of each v at the largest N (at each v t, the runs that reach it),
     with F_c(N) of the flow curve dashed."""
     n = max(r.n_cells for r in runs)
-    by_v: dict[float, list[RunData]] = {}
+    by_v: dict[float, list] = {}
     for r in runs:
-        if r.n_cells == n and len(r.vt) > 1:
-            by_v.setdefault(r.v, []).append(r)
+        if r.n_cells == n and len(r.coarse[0]) > 1:
+            by_v.setdefault(r.v, []).append(r.coarse)
     if not by_v:
         return
     fig, ax = _fig()
     for v, rs in sorted(by_v.items(), reverse=True):
         # Over the runs that reach each v t (runs that stopped early drop out of the mean).
-        grid = np.linspace(0.0, max(float(r.vt[-1]) for r in rs), 600)
-        vals = np.array([np.where(grid <= r.vt[-1], np.interp(grid, r.vt, r.F), np.nan) for r in rs])
+        grid = np.linspace(0.0, max(float(vt[-1]) for vt, _ in rs), 600)
+        vals = np.array([np.where(grid <= vt[-1], np.interp(grid, vt, F), np.nan) for vt, F in rs])
         mean = np.nanmean(vals, axis=0)
         ax.plot(grid, mean, lw=0.9, label=f"v = {v:g} ({len(rs)} runs)")
     fc = rep.objects.get("flow_curve")
@@ -315,7 +375,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     from .finite_size import FiniteSizeScaling
     from .flow_curve import FlowCurve
     from .powerlaw_fit import PowerLawFit
-    from .pseudogap import PseudoGap
+    from .pseudogap import BondHistogram, PseudoGap
     from .relations import ScalingRelations
 
     opt = options or AnalysisOptions()
@@ -329,19 +389,15 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     steady = []
     fig, ax = _fig()
     rule_by_run = {}
+    runs = [reduce_run_data(r, opt.steady_from, opt.steady_factor) for r in runs]
     for k, r in enumerate(runs):
-        vts, rule = steady_state_start(r.vt, r.F, r.kappa, opt.steady_from, opt.steady_factor)
-        m = r.vt >= vts
-        t_start = float(r.time[m][0]) if m.any() else math.inf
-        bm = r.bond_time >= t_start if len(r.bond_time) else np.zeros(0, bool)
-        steady.append(dict(run=r, t=r.time[m], F=r.F[m], bl=r.bond_lengths[bm] if len(bm) else
-                           r.bond_lengths[:0], vt_start=vts, t_start=t_start,
-                           load_steps=None if r.load_steps is None else r.load_steps[r.load_steps.D >= vts]))
-        rule_by_run[r.label or str(k)] = dict(vt_start=vts, rule=rule, n_samples=int(m.sum()))
-        step = max(1, len(r.vt) // 4000)  # the figure does not need every record
-        ax.plot(r.vt[::step], r.F[::step], lw=0.6,
-                label=f"N={r.n_cells}, v={r.v:g}" if k < 8 else None)
-        ax.axvline(vts, color="0.6", lw=0.5, ls=":")
+        red = r.reduced
+        steady.append(dict(run=r, t=r.time, F=r.F, bl=r.bond_hist, vt_start=red["vt_start"],
+                           t_start=red["t_start"], load_steps=r.load_steps))
+        rule_by_run[r.label or str(k)] = dict(vt_start=red["vt_start"], rule=red["rule"], n_samples=red["n_samples"])
+        cvt, cF = r.coarse
+        ax.plot(cvt, cF, lw=0.6, label=f"N={r.n_cells}, v={r.v:g}" if k < 8 else None)
+        ax.axvline(red["vt_start"], color="0.6", lw=0.5, ls=":")
     ax.set_xlabel("v t")
     ax.set_ylabel("F")
     ax.legend(fontsize="x-small")
@@ -501,12 +557,12 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rep.skipped["velocity_check"] = "one v only at the reference N"
 
     # ---- pseudo-gap -----------------------------------------------------------------
-    bls = [s["bl"] for s in ref if s["bl"].size]
+    bls = [s["bl"] for s in ref if s["bl"].n_samples]
     l_T1 = ref[0]["run"].l_T1
     t1_ratio = float(ref[0]["run"].config.get("t1_ratio", 1.25))
     if bls and (opt.lmin is not None or l_T1):
         try:
-            L = np.concatenate([np.asarray(b, np.float64).reshape(b.shape[0], -1) for b in bls])
+            L = BondHistogram.concat(bls)
             if opt.lmin is not None:
                 lmin = opt.lmin
                 lmax = opt.lmax if opt.lmax is not None else 10 * lmin

@@ -1,0 +1,249 @@
+"""The time-stepping section of a study's report: do adaptive steps give the fixed steps' physics?
+
+A study that takes adaptive steps repeats some of its runs at fixed steps, same seed and all
+(``study.split_pairs``: the *pairs*). :func:`time_stepping` sets, for every quantity the
+report measures, the adaptive value against the fixed one, their difference with its error,
+and the statistical error the study reports for that quantity:
+
+* at each ``(N, v)`` that has pairs: the steady ``<F>`` and the T1 rate (paired: the mean of
+  the per-pair differences, its error the spread of those differences over sqrt(pairs), or
+  with fewer than three pairs the runs' own errors combined: block means for ``<F>``, Poisson
+  counts for the rate), and ``tau``, ``z/d_f`` and ``theta`` measured on the adaptive runs and
+  on their fixed twins alone, with the study's ``delta_t``, ``xmin`` and pseudo-gap window
+  (difference error: the two bootstrap errors combined);
+* for the quantities of the whole study (``tau``, ``z/d_f``, ``d_f``, ``theta``, ``beta``,
+  ``F_c(N)``, ``nu``, ...): the study analysed again with every paired adaptive run replaced by
+  its fixed twin, with the same ``delta_t`` and ``xmin`` (a *substitution*). Its difference has
+  no error of its own (the two analyses share most of their runs); it is set against the
+  study's statistical error.
+
+A difference is *resolved* when it exceeds twice its error (paired rows) and *beyond the study*
+when it also exceeds the statistical error the study reports for the quantity (substitution
+rows: when it exceeds that error). For a quantity beyond the study the headline table takes the
+substituted value, the one of the fixed-step runs, and says so in its notes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["TimeStepping", "time_stepping"]
+
+#: Quantities of the whole study compared by substitution, in the order they are shown (and
+#: ``F_c(N)`` of every size); a quantity the study does not measure gets a row that says so.
+STUDY_QUANTITIES = ("tau", "z_over_df", "d_f", "d_f_collapse", "theta", "beta", "beta_qs", "nu", "F_c_inf")
+#: Quantities measured on the paired runs of one (N, v) alone.
+GROUP_FITS = ("tau", "z_over_df", "theta")
+
+
+@dataclass
+class TimeStepping:
+    """``table`` (DataFrame: quantity, where, pairs, adaptive, adaptive_err, fixed, fixed_err,
+    difference, difference_err, study_err, verdict), ``markdown`` and ``beyond`` (the
+    quantities whose difference exceeds what the study resolves)."""
+
+    table: pd.DataFrame
+    markdown: str
+    beyond: list[str] = field(default_factory=list)
+
+
+def _paired(a: np.ndarray, ea: np.ndarray, f: np.ndarray, ef: np.ndarray) -> tuple[float, float]:
+    d = np.asarray(a) - np.asarray(f)
+    if len(d) >= 3:
+        return float(np.mean(d)), float(np.std(d, ddof=1) / math.sqrt(len(d)))
+    return float(np.mean(d)), float(np.sqrt(np.nansum(np.asarray(ea) ** 2 + np.asarray(ef) ** 2)) / len(d))
+
+
+def _rate(d) -> tuple[float, float]:
+    t1 = d.t1_steady
+    if not t1 or not t1.get("time"):
+        return math.nan, math.nan
+    return t1["n"] / t1["time"], math.sqrt(max(t1["n"], 1)) / t1["time"]
+
+
+def _group_fits(data: Sequence, dt: float, xmin, window, n_boot: int, seed) -> dict:
+    """tau, z/d_f and theta of one set of runs of one (N, v), with the study's choices."""
+    from .avalanches import Avalanches
+    from .durations import DurationScaling
+    from .powerlaw_fit import PowerLawFit
+    from .pseudogap import BondHistogram, PseudoGap
+    from .report import FIT_ERRORS
+
+    out = {}
+    r0 = data[0]
+    av = Avalanches([d.time for d in data], [d.F for d in data], r0.n_cells, r0.kappa, dt).run().results
+    try:
+        p = PowerLawFit(av.sizes, xmin=xmin, n_boot=n_boot, seed=seed, compare=False).run().results
+        out["tau"] = (p.tau, p.tau_err)
+    except FIT_ERRORS:
+        pass
+    try:
+        ds = DurationScaling(av.sizes, av.durations, smin=xmin, n_boot=n_boot, seed=seed).run().results
+        out["z_over_df"] = (ds.z_over_df, ds.z_over_df_err)
+    except FIT_ERRORS:
+        pass
+    if window is not None:
+        h = BondHistogram.concat([d.bond_hist for d in data if d.bond_hist.n_samples])
+        if h.n_samples:
+            try:
+                g = PseudoGap(h, window[0], window[1], n_boot=n_boot, seed=seed).run().results
+                out["theta"] = (g.theta, g.theta_err)
+            except FIT_ERRORS:
+                pass
+    return out
+
+
+def _verdict(diff: float, err: float, study: float) -> str:
+    if not np.isfinite(diff):
+        return "not measured"  # a fit the pairs alone cannot make
+    resolved = np.isfinite(err) and abs(diff) > 2 * err
+    beyond_study = np.isfinite(study) and abs(diff) > study
+    if resolved and beyond_study:
+        return "beyond the study"
+    if resolved:
+        return "resolved, within the study's error"
+    return "not resolved"
+
+
+def time_stepping(rep, main: Sequence, pairs: Sequence[tuple], options) -> TimeStepping:
+    """The time-stepping comparison of a study: ``rep`` the main ``Report`` (of the reduced
+    ``main`` runs, adaptive where pairs exist), ``pairs`` the (adaptive, fixed) digests,
+    ``options`` the main ``AnalysisOptions``. Substituted values of quantities beyond the
+    study replace their headline rows in ``rep`` (with a note)."""
+    from dataclasses import replace
+
+    from .report import FIT_ERRORS, analyze_runs, block_mean, reduce_run_data
+
+    opt = options
+    by_label = {d.label: d for d in main}
+    fixed_of: dict[str, object] = {}
+    groups: dict[tuple[int, float], list[tuple]] = {}
+    for a, f in pairs:
+        da = by_label.get(a.name) or reduce_run_data(a.run_data())
+        df = reduce_run_data(f.run_data(), opt.steady_from, opt.steady_factor)
+        fixed_of[da.label] = df
+        groups.setdefault((da.n_cells, da.v), []).append((da, df))
+    rows = []
+    flow = rep.tables.get("flow_points")
+    dt = rep.choices.get("dt_sample")
+    xmin = rep.choices.get("xmin")
+    window = rep.choices.get("pseudogap_window")
+    for (n, v), ps in sorted(groups.items()):
+        where = f"N = {n}, v = {v:g}"
+        ms = [(block_mean(a.F), block_mean(f.F)) for a, f in ps]
+        a_m = np.array([x[0] for x, _ in ms])
+        a_e = np.array([x[1] for x, _ in ms])
+        f_m = np.array([y[0] for _, y in ms])
+        f_e = np.array([y[1] for _, y in ms])
+        diff, err = _paired(a_m, a_e, f_m, f_e)
+        study = math.nan
+        if flow is not None and len(flow):
+            sel = flow[(flow.n_cells == n) & (flow.v == v)]
+            study = float(sel.F_err.iloc[0]) if len(sel) else math.nan
+        rows.append(dict(quantity="<F>", where=where, pairs=len(ps), adaptive=float(a_m.mean()),
+                         adaptive_err=float(np.sqrt(np.sum(a_e ** 2)) / len(a_e)), fixed=float(f_m.mean()),
+                         fixed_err=float(np.sqrt(np.sum(f_e ** 2)) / len(f_e)), difference=diff,
+                         difference_err=err, study_err=study))
+        rates = [(_rate(a), _rate(f)) for a, f in ps]
+        ra = np.array([x[0] for x, _ in rates])
+        rf = np.array([y[0] for _, y in rates])
+        diff, err = _paired(ra, np.array([x[1] for x, _ in rates]), rf, np.array([y[1] for _, y in rates]))
+        group_rates = np.array([_rate(d)[0] for d in main if (d.n_cells, d.v) == (n, v)])
+        group_rates = group_rates[np.isfinite(group_rates)]
+        study = (float(np.std(group_rates, ddof=1) / math.sqrt(len(group_rates))) if len(group_rates) >= 2
+                 else math.nan)
+        rows.append(dict(quantity="T1 rate (per time unit)", where=where, pairs=len(ps), adaptive=float(np.mean(ra)),
+                         adaptive_err=math.nan, fixed=float(np.mean(rf)), fixed_err=math.nan, difference=diff,
+                         difference_err=err, study_err=study))
+        if v > 0 and dt is not None and np.isfinite(dt):
+            nb = min(opt.n_boot, 100)
+            fa_fits = _group_fits([a for a, _ in ps], dt, xmin, window, nb, opt.seed)
+            ff_fits = _group_fits([f for _, f in ps], dt, xmin, window, nb, opt.seed)
+        else:
+            fa_fits = ff_fits = {}
+        for q in GROUP_FITS:
+            nan = (math.nan, math.nan)
+            (va, sa), (vf, sf) = fa_fits.get(q, nan), ff_fits.get(q, nan)
+            st = rep.get(q)
+            rows.append(dict(quantity=q, where=where, pairs=len(ps), adaptive=va, adaptive_err=sa, fixed=vf,
+                             fixed_err=sf, difference=va - vf, difference_err=float(math.hypot(sa, sf)),
+                             study_err=st[1] if st else math.nan))
+    # The whole study again with the fixed twins in place of their adaptive runs.
+    sub = [fixed_of.get(d.label, d) for d in main]
+    sub_rep = None
+    try:
+        sub_opt = replace(opt, dt_sample=dt if dt is not None and np.isfinite(dt) else None, dt_values=None,
+                          xmin=xmin, n_boot=min(opt.n_boot, 50))
+        sub_rep = analyze_runs(sub, sub_opt)
+    except FIT_ERRORS:
+        sub_rep = None
+    # Every quantity the study reports, measured or not (a row says which).
+    names = list(STUDY_QUANTITIES)
+    sizes = sorted({d.n_cells for d in main if d.v > 0})
+    names += [f"F_c(N={n})" for n in sizes]
+    names += sorted(r["name"] for r in rep.exponents_rows if r["name"].startswith("F_c(N=") and r["name"] not in names)
+    n_sub = sum(1 for d in main if d.label in fixed_of)
+    for q in names:
+        a = rep.get(q) or (math.nan, math.nan)
+        f = (sub_rep.get(q) if sub_rep is not None else None) or (math.nan, math.nan)
+        rows.append(dict(quantity=q, where=f"study, {n_sub} of {len(main)} runs substituted", pairs=n_sub,
+                         adaptive=a[0], adaptive_err=a[1], fixed=f[0], fixed_err=f[1], difference=a[0] - f[0],
+                         difference_err=math.nan, study_err=a[1]))
+    table = pd.DataFrame(rows, columns=["quantity", "where", "pairs", "adaptive", "adaptive_err", "fixed", "fixed_err",
+                                        "difference", "difference_err", "study_err"])
+    verdicts = []
+    for r in table.itertuples():
+        if r.where.startswith("study"):
+            if not np.isfinite(r.difference):
+                verdicts.append("not measured" + ("" if np.isfinite(r.adaptive) else " by the study"))
+            else:
+                verdicts.append("beyond the study" if np.isfinite(r.study_err) and abs(r.difference) > r.study_err
+                                else "within the study's error")
+        else:
+            verdicts.append(_verdict(r.difference, r.difference_err, r.study_err))
+    table["verdict"] = verdicts
+    beyond = sorted({r.quantity for r in table.itertuples() if r.verdict == "beyond the study"})
+    # Where the step moves a quantity of the study beyond its error, the fixed runs give it.
+    for row in rep.exponents_rows:
+        sel = table[(table.quantity == row["name"]) & table["where"].str.startswith("study")]
+        if len(sel) and sel.verdict.iloc[0] == "beyond the study" and sub_rep is not None:
+            f = sub_rep.get(row["name"])
+            note = (f"adaptive steps gave {row['value']:.4g} ± {row['err']:.2g}, beyond the study's error: the value "
+                    "with the fixed-step twins in place of their adaptive runs")
+            row.update(value=f[0], err=f[1], notes=(row["notes"] + "; " if row["notes"] else "") + note)
+    return TimeStepping(table, _markdown(table, len(pairs)), beyond)
+
+
+def _fmt(x: float, e: float | None = None) -> str:
+    if not np.isfinite(x):
+        return "—"
+    if e is None or not np.isfinite(e) or e <= 0:
+        return f"{x:.4g}"
+    digits = max(0, 1 - int(math.floor(math.log10(e))))
+    return f"{x:.{digits}f} ± {e:.{digits}f}" if digits < 10 else f"{x:.4g} ± {e:.2g}"
+
+
+def _markdown(table: pd.DataFrame, n_pairs: int) -> str:
+    lines = [f"{n_pairs} runs were repeated at fixed steps (same seed and all); adaptive minus fixed, next to the "
+             "statistical error the study reports for the quantity. Rows at one (N, v) compare the paired runs "
+             "alone; *study* rows compare the whole study with every paired adaptive run replaced by its fixed "
+             "twin (same delta_t and xmin).", "",
+             "| quantity | where | adaptive | fixed | difference | study's error | verdict |",
+             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    for r in table.itertuples():
+        lines.append(f"| {r.quantity} | {r.where} | {_fmt(r.adaptive, r.adaptive_err)} | {_fmt(r.fixed, r.fixed_err)} | "
+                     f"{_fmt(r.difference, r.difference_err)} | {_fmt(r.study_err)} | {r.verdict} |")
+    beyond = table[table.verdict == "beyond the study"]
+    lines.append("")
+    if len(beyond):
+        lines.append("**Adaptive steps move " + ", ".join(sorted(set(beyond.quantity))) + " beyond what the study "
+                     "resolves**; the headline values of those quantities of the whole study are the fixed-step ones.")
+    else:
+        lines.append("No difference exceeds what the study resolves: the adaptive steps are licensed for every "
+                     "quantity compared here.")
+    return "\n".join(lines)
