@@ -850,3 +850,62 @@ def compare_studies(a: str | Path, b: str | Path) -> str:
                                      f"{r.F_mean_b:.4f} ± {r.F_err_b:.4f} | {r.F_mean_b - r.F_mean_a:+.4f} |")
             lines.append("")
     return "\n".join(lines)
+
+
+# --- the docs' tables, generated from shipped digests -----------------------------------------
+
+#: The quantities of a study's headline table, in this order (then F_c(N) and F_qs(N) by size).
+HEADLINE = ("tau", "z_over_df", "d_f", "d_f_collapse", "theta", "beta", "beta_qs", "nu", "F_c_inf")
+#: A generated table in the docs: ``<!-- vertexflow-table: PATH -->`` ... ``<!-- /vertexflow-table -->``,
+#: PATH a study or digest directory relative to the repository.
+TABLE_OPEN, TABLE_CLOSE = "<!-- vertexflow-table: ", "<!-- /vertexflow-table -->"
+
+
+def headline_table(summary: dict) -> str:
+    """The headline exponents of a report's ``summary`` as Markdown, values rounded to their
+    errors (``analysis._base.round_to_error``); one column per set of conventions."""
+    from .analysis._base import round_to_error
+
+    groups = summary["groups"]
+    labels = sorted(groups)
+    names = [q for q in HEADLINE if any(q in groups[g]["exponents"] for g in labels)]
+    extra = sorted({q for g in labels for q in groups[g]["exponents"] if q.startswith(("F_c(N=", "F_qs(N="))},
+                   key=lambda q: (q.split("(")[0], int(q.split("=")[1].rstrip(")"))))
+    lines = ["| quantity | " + " | ".join(f"{g} ({groups[g]['runs']} runs)" for g in labels) + " |",
+             "| --- |" + " ---: |" * len(labels)]
+    for q in names + extra:
+        cells = []
+        for g in labels:
+            x = groups[g]["exponents"].get(q)
+            cells.append(round_to_error(x[0], x[1]) if x else "not measured")
+        lines.append(f"| `{q}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def docs_tables(doc: str | Path, root: str | Path, *, update: bool = False, n_boot: int = 200) -> list[str]:
+    """The generated tables of ``doc`` regenerated from the studies they name (paths relative to
+    ``root``, the repository): the names of those that differ from the text, which ``update``
+    rewrites. The report of each study is made in a temporary directory."""
+    import tempfile
+
+    doc = Path(doc)
+    text = doc.read_text()
+    out, pos, stale = [], 0, []
+    while True:
+        i = text.find(TABLE_OPEN, pos)
+        if i < 0:
+            out.append(text[pos:])
+            break
+        j = text.index("-->", i) + 3
+        k = text.index(TABLE_CLOSE, j)
+        rel = text[i + len(TABLE_OPEN):j - 3].strip()
+        with tempfile.TemporaryDirectory() as tmp:
+            summary = build_report(Path(root) / rel, n_boot=n_boot, to=tmp)
+        table = "\n" + headline_table(summary) + "\n"
+        if text[j:k] != table:
+            stale.append(rel)
+        out += [text[pos:j], table, TABLE_CLOSE]
+        pos = k + len(TABLE_CLOSE)
+    if update and stale:
+        doc.write_text("".join(out))
+    return stale

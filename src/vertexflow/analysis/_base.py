@@ -192,3 +192,26 @@ def to_markdown_table(rows: Sequence[Sequence[Any]] | Iterable[Sequence[Any]],
     lines = [line(header), "| " + " | ".join(rule(j) for j in range(ncol)) + " |"]
     lines += [line(r) for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def round_to_error(value: float, err: float) -> str:
+    """``value ± err`` rounded to the error: two significant digits of the error when its
+    first digit is 1 or 2, else one, and the value to the same decimal place
+    (``0.1234, 0.0123 -> "0.123 ± 0.012"``, ``1.4367, 0.031 -> "1.44 ± 0.03"``). Without a usable
+    error, four significant digits of the value and no error."""
+    import math
+
+    if value is None or not np.isfinite(value):
+        return "not measured"
+    if err is None or not np.isfinite(err) or err <= 0:
+        return f"{value:.4g}"
+    exp = math.floor(math.log10(err))
+    lead = int(err / 10.0 ** exp)
+    digits = 2 if lead < 3 else 1
+    place = exp - digits + 1  # the decimal place of the error's last digit
+    e = round(err / 10.0 ** place) * 10.0 ** place  # 0.96 -> 1.0: the place stays, two digits of 1.0
+    decimals = max(0, -place)
+    v = round(value, decimals) if decimals else round(value / 10.0 ** place) * 10.0 ** place
+    if decimals:
+        return f"{v:.{decimals}f} ± {e:.{decimals}f}"
+    return f"{v:.0f} ± {e:.0f}"
