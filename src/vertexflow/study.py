@@ -650,7 +650,39 @@ def _study_meta(index: dict, digests) -> dict:
     return {"vertexflow": __version__, "python": platform.python_version(), "numpy": np.__version__,
             "scipy": scipy.__version__, "numba": numba.__version__,
             "runs": sum(d.state == "finished" for d in digests),
-            "core_hours": wall / 3600.0, "study": index.get("study", {}), "sweep": index.get("sweep", {})}
+            "core_hours": wall / 3600.0, "cost": study_cost(digests),
+            "study": index.get("study", {}), "sweep": index.get("sweep", {})}
+
+
+def _kind(d) -> str:
+    cfg = d.config
+    if cfg.get("driver") == "quasistatic":
+        return "quasistatic"
+    return "adaptive" if cfg.get("dt_mode") == "adaptive" else "fixed"
+
+
+def study_cost(digests) -> dict:
+    """Core-hours the study's runs took (the wall time of each run, which runs on one core),
+    by kind: ``adaptive``, ``fixed`` (with the fixed-step twins of adaptive runs also apart as
+    ``twins``) and ``quasistatic``; ``all``. The runs' own clocks, so a run slowed by other
+    work on its core counts that too."""
+    _, pairs = split_pairs(list(digests))
+    twins = {f.name for _, f in pairs}
+    out = {"all": 0.0, "adaptive": 0.0, "fixed": 0.0, "quasistatic": 0.0, "twins": 0.0}
+    for d in digests:
+        h = float(d.header["status"].get("wall_seconds") or 0.0) / 3600.0
+        out["all"] += h
+        out[_kind(d)] += h
+        if d.name in twins:
+            out["twins"] += h
+    return out
+
+
+def _cost_words(c: dict) -> str:
+    parts = [f"{c[k]:.3g} {k}" for k in ("adaptive", "fixed", "quasistatic") if c.get(k)]
+    if c.get("twins") and c.get("all"):
+        parts.append(f"fixed-step twins {c['twins']:.3g}, {100 * c['twins'] / (c['all'] - c['twins']):.0f} % of the rest")
+    return ", ".join(parts)
 
 
 def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
@@ -660,7 +692,8 @@ def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], m
     n_censored = sum("used_vt" in r for r in stopped)
     lines = [f"# Study report: {meta['study'].get('name', out.name)}", "",
              f"{meta['runs']} finished runs" + (f" and {n_censored} torn runs up to their tear" if n_censored else "")
-             + f", {meta['core_hours']:.3g} core-hours of simulation; "
+             + f", {meta['core_hours']:.3g} core-hours of simulation"
+             + (f" ({_cost_words(meta['cost'])})" if meta.get("cost") else "") + "; "
              f"vertexflow {meta['vertexflow']} (Python {meta['python']}, numpy {meta['numpy']}, scipy "
              f"{meta['scipy']}, numba {meta['numba']}).", ""]
     others = [m for m in missing if m not in {r["name"] for r in stopped}]
