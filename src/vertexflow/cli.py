@@ -424,7 +424,6 @@ def sweep(
         return
     if cluster and scheduler:
         _fail("give --cluster or --scheduler, not both")
-    client = _cluster_client(cluster, jobs, cores_per_job, walltime, queue)
     progress = None
     bar = None
     if not quiet:
@@ -439,20 +438,13 @@ def sweep(
                 bar.add_task("sweep", total=info["total"], info=text)
             bar.update(bar.tasks[0].id, completed=info["done"] + info["failed"] + info["stopped"], total=info["total"],
                        info=text)
-    try:
-        if bar is not None:
-            with bar:
-                res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                                   checkpoint_every=checkpoint_every, progress=progress, hours=hours)
-        else:
-            res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                               checkpoint_every=checkpoint_every, hours=hours)
-    except ConfigError as e:
-        _fail(str(e))
-    except KeyboardInterrupt:
-        err_console.print("sweep interrupted; run the same command again to continue (finished runs are kept, "
-                          "partial ones resume from their checkpoints)", highlight=False)
-        raise typer.Exit(130)
+    kw = dict(workers=workers, scheduler=scheduler, cluster=cluster, jobs=jobs, cores_per_job=cores_per_job,
+              walltime=walltime, queue=queue, checkpoint_every=checkpoint_every, hours=hours, progress=progress)
+    if bar is not None:
+        with bar:
+            res = _run_sweep(spec, out, **kw)
+    else:
+        res = _run_sweep(spec, out, **kw)
     err_console.print(f"{len(res.finished)} runs finished, {len(res.skipped)} already done, "
                       f"{len(res.stopped)} stopped by the physics, {len(res.failed) + len(res.invalid)} failed; "
                       f"{sw.format_duration(res.core_seconds)} of core time "
@@ -487,23 +479,48 @@ def _print_budget(res, n_runs: int, hours: float, out: Path, report: bool = Fals
     err_console.print(line, highlight=False)
 
 
-def _cluster_client(cluster, jobs, cores_per_job, walltime, queue):
-    """A Dask client on batch-system workers (``--cluster``), or None."""
-    if not cluster:
-        return None
-    from distributed import Client
+def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_job, walltime, queue,
+               hours, progress, checkpoint_every: float = 120.0):
+    """``sweep.run_sweep`` for the commands: on a batch system (``--cluster``) it starts the
+    jobs, replaces those the batch system ends and cancels them all at the end; Ctrl-C or
+    SIGTERM pauses the running runs and exits 130 or 143 with one line."""
+    import shlex
 
     from . import sweep as sw
 
+    client = job_cluster = None
     try:
-        extra = {"queue": queue} if queue else {}
-        client = Client(sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job, walltime=walltime,
-                                            **extra))
+        if cluster:
+            from distributed import Client
+
+            extra = {"queue": queue} if queue else {}
+            job_cluster = sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job, walltime=walltime,
+                                              **extra)
+            client = Client(job_cluster, security=getattr(job_cluster, "security", None))
+            err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
+                              highlight=False)
+        return sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
+                            checkpoint_every=checkpoint_every, progress=progress, hours=hours,
+                            cluster=job_cluster, jobs=jobs)
     except ConfigError as e:
         _fail(str(e))
-    err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
-                      highlight=False)
-    return client
+    except sw.SweepInterrupted as e:
+        r = e.result
+        done = len(r.finished) + len(r.skipped) + len(r.stopped)
+        command = " ".join(shlex.quote(a) for a in ["vertexflow", *sys.argv[1:]])
+        err_console.print(f"{e}: {done} of {len(spec.runs)} runs done, {len(r.paused)} paused at their checkpoints"
+                          + (", the batch jobs cancelled" if job_cluster is not None else "")
+                          + f"; continue with: {command}", highlight=False)
+        raise typer.Exit(128 + e.signum)
+    except KeyboardInterrupt:  # a second signal: at once, the last checkpoints stay
+        err_console.print("stopped at once by a second interrupt; the runs resume from their last checkpoints when "
+                          "the same command is run again", highlight=False)
+        raise typer.Exit(130)
+    finally:
+        if client is not None:
+            client.close()
+        if job_cluster is not None:
+            job_cluster.close()  # cancels every job it asked for
 
 
 CLUSTER_HELP = "Batch system to start workers on: slurm, pbs, sge, lsf (dask-jobqueue)."
@@ -550,15 +567,9 @@ def reproduce(
     if cluster and scheduler:
         _fail("give --cluster or --scheduler, not both")
     if est["runs"]:
-        client = _cluster_client(cluster, jobs, cores_per_job, walltime, queue)
-        try:
-            res = sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                               progress=None if quiet else _sweep_progress_printer(), hours=hours)
-        except ConfigError as e:
-            _fail(str(e))
-        except KeyboardInterrupt:
-            err_console.print("interrupted; run the same command again to continue", highlight=False)
-            raise typer.Exit(130)
+        res = _run_sweep(spec, out, workers=workers, scheduler=scheduler, cluster=cluster, jobs=jobs,
+                         cores_per_job=cores_per_job, walltime=walltime, queue=queue, hours=hours,
+                         progress=None if quiet else _sweep_progress_printer())
         _print_outcomes(res)
         if res.paused:  # the report is made of every run: not yet
             _print_budget(res, len(spec.runs), hours, out, report=True)

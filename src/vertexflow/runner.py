@@ -19,6 +19,7 @@ status.toml. One process at a time writes a run directory (``io.RunLock``).
 
 from __future__ import annotations
 
+import os
 import platform
 import shutil
 import signal
@@ -331,7 +332,7 @@ class _Protocol:
     def __init__(self, cfg: RunConfig, out: Path, sim: Simulation, rec: _Recorder, *, phase: str, done: int,
                  relax_t1: int, wall_before: float, checkpoint_every: float, check_every: int | None,
                  stop_at: float | None, progress: ProgressFn | None, resumes: int = 0,
-                 deadline: float | None = None):
+                 deadline: float | None = None, pause_file: str | Path | None = None):
         self.cfg, self.out, self.sim, self.rec = cfg, out, sim, rec
         self.phase, self.done, self.relax_t1 = phase, done, relax_t1
         self.wall_before = wall_before
@@ -363,6 +364,9 @@ class _Protocol:
         # Epoch seconds (time.time(), not the monotonic clock): a sweep's deadline is set by its
         # driver and read by workers on other nodes.
         self.deadline = deadline
+        # A file whose appearance pauses the run the same way: how an interrupted sweep stops
+        # runs that execute in worker threads (no signal reaches them) or on other nodes.
+        self.pause_file = None if pause_file is None else str(pause_file)
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -489,6 +493,10 @@ class _Protocol:
                 self.checkpoint("paused", f"paused at the wall-clock budget at t = {self.time:.6g}; continue "
                                           "with the same command")
                 return
+            if self.pause_file is not None and os.path.exists(self.pause_file):
+                self.checkpoint("paused", f"paused at t = {self.time:.6g}: the sweep was interrupted; continue "
+                                          "with the same command")
+                return
             relax = self.phase == "relax"
             total = self.relax_steps if relax else self.drive_steps
             limit = total
@@ -596,7 +604,7 @@ class _Protocol:
 def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
                    progress: ProgressFn | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
                    check_every: int | None = None, stop_at: float | None = None, threads: int = 1,
-                   deadline: float | None = None) -> Path:
+                   deadline: float | None = None, pause_file: str | Path | None = None) -> Path:
     """Run the reference protocol for ``config``, writing the run directory ``out``.
 
     ``progress(phase, steps_done, steps_total, info)`` is called now and then with ``info``
@@ -607,7 +615,8 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     load step that gets there), to be continued by ``resume_run``; ``threads``: threads of one tissue's step
     (``Simulation.threads``: the same result bit for bit); ``deadline``: seconds since the epoch
     (``time.time()``) after which the run checkpoints between two calls with the state "paused"
-    and returns, to be continued by ``resume_run``. Returns the run directory.
+    and returns, to be continued by ``resume_run``; ``pause_file``: a path whose appearance does
+    the same (an interrupted sweep). Returns the run directory.
 
     Raises ``RunExistsError`` or ``RunLockedError`` before writing anything; ``UnstableError``
     or ``TopologyError`` if the integration breaks (status.toml says why, the last good
@@ -622,7 +631,7 @@ def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
     lock = prepare_run_dir(out, force)
     try:
         _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, tissue=tissue, threads=threads,
-                     deadline=deadline)
+                     deadline=deadline, pause_file=pause_file)
     finally:
         lock.release()
     return out
@@ -688,7 +697,7 @@ def _rescaled(tissue, geometry):
 
 
 def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes=0, tissue=None, threads=1,
-                 deadline=None):
+                 deadline=None, pause_file=None):
     if tissue is None:
         tissue = initial_tissue(cfg)
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
@@ -701,7 +710,7 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
                      threads=threads)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
                       checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
-                      progress=progress, resumes=resumes, deadline=deadline)
+                      progress=progress, resumes=resumes, deadline=deadline, pause_file=pause_file)
     try:
         proto.begin()
     except Exception as err:
@@ -717,7 +726,8 @@ def is_finished(out: str | Path) -> bool:
 
 def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
                checkpoint_every: float = CHECKPOINT_EVERY, check_every: int | None = None,
-               stop_at: float | None = None, threads: int = 1, deadline: float | None = None) -> Path:
+               stop_at: float | None = None, threads: int = 1, deadline: float | None = None,
+               pause_file: str | Path | None = None) -> Path:
     """Continue the run in ``out`` from its last checkpoint, with the configuration it was started with.
 
     A finished run is left alone. Output a killed process appended after its last checkpoint
@@ -745,7 +755,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
                 elif p.exists():
                     p.unlink()
             _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, resumes, threads=threads,
-                         deadline=deadline)
+                         deadline=deadline, pause_file=pause_file)
             return out
         _check_checkpoint_config(ck, cfg, out)
         geometry = geometry_from_config(cfg.geometry, cfg.n_cells)
@@ -759,7 +769,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
         proto = _Protocol(cfg, out, sim, _StatusRows(ck.rows), phase=ck.phase, done=ck.done,
                           relax_t1=ck.relax_t1, wall_before=ck.wall_seconds,
                           checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
-                          progress=progress, resumes=resumes, deadline=deadline)
+                          progress=progress, resumes=resumes, deadline=deadline, pause_file=pause_file)
         proto.checkpoint_time = ck.time
         if ck.phase == "done":  # killed between its last checkpoint and status.toml
             proto.write_status("finished")

@@ -53,9 +53,12 @@ import itertools
 import json
 import math
 import os
+import signal
+import threading
 import time
 import tomllib
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from datetime import datetime, timezone
@@ -68,6 +71,10 @@ from .errors import ConfigError, VertexflowError
 
 INDEX_FILE = "study.toml"
 LOG_FILE = "sweep.log"
+#: A file whose appearance pauses every run of the sweep (an interrupted sweep; see ``run_sweep``).
+PAUSE_FILE = "sweep.pause"
+#: Seconds an interrupted sweep waits for its running runs to checkpoint before it cancels them.
+INTERRUPT_WAIT = 90.0
 RUNS_DIR = "runs"
 #: Seconds of wall clock between checkpoints of a run inside a sweep.
 CHECKPOINT_EVERY = 120.0
@@ -81,6 +88,16 @@ _SECTIONS = {"name", "description", "name_keys", "base", "product", "zip", "runs
 
 class SweepError(ConfigError):
     """A sweep file or study directory that cannot be used; the message says why."""
+
+
+class SweepInterrupted(VertexflowError):
+    """A sweep stopped by SIGINT or SIGTERM after its running runs checkpointed: ``signum``
+    and ``result`` (the ``SweepResult`` so far, the interrupted runs in ``paused``)."""
+
+    def __init__(self, message: str, signum: int, result: "SweepResult"):
+        super().__init__(message)
+        self.signum = signum
+        self.result = result
 
 
 @dataclass(frozen=True)
@@ -339,12 +356,14 @@ def _log(out: Path, **entry) -> None:
 # --- one task ---------------------------------------------------------------------------------
 
 def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY,
-             deadline: float | None = None) -> dict:
+             deadline: float | None = None, pause_file: str | None = None) -> dict:
     """Run (or resume) one run of a sweep in ``path``; never raises: returns what happened.
 
     ``deadline``: seconds since the epoch (``time.time()``, the same on every node) at which
     the run checkpoints and returns 'paused'; a task that starts after it returns 'paused' at
     once without touching ``path`` (the tasks still queued when a sweep's budget ends).
+    ``pause_file``: the same once that file exists (an interrupted sweep). A worker that cannot
+    see the study directory returns 'unreachable', naming the path and its node.
 
     Returns a dict: ``state`` ('finished', 'paused', 'stopped', 'failed'), ``reason`` and
     ``cause`` (when not finished), ``cpu_seconds`` (of this attempt), ``wall_seconds`` (of the
@@ -355,8 +374,16 @@ def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY
     from .runner import resume_run, run_simulation
 
     path = Path(path)
-    if deadline is not None and time.time() >= deadline:
-        return {"state": "paused", "reason": "not started: the wall-clock budget had ended", "cpu_seconds": 0.0,
+    if not path.parent.parent.is_dir():
+        import socket
+
+        return {"state": "unreachable", "cpu_seconds": 0.0, "seconds": 0.0, "wall_seconds": 0.0, "pid": os.getpid(),
+                "reason": f"the study directory {path.parent.parent} is not visible on node {socket.gethostname()}: "
+                          "it must be on a file system that every node of the cluster sees"}
+    paused = (deadline is not None and time.time() >= deadline and "the wall-clock budget had ended") or (
+        pause_file is not None and os.path.exists(pause_file) and "the sweep was interrupted")
+    if paused:
+        return {"state": "paused", "reason": f"not started: {paused}", "cpu_seconds": 0.0,
                 "seconds": 0.0, "wall_seconds": float(read_status(path).get("wall_seconds", 0.0)),
                 "pid": os.getpid()}
     t0, c0 = time.perf_counter(), time.process_time()
@@ -364,9 +391,9 @@ def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY
         cfg = make_config(**values)
         state = run_state(path)
         if state == "new":
-            run_simulation(cfg, path, checkpoint_every=checkpoint_every, deadline=deadline)
+            run_simulation(cfg, path, checkpoint_every=checkpoint_every, deadline=deadline, pause_file=pause_file)
         elif state != "finished":
-            resume_run(path, checkpoint_every=checkpoint_every, deadline=deadline)
+            resume_run(path, checkpoint_every=checkpoint_every, deadline=deadline, pause_file=pause_file)
         st = read_status(path)
         if not st.get("finished") and st.get("state") == "paused":  # the runner returned at the deadline
             result = {"state": "paused", "reason": st.get("reason")}
@@ -447,7 +474,8 @@ ProgressFn = Callable[[dict], None]
 
 def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None = None,
               scheduler: str | None = None, checkpoint_every: float = CHECKPOINT_EVERY,
-              progress: ProgressFn | None = None, hours: float | None = None) -> SweepResult:
+              progress: ProgressFn | None = None, hours: float | None = None,
+              cluster=None, jobs: int | None = None) -> SweepResult:
     """Execute every run of ``sweep`` under ``out`` on Dask; return what happened.
 
     ``client``: a ``distributed.Client`` to use; else one of ``scheduler`` (an address); else a
@@ -457,6 +485,14 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
     ``total``), ``core_hours`` so far and ``eta_seconds``. ``hours``: a wall-clock budget from
     now; at its end the runs still going checkpoint and stop, those not started are not started
     (both in ``SweepResult.paused``), and the same call again continues them.
+
+    ``cluster`` (with ``jobs``): the batch-system cluster (``jobqueue_cluster``) behind
+    ``client``; a job the batch system ends is replaced (``JobWatch``), up to ``jobs`` at a time,
+    and the runs it held resume from their checkpoints on the new workers.
+
+    SIGINT or SIGTERM (in the main thread): every running run checkpoints and pauses (through
+    ``out/sweep.pause``, which the runs watch), runs not started are not started, and
+    ``SweepInterrupted`` is raised once they have; a second signal stops at once.
     """
     if hours is not None and (isinstance(hours, bool) or not isinstance(hours, (int, float))
                               or not (math.isfinite(hours) and hours > 0)):
@@ -479,20 +515,141 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
         else:
             todo.append(row)
     res.core_seconds = sum(_status_wall(out, n) for n in [*res.skipped, *res.stopped])
+    pause = out / PAUSE_FILE
+    pause.unlink(missing_ok=True)
     own = client is None
-    cluster = None
-    if own:
-        client, cluster = _client(workers, scheduler)
+    local = None
+    stop: dict = {"signum": None}
+    watch = JobWatch(cluster, jobs or 1, out) if cluster is not None else None
     t_start = time.perf_counter()
-    try:
-        _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline)
-    finally:
+    with _sweep_signals(stop, pause):
         if own:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            client, local = _client(workers, scheduler)
+        try:
+            _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline, pause, stop, watch)
+        finally:
+            if own:
+                client.close()
+                if local is not None:
+                    local.close()
+            pause.unlink(missing_ok=True)
     res.wall_seconds = time.perf_counter() - t_start
+    if stop["signum"] is not None:
+        name = signal.Signals(stop["signum"]).name
+        raise SweepInterrupted(f"interrupted by {name}", stop["signum"], res)
     return res
+
+
+@contextmanager
+def _sweep_signals(stop: dict, pause: Path):
+    """SIGINT and SIGTERM pause the sweep's runs (the first) or stop at once (a second)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if stop["signum"] is not None:
+            raise KeyboardInterrupt
+        stop["signum"] = signum
+        pause.touch()
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+class JobWatch:
+    """Replaces the batch jobs of a sweep that the batch system ends.
+
+    ``cluster``: a dask-jobqueue cluster (its ``worker_spec`` has one entry per job, named as
+    the job's workers begin, ``workers`` the job objects with their ``job_id``), ``jobs`` the
+    jobs to keep, ``out`` the study (a checkpoint or a finished run there is progress).
+    ``check(scheduler_workers)`` (the scheduler's worker table) finds the jobs whose workers
+    had joined and are all gone, drops them and asks for as many new ones. If ``max_losses``
+    jobs in a row end with no progress in between, it raises ``SweepError`` with what the batch
+    system says of the last (``describe(job_id)``; for SLURM its ``sacct``/``scontrol`` state).
+    """
+
+    def __init__(self, cluster, jobs: int, out: Path, *, max_losses: int = 3, describe=None):
+        self.cluster, self.jobs, self.out = cluster, int(jobs), Path(out)
+        self.max_losses = int(max_losses)
+        self.describe = describe or _describe_job
+        self.seen: set = set()
+        self.in_a_row = 0
+        self.mark = None
+        self.replaced: list[dict] = []
+
+    def check(self, scheduler_workers: dict) -> list[dict]:
+        """Replace the lost jobs; return them (``job``, ``job_id``, ``state``)."""
+        names = [str(w.get("name", "")) for w in scheduler_workers.values()]
+        lost = []
+        for job in list(self.cluster.worker_spec):
+            j = str(job)
+            if any(n == j or n.startswith(j + "-") for n in names):
+                self.seen.add(job)
+            elif job in self.seen:
+                lost.append(job)
+        events = []
+        for job in lost:
+            obj = getattr(self.cluster, "workers", {}).get(job)
+            job_id = getattr(obj, "job_id", None)
+            state = self.describe(job_id) if job_id is not None else "ended"
+            self.seen.discard(job)
+            # Out of the cluster's books altogether: a job it still holds it would try to retire
+            # through the scheduler, which no longer knows its workers, before opening new ones.
+            del self.cluster.worker_spec[job]
+            getattr(self.cluster, "workers", {}).pop(job, None)
+            mark = progress_mark(self.out)
+            self.in_a_row = self.in_a_row + 1 if mark == self.mark else 1
+            self.mark = mark
+            ev = {"job": str(job), "job_id": job_id, "state": state}
+            events.append(ev)
+            self.replaced.append(ev)
+            _log(self.out, event="job lost", **ev)
+            if self.in_a_row >= self.max_losses:
+                raise SweepError(f"{self.in_a_row} batch jobs in a row ended with no run advancing in between; the "
+                                 f"last, job {job_id}, {state}. Check the job's wall time, memory and queue, then run "
+                                 "the same command again to continue (the runs resume from their checkpoints)")
+        if lost:
+            self.cluster.scale(jobs=self.jobs)
+        return events
+
+
+def progress_mark(out: Path) -> tuple:
+    """What changes when a run of the study advances: the runs' checkpoint and status files."""
+    runs = Path(out) / RUNS_DIR
+    stamps = [p.stat().st_mtime_ns for p in runs.glob("*/checkpoint.npz")] if runs.is_dir() else []
+    done = sum(1 for p in runs.glob("*/status.toml") if "finished = true" in p.read_text()) if runs.is_dir() else 0
+    return (max(stamps, default=0), len(stamps), done)
+
+
+def _describe_job(job_id) -> str:
+    """What the batch system says of an ended job: SLURM's state and reason (``sacct``, then
+    ``scontrol``), or 'ended'."""
+    import shutil
+    import subprocess
+
+    for cmd in (["sacct", "-n", "-P", "-X", "-j", str(job_id), "-o", "State,Reason"],
+                ["scontrol", "-o", "show", "job", str(job_id)]):
+        if shutil.which(cmd[0]) is None:
+            continue
+        try:
+            txt = subprocess.run(cmd, capture_output=True, text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            continue
+        if not txt:
+            continue
+        if cmd[0] == "sacct":
+            state, _, reason = txt.splitlines()[0].partition("|")
+            return f"ended {state}" + (f" ({reason})" if reason and reason != "None" else "")
+        fields = dict(f.split("=", 1) for f in txt.split() if "=" in f)
+        if "JobState" in fields:
+            reason = fields.get("Reason", "")
+            return f"ended {fields['JobState']}" + (f" ({reason})" if reason and reason != "None" else "")
+    return "ended"
 
 
 def _status_reason(out: Path, name: str) -> str:
@@ -541,7 +698,8 @@ def local_cluster(n_workers: int, dashboard: bool = True, **kwargs):
                             silence_logs=kwargs.pop("silence_logs", 40), **kwargs)
 
 
-def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline=None) -> None:
+def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline=None, pause=None, stop=None,
+             watch=None) -> None:
     from distributed import as_completed
 
     total_cost = sum(r["cell_steps"] for r in todo) or 1.0
@@ -555,7 +713,8 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadli
         attempts[row["name"]] = attempts.get(row["name"], 0) + 1
         _log(out, run=row["name"], event="submitted", attempt=attempts[row["name"]])
         f = client.submit(run_task, row["config"].model_dump(), str(run_dir(out, row["name"])),
-                          checkpoint_every, deadline, key=f"vertexflow_run-{row['name']}-{attempts[row['name']]}-{tag}",
+                          checkpoint_every, deadline, None if pause is None else str(pause),
+                          key=f"vertexflow_run-{row['name']}-{attempts[row['name']]}-{tag}",
                           priority=int(row["cell_steps"] // 1000), pure=False)
         futures[f] = row
         return f
@@ -580,7 +739,23 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadli
                   "eta_seconds": (total_cost - done_cost) / rate if rate else None})
 
     report()
+    stop = stop if stop is not None else {"signum": None}
+    stopped_at = None
+    last_watch = time.perf_counter()
+    unreachable = None
     while not ac.is_empty():
+        if stop["signum"] is not None and stopped_at is None:
+            stopped_at = time.perf_counter()
+        if stopped_at is not None and time.perf_counter() - stopped_at > INTERRUPT_WAIT:
+            # Runs that did not come back (no worker, a hung node): their last checkpoint stays.
+            for f, row in list(futures.items()):
+                f.cancel()
+                res.paused.append(row["name"])
+                futures.pop(f)
+            break
+        if watch is not None and stop["signum"] is None and time.perf_counter() - last_watch > 5.0:
+            last_watch = time.perf_counter()
+            watch.check(client.scheduler_info().get("workers", {}))
         batch = ac.next_batch(block=False) if _wait_ready(ac, 1.0) else []
         for f in batch:
             row = futures.pop(f)
@@ -604,12 +779,22 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadli
             elif r["state"] == "paused":  # the budget ended: the next sweep continues it
                 res.paused.append(name)
                 res.core_seconds += r.get("wall_seconds", 0.0)
+            elif r["state"] == "unreachable":  # the same on every task of that node: stop now
+                unreachable = r["reason"]
+                res.failed[name] = r["reason"]
+            elif stop["signum"] is not None:  # interrupted: no retry, its checkpoint stays
+                res.paused.append(name)
             elif attempts[name] < 2:
                 ac.add(submit(row))  # once more, from the last good checkpoint
             else:
                 res.failed[name] = r.get("reason", "unknown")
                 res.core_seconds += r.get("wall_seconds", 0.0)
                 done_cost += row["cell_steps"]
+        if unreachable is not None:
+            for f, row in list(futures.items()):
+                f.cancel()
+                futures.pop(f)
+            raise SweepError(unreachable)
         if batch or time.perf_counter() - last > 1.0:
             report()
             last = time.perf_counter()
@@ -621,22 +806,34 @@ JOBQUEUE = {"slurm": "SLURMCluster", "pbs": "PBSCluster", "sge": "SGECluster", "
 
 
 def jobqueue_cluster(system: str, *, jobs: int, cores_per_job: int = 1, memory_per_core: str = "2GB",
-                     walltime: str = "12:00:00", **kwargs):
+                     walltime: str = "12:00:00", security=None, shared_dir: str | Path | None = None,
+                     dashboard: str | None = None, **kwargs):
     """A dask-jobqueue cluster for a sweep on a batch system, scaled to ``jobs`` jobs.
 
     Each job runs ``cores_per_job`` single-threaded worker processes (the runs are compiled
-    loops that hold the GIL, so threads would not help). ``walltime`` must exceed the longest
-    run only by a checkpoint interval: a run cut off by the batch system resumes from its last
-    checkpoint on another job. ``kwargs`` go to the dask-jobqueue class (``queue``,
-    ``account``, ``job_script_prologue=["source venv/bin/activate"]``, ...).
+    loops that hold the GIL, so threads would not help). A run cut off by the batch system
+    (its wall time, ``scancel``, a lost node) resumes from its last checkpoint on another job
+    (``run_sweep`` with ``cluster=`` asks for it), so ``walltime`` need only exceed
+    ``checkpoint_every`` plus a minute; a run longer than ``walltime`` spans several jobs.
+
+    The scheduler listens on a network interface that other users of the cluster reach, so it
+    speaks TLS only: ``security`` a ``distributed.Security`` (your own certificates), default a
+    temporary one made for this sweep (its keys written for the workers into ``shared_dir``, a
+    directory every node sees, default the current one, readable by you only). The dashboard
+    stays on localhost unless ``dashboard`` (an address) is given. ``kwargs`` go to the
+    dask-jobqueue class (``queue``, ``account``, ``job_script_prologue=[...]``, ...).
 
     >>> cluster = jobqueue_cluster("slurm", jobs=64, queue="compute")   # doctest: +SKIP
-    >>> run_sweep(Sweep.from_file("paper.toml"), "study", client=Client(cluster))  # doctest: +SKIP
+    >>> run_sweep(Sweep.from_file("paper.toml"), "study", client=Client(cluster, security=cluster.security),
+    ...           cluster=cluster, jobs=64)                              # doctest: +SKIP
     """
     try:
         import dask_jobqueue
     except ImportError:
         raise SweepError("a batch-system cluster needs dask-jobqueue: pip install dask-jobqueue") from None
+    import dask
+    from distributed import Security
+
     if system not in JOBQUEUE:
         raise SweepError(f"cluster: must be one of {', '.join(JOBQUEUE)} (got {system!r})")
     if jobs < 1 or cores_per_job < 1:
@@ -646,10 +843,22 @@ def jobqueue_cluster(system: str, *, jobs: int, cores_per_job: int = 1, memory_p
         memory = f"{float(unit) * cores_per_job:g}{memory_per_core[len(unit):]}"
     except ValueError:
         raise SweepError(f"memory_per_core: give a size such as '2GB' (got {memory_per_core!r})") from None
+    security = security if security is not None else Security.temporary()
+    shared = Path(shared_dir if shared_dir is not None else os.getcwd()).resolve()
     cls = getattr(dask_jobqueue, JOBQUEUE[system])
-    cluster = cls(cores=cores_per_job, processes=cores_per_job, memory=memory, walltime=walltime, **kwargs)
+    options = {"dashboard_address": dashboard or "127.0.0.1:0", **kwargs.pop("scheduler_options", {})}
+    # A run resubmitted after each job the batch system ends must not count as a failing task.
+    with dask.config.set({**WORKER_CONFIG, "distributed.scheduler.allowed-failures": JOB_LOSSES_PER_RUN}):
+        cluster = cls(cores=cores_per_job, processes=cores_per_job, memory=memory, walltime=walltime,
+                      security=security, protocol="tls://", shared_temp_directory=str(shared),
+                      scheduler_options=options, **kwargs)
     cluster.scale(jobs=jobs)
     return cluster
+
+
+#: How many lost workers a run's task survives (Dask's ``allowed-failures``): a run longer than
+#: the jobs' wall time spans that many jobs at most.
+JOB_LOSSES_PER_RUN = 1000
 
 
 def _wait_ready(ac, timeout: float) -> bool:

@@ -1,0 +1,157 @@
+"""Sweeps through a live SLURM (``--cluster slurm``): scripts/slurm-single-node.sh starts one on
+this machine (CI does); without a responding scheduler every test here skips, saying why."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import vertexflow as vf
+from vertexflow import sweep as sw
+
+from .test_sweep import _wait_for
+from .test_sweep_budget import BUDGET, _checkpointed_in_drive, _same_study
+
+pytestmark = pytest.mark.slow
+
+
+def _slurm_reason() -> str | None:
+    """Why no live SLURM is usable here, or None."""
+    if shutil.which("sinfo") is None or shutil.which("sbatch") is None:
+        return "no SLURM here (sudo bash scripts/slurm-single-node.sh starts one)"
+    try:
+        out = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError) as err:
+        return f"sinfo does not answer ({err})"
+    if out.returncode != 0 or not any(s.startswith(("idle", "mixed", "alloc")) for s in out.stdout.split()):
+        return f"no SLURM node is up (sinfo: {out.stdout.strip() or out.stderr.strip()})"
+    return None
+
+
+@pytest.fixture(scope="module")
+def slurm():
+    why = _slurm_reason()
+    if why:
+        pytest.skip(why)
+    subprocess.run(["scancel", "--user", str(os.getuid())], capture_output=True)
+    yield
+    subprocess.run(["scancel", "--user", str(os.getuid())], capture_output=True)
+
+
+def _queue() -> list[str]:
+    out = subprocess.run(["squeue", "-h", "-u", str(os.getuid()), "-o", "%i %T"], capture_output=True, text=True)
+    return [ln for ln in out.stdout.splitlines() if ln.strip()]
+
+
+def _running_jobs() -> list[str]:
+    return [ln.split()[0] for ln in _queue() if ln.split()[1] == "RUNNING"]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, client):
+    """The tiny sweep on a LocalCluster: what every SLURM sweep must give bit for bit."""
+    s = sw.Sweep.from_dict(tomllib.loads(BUDGET), source="test")
+    ref = tmp_path_factory.mktemp("slurm-ref") / "ref"
+    assert sw.run_sweep(s, ref, client=client).ok
+    return s, ref
+
+
+def _cmd(sweep_file: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "vertexflow", "sweep", str(sweep_file), "--out", str(out), "--cluster", "slurm",
+            "--jobs", "1", "--cores-per-job", "2", "-q", *extra]
+
+
+def test_a_sweep_on_slurm_gives_the_local_runs_bit_for_bit(slurm, reference, tmp_path):
+    s, ref = reference
+    p = tmp_path / "s.toml"
+    p.write_text(BUDGET)
+    res = subprocess.run(_cmd(p, tmp_path / "study"), capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    _same_study(ref, tmp_path / "study", s)
+    assert _wait_for(lambda: not _queue(), timeout=60), _queue()  # the job was ended with the sweep
+
+
+def test_a_job_cancelled_mid_run_is_replaced_and_the_sweep_completes(slurm, reference, tmp_path):
+    s, ref = reference
+    p = tmp_path / "s.toml"
+    p.write_text(BUDGET)
+    out = tmp_path / "study"
+    proc = subprocess.Popen(_cmd(p, out, "--checkpoint-every", "0.3"), cwd=tmp_path, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_for(lambda: _checkpointed_in_drive(out) or proc.poll() is not None, timeout=240)
+        assert proc.poll() is None
+        first = _running_jobs()
+        assert first
+        subprocess.run(["scancel", *first], check=True)  # what a wall time, a preemption, a lost node do
+        _, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, err
+    log = (out / sw.LOG_FILE).read_text()
+    assert '"event": "job lost"' in log and first[0] in log
+    _same_study(ref, out, s)
+
+
+#: One run of 1-2 minutes here, longer than the one-minute wall time of its jobs.
+LONG = """
+name = "longer-than-a-job"
+[base]
+kappa = 0.01
+v = 0.001
+until = 20.0
+relax = 2.0
+dt = 0.02
+record_every = 1.0
+[[runs]]
+n_cells = 400
+seed = 1
+"""
+
+
+def test_a_run_longer_than_the_wall_time_completes_across_jobs(slurm, tmp_path, client):
+    s = sw.Sweep.from_dict(tomllib.loads(LONG), source="test")
+    ref = tmp_path / "ref"
+    t0 = time.perf_counter()
+    assert sw.run_sweep(s, ref, client=client).ok
+    took = time.perf_counter() - t0
+    if took < 70:
+        pytest.skip(f"the run took {took:.0f} s here: not longer than a one-minute wall time")
+    p = tmp_path / "s.toml"
+    p.write_text(LONG)
+    out = tmp_path / "study"
+    res = subprocess.run(_cmd(p, out, "--walltime", "00:01:00", "--checkpoint-every", "15"), cwd=tmp_path,
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr
+    st = vf.open_run(sw.run_dir(out, s.runs[0].name)).status["status"]
+    assert st["finished"] and st["resumes"] >= 1  # it spanned two jobs or more
+    assert '"event": "job lost"' in (out / sw.LOG_FILE).read_text()
+    _same_study(ref, out, s)
+
+
+def test_an_interrupted_slurm_sweep_leaves_no_job_and_exits_130(slurm, tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(BUDGET)
+    out = tmp_path / "study"
+    proc = subprocess.Popen(_cmd(p, out, "--checkpoint-every", "0.3"), cwd=tmp_path, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_for(lambda: _checkpointed_in_drive(out) or proc.poll() is not None, timeout=240)
+        assert proc.poll() is None and _queue()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    last = [ln for ln in err.strip().splitlines() if ln.strip()][-1]
+    assert last.startswith("interrupted by SIGINT: ") and "the batch jobs cancelled" in last
+    assert "continue with: vertexflow sweep" in last
+    assert _wait_for(lambda: not _queue(), timeout=60), _queue()
