@@ -71,7 +71,10 @@ def test_collapse_bootstrap_errors_and_plots():
     assert r.collapse_err_method == "bootstrap"
     assert 0 < r.collapse_tau_err < 0.1 and 0 < r.collapse_d_f_err < 0.3
     ax = fss.plot()
-    assert len(ax.lines) == len(NS)
+    assert len([ln for ln in ax.lines if ln.get_label().startswith("N=")]) == len(NS)
+    # the legend quotes the collapse's estimates rounded to their errors, marked for the report
+    (q,) = [ln for ln in ax.lines if (ln.get_gid() or "").startswith("quote:")]
+    assert q.get_gid() == "quote:tau_collapse,d_f_collapse" and " ± " in q.get_label()
     assert fss.plot_cutoff().get_yscale() == "log"
 
 

@@ -62,10 +62,16 @@ def test_markdown_table():
     sr = ScalingRelations(tau=(1.3, 0.02), theta=(0.5, 0.05), d_f=(1.2, 0.05)).run()
     md = sr.to_markdown()
     lines = md.strip().splitlines()
-    assert len(lines) == 2 + 2  # header, rule, tau and nu rows
+    assert len(lines) == 2 + 4  # header, rule, and every relation: z, tau, beta, nu
     assert lines[0].startswith("| quantity")
     assert set(lines[1].replace("|", "").replace(" ", "")) <= set("-:")
     tau_row = next(l for l in lines if l.startswith("| tau"))
-    assert "1.44 ± 0.044" in tau_row and "1.3 ± 0.02" in tau_row
+    # rounded to their errors: 1.4444 ± 0.0437 and 1.3 ± 0.02
+    assert "1.44 ± 0.04" in tau_row and "1.300 ± 0.020" in tau_row
+    assert " 1.44 [1.40, 1.49] |" in tau_row
+    # 0.144 apart, 0.048 combined: just beyond 3 sigma, which the row says in words
+    assert tau_row.rstrip(" |").endswith("violated: 3.0 sigma")
+    z_row = next(l for l in lines if l.startswith("| z "))
+    assert "not evaluated: z_over_df not measured" in z_row
     assert all(l.count("|") == lines[0].count("|") for l in lines)
     sr.plot()

@@ -20,6 +20,12 @@ __all__ = [
     "weighted_linear_fit",
     "to_markdown_table",
     "jsonable",
+    "round_to_error",
+    "round_value",
+    "round_error",
+    "unmeasured_reason",
+    "sigma_apart",
+    "quote",
 ]
 
 
@@ -194,24 +200,92 @@ def to_markdown_table(rows: Sequence[Sequence[Any]] | Iterable[Sequence[Any]],
     return "\n".join(lines) + "\n"
 
 
+def _error_place(err: float) -> int:
+    """The decimal place (a power of ten) of the last digit shown of an error: two significant
+    digits when its first digit is 1 or 2, else one."""
+    exp = math.floor(math.log10(err))
+    lead = int(err / 10.0 ** exp)
+    return exp - (2 if lead < 3 else 1) + 1
+
+
+def _usable(err) -> bool:
+    return err is not None and bool(np.isfinite(err)) and err > 0
+
+
+def round_value(value: float, err: float | None, *, sign: bool = False) -> str:
+    """``value`` alone, to the decimal place of ``err`` as :func:`round_to_error` puts it
+    (``sign``: always with its sign, for differences); four significant digits without a usable
+    error, ``"—"`` without a value."""
+    if value is None or not np.isfinite(value):
+        return "—"
+    plus = "+" if sign else ""
+    if not _usable(err):
+        return f"{value:{plus}.4g}"
+    place = _error_place(err)
+    decimals = max(0, -place)
+    if decimals:
+        return f"{round(value, decimals):{plus}.{decimals}f}"
+    return f"{round(value / 10.0 ** place) * 10.0 ** place:{plus}.0f}"
+
+
+def round_error(err: float) -> str:
+    """An error alone, to one or two significant digits as :func:`round_to_error` shows it."""
+    if not _usable(err):
+        return "—"
+    return round_value(err, err)
+
+
 def round_to_error(value: float, err: float) -> str:
     """``value ± err`` rounded to the error: two significant digits of the error when its
     first digit is 1 or 2, else one, and the value to the same decimal place
-    (``0.1234, 0.0123 -> "0.123 ± 0.012"``, ``1.4367, 0.031 -> "1.44 ± 0.03"``). Without a usable
-    error, four significant digits of the value and no error."""
-    import math
-
+    (``0.1234, 0.0123 -> "0.123 ± 0.012"``, ``1.4367, 0.031 -> "1.44 ± 0.03"``,
+    ``0.5, 0.96 -> "0.5 ± 1.0"``). Without a usable error, four significant digits of the value
+    and no error; without a value, ``"not measured"``."""
     if value is None or not np.isfinite(value):
         return "not measured"
-    if err is None or not np.isfinite(err) or err <= 0:
+    if not _usable(err):
         return f"{value:.4g}"
-    exp = math.floor(math.log10(err))
-    lead = int(err / 10.0 ** exp)
-    digits = 2 if lead < 3 else 1
-    place = exp - digits + 1  # the decimal place of the error's last digit
+    place = _error_place(err)
     e = round(err / 10.0 ** place) * 10.0 ** place  # 0.96 -> 1.0: the place stays, two digits of 1.0
     decimals = max(0, -place)
     v = round(value, decimals) if decimals else round(value / 10.0 ** place) * 10.0 ** place
     if decimals:
         return f"{v:.{decimals}f} ± {e:.{decimals}f}"
     return f"{v:.0f} ± {e:.0f}"
+
+
+def unmeasured_reason(value: float, err: float) -> str | None:
+    """Why ``value ± err`` is not a measurement, or None if it is: no finite value, an error
+    that is not finite or not positive (nothing to estimate it from), or an error larger than
+    the value's magnitude (the data do not fix even its sign)."""
+    if value is None or not np.isfinite(value):
+        return "no finite value"
+    if err is None or not np.isfinite(err):
+        return "its error could not be estimated"
+    if err <= 0:
+        return "its error is zero: nothing to estimate it from"
+    if err > abs(value):
+        return "its error exceeds its value"
+    return None
+
+
+#: How figures and text name the quantities of the exponents table.
+SYMBOLS = {"z_over_df": "z/d_f", "tau_cutoff_fit": "tau (cutoff fit)", "tau_collapse": "tau (collapse)",
+           "d_f_collapse": "d_f (collapse)", "F_c_inf": "F_c(inf)"}
+
+
+def quote(name: str, value: float | None, err: float | None) -> str:
+    """``"z/d_f = 0.63 ± 0.02"``: a quantity as a figure's legend and the text quote it, rounded
+    to its error; ``"z/d_f not measured"`` when it is not a measurement (``unmeasured_reason``).
+    Figures mark the artist that quotes ``name`` with ``gid="quote:<name>"`` so that the
+    ``Report`` can make the figure quote the number of its table."""
+    sym = SYMBOLS.get(name, name)
+    if value is None or unmeasured_reason(value, err) is not None:
+        return f"{sym} not measured"
+    return f"{sym} = {round_to_error(value, err)}"
+
+
+def sigma_apart(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """``|a - b|`` in combined standard errors of two ``(value, err)`` pairs (NaN if neither has one)."""
+    e = math.hypot(a[1], b[1])
+    return abs(a[0] - b[0]) / e if e > 0 and np.isfinite(e) else math.nan

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, as_rng, get_axis, log_bins, weighted_linear_fit
+from ._base import AnalysisBase, as_rng, get_axis, log_bins, quote, weighted_linear_fit
 
 __all__ = ["DurationScaling"]
 
@@ -135,7 +135,8 @@ class DurationScaling(AnalysisBase):
         return self
 
     def plot(self, ax=None, raw: bool = True):
-        """Scatter of (S, T) (optional) with binned means and the fitted line, log-log."""
+        """Scatter of (S, T) (optional) with binned means and the fitted line, log-log; the
+        legend quotes ``z/d_f`` rounded to its error, as the exponents table does."""
         self._require_run()
         ax = get_axis(ax)
         r = self.results
@@ -144,8 +145,8 @@ class DurationScaling(AnalysisBase):
         b = r.bins[r.bins.used]
         ax.errorbar(b.s_center, b.T_mean, yerr=b.T_sem, fmt="o", ms=4, label="binned mean")
         s = np.geomspace(b.s_center.min(), b.s_center.max(), 50)
-        ax.loglog(s, r.prefactor * s**r.z_over_df, "-",
-                  label=rf"$z/d_f={r.z_over_df:.3f}\pm{r.z_over_df_err:.3f}$")
+        ax.loglog(s, r.prefactor * s**r.z_over_df, "-", gid="quote:z_over_df",
+                  label=quote("z_over_df", r.z_over_df, r.z_over_df_err))
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("S")

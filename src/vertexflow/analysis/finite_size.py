@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from ._base import AnalysisBase, as_rng, get_axis, weighted_linear_fit
+from ._base import AnalysisBase, as_rng, get_axis, quote, weighted_linear_fit
 
 __all__ = ["FiniteSizeScaling"]
 
@@ -273,33 +273,44 @@ class FiniteSizeScaling(AnalysisBase):
 
     # -- plots --------------------------------------------------------------------------
     def plot(self, ax=None, tau: float | None = None, d_f: float | None = None):
-        """Collapse plot ``S^tau P(S)`` against ``S/N^(d_f/d)`` (defaults: optimised collapse,
-        else ``tau = 1.5`` and the moment-ratio ``d_f``). Returns the axis."""
+        """Collapse plot ``S^tau P(S)`` against ``S/N^(d_f/d)``. Defaults: the optimised
+        collapse when it was measured (the legend quotes it, rounded to its errors), else
+        ``tau = 1.5`` and the moment-ratio ``d_f``; given values are quoted as given. Returns
+        the axis."""
         self._require_run()
         ax = get_axis(ax)
         r = self.results
+        measured = tau is None and d_f is None and math.isfinite(getattr(r, "collapse_tau", math.nan))
         if tau is None:
-            tau = getattr(r, "collapse_tau", 1.5)
+            tau = r.collapse_tau if math.isfinite(getattr(r, "collapse_tau", math.nan)) else 1.5
         if d_f is None:
-            d_f = getattr(r, "collapse_d_f", r.d_f)
+            d_f = r.collapse_d_f if math.isfinite(getattr(r, "collapse_d_f", math.nan)) else r.d_f
         for n, (x, y, _) in self.collapse_curves(tau, d_f).items():
             ax.loglog(x, y, "o-", ms=3, lw=0.8, label=f"N={n}")
-        ax.set_xlabel(rf"$S/N^{{d_f/{self.d}}}$  ($d_f={d_f:.3f}$)")
-        ax.set_ylabel(rf"$S^\tau P(S)$  ($\tau={tau:.3f}$)")
+        if measured:
+            ax.plot([], [], " ", gid="quote:tau_collapse,d_f_collapse",
+                    label=f"{quote('tau_collapse', r.collapse_tau, r.collapse_tau_err)}, "
+                          f"{quote('d_f_collapse', r.collapse_d_f, r.collapse_d_f_err)}")
+        else:
+            ax.plot([], [], " ", label=f"tau = {tau:.3g}, d_f = {d_f:.3g} (not fitted)")
+        ax.set_xlabel(rf"$S/N^{{d_f/{self.d}}}$")
+        ax.set_ylabel(r"$S^\tau P(S)$")
         ax.legend(fontsize="small")
         return ax
 
-    def plot_cutoff(self, ax=None):
-        """``<S^(m+1)>/<S^m>`` against N with the power-law fit for ``S_c``; returns the axis."""
+    def plot_cutoff(self, ax=None, fit: bool = True):
+        """``<S^(m+1)>/<S^m>`` against N with the power-law fit for ``S_c`` (``fit=False``: the
+        ratios alone, for sizes that do not fix ``d_f``); returns the axis."""
         self._require_run()
         ax = get_axis(ax)
         r = self.results
         for m, g in r.ratios.groupby("m"):
             ax.errorbar(g.N, g.ratio, yerr=g.ratio_err, fmt="o", ms=4,
                         label=rf"$\langle S^{{{m + 1}}}\rangle/\langle S^{{{m}}}\rangle$")
-        n = np.geomspace(r.N.min(), r.N.max(), 50)
-        ax.plot(n, r.amplitude * n ** (r.d_f / self.d), "k-",
-                label=rf"$d_f={r.d_f:.3f}\pm{r.d_f_err:.3f}$")
+        if fit:
+            n = np.geomspace(r.N.min(), r.N.max(), 50)
+            ax.plot(n, r.amplitude * n ** (r.d_f / self.d), "k-", gid="quote:d_f",
+                    label=quote("d_f", r.d_f, r.d_f_err))
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("N")

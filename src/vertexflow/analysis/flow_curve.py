@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from ._base import AnalysisBase, as_rng, get_axis
+from ._base import AnalysisBase, as_rng, get_axis, quote
 
 __all__ = ["FlowCurve"]
 
@@ -287,8 +287,7 @@ class FlowCurve(AnalysisBase):
         xs = xs[xs > 0]
         if len(xs) and np.isfinite(r.A):
             g = np.geomspace(xs.min(), xs.max(), 50)
-            ax.plot(g, r.A * g**r.beta, "k-",
-                    label=rf"$\beta={r.beta:.3f}\pm{r.beta_err:.3f}$")
+            ax.plot(g, r.A * g**r.beta, "k-", gid="quote:beta", label=quote("beta", r.beta, r.beta_err))
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel(r"$\langle F\rangle - F_c(N)$")
@@ -310,8 +309,8 @@ class FlowCurve(AnalysisBase):
             x = t.N.to_numpy(float) ** (-r.fss_exponent)
             ax.errorbar(x, t.F_c, yerr=t.F_c_err, fmt="o")
             g = np.linspace(0, x.max() * 1.05, 50)
-            ax.plot(g, r.F_c_inf + r.fss_amplitude * g, "k-",
-                    label=rf"$\nu={r.nu:.3f}\pm{r.nu_err:.3f}$, $F_c(\infty)={r.F_c_inf:.5g}$")
+            ax.plot(g, r.F_c_inf + r.fss_amplitude * g, "k-", gid="quote:nu,F_c_inf",
+                    label=f"{quote('nu', r.nu, r.nu_err)}, {quote('F_c_inf', r.F_c_inf, r.F_c_inf_err)}")
             ax.set_xlabel(r"$N^{-1/(d\nu)}$")
             ax.legend(fontsize="small")
         ax.set_ylabel(r"$F_c(N)$")

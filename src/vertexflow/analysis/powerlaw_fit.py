@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy import optimize, special, stats
 
-from ._base import AnalysisBase, as_rng, get_axis
+from ._base import AnalysisBase, as_rng, get_axis, quote
 
 __all__ = ["PowerLawFit", "bounded_power_law_mle", "power_law_ks"]
 
@@ -402,16 +402,16 @@ class PowerLawFit(AnalysisBase):
         y = np.geomspace(t[0], t[-1], 200)
         L = math.inf if r.xmax is None else math.log(r.xmax / r.xmin)
         model = 1.0 - _bounded_cdf(r.tau, y / r.xmin, L)
-        ax.loglog(y, np.clip(model, 1e-300, None), "-", color=line.get_color(),
-                  label=rf"$\tau={r.tau:.3f}\pm{r.tau_err:.3f}$")
+        ax.loglog(y, np.clip(model, 1e-300, None), "-", color=line.get_color(), gid="quote:tau",
+                  label=quote("tau", r.tau, r.tau_err))
         if getattr(r, "truncated_lambda", 0.0) > 0:
             lt = _tpl_log_norm(r.truncated_tau, r.truncated_lambda * r.xmin, r.xmin, L)
             u = np.log(y)
             # ccdf of the cutoff law by cumulative trapezoid of its density in ln x
             dens = np.exp((1 - r.truncated_tau) * u - r.truncated_lambda * y - lt)
             cdf = np.concatenate([[0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(u))])
-            ax.loglog(y, np.clip(1 - cdf, 1e-300, None), "--", color="0.4",
-                      label=rf"cutoff: $\tau={r.truncated_tau:.3f}$")
+            ax.loglog(y, np.clip(1 - cdf, 1e-300, None), "--", color="0.4", gid="quote:tau_cutoff_fit",
+                      label=quote("tau_cutoff_fit", r.truncated_tau, getattr(r, "truncated_tau_err", math.nan)))
         ax.set_xlabel("S")
         ax.set_ylabel(r"$P(S' \geq S)$")
         ax.legend(fontsize="small")

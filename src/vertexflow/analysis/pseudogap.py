@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, Results, as_rng, get_axis
+from ._base import AnalysisBase, Results, as_rng, get_axis, quote
 
 __all__ = ["BondHistogram", "PseudoGap", "PseudoGapWindows", "binned_theta_mle", "EDGES"]
 
@@ -244,8 +244,8 @@ class PseudoGap(AnalysisBase):
         ok = C > 0
         ax.loglog(EDGES[ok], C[ok], "-", color="0.4", lw=1, label="C(l)")
         l = np.geomspace(r.lmin, r.lmax, 50)
-        ax.loglog(l, r.amplitude * l ** (1 + r.theta), "r-",
-                  label=rf"$\theta={r.theta:.3f}\pm{r.theta_err:.3f}$")
+        ax.loglog(l, r.amplitude * l ** (1 + r.theta), "r-", gid="quote:theta",
+                  label=quote("theta", r.theta, r.theta_err))
         ax.axvspan(r.lmin, r.lmax, color="tab:red", alpha=0.08, lw=0)
         ax.set_xlabel(r"bond length l ($\sqrt{A_0}$)")
         ax.set_ylabel("C(l)")

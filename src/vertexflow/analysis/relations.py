@@ -8,11 +8,23 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, as_rng, get_axis, to_markdown_table
+from ._base import AnalysisBase, as_rng, get_axis, round_to_error, round_value, to_markdown_table
 
-__all__ = ["ScalingRelations"]
+__all__ = ["ScalingRelations", "verdict"]
 
 _NAMES = ("tau", "theta", "d_f", "z", "z_over_df", "beta", "nu")
+#: Two sides further apart than this many combined standard errors: the relation is violated.
+VIOLATED_SIGMA = 3.0
+
+
+def verdict(deviation: float, n_sigma: float = 2.0) -> str:
+    """The words for a deviation between the two sides of a relation, in combined standard
+    errors: ``consistent`` below ``n_sigma``, ``tension`` up to ``VIOLATED_SIGMA``, ``violated``
+    beyond (``"violated: 26 sigma"``)."""
+    if not math.isfinite(deviation):
+        return "no direct measurement"
+    word = "consistent" if deviation < n_sigma else "tension" if deviation <= VIOLATED_SIGMA else "violated"
+    return f"{word}: {deviation:.1f} sigma" if deviation < 10 else f"{word}: {deviation:.0f} sigma"
 
 
 class ScalingRelations(AnalysisBase):
@@ -22,8 +34,10 @@ class ScalingRelations(AnalysisBase):
     Parameters
     ----------
     tau, theta, d_f, z, beta, nu, z_over_df : (value, err) or None
-        Measured exponents with one-standard-deviation errors; None where not measured.
-        When ``z`` is None but ``z_over_df`` and ``d_f`` are given, ``z = (z/d_f) d_f`` is
+        Measured exponents with one-standard-deviation errors; None (or a value or error that
+        is not finite) where not measured. A relation is evaluated only when every one of its
+        inputs is measured; otherwise its row says which is not ("not evaluated: d_f not
+        measured"). When ``z`` is None but ``z_over_df`` and ``d_f`` are given, ``z = (z/d_f) d_f`` is
         derived (a row of the table) and used in the beta relation *as a function of the
         base quantities*, so that the correlation through ``d_f`` is kept.
     d : int
@@ -44,9 +58,12 @@ class ScalingRelations(AnalysisBase):
 
     Results
     -------
-    table (DataFrame, one row per relation: quantity, relation, inputs, predicted,
+    table (DataFrame, one row per relation, evaluated or not: quantity, relation, inputs,
+    status (``evaluated`` or ``not evaluated: <input> not measured``), predicted,
     predicted_err_linear, predicted_err_mc, mc_median, mc_lo, mc_hi, mc_method, measured,
-    measured_err, deviation_sigma, consistent), cov (DataFrame, input covariance).
+    measured_err, deviation_sigma, consistent, verdict (in words: ``consistent: 0.8 sigma``,
+    ``tension: 2.4 sigma``, ``violated: 26 sigma`` beyond ``VIOLATED_SIGMA``, ``no direct
+    measurement``, or why it was not evaluated)), cov (DataFrame, input covariance).
     """
 
     def __init__(self, tau=None, theta=None, d_f=None, z=None, beta=None, nu=None,
@@ -60,8 +77,8 @@ class ScalingRelations(AnalysisBase):
             if v is None:
                 continue
             val, err = (float(v[0]), float(v[1])) if np.ndim(v) else (float(v), 0.0)
-            if math.isfinite(val):
-                self.values[k] = (val, err if math.isfinite(err) else 0.0)
+            if math.isfinite(val) and math.isfinite(err):  # an error that is not finite: not measured
+                self.values[k] = (val, err)
         self.d = d
         self.samples = {k: np.asarray(s, float).ravel() for k, s in (samples or {}).items()
                         if k in self.values}
@@ -91,23 +108,22 @@ class ScalingRelations(AnalysisBase):
         return names, S
 
     def _relations(self) -> list[tuple[str, str, Sequence[str], Callable]]:
+        """Every relation, whether or not its inputs are measured (``run`` says which are not)."""
         d = self.d
         have = self.values
         rel = []
-        if "z" not in have and "z_over_df" in have and "d_f" in have:
+        if "z" not in have:
             rel.append(("z", "z = (z/d_f) d_f", ("z_over_df", "d_f"),
                         lambda p: p["z_over_df"] * p["d_f"]))
-        if "theta" in have and "d_f" in have:
-            rel.append(("tau", "tau = 2 - theta/(1+theta) d/d_f", ("theta", "d_f"),
-                        lambda p: 2.0 - p["theta"] / (1.0 + p["theta"]) * d / p["d_f"]))
-        if "z" in have and "d_f" in have:
+        rel.append(("tau", "tau = 2 - theta/(1+theta) d/d_f", ("theta", "d_f"),
+                    lambda p: 2.0 - p["theta"] / (1.0 + p["theta"]) * d / p["d_f"]))
+        if "z" in have:
             rel.append(("beta", "beta = 1 + z/(d - d_f)", ("z", "d_f"),
                         lambda p: 1.0 + p["z"] / (d - p["d_f"])))
-        elif "z_over_df" in have and "d_f" in have:
+        else:
             rel.append(("beta", "beta = 1 + (z/d_f) d_f/(d - d_f)", ("z_over_df", "d_f"),
                         lambda p: 1.0 + p["z_over_df"] * p["d_f"] / (d - p["d_f"])))
-        if "d_f" in have:
-            rel.append(("nu", "nu = 1/(d - d_f)", ("d_f",), lambda p: 1.0 / (d - p["d_f"])))
+        rel.append(("nu", "nu = 1/(d - d_f)", ("d_f",), lambda p: 1.0 / (d - p["d_f"])))
         return rel
 
     @staticmethod
@@ -131,6 +147,18 @@ class ScalingRelations(AnalysisBase):
         rng = as_rng(self.seed)
         rows = []
         for qty, text, inputs, f in self._relations():
+            missing = [n for n in inputs if n not in self.values]
+            row = dict(quantity=qty, relation=text, inputs=", ".join(inputs), status="evaluated",
+                       predicted=math.nan, predicted_err_linear=math.nan, predicted_err_mc=math.nan,
+                       mc_median=math.nan, mc_lo=math.nan, mc_hi=math.nan, mc_method="none",
+                       measured=math.nan, measured_err=math.nan, deviation_sigma=math.nan,
+                       consistent=math.nan, verdict="")
+            if qty in self.values:
+                row.update(measured=self.values[qty][0], measured_err=self.values[qty][1])
+            if missing:
+                row["status"] = row["verdict"] = f"not evaluated: {' and '.join(missing)} not measured"
+                rows.append(row)
+                continue
             ii = [idx[n] for n in inputs]
             sub = S[np.ix_(ii, ii)]
             pred = float(f(mean))
@@ -147,19 +175,19 @@ class ScalingRelations(AnalysisBase):
                 y = np.asarray(f(draws), float)
             y = y[np.isfinite(y)]
             lo, med, hi = np.percentile(y, [15.865, 50, 84.135]) if len(y) else (math.nan,) * 3
-            row = dict(quantity=qty, relation=text, inputs=", ".join(inputs), predicted=pred,
-                       predicted_err_linear=lin,
+            row.update(predicted=pred, predicted_err_linear=lin,
                        predicted_err_mc=float(np.std(y, ddof=1)) if len(y) > 1 else math.nan,
-                       mc_median=float(med), mc_lo=float(lo), mc_hi=float(hi), mc_method=method,
-                       measured=math.nan, measured_err=math.nan, deviation_sigma=math.nan,
-                       consistent=None)
+                       mc_median=float(med), mc_lo=float(lo), mc_hi=float(hi), mc_method=method)
             if qty in self.values:
                 mv, me = self.values[qty]
-                row.update(measured=mv, measured_err=me)
                 comb = math.sqrt(me**2 + lin**2)
                 if comb > 0:
                     row["deviation_sigma"] = abs(pred - mv) / comb
                     row["consistent"] = bool(row["deviation_sigma"] < self.n_sigma)
+            if math.isfinite(lin) and lin > abs(pred):
+                row["verdict"] = "not tested: the prediction's error exceeds its value"
+            else:
+                row["verdict"] = verdict(row["deviation_sigma"], self.n_sigma)
             rows.append(row)
         r.table = pd.DataFrame(rows)
         r.cov = pd.DataFrame(S, index=names, columns=names)
@@ -167,34 +195,38 @@ class ScalingRelations(AnalysisBase):
         self._done = True
         return self
 
-    def to_markdown(self, digits: int = 3) -> str:
+    def to_markdown(self) -> str:
         """The table as Markdown: relation, predicted ± linear error, Monte Carlo median and
-        68 % interval, measured value, deviation in combined (linear) standard errors."""
+        68 % interval, measured value, and the verdict in words, every number rounded to its
+        error (``round_to_error``). A relation not evaluated says which input is not measured;
+        a prediction whose error exceeds its value is not shown as a number."""
         self._require_run()
-
-        def pm(v, e):
-            if v is None or not math.isfinite(v):
-                return ""
-            if e is None or not math.isfinite(e):
-                return f"{v:.{digits}g}"
-            return f"{v:.{digits}g} ± {e:.2g}"
-
         rows = []
         for t in self.results.table.itertuples():
-            mc = (f"{t.mc_median:.{digits}g} [{t.mc_lo:.{digits}g}, {t.mc_hi:.{digits}g}]"
-                  if math.isfinite(t.mc_median) else "")
-            rows.append([t.quantity, t.relation, pm(t.predicted, t.predicted_err_linear), mc,
-                         pm(t.measured, t.measured_err),
-                         "" if not math.isfinite(t.deviation_sigma) else f"{t.deviation_sigma:.2f}"])
+            meas = round_to_error(t.measured, t.measured_err) if math.isfinite(t.measured) else "—"
+            if t.status != "evaluated":
+                rows.append([t.quantity, t.relation, "—", "—", meas, t.verdict])
+                continue
+            if math.isfinite(t.predicted_err_linear) and t.predicted_err_linear > abs(t.predicted):
+                pred = mc = "not fixed (error exceeds value)"
+            else:
+                pred = round_to_error(t.predicted, t.predicted_err_linear)
+                # the interval's half-width sets the place (the draws' standard deviation can be
+                # dominated by a far tail, as for 1/(d - d_f))
+                e = 0.5 * (t.mc_hi - t.mc_lo) if math.isfinite(t.mc_hi - t.mc_lo) else t.predicted_err_linear
+                mc = (f"{round_value(t.mc_median, e)} [{round_value(t.mc_lo, e)}, {round_value(t.mc_hi, e)}]"
+                      if math.isfinite(t.mc_median) else "—")
+            rows.append([t.quantity, t.relation, pred, mc, meas, t.verdict])
         return to_markdown_table(
             rows, ["quantity", "relation", "predicted ± linear err", "MC median [16 %, 84 %]",
-                   "measured", "deviation (sigma)"], align=["l", "l", "r", "r", "r", "r"])
+                   "measured", "verdict"], align=["l", "l", "r", "r", "r", "l"])
 
     def plot(self, ax=None):
         """Predicted (from the relation) and measured values side by side, with errors."""
         self._require_run()
         ax = get_axis(ax)
         t = self.results.table
+        t = t[t.status == "evaluated"].reset_index(drop=True)
         x = np.arange(len(t))
         ax.errorbar(x - 0.1, t.predicted, yerr=t.predicted_err_linear, fmt="o", label="relation")
         ax.errorbar(x + 0.1, t.measured, yerr=t.measured_err, fmt="s", label="measured")

@@ -32,6 +32,8 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
+from ._base import round_error, round_to_error, round_value
+
 __all__ = ["TimeStepping", "time_stepping"]
 
 #: Quantities of the whole study compared by substitution, in the order they are shown (and
@@ -213,19 +215,18 @@ def time_stepping(rep, main: Sequence, pairs: Sequence[tuple], options) -> TimeS
         sel = table[(table.quantity == row["name"]) & table["where"].str.startswith("study")]
         if len(sel) and sel.verdict.iloc[0] == "beyond the study" and sub_rep is not None:
             f = sub_rep.get(row["name"])
-            note = (f"adaptive steps gave {row['value']:.4g} ± {row['err']:.2g}, beyond the study's error: the value "
-                    "with the fixed-step twins in place of their adaptive runs")
+            note = (f"adaptive steps gave {round_to_error(row['value'], row['err'])}, beyond the study's error: the "
+                    "value with the fixed-step twins in place of their adaptive runs")
             row.update(value=f[0], err=f[1], notes=(row["notes"] + "; " if row["notes"] else "") + note)
     return TimeStepping(table, _markdown(table, len(pairs)), beyond)
 
 
 def _fmt(x: float, e: float | None = None) -> str:
-    if not np.isfinite(x):
+    """``x ± e`` rounded to the error (``_base.round_to_error``); four significant digits
+    without one; "—" without a value."""
+    if x is None or not np.isfinite(x):
         return "—"
-    if e is None or not np.isfinite(e) or e <= 0:
-        return f"{x:.4g}"
-    digits = max(0, 1 - int(math.floor(math.log10(e))))
-    return f"{x:.{digits}f} ± {e:.{digits}f}" if digits < 10 else f"{x:.4g} ± {e:.2g}"
+    return round_to_error(x, e)
 
 
 def _markdown(table: pd.DataFrame, n_pairs: int) -> str:
@@ -236,8 +237,12 @@ def _markdown(table: pd.DataFrame, n_pairs: int) -> str:
              "| quantity | where | adaptive | fixed | difference | study's error | verdict |",
              "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
     for r in table.itertuples():
+        # A substitution's difference has no error of its own: it is shown to the place of the
+        # study's error, which is what it is set against.
+        diff = (_fmt(r.difference, r.difference_err) if np.isfinite(r.difference_err)
+                else round_value(r.difference, r.study_err, sign=True))
         lines.append(f"| {r.quantity} | {r.where} | {_fmt(r.adaptive, r.adaptive_err)} | {_fmt(r.fixed, r.fixed_err)} | "
-                     f"{_fmt(r.difference, r.difference_err)} | {_fmt(r.study_err)} | {r.verdict} |")
+                     f"{diff} | {round_error(r.study_err)} | {r.verdict} |")
     beyond = table[table.verdict == "beyond the study"]
     lines.append("")
     if len(beyond):
