@@ -68,12 +68,17 @@ def test_pipeline_on_fake_runs(fake_run_arrays):
     assert not rep.skipped
 
 
-def _fake_run_object(d):
-    """Duck-typed stand-in for vertexflow.open_run's Run."""
+def _fake_run_object(d, status=None):
+    """Duck-typed stand-in for vertexflow.open_run's Run (finished, unless ``status`` says
+    otherwise: the ``[status]`` table of its status.toml)."""
+    from pathlib import Path
+
     class FakeRun:
         pass
 
     run = FakeRun()
+    run.path = Path("/nonexistent/fake-run")
+    run.status = {"status": status or {"finished": True, "state": "finished"}}
     run.config = dict(n_cells=d["n_cells"], kappa=d["kappa"], v=d["v"], dt=0.01,
                       l_T1=d["l_T1"], Lambda=0.1, seed=0)
     t = d["time"]
@@ -120,7 +125,10 @@ def test_cli_writes_plots_and_tables(tmp_path, monkeypatch):
     assert lmin >= 0.005 and lmax / lmin == pytest.approx(10.0)
     assert payload["choices"]["pseudogap_window_rule"].startswith("straightest 1 decade")
     assert payload["choices"]["xmin"] == 2.0
-    assert payload["skipped"]["finite_size"].startswith("fewer than two system sizes")
+    # one size: d_f and the collapse are not measured, and the reason names the sizes there are
+    for q in ("d_f", "tau_collapse", "d_f_collapse"):
+        assert payload["skipped"][q] == "1 size (N = 100) at v = 0.001; needs 3 or more spanning a factor of 4"
+        assert q not in payload["exponents"]
     # three points for one N: nothing left to judge the fit by, and the reason says so
     assert payload["skipped"]["flow_curve"].startswith("needs three or more v at one N and 4 or more points")
     assert payload["skipped"]["flow_curve"].endswith("has 3")

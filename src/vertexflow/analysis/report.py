@@ -15,7 +15,18 @@ Choices and their defaults (all recorded in ``exponents.json`` under ``choices``
   the run, the last fifth is used instead (and the fallback is recorded).
 * reference group: the smallest ``v``, and at that ``v`` the largest ``N``; the size
   distribution, durations and pseudo-gap are measured there. Finite-size scaling uses every
-  ``N`` at the smallest ``v``; the flow curve every (N, v).
+  ``N`` at the slowest speed (the quasistatic runs if three or more of their sizes span a
+  factor of 4, else the slowest driven speed); the flow curve every (N, v).
+
+What the data cannot fix is not measured (docs/analysis.md, "When a number is not measured"):
+a row of the exponents table needs a finite value with a finite, positive error no larger than
+the value (``Report.add``); ``d_f`` and the collapse need ``FSS_MIN_SIZES`` sizes spanning
+``FSS_MIN_SPAN``; ``theta`` needs ``THETA_MIN_DECADES`` of ``C(l)`` between the T1 floor and the
+median bond length, and its error includes its spread over fit windows; a scaling relation is
+evaluated only when all its inputs are measured. Each is then in ``Report.skipped`` with the
+reason. Two estimators of ``tau`` or ``d_f`` that differ by more than ``DISAGREE_SIGMA``
+combined errors are flagged in both rows; :func:`choices_text` says how the numbers were
+chosen, in words.
 * ``dt_sample``: by default the ``recommended_dt`` of an :meth:`Avalanches.scan` of the
   reference group over ``dt_values`` (default 9 values from the median recording interval to
   256 times it); if no value passes, 4 recording intervals.
@@ -43,10 +54,20 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import jsonable, to_markdown_table
+from ._base import jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table, unmeasured_reason
 
 __all__ = ["RunData", "AnalysisOptions", "Report", "analyze_runs", "run_data_from_run", "reduce_run_data",
-           "steady_state_start", "block_mean", "summary_markdown"]
+           "steady_state_start", "block_mean", "summary_markdown", "choices_text", "not_measured_text",
+           "FSS_MIN_SIZES", "FSS_MIN_SPAN", "DISAGREE_SIGMA"]
+
+#: d_f (moment ratios) and the collapse need this many sizes at the slowest speed ...
+FSS_MIN_SIZES = 3
+#: ... spanning at least this factor in N.
+FSS_MIN_SPAN = 4.0
+#: Two estimators of one exponent further apart than this many combined errors are flagged.
+DISAGREE_SIGMA = 2.0
+#: The pseudo-gap window must span this many decades of C(l) between the T1 floor and the median.
+THETA_MIN_DECADES = 1.0
 
 
 @dataclass
@@ -228,7 +249,8 @@ def _mean_loading_figure(rep: Report, runs: Sequence[RunData]) -> None:
         ax.plot(grid, mean, lw=0.9, label=f"v = {v:g} ({len(rs)} runs)")
     fc = rep.objects.get("flow_curve")
     if fc is not None and n in fc.results.F_c:
-        ax.axhline(fc.results.F_c[n], color="k", ls="--", lw=0.8, label=f"F_c(N={n}) = {fc.results.F_c[n]:.3g}")
+        ax.axhline(fc.results.F_c[n], color="k", ls="--", lw=0.8, gid=f"quote:F_c(N={n})",
+                   label=rep.quote(f"F_c(N={n})"))
     ax.set_xlabel("v t")
     ax.set_ylabel("<F>")
     ax.set_title(f"N = {n}", fontsize=8)
@@ -267,6 +289,9 @@ def _flow_curve_through_the_limit(rep: Report, flow_all: pd.DataFrame, opt) -> N
     rep.objects["flow_curve_qs"] = fq
     fig, ax = _fig()
     fq.plot(ax)
+    for line in ax.get_lines():  # this figure's beta is beta_qs of the table
+        if line.get_gid() == "quote:beta":
+            line.set_gid("quote:beta_qs")
     ax.set_title("through the quasistatic limit", fontsize=8)
     rep.figures["flow_curve_qs"] = fig
 
@@ -286,10 +311,15 @@ def block_mean(x: np.ndarray, n_blocks: int = 10) -> tuple[float, float]:
 class Report:
     """Everything :func:`analyze_runs` measured.
 
-    ``exponents`` (DataFrame: name, value, err, method, n, notes), ``choices`` (dict),
-    ``skipped`` (dict section -> reason), ``objects`` (the analysis objects by name),
-    ``tables`` (DataFrames by name), ``figures`` (matplotlib figures by file stem),
-    ``relations_markdown``.
+    ``exponents`` (DataFrame: name, value, err, method, n, notes): the measurements only;
+    ``choices`` (dict); ``skipped`` (dict quantity or section -> why it is not measured);
+    ``objects`` (the analysis objects by name), ``tables`` (DataFrames by name), ``figures``
+    (matplotlib figures by file stem), ``relations_markdown``.
+
+    :meth:`add` keeps a row only if it is a measurement (``_base.unmeasured_reason``: a finite
+    value with a finite, positive error no larger than the value's magnitude); otherwise the
+    quantity goes to ``skipped`` with the reason, and its would-be value only to
+    ``choices["not_measured"]`` (the JSON), never to the table.
     """
 
     def __init__(self):
@@ -301,9 +331,54 @@ class Report:
         self.figures: dict[str, Any] = {}
         self.relations_markdown = ""
 
-    def add(self, name, value, err, method, n=None, notes=""):
-        self.exponents_rows.append(dict(name=name, value=float(value), err=float(err),
-                                        method=method, n=n, notes=notes))
+    def add(self, name, value, err, method, n=None, notes="") -> bool:
+        """A row of the exponents table if ``value ± err`` is a measurement (returns True);
+        otherwise ``not_measured`` with the reason (returns False)."""
+        value, err = float(value), float(err)
+        why = unmeasured_reason(value, err)
+        if why is not None:
+            self.not_measured(name, why, value=value, err=err, method=method)
+            return False
+        self.exponents_rows.append(dict(name=name, value=value, err=err, method=method, n=n, notes=notes))
+        return True
+
+    def not_measured(self, name: str, reason: str, *, value: float | None = None, err: float | None = None,
+                     method: str = "") -> None:
+        """``name`` is not measured, and ``reason`` says why (``skipped``); a would-be value goes
+        to ``choices["not_measured"]`` only."""
+        self.exponents_rows = [r for r in self.exponents_rows if r["name"] != name]
+        self.skipped[name] = reason
+        if value is not None:
+            self.choices.setdefault("not_measured", {})[name] = {"value": value, "err": err, "method": method,
+                                                                 "why": reason}
+
+    def note(self, name: str, text: str) -> None:
+        """Append ``text`` to the notes of the row ``name``."""
+        for r in self.exponents_rows:
+            if r["name"] == name:
+                r["notes"] = (r["notes"] + "; " if r["notes"] else "") + text
+
+    def quote(self, name: str) -> str:
+        """``"tau = 1.43 ± 0.03"`` as the table has it, or ``"tau not measured"``."""
+        x = self.get(name)
+        return quote(name, *(x if x is not None else (None, None)))
+
+    def quote_figures(self) -> None:
+        """Make every figure quote the numbers of the table: the artists marked
+        ``gid="quote:<name>[,<name>...]"`` get the table's value of each name, rounded to its
+        error (or "not measured"), and their legends are drawn again."""
+        for fig in self.figures.values():
+            for ax in fig.axes:
+                changed = False
+                for line in ax.get_lines():
+                    gid = line.get_gid() or ""
+                    if gid.startswith("quote:"):
+                        line.set_label(", ".join(self.quote(n) for n in gid[len("quote:"):].split(",")))
+                        changed = True
+                leg = ax.get_legend()
+                if changed and leg is not None:
+                    texts = leg.get_texts()
+                    ax.legend(fontsize=texts[0].get_fontsize() if texts else None)
 
     @property
     def exponents(self) -> pd.DataFrame:
@@ -323,6 +398,7 @@ class Report:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         written = []
+        self.quote_figures()
         for stem, fig in self.figures.items():
             if fig.get_layout_engine() is not None:
                 fig.get_layout_engine().execute(fig)  # lay out once, then freeze for all formats
@@ -353,7 +429,12 @@ class Report:
         p.write_text(json.dumps(jsonable(payload), indent=2))
         written.append(p)
         p = out / "exponents.md"
-        p.write_text(summary_markdown(self))
+        text = [summary_markdown(self)]
+        if choices_text(self):
+            text += ["How the numbers were chosen: " + " ".join(choices_text(self)), ""]
+        if self.skipped:
+            text += ["Not measured:", "", *(f"* {line}" for line in not_measured_text(self)), ""]
+        p.write_text("\n".join(text))
         written.append(p)
         p = out / "relations.md"
         p.write_text(self.relations_markdown or "No scaling relation could be evaluated.\n")
@@ -372,10 +453,8 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     """Run every measurement that the given runs allow (see the module docstring)."""
     from .avalanches import Avalanches, QuasistaticAvalanches, compare_velocities, plot_scan, plot_velocity_check
     from .durations import DurationScaling
-    from .finite_size import FiniteSizeScaling
     from .flow_curve import FlowCurve
     from .powerlaw_fit import PowerLawFit
-    from .pseudogap import BondHistogram, PseudoGap
     from .relations import ScalingRelations
 
     opt = options or AnalysisOptions()
@@ -416,6 +495,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     ref = groups[ref_key]
     kappa = ref[0]["run"].kappa
     rep.choices["reference_group"] = {"n_cells": N_ref, "v": v_min, "n_runs": len(ref)}
+    rep.choices["reference_runs"] = [s["run"].label for s in ref]
 
     def avalanches(key, dt):
         g = groups[key]
@@ -478,12 +558,13 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         p = pl.results
         rep.add("tau", p.tau, p.tau_err, "MLE, bootstrap", p.n_tail,
                 f"xmin={p.xmin:.4g} ({p.xmin_method}), xmax={p.xmax}")
-        if hasattr(p, "truncated_tau") and np.isfinite(p.truncated_tau_err):
+        if hasattr(p, "truncated_tau"):
             rep.add("tau_cutoff_fit", p.truncated_tau, p.truncated_tau_err,
                     "MLE power law x exponential cutoff, Fisher information", p.n_tail,
                     f"cutoff 1/lambda={1 / p.truncated_lambda if p.truncated_lambda > 0 else math.inf:.4g}; "
                     f"LR p={p.p_truncated:.3g}")
         rep.choices["xmin"] = p.xmin
+        rep.choices["xmin_rule"] = p.xmin_method
         rep.choices["xmax"] = p.xmax
         rep.tables["powerlaw_comparison"] = p.comparison
         rep.objects["powerlaw"] = pl
@@ -491,51 +572,25 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         pl.plot(ax)
         rep.figures["size_distribution"] = fig
     except caught as e:
-        rep.skipped["size_distribution"] = str(e)
+        rep.not_measured("tau", str(e))
 
     # ---- durations ------------------------------------------------------------------
     try:
         smin = pl.results.xmin if pl is not None else opt.xmin
         ds = DurationScaling(S_ref, T_ref, smin=smin, n_boot=opt.n_boot, seed=opt.seed).run()
         rep.add("z_over_df", ds.results.z_over_df, ds.results.z_over_df_err,
-                "log-binned means, bootstrap", ds.results.n_avalanches, f"S >= {smin}")
+                "log-binned means, bootstrap", ds.results.n_avalanches,
+                f"S >= {smin:.4g}" if smin is not None else "all S")
         rep.objects["durations"] = ds
         fig, ax = _fig()
         ds.plot(ax)
         rep.figures["durations"] = fig
     except caught as e:
-        rep.skipped["durations"] = str(e)
+        rep.not_measured("z_over_df", str(e))
 
     # ---- finite-size scaling --------------------------------------------------------
-    by_N = {n: av[(n, v)].results.sizes for (n, v) in groups if v == v_min
-            and av[(n, v)].results.n_avalanches >= 20}
-    if len(by_N) >= 2:
-        try:
-            smin = pl.results.xmin if pl is not None else opt.xmin
-            fss = FiniteSizeScaling(by_N, smin=smin, n_boot=opt.n_boot, seed=opt.seed,
-                                    d=opt.d).run()
-            f = fss.results
-            rep.add("d_f", f.d_f, f.d_f_err, "S_c=<S^3>/<S^2> vs N, bootstrap", len(by_N),
-                    f"N={sorted(by_N)}")
-            rep.tables["moment_ratios"] = f.ratios
-            tau0 = pl.results.tau if pl is not None else 1.5
-            # Two sizes whose cutoffs did not grow with N give a d_f <= 0, from which the
-            # collapsed curves do not overlap at all: start from the dimension instead.
-            d_f0 = f.d_f if np.isfinite(f.d_f) and f.d_f > 0 else float(opt.d)
-            fss.optimise_collapse(tau0=tau0, d_f0=d_f0)
-            rep.add("tau_collapse", f.collapse_tau, f.collapse_tau_err, "collapse optimum",
-                    len(by_N), f.collapse_err_method)
-            rep.add("d_f_collapse", f.collapse_d_f, f.collapse_d_f_err, "collapse optimum",
-                    len(by_N), f.collapse_err_method)
-            rep.objects["finite_size"] = fss
-            fig, axes = _fig(2)
-            fss.plot_cutoff(axes[0])
-            fss.plot(axes[1])
-            rep.figures["finite_size"] = fig
-        except caught as e:
-            rep.skipped["finite_size"] = str(e)
-    else:
-        rep.skipped["finite_size"] = "fewer than two system sizes at the smallest v"
+    _finite_size(rep, groups, av, pl, opt)
+    _estimator_agreement(rep)
 
     # ---- velocity check -------------------------------------------------------------
     vs = sorted(v for n, v in groups if n == N_ref and v > 0)
@@ -557,45 +612,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rep.skipped["velocity_check"] = "one v only at the reference N"
 
     # ---- pseudo-gap -----------------------------------------------------------------
-    bls = [s["bl"] for s in ref if s["bl"].n_samples]
-    l_T1 = ref[0]["run"].l_T1
-    t1_ratio = float(ref[0]["run"].config.get("t1_ratio", 1.25))
-    if bls and (opt.lmin is not None or l_T1):
-        try:
-            L = BondHistogram.concat(bls)
-            if opt.lmin is not None:
-                lmin = opt.lmin
-                lmax = opt.lmax if opt.lmax is not None else 10 * lmin
-                how = "given"
-            else:
-                # From C(l) itself, clear of the flips' pile-up just above t1_ratio l_T1.
-                lmin, lmax, how = PseudoGap.auto_window(L, 2.0 * t1_ratio * l_T1)
-                if opt.lmax is not None:
-                    lmax = opt.lmax
-            rep.choices["pseudogap_window"] = [lmin, lmax]
-            rep.choices["pseudogap_window_rule"] = how
-            pg = PseudoGap(L, lmin, lmax, n_boot=opt.n_boot, seed=opt.seed).run()
-            g = pg.results
-            rep.add("theta", g.theta, g.theta_err, "cumulative fit, bootstrap over samples",
-                    g.n_samples, f"window [{lmin:.4g}, {lmax:.4g}], residual {g.residual:.3g}")
-            rep.add("theta_mle", g.theta_mle, g.theta_mle_err, "MLE in window, bootstrap",
-                    g.n_in_window, f"window [{lmin:.4g}, {lmax:.4g}]")
-            rep.objects["pseudogap"] = pg
-            lmins = np.geomspace(lmin, 10 * lmin, 5)
-            lmaxs = np.geomspace(2 * lmin, 100 * lmin, 7)
-            win = PseudoGap.window_grid(L, lmins, lmaxs, n_boot=min(opt.n_boot, 50), seed=opt.seed)
-            rep.tables["pseudogap_windows"] = win.table
-            fig, axes = _fig(3)
-            pg.plot(axes[0])
-            win.plot(axes[1])
-            win.plot_windows(axes[2])
-            rep.figures["pseudogap"] = fig
-            ok = win.table[np.isfinite(win.table.theta)]
-            rep.choices["theta_window_spread"] = float(np.std(ok.theta)) if len(ok) > 1 else math.nan
-        except caught as e:
-            rep.skipped["pseudogap"] = str(e)
-    else:
-        rep.skipped["pseudogap"] = "no bond lengths in the steady state" if not bls else "no l_T1 and no --lmin"
+    _pseudogap(rep, ref, opt)
 
     # ---- flow curve -----------------------------------------------------------------
     rows = []
@@ -624,7 +641,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
                 rep.add(f"F_c(N={n})", val, c.F_c_err[n], "Herschel-Bulkley", None)
             if hasattr(c, "nu"):
                 rep.add("nu", c.nu, c.nu_err, "F_c(N) - F_c(inf) ~ N^(-1/(d nu))", n_sizes,
-                        f"Monte Carlo err {c.nu_err_mc:.3g}")
+                        f"Monte Carlo err {round_error(c.nu_err_mc)}")
                 rep.add("F_c_inf", c.F_c_inf, c.F_c_inf_err, "finite-size extrapolation", n_sizes)
             rep.objects["flow_curve"] = fc
             fig, axes = _fig(2)
@@ -632,6 +649,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             fc.plot_fss(axes[1])
             rep.figures["flow_curve"] = fig
         except caught as e:
+            rep.not_measured("beta", str(e))
             rep.skipped["flow_curve"] = str(e)
     else:
         # F_c per size, the amplitude and beta, and a degree of freedom to judge the fit
@@ -642,37 +660,306 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     _mean_loading_figure(rep, runs)
 
     # ---- scaling relations ----------------------------------------------------------
+    # Every relation has a row: evaluated when all its inputs are measured, else the row says
+    # which input is not.
     try:
         kw = {k: rep.get(k) for k in ("tau", "theta", "d_f", "z_over_df", "beta", "nu")}
-        if sum(x is not None for x in kw.values()) >= 1 and kw["d_f"] is not None:
-            sr = ScalingRelations(**kw, d=opt.d, seed=opt.seed).run()
-            rep.tables["scaling_relations"] = sr.results.table
-            rep.relations_markdown = sr.to_markdown()
-            rep.objects["relations"] = sr
+        sr = ScalingRelations(**kw, d=opt.d, seed=opt.seed).run()
+        table = sr.results.table
+        rep.tables["scaling_relations"] = table
+        rep.relations_markdown = sr.to_markdown()
+        rep.objects["relations"] = sr
+        if (table.status == "evaluated").any():
             fig, ax = _fig()
             sr.plot(ax)
             rep.figures["relations"] = fig
-            # beta fixed to its scaling-relation value
-            t = sr.results.table.set_index("quantity")
-            if "flow_curve" in rep.objects and "beta" in t.index:
-                b = float(t.loc["beta", "predicted"])
-                if 0.2 < b < 10:
-                    fcf = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, beta=b,
-                                    d=opt.d).run()
-                    rep.tables["flow_fixed_beta"] = fcf.results.F_c_table
-                    if hasattr(fcf.results, "nu"):
-                        rep.add("nu_beta_fixed", fcf.results.nu, fcf.results.nu_err,
-                                f"flow curve with beta fixed to {b:.4g}", n_sizes)
-        else:
-            rep.skipped["scaling_relations"] = "d_f not measured"
+        # beta fixed to its scaling-relation value, when that value is a measurement
+        t = table.set_index("quantity")
+        if "flow_curve" in rep.objects and "beta" in t.index and t.loc["beta", "status"] == "evaluated":
+            b, be = float(t.loc["beta", "predicted"]), float(t.loc["beta", "predicted_err_linear"])
+            why = unmeasured_reason(b, be)
+            if why is not None or not 0.2 < b < 10:
+                rep.skipped["nu_beta_fixed"] = (f"the relation's beta {why}" if why is not None
+                                                else "the relation's beta lies outside [0.2, 10]")
+            else:
+                fcf = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, beta=b, d=opt.d).run()
+                rep.tables["flow_fixed_beta"] = fcf.results.F_c_table
+                if hasattr(fcf.results, "nu"):
+                    rep.add("nu_beta_fixed", fcf.results.nu, fcf.results.nu_err,
+                            f"flow curve with beta fixed to {round_to_error(b, be)}", n_sizes)
     except caught as e:
         rep.skipped["scaling_relations"] = str(e)
     rep.choices["groups"] = [dict(n_cells=n, v=v, n_runs=len(g)) for (n, v), g in sorted(groups.items())]
     return rep
 
 
+#: Sizes with fewer avalanches than this at a speed stay out of the finite-size scaling.
+FSS_MIN_AVALANCHES = 20
+
+
+def _sizes_phrase(Ns: Sequence[int], few: Sequence[int], v: float) -> str:
+    k = len(Ns)
+    where = "v = 0 (quasistatic)" if v == 0 else f"v = {v:g}"
+    text = (f"{k} size{'s' if k != 1 else ''} (N = {', '.join(str(n) for n in Ns)}) at {where}" if k
+            else f"no size with {FSS_MIN_AVALANCHES} or more avalanches at {where}")
+    if few:
+        text += f" (N = {', '.join(str(n) for n in few)} with fewer than {FSS_MIN_AVALANCHES} avalanches)"
+    return text
+
+
+def _finite_size(rep: Report, groups: dict, av: dict, pl, opt: AnalysisOptions) -> None:
+    """d_f from the moment ratios and the collapse, measured only from ``FSS_MIN_SIZES`` sizes or
+    more spanning ``FSS_MIN_SPAN`` in N at the slowest speed (the quasistatic runs when their
+    sizes qualify, else the slowest driven speed); otherwise not measured, with the sizes
+    there are, and the moment ratios of what there is drawn without a fit."""
+    from .finite_size import FiniteSizeScaling
+
+    speeds = sorted({v for _, v in groups})
+    cands = ([0.0] if speeds[0] == 0 else []) + [v for v in speeds if v > 0][:1]
+    smin = pl.results.xmin if pl is not None else opt.xmin
+    chosen, by_N, phrases, widest = None, {}, [], {}
+    for v in cands:
+        have = {n: av[(n, w)].results.sizes for (n, w) in groups
+                if w == v and av[(n, w)].results.n_avalanches >= FSS_MIN_AVALANCHES}
+        few = sorted(n for (n, w) in groups if w == v and av[(n, w)].results.n_avalanches < FSS_MIN_AVALANCHES)
+        Ns = sorted(have)
+        if len(Ns) >= FSS_MIN_SIZES and Ns[-1] >= FSS_MIN_SPAN * Ns[0]:
+            chosen, by_N = v, have
+            break
+        phrases.append(_sizes_phrase(Ns, few, v))
+        if len(have) > len(widest):
+            widest = have
+    if chosen is None:
+        reason = (" and ".join(phrases) + f"; needs {FSS_MIN_SIZES} or more spanning a factor of {FSS_MIN_SPAN:g}")
+        for q in ("d_f", "tau_collapse", "d_f_collapse"):
+            rep.not_measured(q, reason)
+        if len(widest) >= 2:  # the moment ratios of the sizes there are, drawn without a fit
+            try:
+                fss = FiniteSizeScaling(widest, smin=smin, n_boot=opt.n_boot, seed=opt.seed, d=opt.d).run()
+                rep.tables["moment_ratios"] = fss.results.ratios
+                rep.objects["finite_size"] = fss
+                fig, axes = _fig(2)
+                fss.plot_cutoff(axes[0], fit=False)
+                axes[0].set_title("d_f not measured: " + reason.split(";")[0], fontsize=7)
+                tau = rep.get("tau")
+                fss.plot(axes[1], tau=tau[0] if tau else 1.5, d_f=0.0)
+                for line in axes[1].get_lines():  # P(S) scaled by the MLE tau of the table, unscaled in S
+                    if line.get_label().endswith("(not fitted)"):
+                        line.set_gid("quote:tau" if tau else None)
+                        line.set_label(rep.quote("tau") if tau else "tau = 1.5 (assumed)")
+                axes[1].legend(fontsize="small")
+                axes[1].set_xlabel("S")
+                axes[1].set_title("collapse not measured: S^tau P(S) against S", fontsize=7)
+                rep.figures["finite_size"] = fig
+            except FIT_ERRORS:
+                pass
+        return
+    Ns = sorted(by_N)
+    rule = f"{len(Ns)} sizes spanning a factor of {Ns[-1] / Ns[0]:g} at the slowest speed"
+    if chosen != cands[0]:  # the quasistatic runs do not qualify
+        rule = (f"{len(Ns)} sizes spanning a factor of {Ns[-1] / Ns[0]:g} at the slowest driven speed "
+                f"(only {phrases[0]})")
+    rep.choices["finite_size"] = {"v": chosen, "n_cells": Ns, "rule": rule}
+    try:
+        fss = FiniteSizeScaling(by_N, smin=smin, n_boot=opt.n_boot, seed=opt.seed, d=opt.d).run()
+    except FIT_ERRORS as e:
+        for q in ("d_f", "tau_collapse", "d_f_collapse"):
+            rep.not_measured(q, str(e))
+        return
+    f = fss.results
+    where = f"N={Ns}" + (f" at v = {chosen:g}" if chosen != rep.choices["reference_group"]["v"] else "")
+    rep.add("d_f", f.d_f, f.d_f_err, "S_c=<S^3>/<S^2> vs N, bootstrap", len(by_N), where)
+    rep.tables["moment_ratios"] = f.ratios
+    tau0 = pl.results.tau if pl is not None else 1.5
+    # Sizes whose cutoffs did not grow with N give a d_f <= 0, from which the collapsed curves
+    # do not overlap at all: start from the dimension instead.
+    d_f0 = f.d_f if np.isfinite(f.d_f) and f.d_f > 0 else float(opt.d)
+    try:
+        fss.optimise_collapse(tau0=tau0, d_f0=d_f0)
+        if np.isfinite(f.collapse_tau):
+            rep.add("tau_collapse", f.collapse_tau, f.collapse_tau_err, "collapse optimum", len(by_N),
+                    f.collapse_err_method)
+            rep.add("d_f_collapse", f.collapse_d_f, f.collapse_d_f_err, "collapse optimum", len(by_N),
+                    f.collapse_err_method)
+        else:
+            why = f.collapse_err_method.removeprefix("not measured: ")
+            rep.not_measured("tau_collapse", why)
+            rep.not_measured("d_f_collapse", why)
+    except FIT_ERRORS as e:
+        rep.not_measured("tau_collapse", str(e))
+        rep.not_measured("d_f_collapse", str(e))
+    rep.objects["finite_size"] = fss
+    fig, axes = _fig(2)
+    fss.plot_cutoff(axes[0], fit="d_f" in {r["name"] for r in rep.exponents_rows})
+    fss.plot(axes[1])
+    rep.figures["finite_size"] = fig
+
+
+#: The headline's estimator of each exponent with two, and why (docs/analysis.md).
+HEADLINE_ESTIMATOR = {
+    "tau": ("tau_collapse", "the maximum-likelihood fit of the reference group, whose bootstrap error is tested on "
+                            "synthetic data; the collapse's tau moves with its d_f and its binning, and its error is "
+                            "indicative"),
+    "d_f": ("d_f_collapse", "the moment ratios need neither tau nor a binning; the collapse's d_f moves with its tau"),
+}
+
+
+def _estimator_agreement(rep: Report) -> None:
+    """Where two estimators of one exponent differ by more than ``DISAGREE_SIGMA`` combined
+    errors, both rows say so and ``choices["disagreements"]`` says which the headline uses."""
+    for head, (other, why) in HEADLINE_ESTIMATOR.items():
+        a, b = rep.get(head), rep.get(other)
+        if a is None or b is None:
+            continue
+        n = sigma_apart(a, b)
+        if not n > DISAGREE_SIGMA:
+            continue
+        rep.note(head, f"differs from {other} by {n:.1f} combined errors; the headline uses {head}")
+        rep.note(other, f"differs from {head} by {n:.1f} combined errors; the headline uses {head}")
+        rep.choices.setdefault("disagreements", []).append(
+            f"{rep.quote(head)} and {rep.quote(other)} differ by {n:.1f} combined errors: the headline is {head}, "
+            f"{why}.")
+
+
+def _pseudogap(rep: Report, ref: list, opt: AnalysisOptions) -> None:
+    """theta from C(l) of the reference group. Not measured when less than
+    ``THETA_MIN_DECADES`` of C(l) lies between the T1 floor and the median bond length (a
+    window chosen from C(l)), or when its spread over fit windows cannot be estimated; its
+    error is the bootstrap error and that spread in quadrature."""
+    from .pseudogap import EDGES, BondHistogram, PseudoGap
+
+    bls = [s["bl"] for s in ref if s["bl"].n_samples]
+    l_T1 = ref[0]["run"].l_T1
+    t1_ratio = float(ref[0]["run"].config.get("t1_ratio", 1.25))
+    if not bls or not (opt.lmin is not None or l_T1):
+        why = "no bond lengths in the steady state" if not bls else "no l_T1 and no --lmin"
+        rep.not_measured("theta", why)
+        rep.not_measured("theta_mle", why)
+        return
+    try:
+        L = BondHistogram.concat(bls)
+        short = None
+        if opt.lmin is not None:
+            lmin = opt.lmin
+            lmax = opt.lmax if opt.lmax is not None else 10 * lmin
+            how = "given"
+        else:
+            # From C(l) itself, clear of the flips' pile-up just above t1_ratio l_T1.
+            floor = 2.0 * t1_ratio * l_T1
+            lmin, lmax, how = PseudoGap.auto_window(L, floor)
+            decades = math.log10(lmax / lmin)
+            if decades < THETA_MIN_DECADES - 1e-9:
+                below = np.flatnonzero(L.C() <= 0.5)
+                median = float(EDGES[below[-1]]) if len(below) else math.nan
+                short = (f"less than {THETA_MIN_DECADES:g} decade of C(l) between the T1 floor 2 t1_ratio l_T1 = "
+                         f"{floor:.3g} and the median bond length {median:.3g} (the widest window, "
+                         f"[{lmin:.3g}, {lmax:.3g}], spans {decades:.2g} decade)")
+            if opt.lmax is not None:
+                lmax = opt.lmax
+        rep.choices["pseudogap_window"] = [lmin, lmax]
+        rep.choices["pseudogap_window_rule"] = how
+        pg = PseudoGap(L, lmin, lmax, n_boot=opt.n_boot, seed=opt.seed).run()
+        g = pg.results
+        rep.objects["pseudogap"] = pg
+        lmins = np.geomspace(lmin, 10 * lmin, 5)
+        lmaxs = np.geomspace(2 * lmin, 100 * lmin, 7)
+        win = PseudoGap.window_grid(L, lmins, lmaxs, n_boot=min(opt.n_boot, 50), seed=opt.seed)
+        rep.tables["pseudogap_windows"] = win.table
+        ok = win.table[np.isfinite(win.table.theta)]
+        spread = float(np.std(ok.theta)) if len(ok) > 1 else math.nan
+        rep.choices["theta_window_spread"] = spread
+        total = math.hypot(g.theta_err, spread)
+        method = "cumulative fit; error: bootstrap over samples and spread over fit windows, in quadrature"
+        window = f"window [{lmin:.4g}, {lmax:.4g}]"
+        if short is not None:
+            rep.not_measured("theta", short, value=g.theta, err=total, method=method)
+            rep.not_measured("theta_mle", short, value=g.theta_mle, err=g.theta_mle_err, method="MLE in window")
+        else:
+            if np.isfinite(spread):
+                rep.add("theta", g.theta, total, method, g.n_samples,
+                        f"{window}, residual {g.residual:.3g}; bootstrap {round_error(g.theta_err)}, "
+                        f"spread over {len(ok)} windows {round_error(spread)}")
+            else:
+                rep.not_measured("theta", f"its spread over fit windows could not be estimated ({len(ok)} of "
+                                          f"{len(win.table)} windows of the grid fitted)",
+                                 value=g.theta, err=g.theta_err, method=method)
+            rep.add("theta_mle", g.theta_mle, g.theta_mle_err, "MLE in window, bootstrap", g.n_in_window, window)
+        fig, axes = _fig(3)
+        pg.plot(axes[0])
+        win.plot(axes[1])
+        win.plot_windows(axes[2])
+        rep.figures["pseudogap"] = fig
+    except FIT_ERRORS as e:
+        rep.not_measured("theta", str(e))
+        rep.not_measured("theta_mle", str(e))
+
+
+def choices_text(rep: Report, censored: Sequence[tuple[str, float]] | None = None) -> list[str]:
+    """How the numbers were chosen, in sentences, from ``rep.choices``: the reference group,
+    steady-state fallbacks, ``delta_t`` (and a fallback of the scan), ``xmin``, the pseudo-gap
+    window, the sizes of ``d_f``, the runs censored at a tear (``censored``: (run, used v t)
+    pairs, default ``choices["censored"]``) and estimators that disagree."""
+    c = rep.choices
+    out = []
+    ref = c.get("reference_group")
+    if ref:
+        where = "v = 0 (quasistatic)" if ref["v"] == 0 else f"v = {ref['v']:g}"
+        out.append(f"tau, z/d_f and theta come from the reference group N = {ref['n_cells']}, {where} "
+                   f"({ref['n_runs']} run{'s' if ref['n_runs'] != 1 else ''}), the slowest speed's largest size.")
+    ss = c.get("steady_state", {})
+    fb = [k for k, x in ss.items() if str(x.get("rule", "")).startswith("fallback")]
+    if fb:
+        out.append(f"The steady state of {len(fb)} of {len(ss)} runs is their last fifth "
+                   f"({', '.join(Path(k).name for k in fb[:6])}{' ...' if len(fb) > 6 else ''}): the rule "
+                   "2 <F>_late / kappa would have left less.")
+    rule, dt = c.get("dt_sample_rule"), c.get("dt_sample")
+    if rule == "scan recommended":
+        scan = c.get("dt_scan", {})
+        out.append(f"delta_t = {dt:.3g}, the delta_t scan's recommendation (split up to "
+                   f"{scan.get('split_limit', math.nan):.3g}, merged from {scan.get('merge_limit', math.nan):.3g}).")
+    elif rule and rule.startswith("fallback"):
+        out.append(f"**The delta_t scan found no delta_t that neither splits nor merges avalanches (with 30 or more "
+                   f"of them): delta_t falls back to 4 recording intervals, {dt:.3g}**; tau, z/d_f, d_f and the "
+                   "collapse depend on it.")
+    elif rule == "given":
+        out.append(f"delta_t = {dt:.3g} (given).")
+    if c.get("xmin") is not None:
+        how = {"ks": "the Kolmogorov-Smirnov choice", "given": "given"}.get(c.get("xmin_rule"), c.get("xmin_rule"))
+        out.append(f"xmin = {c['xmin']:.3g} ({how}): tau, z/d_f and the moment ratios use S >= xmin.")
+    if c.get("pseudogap_window"):
+        a, b = c["pseudogap_window"]
+        out.append(f"theta's window [{a:.3g}, {b:.3g}]: {c.get('pseudogap_window_rule', '')}.")
+    fss = c.get("finite_size")
+    if fss:
+        where = "v = 0 (quasistatic)" if fss["v"] == 0 else f"v = {fss['v']:g}"
+        out.append(f"d_f and the collapse from N = {', '.join(str(n) for n in fss['n_cells'])} at {where} "
+                   f"({fss['rule']}).")
+    cens = list(censored) if censored is not None else [(x["run"], x["used_vt"]) for x in c.get("censored", [])]
+    if cens:
+        refs = set(c.get("reference_runs", []))
+        n_ref = sum(1 for name, _ in cens if name in refs)
+        one = len(cens) == 1
+        out.append(f"{len(cens)} run{'' if one else 's'} tore and enter{'s' if one else ''} up to "
+                   f"{'its' if one else 'their'} tear, censored "
+                   f"({', '.join(f'{Path(n).name} up to v t = {vt:.1f}' for n, vt in cens[:6])}"
+                   f"{' ...' if len(cens) > 6 else ''})"
+                   + (f"; {n_ref} of them in the reference group" if n_ref else "") + ".")
+    out += c.get("disagreements", [])
+    return out
+
+
+def not_measured_text(rep: Report) -> list[str]:
+    """One line per reason in ``rep.skipped``, the quantities that share it named together."""
+    by_reason: dict[str, list[str]] = {}
+    for name, why in rep.skipped.items():
+        by_reason.setdefault(why, []).append(name)
+    return [f"{', '.join(names)}: {why}" for why, names in by_reason.items()]
+
+
 def summary_markdown(rep: Report) -> str:
-    """The exponents table as Markdown."""
-    rows = [[r["name"], r["value"], r["err"], r["method"], r["n"], r["notes"]] for r in rep.exponents_rows]
-    return to_markdown_table(rows, ["name", "value", "err", "method", "n", "notes"],
-                             align=["l", "r", "r", "l", "r", "l"])
+    """The exponents table as Markdown, every value rounded to its error (``round_to_error``);
+    only measurements have rows (what is not measured is in ``rep.skipped``)."""
+    rows = [[r["name"], round_to_error(r["value"], r["err"]), r["method"], r["n"], r["notes"]]
+            for r in rep.exponents_rows]
+    return to_markdown_table(rows, ["name", "value ± err", "method", "n", "notes"],
+                             align=["l", "r", "l", "r", "l"])
