@@ -187,3 +187,15 @@ def test_the_hash_covers_every_array():
     assert arrays_sha256({"x": np.arange(3.0), "y": np.zeros(2, np.uint16)}) == h
     assert arrays_sha256({"x": np.arange(3.0), "y": np.zeros(2, np.uint32)}) != h
     assert arrays_sha256({"x": np.arange(3.0) + 1e-16 * 3, "y": np.zeros(2, np.uint16)}) != h
+
+
+def test_a_sweep_on_one_worker_writes_its_digests(tmp_path):
+    """Reading the run inside the worker's task must not wait for a worker thread: with one
+    worker, a read through the distributed client hung the sweep after its first run."""
+    spec = {"name": "one-worker", "base": {"relax": 2.0, "dt": 0.02, "record_every": 0.5},
+            "runs": [{"n_cells": 30, "v": 0.05, "until": 1.0, "seed": s} for s in (1, 2)]}
+    s = sw.Sweep.from_dict(spec, source="test")
+    res = sw.run_sweep(s, tmp_path / "study", workers=1)
+    assert res.ok and len(res.finished) == 2
+    assert sorted(p.name for p in (tmp_path / "study" / DIGESTS_DIR).iterdir()) == sorted(
+        f"{r.name}{SUFFIX}" for r in s.runs)

@@ -432,7 +432,10 @@ def _read_group(store: Path, group: str, rows: int | None = None):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return xr.open_zarr(store, group=group, consolidated=False).load()
+            # In this thread, never through a distributed client: a run read inside a Dask
+            # worker's task (a sweep writing a run's digest) would wait for a worker thread
+            # that the task itself holds.
+            return xr.open_zarr(store, group=group, consolidated=False).load(scheduler="synchronous")
     except (FileNotFoundError, KeyError):
         return None
     except Exception as err:  # zarr raises several types for a damaged store
