@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 import vertexflow as vf
 from vertexflow import study as st
 from vertexflow import sweep as sw
+from vertexflow.analysis._base import round_to_error
 from vertexflow.cli import app
 
 TINY = st.Preset("tiny", (30, 40), ((0.05, 3.0), (0.02, 2.0)), 2,
@@ -197,6 +198,81 @@ def test_runs_the_physics_stopped_are_listed_with_their_cause(study, tmp_path):
     assert "and 1 torn runs up to their tear" in md
 
 
+def test_a_two_size_study_shows_d_f_as_not_measured(study):
+    """N = 30 and 40 at the slowest speed (and a few avalanches each): d_f and the collapse need
+    three sizes spanning a factor of 4, so they have no row, the report says why, and no
+    relation that needs d_f is evaluated. (tests/analysis/test_report_cli.py has a two-size
+    study with avalanches enough.)"""
+    _, out, summary = study
+    ex = summary["groups"]["model"]["exponents"]
+    assert not {"d_f", "tau_collapse", "d_f_collapse"} & set(ex)
+    saved = json.loads((out / st.REPORT_DIR / "model" / "exponents.json").read_text())
+    why = saved["skipped"]["d_f"]
+    assert "N = 30, 40" in why and " at v = 0.02" in why, why
+    assert why.endswith("; needs 3 or more spanning a factor of 4")
+    assert saved["skipped"]["tau_collapse"] == saved["skipped"]["d_f_collapse"] == why
+    md = (out / "report.md").read_text()
+    assert f"* d_f, tau_collapse, d_f_collapse: {why}" in md
+    assert "| d_f " not in md.split("### Exponents")[1].split("**Not measured**")[0]
+    relations = md.split("### Scaling relations")[1].split("###")[0]
+    for q in ("tau", "beta", "nu"):
+        row = next(ln for ln in relations.splitlines() if ln.startswith(f"| {q} "))
+        assert "not evaluated: " in row and "d_f not measured" in row, row
+    assert "**How the numbers were chosen.**" in md and "delta_t" in md
+    # every shown estimate is rounded to its error, and what is not measured says so
+    assert "| `d_f` | not measured |" in st.headline_table(summary)
+    for name, (v, e) in ex.items():
+        assert f"| {name} " in md and round_to_error(v, e) in md, name
+
+
+def test_analyze_and_report_agree_with_a_torn_run(study, tmp_path):
+    """One answer for one question: 'vertexflow analyze' on a study's runs reads them as the
+    report does (a torn run censored before its tear, through its digest), and gives the same
+    numbers and the same reasons for what it cannot measure. (The tiny study measures little;
+    tests/analysis/test_report_cli.py compares tau on fake runs with avalanches enough.)"""
+    import shutil
+    import tomllib
+
+    from vertexflow.io import STATUS_FILE, write_toml
+
+    s, out, _ = study
+    copy = tmp_path / "study"
+    shutil.copytree(out, copy)
+    victim = sw.run_dir(copy, s.runs[-1].name)  # a run of the reference group (N = 40, v = 0.02)
+    end = float(vf.open_run(victim).series["time"][-1])
+    status = tomllib.loads((victim / STATUS_FILE).read_text())
+    status["status"].update(finished=False, state="unstable", cause="torn", time=end + 500.0 - 20.0,
+                            reason="UnstableError: cell 3 ... the tissue tore")
+    write_toml(victim / STATUS_FILE, status)
+    summary = st.build_report(copy, n_boot=20)
+    md = (copy / "report.md").read_text()
+    assert f"1 run tore and enters up to its tear, censored ({s.runs[-1].name} up to v t =" in md
+    dirs = [str(sw.run_dir(copy, r.name)) for r in s.runs]  # the study's order
+    res = CliRunner().invoke(app, ["analyze", *dirs, "--out", str(tmp_path / "a"), "--n-boot", "20",
+                                   "--formats", "png"])
+    assert res.exit_code == 0, res.output
+    assert f"censored: {s.runs[-1].name} tore at t = " in res.output
+    assert "1 run tore and enters up to its tear" in res.output
+    analysed = json.loads((tmp_path / "a" / "exponents.json").read_text())
+    assert {k: [x["value"], x["err"]] for k, x in analysed["exponents"].items()} == \
+        summary["groups"]["model"]["exponents"]
+    reported = json.loads((copy / st.REPORT_DIR / "model" / "exponents.json").read_text())
+    assert analysed["skipped"] == reported["skipped"]
+    assert analysed["choices"]["steady_state"][dirs[-1]] == reported["choices"]["steady_state"][s.runs[-1].name]
+    # a run stopped for another cause is left out by both, and analyze says so
+    status["status"].update(cause="unstable", reason="UnstableError: a cell folded")
+    write_toml(victim / STATUS_FILE, status)
+    res = CliRunner().invoke(app, ["analyze", *dirs, "--out", str(tmp_path / "b"), "--n-boot", "20",
+                                   "--formats", "png", "-q"])
+    assert res.exit_code == 0, res.output
+    assert f"left out: {s.runs[-1].name} stopped (unstable: UnstableError: a cell folded)" in res.output
+    summary = st.build_report(copy, n_boot=20)
+    again = json.loads((tmp_path / "b" / "exponents.json").read_text())
+    assert {k: [x["value"], x["err"]] for k, x in again["exponents"].items()} == \
+        summary["groups"]["model"]["exponents"]
+    assert dirs[-1] not in again["choices"]["steady_state"]
+
+
 def test_two_studies_side_by_side(study, tmp_path):
     s, out, summary = study
     res = CliRunner().invoke(app, ["compare", str(out), str(out), "--out", str(tmp_path / "c.md")])
@@ -223,8 +299,9 @@ def test_a_comparison_gives_each_difference_in_combined_errors(tmp_path):
     a = fake("a", "model", [1.40, 0.03], [0.25, 0.02], 0.150)
     b = fake("b", "authors", [1.44, 0.04], [0.31, 0.02], 0.140)
     md = st.compare_studies(a, b)
-    assert "| tau | 1.4 ± 0.03 | 1.44 ± 0.04 | +0.04 | 0.8 |" in md  # 0.04 / 0.05
-    assert "| theta | 0.25 ± 0.02 | 0.31 ± 0.02 | +0.06 | 2.1 |" in md  # 0.06 / 0.0283
+    # every number rounded to its error, a difference to the combined error
+    assert "| tau | 1.40 ± 0.03 | 1.44 ± 0.04 | +0.04 | 0.8 |" in md  # 0.04 / 0.05
+    assert "| theta | 0.250 ± 0.020 | 0.310 ± 0.020 | +0.060 | 2.1 |" in md  # 0.06 / 0.0283
     assert "| 100 | 0.001 | 0.1500 ± 0.0020 | 0.1400 ± 0.0020 | -0.0100 |" in md
 
 
@@ -249,18 +326,27 @@ def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, clien
     assert sw.run_sweep(s, out, client=client).ok
     summary = st.build_report(out, n_boot=50)
     md = (out / "report.md").read_text()
-    assert "Not measured" not in md and "not finished" not in md
+    assert "not finished" not in md
+    # Two sizes (a factor of 1.5) cannot fix d_f: it and the collapse are not measured, and so
+    # no relation (each needs d_f) is evaluated, and there is no relations figure.
+    skipped = json.loads((out / st.REPORT_DIR / "authors" / "exponents.json").read_text())["skipped"]
+    why = skipped["d_f"]
+    assert "N = 100, 150" in why and why.endswith("needs 3 or more spanning a factor of 4"), why
+    assert f"* d_f, tau_collapse, d_f_collapse: {why}" in md
     folder = out / st.REPORT_DIR / "authors"
     for name in st.CAPTIONS:
+        if name == "relations":
+            continue
         assert (folder / f"{name}.png").is_file() and (folder / f"{name}.pdf").is_file(), name
         assert f"*{st.CAPTIONS[name]}*" in md, name
     assert (out / summary["movie"]["path"]).is_file()
     rows = summary["groups"]["authors"]["exponents"]
-    want = {"tau", "tau_cutoff_fit", "z_over_df", "d_f", "tau_collapse", "d_f_collapse", "theta", "theta_mle",
-            "beta", "F_c(N=100)", "F_c(N=150)"}
-    assert want <= set(rows), want - set(rows)
-    bad = {k: rows[k] for k in want if not (np.isfinite(rows[k][0]) and np.isfinite(rows[k][1]))}
+    want = {"tau", "z_over_df", "theta", "theta_mle", "beta", "F_c(N=100)", "F_c(N=150)"}
+    assert want <= set(rows), (want - set(rows), skipped)
+    assert not {"d_f", "tau_collapse", "d_f_collapse"} & set(rows)
+    bad = {k: rows[k] for k in rows if not (np.isfinite(rows[k][0]) and 0 < rows[k][1] <= abs(rows[k][0]))}
     assert not bad, bad
     assert "### Scaling relations" in md and "tau = 2 - theta/(1+theta) d/d_f" in md
+    assert "not evaluated: d_f not measured" in md
     ct = summary["groups"]["authors"]["collapse_tension"]
     assert ct["measured"] >= 5 and np.isfinite(ct["slope"]) and ct["slope"] > 0

@@ -616,12 +616,28 @@ def _report(out: Path, quiet: bool, to: Optional[Path] = None) -> None:
         summary = st.build_report(out, to=to)
     except (ConfigError, DigestError) as e:
         _fail(str(e))
-    if not quiet:
-        for label, g in summary["groups"].items():
-            ex = ", ".join(f"{k} = {v[0]:.3g} ± {v[1]:.2g}" for k, v in g["exponents"].items()
-                           if k in ("tau", "d_f", "z_over_df", "theta", "beta", "nu"))
-            err_console.print(f"{label} ({g['runs']} runs): {ex or g.get('error') or 'no exponent'}", highlight=False)
     dest = to if to is not None else out
+    if not quiet:
+        import json
+
+        from .analysis._base import quote, unmeasured_reason
+
+        for label, g in summary["groups"].items():
+            if g.get("error"):
+                err_console.print(f"{label} ({g['runs']} runs): not analysed: {g['error']}", highlight=False)
+                continue
+            try:  # why a quantity is not measured, as the report says it
+                skipped = json.loads((dest / st.REPORT_DIR / st._slug(label) / "exponents.json").read_text())["skipped"]
+            except (OSError, ValueError, KeyError):
+                skipped = {}
+            parts = []
+            for k in ("tau", "z_over_df", "d_f", "theta", "beta", "nu"):
+                v = g["exponents"].get(k)
+                if v and unmeasured_reason(v[0], v[1]) is None:
+                    parts.append(quote(k, v[0], v[1]))
+                else:
+                    parts.append(quote(k, None, None) + (f" ({skipped[k]})" if k in skipped else ""))
+            err_console.print(f"{label} ({g['runs']} runs): " + "; ".join(parts), highlight=False)
     err_console.print(f"report in [bold]{dest / 'report.md'}[/] and {dest / 'report.html'}")
 
 

@@ -550,7 +550,23 @@ def _span(x, fmt: str) -> str:
     return lo if lo == hi else f"{lo}-{hi}"
 
 
+def _slope_unmeasured(res) -> str | None:
+    """Why the collapse-tension slope of the survey ``res`` is not a measurement, or None: its
+    error comes from resampling whole snapshots, so one snapshot (error 0 or NaN) gives none."""
+    from .analysis._base import unmeasured_reason
+
+    if not np.isfinite(res.slope):
+        return "no bond collapsed"
+    if res.n_snapshots < 2:
+        return (f"its error comes from resampling whole snapshots, and {res.n_snapshots} snapshot gives none "
+                "(it needs 2 or more)")
+    why = unmeasured_reason(res.slope, res.slope_err)
+    return None if why is None else f"{why} (error from resampling {res.n_snapshots} snapshots)"
+
+
 def _collapse_markdown(res) -> list[str]:
+    from .analysis._base import round_to_error
+
     if res is None:
         return []
     t = res.table
@@ -566,9 +582,12 @@ def _collapse_markdown(res) -> list[str]:
               f"{_span(snaps['settle_time'], '.0f')} time units and {_span(snaps['settle_t1'], '.0f')} T1s; "
               f"<F> at rest {_span(snaps['F'], '.3f')}), then {len(t)} bonds tried with their tractions "
               f"frozen: {n_ok} collapsed, {pre} pre-empted by another bond.", ""]
-    if np.isfinite(res.slope):
-        lines += [f"**df ~ l^s with s = {res.slope:.2f} ± {res.slope_err:.2f}** (log-log least squares over the "
+    why = _slope_unmeasured(res)
+    if why is None:
+        lines += [f"**df ~ l^s with s = {round_to_error(res.slope, res.slope_err)}** (log-log least squares over the "
                   "collapsed bonds; error from resampling whole snapshots).", ""]
+    else:
+        lines += [f"The slope s of df ~ l^s is not measured: {why}.", ""]
     if res.skipped:
         lines += ["Snapshots left out: " + "; ".join(f"{r} #{i}: {why}" for r, i, why in res.skipped[:6]), ""]
     return lines
@@ -685,8 +704,15 @@ def _cost_words(c: dict) -> str:
     return ", ".join(parts)
 
 
+def _censored_in(rep, stopped: list[dict]) -> list[tuple[str, float]]:
+    """The torn runs of ``stopped`` that entered the analysis ``rep``, with the ``v t`` each
+    entered up to."""
+    names = set(rep.choices.get("steady_state", {}))
+    return [(r["name"], r["used_vt"]) for r in stopped if "used_vt" in r and r["name"] in names]
+
+
 def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
-    from .analysis.report import summary_markdown
+    from .analysis.report import choices_text, not_measured_text, summary_markdown
 
     stopped = meta.get("stopped", [])
     n_censored = sum("used_vt" in r for r in stopped)
@@ -717,8 +743,12 @@ def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], m
             continue
         rep = s["report"]
         lines += ["### Exponents", "", summary_markdown(rep), ""]
+        how = choices_text(rep, censored=_censored_in(rep, stopped))
+        if how:
+            lines += ["**How the numbers were chosen.** " + " ".join(how), ""]
         if rep.skipped:
-            lines += ["Not measured: " + "; ".join(f"{k}: {v}" for k, v in rep.skipped.items()), ""]
+            lines += ["**Not measured** (no row above; the would-be values, where there are any, only in the "
+                      "choices below):", "", *(f"* {t}" for t in not_measured_text(rep)), ""]
         if rep.relations_markdown:
             lines += ["### Scaling relations", "", rep.relations_markdown, ""]
         if s.get("stepping") is not None:
@@ -843,14 +873,35 @@ def _flow_points(out: Path, label: str):
     return pd.read_csv(path) if path.is_file() else None
 
 
+def _measured(x) -> tuple[float, float] | None:
+    """``(value, err)`` of a summary's exponent if it is a measurement
+    (``analysis._base.unmeasured_reason``), else None (a summary written before 0.13 may hold
+    a row whose error exceeds its value)."""
+    from .analysis._base import unmeasured_reason
+
+    if not x or x[0] is None or x[1] is None:
+        return None
+    return (float(x[0]), float(x[1])) if unmeasured_reason(float(x[0]), float(x[1])) is None else None
+
+
+def _cell(x) -> str:
+    from .analysis._base import round_to_error
+
+    return round_to_error(*x) if x else "not measured"
+
+
 def compare_studies(a: str | Path, b: str | Path) -> str:
     """Markdown that sets the reports of two studies side by side (say the same preset under
     the two conventions): every exponent of each with its error, the difference and how many
     combined standard errors it is, and the steady ``<F>`` at each (N, v) both studies have.
+    Every number is rounded to its error (a difference to the combined error); a quantity a
+    study does not measure says so.
 
     Reads each study's ``report/summary.json`` and flow points (``vertexflow report`` writes
     them). Raises ``SweepError`` if a study has no report.
     """
+    from .analysis._base import round_to_error, round_value
+
     sa, sb = _summary(a), _summary(b)
     lines = [f"# {Path(a).name} against {Path(b).name}", ""]
     for la, ga in sa["groups"].items():
@@ -863,15 +914,14 @@ def compare_studies(a: str | Path, b: str | Path) -> str:
                       f"| quantity | {ha} | {hb} | difference (second - first) | in combined errors |",
                       "| --- | ---: | ---: | ---: | ---: |"]
             for n in names:
-                va, vb = ea.get(n), eb.get(n)
-                cell = lambda x: f"{x[0]:.4g} ± {x[1]:.2g}" if x else "—"  # noqa: E731
-                if va and vb and np.isfinite(va[0]) and np.isfinite(vb[0]):
+                va, vb = _measured(ea.get(n)), _measured(eb.get(n))
+                if va and vb:
                     d = vb[0] - va[0]
                     e = float(np.hypot(va[1], vb[1]))
-                    sig = f"{abs(d) / e:.1f}" if e > 0 else "—"
-                    lines.append(f"| {n} | {cell(va)} | {cell(vb)} | {d:+.3g} | {sig} |")
+                    lines.append(f"| {n} | {_cell(va)} | {_cell(vb)} | {round_value(d, e, sign=True)} | "
+                                 f"{abs(d) / e:.1f} |")
                 else:
-                    lines.append(f"| {n} | {cell(va)} | {cell(vb)} | | |")
+                    lines.append(f"| {n} | {_cell(va)} | {_cell(vb)} | | |")
             fa, fb = _flow_points(a, la), _flow_points(b, lb)
             if fa is not None and fb is not None:
                 m = fa.merge(fb, on=["n_cells", "v"], suffixes=("_a", "_b"))
@@ -879,8 +929,10 @@ def compare_studies(a: str | Path, b: str | Path) -> str:
                     lines += ["", f"Steady `<F>` where both have runs ({ha} / {hb}):", "",
                               "| N | v | " + ha + " | " + hb + " | difference |", "| ---: | ---: | ---: | ---: | ---: |"]
                     for r in m.itertuples():
-                        lines.append(f"| {r.n_cells} | {r.v:g} | {r.F_mean_a:.4f} ± {r.F_err_a:.4f} | "
-                                     f"{r.F_mean_b:.4f} ± {r.F_err_b:.4f} | {r.F_mean_b - r.F_mean_a:+.4f} |")
+                        e = float(np.hypot(r.F_err_a, r.F_err_b))
+                        lines.append(f"| {r.n_cells} | {r.v:g} | {round_to_error(r.F_mean_a, r.F_err_a)} | "
+                                     f"{round_to_error(r.F_mean_b, r.F_err_b)} | "
+                                     f"{round_value(r.F_mean_b - r.F_mean_a, e, sign=True)} |")
             lines.append("")
     return "\n".join(lines)
 
@@ -889,6 +941,8 @@ def compare_studies(a: str | Path, b: str | Path) -> str:
 
 #: The quantities of a study's headline table, in this order (then F_c(N) and F_qs(N) by size).
 HEADLINE = ("tau", "z_over_df", "d_f", "d_f_collapse", "theta", "beta", "beta_qs", "nu", "F_c_inf")
+#: The headline rows shown even where no set of conventions measures them ("not measured").
+HEADLINE_ALWAYS = ("tau", "z_over_df", "d_f", "theta", "beta")
 #: A generated table in the docs: ``<!-- vertexflow-table: PATH -->`` ... ``<!-- /vertexflow-table -->``,
 #: PATH a study or digest directory relative to the repository.
 TABLE_OPEN, TABLE_CLOSE = "<!-- vertexflow-table: ", "<!-- /vertexflow-table -->"
@@ -896,20 +950,24 @@ TABLE_OPEN, TABLE_CLOSE = "<!-- vertexflow-table: ", "<!-- /vertexflow-table -->
 
 def headline_table(summary: dict) -> str:
     """The headline exponents of a report's ``summary`` as Markdown, values rounded to their
-    errors (``analysis._base.round_to_error``); one column per set of conventions."""
+    errors (``analysis._base.round_to_error``); one column per set of conventions. A quantity
+    that is not a measurement (absent, or an error that is not finite or exceeds the value)
+    reads "not measured"; the headline uses the MLE ``tau`` and the moment-ratio ``d_f``
+    (docs/analysis.md)."""
     from .analysis._base import round_to_error
 
     groups = summary["groups"]
+    measured = {g: {q: x for q, x in groups[g]["exponents"].items() if _measured(x)} for g in groups}
     labels = sorted(groups)
-    names = [q for q in HEADLINE if any(q in groups[g]["exponents"] for g in labels)]
-    extra = sorted({q for g in labels for q in groups[g]["exponents"] if q.startswith(("F_c(N=", "F_qs(N="))},
+    names = [q for q in HEADLINE if q in HEADLINE_ALWAYS or any(q in measured[g] for g in labels)]
+    extra = sorted({q for g in labels for q in measured[g] if q.startswith(("F_c(N=", "F_qs(N="))},
                    key=lambda q: (q.split("(")[0], int(q.split("=")[1].rstrip(")"))))
     lines = ["| quantity | " + " | ".join(f"{g} ({groups[g]['runs']} runs)" for g in labels) + " |",
              "| --- |" + " ---: |" * len(labels)]
     for q in names + extra:
         cells = []
         for g in labels:
-            x = groups[g]["exponents"].get(q)
+            x = measured[g].get(q)
             cells.append(round_to_error(x[0], x[1]) if x else "not measured")
         lines.append(f"| `{q}` | " + " | ".join(cells) + " |")
     return "\n".join(lines)
