@@ -273,6 +273,37 @@ def test_analyze_and_report_agree_with_a_torn_run(study, tmp_path):
     assert dirs[-1] not in again["choices"]["steady_state"]
 
 
+def _survey(n_snapshots: int, slope: float, slope_err: float):
+    from vertexflow.collapse import Survey
+
+    rows = [dict(bond=b, length=0.01 * (b + 1), df=0.02 * (b + 1), status="collapsed", run="N40-v0.02-seed1",
+                 snapshot=k, vt=1.0, F=0.02, settle_time=500.0, settle_t1=0) for k in range(n_snapshots) for b in range(6)]
+    return Survey(pd.DataFrame(rows), slope, slope_err)
+
+
+def test_the_collapse_tension_slope_from_one_snapshot_is_not_measured():
+    md = "\n".join(st._collapse_markdown(_survey(1, 1.02, 0.0)))
+    assert "The slope s of df ~ l^s is not measured: its error comes from resampling whole snapshots, and 1 " \
+           "snapshot gives none (it needs 2 or more)." in md
+    assert "1.02" not in md
+    md = "\n".join(st._collapse_markdown(_survey(3, 1.0234, float("nan"))))
+    assert "not measured: its error could not be estimated (error from resampling 3 snapshots)" in md
+    md = "\n".join(st._collapse_markdown(_survey(3, 1.0234, 0.0151)))
+    assert "**df ~ l^s with s = 1.023 ± 0.015**" in md and "not measured" not in md
+
+
+def test_the_headline_table_shows_what_is_not_measured():
+    summary = {"groups": {"model": {"runs": 24, "exponents": {"tau": [1.4367, 0.031], "d_f": [0.61, 0.93],
+                                                               "theta": [0.2627, 0.01822], "F_c(N=100)": [0.1408, 0.0043]}},
+                          "authors": {"runs": 24, "exponents": {"tau": [1.61, 0.05], "d_f": [1.2, float("nan")]}}}}
+    t = st.headline_table(summary)
+    assert "| `tau` | 1.61 ± 0.05 | 1.44 ± 0.03 |" in t  # columns in label order: authors, model
+    # a row of a summary written before 0.13 whose error exceeds its value is not a measurement
+    assert "| `d_f` | not measured | not measured |" in t
+    assert "| `theta` | not measured | 0.263 ± 0.018 |" in t and "| `z_over_df` | not measured | not measured |" in t
+    assert "| `F_c(N=100)` | not measured | 0.141 ± 0.004 |" in t
+
+
 def test_two_studies_side_by_side(study, tmp_path):
     s, out, summary = study
     res = CliRunner().invoke(app, ["compare", str(out), str(out), "--out", str(tmp_path / "c.md")])
@@ -303,6 +334,12 @@ def test_a_comparison_gives_each_difference_in_combined_errors(tmp_path):
     assert "| tau | 1.40 ± 0.03 | 1.44 ± 0.04 | +0.04 | 0.8 |" in md  # 0.04 / 0.05
     assert "| theta | 0.250 ± 0.020 | 0.310 ± 0.020 | +0.060 | 2.1 |" in md  # 0.06 / 0.0283
     assert "| 100 | 0.001 | 0.1500 ± 0.0020 | 0.1400 ± 0.0020 | -0.0100 |" in md
+    # a quantity one study does not measure (absent, or an error larger than its value) says so
+    summary = json.loads((b / st.REPORT_DIR / "summary.json").read_text())
+    summary["groups"]["authors"]["exponents"]["d_f"] = [2.107, 3.2]
+    (b / st.REPORT_DIR / "summary.json").write_text(json.dumps(summary))
+    md = st.compare_studies(a, b)
+    assert "| d_f | not measured | not measured | | |" in md and "2.107" not in md and "3.2" not in md
 
 
 #: A reduced quick preset, for CI's slow step: the authors' conventions (Lambda = 0.2 holds
