@@ -489,8 +489,12 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             groups.setdefault((s["run"].n_cells, s["run"].v), []).append(s)
     if not groups:
         raise ValueError("no run has a steady state to analyse")
-    v_min = min(v for _, v in groups)
-    N_ref = max(n for n, v in groups if v == v_min)
+    # The reference group: the slowest driven speed at its largest size. Quasistatic runs
+    # (v = 0) are the reference only of a study that has no driven run: they end the flow
+    # curve, but a study designs its statistics (seeds, sizes) at its slowest speed.
+    pool = [k for k in groups if k[1] > 0] or list(groups)
+    v_min = min(v for _, v in pool)
+    N_ref = max(n for n, v in pool if v == v_min)
     ref_key = (N_ref, v_min)
     ref = groups[ref_key]
     kappa = ref[0]["run"].kappa
@@ -865,7 +869,14 @@ def _pseudogap(rep: Report, ref: list, opt: AnalysisOptions) -> None:
         lmaxs = np.geomspace(2 * lmin, 100 * lmin, 7)
         win = PseudoGap.window_grid(L, lmins, lmaxs, n_boot=min(opt.n_boot, 50), seed=opt.seed)
         rep.tables["pseudogap_windows"] = win.table
-        ok = win.table[np.isfinite(win.table.theta)]
+        # The spread over the windows a careful choice could have made: inside [the chosen
+        # window's lower end, the median bond length], at least half a decade wide (the grid
+        # also reaches windows into the bulk, which measure something else).
+        below = np.flatnonzero(L.C() <= 0.5)
+        top = float(EDGES[below[-1]]) if len(below) else math.inf
+        t = win.table
+        admissible = (t.lmax <= top * (1 + 1e-9)) & (t.lmax / t.lmin >= 10 ** 0.5 * (1 - 1e-9))
+        ok = t[admissible & np.isfinite(t.theta)]
         spread = float(np.std(ok.theta)) if len(ok) > 1 else math.nan
         rep.choices["theta_window_spread"] = spread
         total = math.hypot(g.theta_err, spread)
