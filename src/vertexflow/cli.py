@@ -18,7 +18,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from .errors import ConfigError, VertexflowError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+# Help texts are plain text, not rich markup: a sweep file's [base] and [[runs]] and every
+# "[default: X]" stay as written, and flags show no type.
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Vertex-model simulations of epithelial tissues driven by random cell traction.")
 err_console = Console(stderr=True, soft_wrap=True)
 
@@ -138,8 +140,8 @@ def _resume(run_dir: Path, checkpoint_every: float, check_every: Optional[int], 
 
 
 CHECKPOINT_HELP = "Wall-clock seconds between checkpoints."
-THREADS_HELP = ("Threads for one tissue's step (tissues of 2000 cells or more; the same result bit for bit) [1].")
-CHECK_HELP = "Run the full mesh validator every K steps [off]."
+THREADS_HELP = ("Threads for one tissue's step (tissues of 2000 cells or more; the same result bit for bit).")
+CHECK_HELP = "Run the full mesh validator every K steps [default: off]."
 STOP_HELP = ("Checkpoint and stop when the run clock reaches T (negative: during the relaxation; "
              "quasistatic runs: when the anchor displacement D reaches T); resume later.")
 HOURS_HELP = ("Wall-clock budget in hours: at its end the running runs checkpoint and pause, the rest wait; "
@@ -150,46 +152,47 @@ HOURS_HELP = ("Wall-clock budget in hours: at its end the running runs checkpoin
 def run(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory to create."),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of parameters; flags override it."),
-    geometry: Optional[str] = typer.Option(None, "--geometry", help="'sphere' or 'periodic' (flat bi-periodic box) [sphere]."),
-    cells: Optional[int] = typer.Option(None, "--cells", help="Number of cells N [default 200]."),
-    lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [0.1]."),
-    kappa: Optional[float] = typer.Option(None, "--kappa", help="Traction spring stiffness kappa [0.01]."),
-    v: Optional[float] = typer.Option(None, "--v", help="Anchor speed v [1e-3]."),
-    dt: Optional[float] = typer.Option(None, "--dt", help="Time step [0.01]; with --dt-mode adaptive the smallest step."),
+    geometry: Optional[str] = typer.Option(None, "--geometry", help="'sphere' or 'periodic' (flat bi-periodic box) [default: sphere]."),
+    cells: Optional[int] = typer.Option(None, "--cells", help="Number of cells N (safe from 100; see docs/study.md) [default: 200]."),
+    lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [default: 0.1]."),
+    kappa: Optional[float] = typer.Option(None, "--kappa", help="Traction spring stiffness kappa [default: 0.01]."),
+    v: Optional[float] = typer.Option(None, "--v", help="Anchor speed v [default: 1e-3]."),
+    dt: Optional[float] = typer.Option(None, "--dt", help="Time step; with --dt-mode adaptive the smallest step [default: 0.01]."),
     dt_mode: Optional[str] = typer.Option(None, "--dt-mode", help="'fixed' (every step dt) or 'adaptive' (whole "
                                           "multiples of dt, as large as the vertex speeds and the shortest bond "
-                                          "allow, up to --dt-cap) [fixed]."),
-    dt_cap: Optional[float] = typer.Option(None, "--dt-cap", help="Largest adaptive step [0.1 / (1 + Lambda)]."),
-    l_t1: Optional[float] = typer.Option(None, "--l-t1", help="T1 threshold bond length l_T1 [0.002]."),
-    t1_ratio: Optional[float] = typer.Option(None, "--t1-ratio", help="New bond length after a T1 / l_T1 [1.25]."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of all random streams [0]."),
-    until: Optional[float] = typer.Option(None, "--until", help="End of driving, in units of v t [2]; with "
-                                          "--steady-window or --steady-avalanches, the most it is driven."),
+                                          "allow, up to --dt-cap) [default: fixed]."),
+    dt_cap: Optional[float] = typer.Option(None, "--dt-cap", help="Largest adaptive step [default: 0.1 / (1 + Lambda)]."),
+    l_t1: Optional[float] = typer.Option(None, "--l-t1", help="T1 threshold bond length l_T1 [default: 0.002]."),
+    t1_ratio: Optional[float] = typer.Option(None, "--t1-ratio", help="New bond length after a T1 / l_T1 [default: 1.25]."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of all random streams [default: 0]."),
+    until: Optional[float] = typer.Option(None, "--until", help="End of driving, in units of v t; with "
+                                          "--steady-window or --steady-avalanches, the most it is driven "
+                                          "[default: 2]."),
     steady_window: Optional[float] = typer.Option(None, "--steady-window", help="End the driving once the run has "
-                                                  "been in steady state this long (v t) [off]."),
+                                                  "been in steady state this long (v t) [default: off]."),
     steady_avalanches: Optional[int] = typer.Option(None, "--steady-avalanches", help="End the driving once the "
                                                     "steady part holds this many avalanches (with --steady-window: "
-                                                    "both) [off]."),
-    relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [100]."),
-    record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [min(1, run/1000)]."),
-    snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [start and end only]."),
+                                                    "both) [default: off]."),
+    relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [default: 100]."),
+    record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [default: min(1, run/1000)]."),
+    snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [default: start and end only]."),
     conventions: Optional[str] = typer.Option(None, "--conventions", help="'model' (MODEL.md) or 'authors' (Lambda 0.2, "
-                                              "project, l_T1 0.04, t1_ratio 1.25, relax 50); flags override [model]."),
+                                              "project, l_T1 0.04, t1_ratio 1.25, relax 50); flags override [default: model]."),
     polarity_transport: Optional[str] = typer.Option(None, "--polarity-transport",
-                                                     help="'corotate' (turn with the cell) or 'project' (re-project only) [corotate]."),
-    points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [lloyd]."),
-    lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [1 below 400 cells, 2 from 400]."),
+                                                     help="'corotate' (turn with the cell) or 'project' (re-project only) [default: corotate]."),
+    points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [default: lloyd]."),
+    lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [default: 1 below 400 cells, 2 from 400]."),
     initial: Optional[Path] = typer.Option(None, "--initial", help="Start from this tissue file (.txt: the authors' format, .vtu, .vtk)."),
-    initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [from the extension]."),
+    initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [default: from the extension]."),
     driver: Optional[str] = typer.Option(None, "--driver", help="'driven' (anchors at speed v) or 'quasistatic' "
                                          "(advance every anchor by --delta, relax to rest, repeat to D = --until) "
-                                         "[driven]."),
-    delta: Optional[float] = typer.Option(None, "--delta", help="Quasistatic anchor advance per load step [0.02]."),
+                                         "[default: driven]."),
+    delta: Optional[float] = typer.Option(None, "--delta", help="Quasistatic anchor advance per load step [default: 0.02]."),
     rest_tol: Optional[float] = typer.Option(None, "--rest-tol", help="Quasistatic rest: largest tangential vertex "
-                                             "force [kappa delta / 100]."),
+                                             "force [default: kappa delta / 100]."),
     rest_max_time: Optional[float] = typer.Option(None, "--rest-max-time", help="Quasistatic: longest stretch of a "
                                                   "relaxation without a new T1 before the load step is recorded as not at rest "
-                                                  "[5000]."),
+                                                  "[default: 5000]."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),
@@ -242,9 +245,9 @@ def resume_cmd(
 @app.command()
 def demo(
     out: Optional[Path] = typer.Option(None, "--out", "-o",
-                                       help="Run directory [demo-run, or demo-run-2, -3, ... if taken]."),
+                                       help="Run directory [default: demo-run, or demo-run-2, -3, ... if taken]."),
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """A small, quick run (N = 100, about a minute) and a PNG of F against v t."""
     from .config import make_config
@@ -319,9 +322,9 @@ def _cell_counts(option: str, text: str, least: int) -> list[int]:
 def bench(
     sizes: str = typer.Option("100,200,400,800,3200,12800,51200", "--sizes", help="Comma-separated numbers of cells "
                               "('' with --protocol: the protocol run only)."),
-    threads: str = typer.Option("", "--threads", help="Comma-separated thread counts to time [1 and all cores]."),
+    threads: str = typer.Option("", "--threads", help="Comma-separated thread counts to time [default: 1 and all cores]."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Steps per timed repeat, the same for every size "
-                                        "[about 4e6 / N of the largest N, 50 to 20000]."),
+                                        "[default: about 4e6 / N of the largest N, 50 to 20000]."),
     repeats: int = typer.Option(3, "--repeats", help="Timed rounds over all cases; each case's fastest is kept."),
     protocol: bool = typer.Option(False, "--protocol", help="Also time one short slow-driving run (N = 200, "
                                   "v = 2e-4 to v t = 2) at fixed and at adaptive steps, side by side."),
@@ -395,7 +398,7 @@ def bench(
 def sweep(
     sweep_file: Path = typer.Argument(..., help="Sweep file (TOML): [base], [product], [zip], [[runs]]."),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory (study.toml and runs/)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes, one thread each [one per core]."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes, one thread each [default: one per core]."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster)."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="Batch system to start workers on: slurm, pbs, sge, lsf (dask-jobqueue)."),
     jobs: int = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs."),
@@ -531,7 +534,7 @@ def reproduce(
     preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
     conventions: str = typer.Option("model", "--conventions", help="model (MODEL.md) or authors (their code)."),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes [one per core]."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes [default: one per core]."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP),
     jobs: int = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs."),
@@ -645,7 +648,7 @@ def _report(out: Path, quiet: bool, to: Optional[Path] = None) -> None:
 def compare_cmd(
     study_a: Path = typer.Argument(..., help="A study directory with a report."),
     study_b: Path = typer.Argument(..., help="Another one (say the same preset under the other conventions)."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the comparison (Markdown) here [print it]."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the comparison (Markdown) here [default: print it]."),
 ):
     """Set the reports of two studies side by side: every exponent, the difference in errors, and <F>."""
     from . import study as st
@@ -668,8 +671,8 @@ def compare_cmd(
 def report_cmd(
     study_dir: Path = typer.Argument(..., help="Study directory written by 'vertexflow sweep' or 'reproduce', or a "
                                                "directory of its digests (such as studies/paper-authors)."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the report here [into the study directory]."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the report here [default: into the study directory]."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only where the report is written."),
 ):
     """Write a study's report (report.md, report.html, figures, exponents) from its runs' digests, without simulating."""
     if not study_dir.is_dir():

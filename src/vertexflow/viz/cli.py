@@ -38,12 +38,12 @@ def _use_agg() -> None:
 
 def show(
     run_dir: Path = typer.Argument(..., help="Run directory."),
-    at: Optional[float] = typer.Option(None, "--at", help="Time of the snapshot to show (nearest one); default: the last."),
+    at: Optional[float] = typer.Option(None, "--at", help="Time of the snapshot to show (nearest one) [default: the last]."),
     out: Path = typer.Option(Path("tissue.png"), "--out", "-o", help="Image to write (.png, .pdf, .svg)."),
     color_by: str = typer.Option("sides", "--color-by", "-c", help=_COLOR_HELP),
     elev: float = typer.Option(DEFAULT_VIEW[0], "--elev", help="Elevation of the view direction, degrees."),
     azim: float = typer.Option(DEFAULT_VIEW[1], "--azim", help="Azimuth of the view direction, degrees."),
-    cmap: Optional[str] = typer.Option(None, "--cmap", help="Matplotlib colour map; default: one per quantity."),
+    cmap: Optional[str] = typer.Option(None, "--cmap", help="Matplotlib colour map [default: one per quantity]."),
     arrows: bool = typer.Option(True, "--arrows/--no-arrows", help="Draw traction arrows f_alpha p_alpha."),
     loading: bool = typer.Option(False, "--loading/--no-loading", help="Add the loading curve beside the tissue."),
     dpi: int = typer.Option(300, "--dpi", help="Resolution of raster output."),
@@ -66,7 +66,7 @@ def movie(
     color_by: str = typer.Option("sides", "--color-by", "-c", help=_COLOR_HELP),
     elev: float = typer.Option(DEFAULT_VIEW[0], "--elev", help="Elevation of the view direction, degrees."),
     azim: float = typer.Option(DEFAULT_VIEW[1], "--azim", help="Azimuth of the view direction, degrees."),
-    cmap: Optional[str] = typer.Option(None, "--cmap", help="Matplotlib colour map; default: one per quantity."),
+    cmap: Optional[str] = typer.Option(None, "--cmap", help="Matplotlib colour map [default: one per quantity]."),
     arrows: bool = typer.Option(True, "--arrows/--no-arrows", help="Draw traction arrows."),
     t1_persist: int = typer.Option(1, "--t1-persist", help="Frames a T1's cells stay outlined."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
@@ -83,8 +83,8 @@ def movie(
 
 def export(
     run_dir: Path = typer.Argument(..., help="Run directory."),
-    format: str = typer.Option("vtk", "--format", "-f", help="vtk (XML .vtu + .pvd, default) or vtk-legacy."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output directory; default: RUN_DIR/vtk."),
+    format: str = typer.Option("vtk", "--format", "-f", help="vtk (XML .vtu + .pvd) or vtk-legacy."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output directory [default: RUN_DIR/vtk]."),
     every: int = typer.Option(1, "--every", help="Export every n-th snapshot."),
 ):
     """Snapshots for ParaView: one polygon mesh per snapshot and a .pvd time collection."""
