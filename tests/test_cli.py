@@ -138,3 +138,33 @@ def test_study_commands_answer_bad_input_in_one_line(tmp_path, monkeypatch, args
     assert res.exit_code == code, res.output
     assert words in res.output and "Traceback" not in res.output
     assert len(res.output.strip().splitlines()) <= 3
+
+
+@pytest.fixture
+def calibrated(monkeypatch):
+    """The cost estimate without timing a run: 100 ns per cell and step."""
+    from vertexflow import sweep
+
+    monkeypatch.setitem(sweep._CALIBRATION, "s_per_cell_step", 1e-7)
+
+
+def test_reproduce_dry_run_prints_the_plan_and_writes_nothing(tmp_path, calibrated):
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["reproduce", "--preset", "quick", "--out", str(out), "--dry-run"])
+    assert res.exit_code == 0, res.output
+    assert "runs to do" in res.output and "core-hours" in res.output
+    from vertexflow.study import preset_sweep
+
+    spec = preset_sweep("quick", "model")
+    assert all(r.name in res.output for r in spec.runs)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("answer", ["n\n", "\n"])
+def test_reproduce_answered_no_starts_nothing(tmp_path, calibrated, answer):
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["reproduce", "--preset", "quick", "--out", str(out)], input=answer)
+    assert res.exit_code == 0, res.output
+    assert "[y/N]" in res.output  # no is the default
+    assert res.output.strip().splitlines()[-1].endswith("nothing started")
+    assert not out.exists()

@@ -542,10 +542,14 @@ def reproduce(
     walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
     queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the preset's runs and their estimated cost; run "
+                                 "nothing and write nothing."),
     hours: Optional[float] = typer.Option(None, "--hours", help=HOURS_HELP),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
-    """Run a preset of the study (a sweep) and write its report: figures and the table of exponents."""
+    """Run a preset of the study (a sweep) and write its report: figures and the table of exponents.
+
+    It asks before it starts (the answer defaults to no); --yes starts without asking."""
     import os
 
     from . import study as st
@@ -554,10 +558,15 @@ def reproduce(
     _check_hours(hours)
     try:
         spec = st.preset_sweep(preset, conventions)
+        if dry_run:
+            rows = sw.plan(spec, out)
         n = jobs * cores_per_job if cluster else workers or (1 if scheduler else os.cpu_count() or 1)
         est = st.cost(spec, out, n)
     except ConfigError as e:
         _fail(str(e))
+    if dry_run:
+        _print_plan(rows, out, workers if not cluster else jobs * cores_per_job, scheduler)
+        return
     err_console.print(f"preset {preset} under the {conventions} conventions: {len(spec.runs)} runs, {est['runs']} "
                       f"to do; about {est['core_hours']:.3g} core-hours, {sw.format_duration(est['wall_hours'] * 3600)} "
                       f"of wall time on {n} worker{'s' if n > 1 else ''}"
@@ -565,8 +574,9 @@ def reproduce(
                           r.config.steady_window or r.config.steady_avalanches for r in spec.runs) else "")
                       + " (calibrated here: "
                       f"{est['s_per_cell_step'] * 1e9:.0f} ns per cell and step)", highlight=False)
-    if est["runs"] and not yes and not typer.confirm("start?", default=True, err=True):
-        raise typer.Exit(1)
+    if est["runs"] and not yes and not typer.confirm("start?", default=False, err=True):
+        err_console.print("nothing started", highlight=False)
+        raise typer.Exit(0)
     if cluster and scheduler:
         _fail("give --cluster or --scheduler, not both")
     if est["runs"]:
@@ -689,8 +699,11 @@ def _print_plan(rows, out: Path, workers, scheduler) -> None:
 
     table = Table(title=f"sweep into {out}")
     # A quasistatic run has a load step delta in place of v, and reaches a displacement D.
+    # The run names whole (the other columns give way), so that each can be found again.
+    widest = max((len(r["name"]) for r in rows), default=3)
     for col in ("run", "state", "N", "v (delta)", "dt", "v t (D)", "est. core-min"):
-        table.add_column(col, justify="left" if col in ("run", "state") else "right")
+        table.add_column(col, justify="left" if col in ("run", "state") else "right",
+                         min_width=widest if col == "run" else None, no_wrap=col == "run")
     s = sw.calibrate()
     for r in rows:
         c = r.get("config")
