@@ -168,3 +168,37 @@ def test_reproduce_answered_no_starts_nothing(tmp_path, calibrated, answer):
     assert "[y/N]" in res.output  # no is the default
     assert res.output.strip().splitlines()[-1].endswith("nothing started")
     assert not out.exists()
+
+
+def test_a_run_below_the_safe_size_is_warned_about_in_one_line_and_runs(tmp_path):
+    out = tmp_path / "small"
+    res = runner.invoke(app, ["run", "--out", str(out), *SMALL])  # 40 cells
+    assert res.exit_code == 0, res.output
+    warning = [line for line in res.output.splitlines() if line.startswith("warning:")]
+    assert len(warning) == 1 and "--cells 40" in warning[0] and "100 to 1000000" in warning[0]
+    assert vf.open_run(out).status["status"]["finished"] is True
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("n_cells = 30\n")
+    res = runner.invoke(app, ["run", "--out", str(tmp_path / "c"), "--config", str(cfg), *SMALL[2:]])
+    assert res.exit_code == 0 and "warning: n_cells 30 is below" in res.output
+
+
+def test_a_run_of_the_safe_size_is_not_warned_about(tmp_path, monkeypatch):
+    monkeypatch.setattr("vertexflow.runner.run_simulation", lambda cfg, out, **kw: out.mkdir())
+    monkeypatch.setattr("vertexflow.cli._report_stop", lambda out: None)
+    res = runner.invoke(app, ["run", "--out", str(tmp_path / "x"), "--cells", "100", "-q"])
+    assert res.exit_code == 0, res.output
+    assert "warning" not in res.output
+
+
+@pytest.mark.parametrize("content", ["", "<VTKFile>", "garbage"])
+def test_an_unreadable_initial_file_is_refused_with_a_reason(tmp_path, content):
+    bad = tmp_path / "bad.vtu"
+    bad.write_text(content)
+    out = tmp_path / "r"
+    res = runner.invoke(app, ["run", "--out", str(out), "--initial", str(bad), "-q"])
+    assert res.exit_code == 2, res.output
+    line = " ".join(res.output.split())
+    assert "not a readable vtu file: " in line and not line.rstrip().endswith(":")
+    assert "Error" in line.split("not a readable vtu file: ")[1]  # at least the kind of failure
+    assert not out.exists()

@@ -125,6 +125,23 @@ def _execute(start, out: Path, quiet: bool) -> None:
     _report_stop(out)
 
 
+#: Below this many cells a run is for tests only: at N = 30 and 40, 9 of 12 driven runs crushed a
+#: cell within a few thousand time units (docs/study.md, "Sizes start at 100").
+SAFE_CELLS = 100
+
+
+def _warn_small(cfg, name: str) -> None:
+    """One line on stderr when the tissue is smaller than a run can be trusted at; not a refusal."""
+    from .config import RunConfig
+
+    n = getattr(cfg, "n_cells", None)
+    if isinstance(n, int) and n < SAFE_CELLS:
+        top = next((m.le for m in RunConfig.model_fields["n_cells"].metadata if hasattr(m, "le")), None)
+        err_console.print(f"warning: {name} {n} is below the safe range of {SAFE_CELLS}"
+                          + (f" to {top}" if top else "") + " cells (smaller tissues crush cells within a few "
+                          "thousand time units; docs/study.md); fine for a test", highlight=False)
+
+
 def _resume(run_dir: Path, checkpoint_every: float, check_every: Optional[int], stop_at: Optional[float],
             quiet: bool, threads: int = 1) -> None:
     from .runner import describe_run_dir, is_finished, resume_run
@@ -224,6 +241,7 @@ def run(
     except ConfigError as e:
         _fail(str(e))
     _run_options(checkpoint_every, check_every, threads)
+    _warn_small(cfg, "--cells" if cells is not None else "n_cells")
     _execute(lambda update: run_simulation(cfg, out, force=force, progress=update,
                                            checkpoint_every=checkpoint_every, check_every=check_every,
                                            stop_at=stop_at, threads=threads), out, quiet)

@@ -56,6 +56,13 @@ class TissueFileError(VertexflowError, ValueError):
     """A tissue file is malformed: a wrong count, a non-number, a truncated file, missing data."""
 
 
+def _why(e: BaseException) -> str:
+    """The reason of ``e`` for a one-line message: its text, or its kind where it has none
+    (meshio raises a bare ``ParseError()`` on an empty or garbled file)."""
+    text = str(e).strip()
+    return text if text else f"{type(e).__name__} (no detail given)"
+
+
 def file_sha256(path) -> str:
     """Hex SHA-256 digest of the bytes of the file ``path``."""
     h = hashlib.sha256()
@@ -146,7 +153,7 @@ def _float_array(value, name: str, shape: tuple) -> np.ndarray:
     try:
         a = np.array(value, dtype=float)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{name} must be an array of numbers: {e}") from None
+        raise ValueError(f"{name} must be an array of numbers: {_why(e)}") from None
     want = "(" + ", ".join(map(str, shape)) + ("," if len(shape) == 1 else "") + ")"
     if a.ndim != len(shape) or any(isinstance(s, int) and s != k for s, k in zip(shape, a.shape)):
         raise ValueError(f"{name} must have shape {want}, got {a.shape}")
@@ -319,7 +326,7 @@ def read_tissue(path, format: str | None = None, *, merge_tol: float = 1e-10,
         else:
             tissue = _read_vtk(path, fmt, merge_tol, energy)
     except TopologyError as e:
-        raise TopologyError(f"{path}: {e}") from e
+        raise TopologyError(f"{path}: {_why(e)}") from e
     tissue.meta = {"source": str(path), "format": fmt, "sha256": file_sha256(path)}
     return tissue
 
@@ -514,7 +521,7 @@ def _read_vtk(path: Path, fmt: str, merge_tol: float, energy: dict) -> Tissue:
     except OSError:
         raise
     except Exception as e:  # meshio raises many kinds on a malformed file
-        raise TissueFileError(f"{path}: not a readable {fmt} file: {e}") from None
+        raise TissueFileError(f"{path}: not a readable {fmt} file: {_why(e)}") from None
     polygon_types = ("triangle", "quad", "polygon")
     conn = []
     for block in mesh.cells:
@@ -590,7 +597,7 @@ def _read_vtk(path: Path, fmt: str, merge_tol: float, energy: dict) -> Tissue:
     try:
         tissue = tissue_from_arrays(X, cells, geometry=geometry, traction=traction, **params)
     except ValueError as e:
-        raise TissueFileError(f"{path}: {e}") from None
+        raise TissueFileError(f"{path}: {_why(e)}") from None
     if polarity is not None:
         tissue.polarity = polarity  # verbatim: the file's state (zeros if never drawn)
     return tissue
