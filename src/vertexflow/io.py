@@ -383,6 +383,20 @@ class Run:
     _snapshots: xr.Dataset | None = field(repr=False, default=None)
     load_steps: xr.Dataset | None = None
 
+    def __repr__(self) -> str:
+        """One line: where the run is, what it is and how far it got, never its data."""
+        c = self.config
+        drive = (f"delta={c.get('delta', '?'):g}" if self.quasistatic and isinstance(c.get("delta"), (int, float))
+                 else f"v={c['v']:g}" if isinstance(c.get("v"), (int, float)) else "v=?")
+        st = (self.status or {}).get("status", {})
+        state = "finished" if st.get("finished") else str(st.get("state") or "state unknown")
+        samples = int(self.series.sizes.get("time", 0)) if self.series is not None else 0
+        parts = [f"N={c.get('n_cells', '?')} {c.get('geometry', 'sphere')} {drive}", state,
+                 f"{samples} samples", f"{0 if self.events is None else len(self.events)} T1s"]
+        if self.load_steps is not None:
+            parts.append(f"{int(self.load_steps.sizes.get('load_step', 0))} load steps")
+        return f"<Run {self.path}: " + ", ".join(parts) + ">"
+
     @property
     def quasistatic(self) -> bool:
         """Whether the run was driven quasistatically (``driver = "quasistatic"``)."""

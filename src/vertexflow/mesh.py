@@ -69,6 +69,13 @@ class Tissue:
     Lambda: float = 0.1
     meta: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        """One line: sizes, geometry and tension (and the snapshot time when known), never arrays."""
+        geometry = getattr(self.geometry, "name", type(self.geometry).__name__)
+        time = self.meta.get("time") if isinstance(self.meta, dict) else None
+        return (f"<Tissue N={self.n_cells} cells, {self.n_vertices} vertices, {self.n_bonds} bonds, {geometry}, "
+                f"Lambda={self.Lambda:g}" + (f", t={time:g}" if isinstance(time, (int, float)) else "") + ">")
+
     @property
     def n_cells(self) -> int:
         return int(self.cell_sides.shape[0])

@@ -40,16 +40,45 @@ class Results(SimpleNamespace):
     def to_dict(self) -> dict[str, Any]:
         return {k: jsonable(v) for k, v in vars(self).items()}
 
-    def __repr__(self) -> str:  # compact: arrays by shape only
+    #: Longest ``repr``; the remaining fields are counted, not shown.
+    REPR_WIDTH = 200
+
+    def __repr__(self) -> str:
+        """One short line: scalars (with their errors as ``x=1.27±0.03``), other fields by size."""
+        d = vars(self)
         parts = []
-        for k, v in vars(self).items():
-            if isinstance(v, np.ndarray) and v.size > 6:
-                parts.append(f"{k}=<array {v.shape} {v.dtype}>")
+        for k, v in d.items():
+            if k.endswith("_err") and k[:-4] in d:
+                continue
+            if isinstance(v, (bool, np.bool_)) or v is None:
+                parts.append(f"{k}={v}")
+            elif isinstance(v, (int, np.integer)):
+                parts.append(f"{k}={int(v)}")
+            elif isinstance(v, (float, np.floating)):
+                err = d.get(k + "_err")
+                text = f"{k}={float(v):.4g}"
+                if isinstance(err, (int, float, np.integer, np.floating)):
+                    text += f"±{float(err):.2g}"
+                parts.append(text)
+            elif isinstance(v, str):
+                parts.append(f"{k}={v!r}" if len(v) <= 24 else f"{k}=<str {len(v)}>")
             elif hasattr(v, "shape") and hasattr(v, "columns"):
-                parts.append(f"{k}=<DataFrame {v.shape}>")
+                parts.append(f"{k}=<table {v.shape[0]} rows>")
+            elif isinstance(v, np.ndarray):
+                parts.append(f"{k}=<array {'x'.join(map(str, v.shape))}>")
+            elif isinstance(v, (dict, list, tuple)):
+                parts.append(f"{k}=<{type(v).__name__} of {len(v)}>")
             else:
-                parts.append(f"{k}={v!r}")
-        return "Results(" + ", ".join(parts) + ")"
+                parts.append(f"{k}=<{type(v).__name__}>")
+        head = f"<{type(self).__name__}"
+        shown = []
+        for i, part in enumerate(parts):
+            rest = len(parts) - i - 1
+            tail = f", ... {rest} more>" if rest else ">"
+            if len(head) + sum(len(p) + 2 for p in shown) + len(part) + 2 + len(tail) > self.REPR_WIDTH:
+                return head + " " + ", ".join(shown + [f"... {len(parts) - len(shown)} more"]) + ">"
+            shown.append(part)
+        return head + (" " + ", ".join(shown) if shown else "") + ">"
 
 
 def jsonable(v: Any) -> Any:
