@@ -336,7 +336,8 @@ def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_
     driven = [RunData(**{k: d[k] for k in keys}) for d in (make_fake_run(30, v, seed=3) for v in (0.004, 0.016))]
     rep = analyze_runs([run_data_from_run(qs_run), *driven],
                        AnalysisOptions(n_boot=20, steady_from=0.5, dt_values=[0.5, 1.0, 2.0]))
-    assert rep.choices["avalanche_rule"].startswith("quasistatic")
+    # The reference group is the slowest driven one (the quasistatic runs end the flow curve).
+    assert (rep.choices["reference_group"]["n_cells"], rep.choices["reference_group"]["v"]) == (30, 0.004)
     assert "avalanche_scan" in rep.tables  # on the slowest driven group
     av = rep.objects["avalanches"]
     assert isinstance(av[(30, 0.0)], QuasistaticAvalanches)
