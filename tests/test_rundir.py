@@ -205,3 +205,11 @@ def test_a_snapshot_append_cut_by_a_kill_is_dropped_on_reading(tmp_path, complet
         np.testing.assert_array_equal(run.state(0).cell_sides, first.cell_sides)
         np.testing.assert_array_equal(run.state(0).vertices, first.vertices)
         vf.validate(run.state(0))
+
+
+def test_the_last_good_checkpoint_is_said_in_words():
+    from vertexflow.runner import _checkpoint_words
+
+    assert _checkpoint_words(-50.0, 50.0) == "last good checkpoint: the start of the passive relaxation"
+    assert "in the passive relaxation (20 time units before the driving)" in _checkpoint_words(-20.0, 50.0)
+    assert _checkpoint_words(120.0, 50.0) == "last good checkpoint at t = 120 into the driving"

@@ -475,7 +475,7 @@ class _Protocol:
         try:
             self.rec.flush(force=True)
         finally:
-            when = f" (last good checkpoint at t = {self.checkpoint_time:.6g})" if self.checkpoint_time is not None else ""
+            when = f" ({_checkpoint_words(self.checkpoint_time, self.cfg.relax)})" if self.checkpoint_time is not None else ""
             self.write_status(state, f"{type(err).__name__}: {err}{when}", getattr(err, "cause", None))
 
     def _loop(self) -> None:
@@ -599,6 +599,16 @@ class _Protocol:
                f"{self.out / ckpt_mod.CHECKPOINT_FILE}. Resume with: {resume_command(self.out)}")
         self.checkpoint("interrupted", msg)
         raise RunInterrupted(msg, self._signal)
+
+
+def _checkpoint_words(t: float, relax: float) -> str:
+    """Where the last good checkpoint is, in words: the run clock is negative in the passive
+    relaxation (it counts up to 0, where the driving starts)."""
+    if t >= 0:
+        return f"last good checkpoint at t = {t:.6g} into the driving"
+    if t <= -relax + 1e-9:
+        return "last good checkpoint: the start of the passive relaxation"
+    return f"last good checkpoint at t = {t:.6g}, in the passive relaxation ({-t:.6g} time units before the driving)"
 
 
 def run_simulation(config: RunConfig, out: str | Path, *, force: bool = False,
