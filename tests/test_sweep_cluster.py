@@ -124,12 +124,19 @@ def test_the_pause_file_pauses_a_run_between_calls_and_it_resumes_bit_for_bit(tm
     assert_same_run(vf.open_run(ref), vf.open_run(out))
 
 
+@pytest.fixture(scope="module")
+def local_reference(tmp_path_factory, client):
+    s = sw.Sweep.from_dict(__import__("tomllib").loads(BUDGET), source="test")
+    ref = tmp_path_factory.mktemp("interrupt-ref") / "ref"
+    assert sw.run_sweep(s, ref, client=client).ok
+    return s, ref
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_an_interrupted_local_sweep_checkpoints_says_how_to_continue_and_continues(tmp_path, sig, code):
-    s = sw.Sweep.from_dict(__import__("tomllib").loads(BUDGET), source="test")
-    ref = tmp_path / "ref"
-    assert sw.run_sweep(s, ref, workers=2).ok
+def test_an_interrupted_local_sweep_checkpoints_says_how_to_continue_and_continues(tmp_path, local_reference, sig,
+                                                                                   code):
+    s, ref = local_reference
     p = tmp_path / "s.toml"
     p.write_text(BUDGET)
     out = tmp_path / "study"

@@ -843,6 +843,23 @@ def _html(markdown: str, out: Path) -> str:
             f"<style>{style}</style></head><body>" + "\n".join(body) + "</body></html>\n")
 
 
+def fixed_step_estimate(preset: str, conventions: str) -> dict:
+    """What ``preset`` would cost at fixed steps (every driven run at ``dt_mode = fixed``, its
+    own ``dt``), costing each run at its cap, by the calibration on this machine: the yardstick
+    the measured cost of an adaptive study is set against (benchmarks/README.md)."""
+    from .sweep import RUN_OVERHEAD_S, calibrate, cell_steps
+
+    sp = preset_sweep(preset, conventions)
+    s = calibrate()
+    total = 0.0
+    for r in sp.runs:
+        cfg = r.config
+        if cfg.dt_mode == "adaptive":
+            cfg = cfg.model_copy(update={"dt_mode": "fixed", "dt_cap": None})
+        total += cell_steps(cfg) * s + RUN_OVERHEAD_S
+    return {"core_hours": total / 3600.0, "s_per_cell_step": s, "runs": len(sp.runs)}
+
+
 def cost(sweep: Sweep, out: Path, workers: int) -> dict:
     """Estimated core-hours and wall hours of what is left of ``sweep`` in ``out``."""
     from .sweep import calibrate, estimate, plan
