@@ -23,10 +23,8 @@ import os
 import platform
 import shutil
 import signal
-import threading
 import time as _time
 from collections.abc import Callable
-from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -35,6 +33,7 @@ import numpy as np
 from . import __version__
 from . import checkpoint as ckpt_mod
 from .checkpoint import Checkpoint
+from ._interrupts import on_interrupt
 from .config import FORMAT_VERSION, RunConfig, default_lloyd_steps, read_run_config
 from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
                      VertexflowError)
@@ -575,23 +574,8 @@ class _Protocol:
         self.rec.add_load_step(step, row)
 
     # -- signals ---------------------------------------------------------------------------------
-    @contextmanager
     def _signals(self):
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
-        def handler(signum, frame):
-            if self._signal is not None:  # a second signal: stop now, the last checkpoint stays
-                raise KeyboardInterrupt
-            self._signal = signum
-
-        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
+        return on_interrupt(lambda signum: setattr(self, "_signal", signum))
 
     def _interrupt(self) -> None:
         name = signal.Signals(self._signal).name

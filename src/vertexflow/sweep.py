@@ -54,11 +54,9 @@ import json
 import math
 import os
 import signal
-import threading
 import time
 import tomllib
 import uuid
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from datetime import datetime, timezone
@@ -540,25 +538,15 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
     return res
 
 
-@contextmanager
 def _sweep_signals(stop: dict, pause: Path):
     """SIGINT and SIGTERM pause the sweep's runs (the first) or stop at once (a second)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    from ._interrupts import on_interrupt
 
-    def handler(signum, frame):
-        if stop["signum"] is not None:
-            raise KeyboardInterrupt
+    def first(signum):
         stop["signum"] = signum
         pause.touch()
 
-    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+    return on_interrupt(first)
 
 
 class JobWatch:
