@@ -79,3 +79,23 @@ def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     # A second process of that installation loads what the first one filled.
     assert _run(cache, PYTHONPATH=str(copy)) == reference
     assert sum(p.name.startswith(".entries-") for p in cache.iterdir()) == 1
+
+
+def test_the_first_compile_says_what_it_does(tmp_path, monkeypatch, capsys):
+    """A new machine's first command compiles the kernels for about two minutes: it says so at
+    once, and how long it took, instead of sitting silent."""
+    import pickle
+    import subprocess
+
+    from vertexflow import _jit
+
+    def fake_fill(cmd, env=None, **kw):  # the filling process, without its two minutes
+        Path(cmd[-1]).write_bytes(pickle.dumps([("vertexflow.kernels", "step_batches", ())]))
+        return subprocess.CompletedProcess(cmd, 0, "", "")
+
+    monkeypatch.setattr(subprocess, "run", fake_fill)
+    assert _jit._fill(tmp_path) == [("vertexflow.kernels", "step_batches", ())]
+    err = capsys.readouterr().err
+    assert "compiling the kernels for this CPU, once" in err and "kernels compiled in" in err
+    # the next command finds them: not a word
+    assert _jit._fill(tmp_path) and capsys.readouterr().err == ""

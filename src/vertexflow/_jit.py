@@ -209,12 +209,25 @@ def _fill(cache: Path) -> list | None:
 
         cache.mkdir(parents=True, exist_ok=True)
         with open(cache / ".warmup.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits for the first to fill it
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                # Said, so that a first command does not sit silent while another fills the cache.
+                print("vertexflow: waiting for another process to compile the kernels ...", file=sys.stderr,
+                      flush=True)
+                fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits for the first to fill it
             if (entries := _read_entries(mark)) is not None:
                 return entries
+            import time
+
+            print("vertexflow: compiling the kernels for this CPU, once (about two minutes on two cores; every "
+                  "later run loads them in under a second) ...", file=sys.stderr, flush=True)
+            t0 = time.perf_counter()
             env = {**os.environ, WARMING_ENV: "1", "NUMBA_CACHE_DIR": str(cache)}
             r = subprocess.run([sys.executable, "-m", "vertexflow._warmup", str(mark)], env=env,
                                capture_output=True, text=True, timeout=3600)
+            if r.returncode == 0:
+                print(f"vertexflow: kernels compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
             if r.returncode != 0 or (entries := _read_entries(mark)) is None:
                 warnings.warn("vertexflow could not fill its kernel cache in a separate process, so the kernels "
                               "are compiled here; results may differ in the last bits from runs whose kernels "
