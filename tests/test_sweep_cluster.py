@@ -195,3 +195,19 @@ def test_a_batch_system_scheduler_refuses_a_client_without_the_sweeps_certificat
         assert "--tls-key" in cluster.job_script() or "tls" in cluster.job_script()
     finally:
         cluster.close()
+
+
+@pytest.mark.parametrize("tls, words", [("a.pem,b.pem", "--tls must be three PEM files"),
+                                        ("ca.pem,cert.pem,key.pem", "--tls: no such file")])
+def test_own_certificates_are_checked_before_anything(tmp_path, tls, words):
+    from typer.testing import CliRunner
+
+    from vertexflow.cli import app
+
+    p = tmp_path / "s.toml"
+    p.write_text(BUDGET)
+    res = CliRunner().invoke(app, ["sweep", str(p), "--out", str(tmp_path / "study"), "--cluster", "slurm",
+                                   "--tls", tls])
+    assert res.exit_code == 2 and words in res.output
+    assert len([ln for ln in res.output.strip().splitlines() if ln.strip()]) == 1
+    assert not (tmp_path / "study").exists()

@@ -412,6 +412,10 @@ def bench(
         Console().print(t)
 
 
+TLS_HELP = ("With --cluster: your own certificates for the scheduler's TLS, as CA,CERT,KEY (three PEM files) "
+            "[default: a temporary certificate made for this sweep].")
+
+
 @app.command()
 def sweep(
     sweep_file: Path = typer.Argument(..., help="Sweep file (TOML): [base], [product], [zip], [[runs]]."),
@@ -423,6 +427,7 @@ def sweep(
     cores_per_job: int = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job."),
     walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
     queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
+    tls: Optional[str] = typer.Option(None, "--tls", help=TLS_HELP),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs and their estimated cost; run nothing."),
     checkpoint_every: float = typer.Option(120.0, "--checkpoint-every", help=CHECKPOINT_HELP),
     hours: Optional[float] = typer.Option(None, "--hours", help=HOURS_HELP),
@@ -460,7 +465,8 @@ def sweep(
             bar.update(bar.tasks[0].id, completed=info["done"] + info["failed"] + info["stopped"], total=info["total"],
                        info=text)
     kw = dict(workers=workers, scheduler=scheduler, cluster=cluster, jobs=jobs, cores_per_job=cores_per_job,
-              walltime=walltime, queue=queue, checkpoint_every=checkpoint_every, hours=hours, progress=progress)
+              walltime=walltime, queue=queue, tls=tls, checkpoint_every=checkpoint_every, hours=hours,
+              progress=progress)
     if bar is not None:
         with bar:
             res = _run_sweep(spec, out, **kw)
@@ -500,8 +506,25 @@ def _print_budget(res, n_runs: int, hours: float, out: Path, report: bool = Fals
     err_console.print(line, highlight=False)
 
 
+def _security(tls: Optional[str]):
+    """``distributed.Security`` of ``--tls CA,CERT,KEY``, or None (a temporary one)."""
+    if tls is None:
+        return None
+    parts = [Path(p).expanduser() for p in tls.split(",")]
+    if len(parts) != 3:
+        _fail(f"--tls must be three PEM files, CA,CERT,KEY (got {tls!r})")
+    missing = [str(p) for p in parts if not p.is_file()]
+    if missing:
+        _fail(f"--tls: no such file: {', '.join(missing)}")
+    from distributed import Security
+
+    ca, cert, key = (str(p) for p in parts)
+    return Security(tls_ca_file=ca, tls_client_cert=cert, tls_client_key=key, tls_scheduler_cert=cert,
+                    tls_scheduler_key=key, tls_worker_cert=cert, tls_worker_key=key, require_encryption=True)
+
+
 def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_job, walltime, queue,
-               hours, progress, checkpoint_every: float = 120.0):
+               hours, progress, checkpoint_every: float = 120.0, tls: Optional[str] = None):
     """``sweep.run_sweep`` for the commands: on a batch system (``--cluster``) it starts the
     jobs, replaces those the batch system ends and cancels them all at the end; Ctrl-C or
     SIGTERM pauses the running runs and exits 130 or 143 with one line."""
@@ -516,7 +539,7 @@ def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_
 
             extra = {"queue": queue} if queue else {}
             job_cluster = sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job, walltime=walltime,
-                                              **extra)
+                                              security=_security(tls), **extra)
             client = Client(job_cluster, security=getattr(job_cluster, "security", None))
             err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
                               highlight=False)
@@ -559,6 +582,7 @@ def reproduce(
     cores_per_job: int = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job."),
     walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
     queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
+    tls: Optional[str] = typer.Option(None, "--tls", help=TLS_HELP),
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the preset's runs and their estimated cost; run "
                                  "nothing and write nothing."),
@@ -599,7 +623,7 @@ def reproduce(
         _fail("give --cluster or --scheduler, not both")
     if est["runs"]:
         res = _run_sweep(spec, out, workers=workers, scheduler=scheduler, cluster=cluster, jobs=jobs,
-                         cores_per_job=cores_per_job, walltime=walltime, queue=queue, hours=hours,
+                         cores_per_job=cores_per_job, walltime=walltime, queue=queue, hours=hours, tls=tls,
                          progress=None if quiet else _sweep_progress_printer())
         _print_outcomes(res)
         if res.paused:  # the report is made of every run: not yet
