@@ -246,8 +246,19 @@ def _markdown(table: pd.DataFrame, n_pairs: int) -> str:
     beyond = table[table.verdict == "beyond the study"]
     lines.append("")
     if len(beyond):
-        lines.append("**Adaptive steps move " + ", ".join(sorted(set(beyond.quantity))) + " beyond what the study "
-                     "resolves**; the headline values of those quantities of the whole study are the fixed-step ones.")
+        study = beyond[beyond["where"].str.startswith("study")]
+        local = beyond[~beyond["where"].str.startswith("study")]
+        if len(local):
+            lines.append("**Adaptive steps move " + ", ".join(sorted(set(local.quantity))) + " beyond what the study "
+                         "resolves** at " + "; ".join(sorted(set(local["where"]))) + ": the adaptive steps are not "
+                         "licensed for " + ("those quantities." if len(set(local.quantity)) > 1 else "that quantity."))
+        if len(study):
+            lines.append("Of the quantities of the whole study, " + ", ".join(sorted(set(study.quantity))) + " move "
+                         "beyond their errors when the fixed-step twins replace their adaptive runs: their headline "
+                         "values are the fixed-step ones.")
+        else:
+            lines.append("Every quantity of the whole study stays within its error when the fixed-step twins replace "
+                         "their adaptive runs, so its headline value stands.")
     else:
         lines.append("No difference exceeds what the study resolves: the adaptive steps are licensed for every "
                      "quantity compared here.")
