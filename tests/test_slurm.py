@@ -17,7 +17,7 @@ from vertexflow import sweep as sw
 from .test_sweep import _wait_for
 from .test_sweep_budget import BUDGET, _checkpointed_in_drive, _same_study
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timing]
 
 
 def _slurm_reason() -> str | None:

@@ -194,6 +194,7 @@ def _checkpointed(out: Path) -> bool:
                for p in (out / sw.RUNS_DIR).glob("*")) if (out / sw.RUNS_DIR).is_dir() else False
 
 
+@pytest.mark.timing
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
 def test_a_killed_sweep_reruns_to_the_same_results(tmp_path, reference, sig):
@@ -218,6 +219,7 @@ def test_a_killed_sweep_reruns_to_the_same_results(tmp_path, reference, sig):
         _same_run(sw.run_dir(ref, r.name), sw.run_dir(out, r.name))
 
 
+@pytest.mark.timing
 @pytest.mark.slow
 def test_a_killed_worker_loses_at_most_a_checkpoint_and_the_sweep_completes(tmp_path, reference, client):
     s, ref = reference

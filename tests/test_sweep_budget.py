@@ -92,6 +92,7 @@ def _checkpointed_in_drive(out: Path) -> bool:
                                  for p in runs.glob("*"))
 
 
+@pytest.mark.timing
 @pytest.mark.slow
 def test_a_sweep_killed_mid_slice_continues_to_the_uninterrupted_results(tmp_path, budget_reference):
     s, ref = budget_reference

@@ -132,6 +132,7 @@ def local_reference(tmp_path_factory, client):
     return s, ref
 
 
+@pytest.mark.timing
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_an_interrupted_local_sweep_checkpoints_says_how_to_continue_and_continues(tmp_path, local_reference, sig,
