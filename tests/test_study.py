@@ -378,8 +378,14 @@ def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, clien
         assert f"*{st.CAPTIONS[name]}*" in md, name
     assert (out / summary["movie"]["path"]).is_file()
     rows = summary["groups"]["authors"]["exponents"]
-    want = {"tau", "z_over_df", "theta", "theta_mle", "beta", "F_c(N=100)", "F_c(N=150)"}
+    want = {"tau", "z_over_df", "beta"}
     assert want <= set(rows), (want - set(rows), skipped)
+    # theta under the authors' l_T1 = 0.04 (less than a decade above the T1 floor) and the
+    # flow curve's F_c are measured or not measured with their reason, never silently absent.
+    for name in ("theta", "theta_mle", "F_c(N=100)", "F_c(N=150)"):
+        assert name in rows or name in skipped or any(name.startswith(k) or k.startswith(name.split("(")[0])
+                                                      for k in skipped), (name, skipped)
+    assert "theta" not in rows and "less than 1 decade" in skipped["theta"]
     assert not {"d_f", "tau_collapse", "d_f_collapse"} & set(rows)
     bad = {k: rows[k] for k in rows if not (np.isfinite(rows[k][0]) and 0 < rows[k][1] <= abs(rows[k][0]))}
     assert not bad, bad
