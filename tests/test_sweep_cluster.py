@@ -52,7 +52,8 @@ def _progress(out: Path, k: int) -> None:
 def test_a_job_the_batch_system_ends_is_replaced(tmp_path):
     c = FakeCluster(2)
     states = {}
-    w = sw.JobWatch(c, 2, tmp_path, describe=lambda job_id: states.get(job_id, "ended CANCELLED"))
+    w = sw.JobWatch(c, 2, tmp_path, describe=lambda job_id: states.get(job_id, "ended CANCELLED"),
+                    ended=lambda job_id: False)
     assert w.check(c.scheduler_workers([])) == []            # queued: not lost
     assert w.check(c.scheduler_workers(["SLURMCluster-0", "SLURMCluster-1"])) == []
     # The batch system ends job 0 (its workers leave the scheduler): a new job is asked for.
@@ -66,7 +67,7 @@ def test_a_job_the_batch_system_ends_is_replaced(tmp_path):
 
 def test_jobs_that_keep_ending_without_progress_stop_the_sweep_in_one_line(tmp_path):
     c = FakeCluster(1)
-    w = sw.JobWatch(c, 1, tmp_path, describe=lambda job_id: "ended TIMEOUT (TimeLimit)")
+    w = sw.JobWatch(c, 1, tmp_path, describe=lambda job_id: "ended TIMEOUT (TimeLimit)", ended=lambda job_id: False)
     # Each job starts and ends; progress between the first two losses resets the count.
     for k in range(2):
         job = next(iter(c.worker_spec))
@@ -212,3 +213,12 @@ def test_own_certificates_are_checked_before_anything(tmp_path, tls, words):
     assert res.exit_code == 2 and words in res.output
     assert len([ln for ln in res.output.strip().splitlines() if ln.strip()]) == 1
     assert not (tmp_path / "study").exists()
+
+
+def test_a_job_that_ends_between_two_checks_is_lost_too(tmp_path):
+    c = FakeCluster(1)
+    done = {1000}
+    w = sw.JobWatch(c, 1, tmp_path, describe=lambda job_id: "ended CANCELLED", ended=lambda job_id: job_id in done)
+    lost = w.check(c.scheduler_workers([]))  # never seen connected, but the batch system says it ended
+    assert [e["job_id"] for e in lost] == [1000] and list(c.worker_spec) == ["SLURMCluster-1"]
+    assert w.check(c.scheduler_workers([])) == []  # the new one is queued: not lost

@@ -561,10 +561,12 @@ class JobWatch:
     system says of the last (``describe(job_id)``; for SLURM its ``sacct``/``scontrol`` state).
     """
 
-    def __init__(self, cluster, jobs: int, out: Path, *, max_losses: int = 3, describe=None):
+    def __init__(self, cluster, jobs: int, out: Path, *, max_losses: int = 3, describe=None, ended=None):
         self.cluster, self.jobs, self.out = cluster, int(jobs), Path(out)
         self.max_losses = int(max_losses)
         self.describe = describe or _describe_job
+        # A job can start and end between two checks: the batch system says whether it ended.
+        self.ended = ended or _job_ended
         self.seen: set = set()
         self.in_a_row = 0
         self.mark = None
@@ -580,6 +582,10 @@ class JobWatch:
                 self.seen.add(job)
             elif job in self.seen:
                 lost.append(job)
+            else:
+                job_id = getattr(getattr(self.cluster, "workers", {}).get(job), "job_id", None)
+                if job_id is not None and self.ended(job_id):
+                    lost.append(job)
         events = []
         for job in lost:
             obj = getattr(self.cluster, "workers", {}).get(job)
@@ -612,6 +618,25 @@ def progress_mark(out: Path) -> tuple:
     stamps = [p.stat().st_mtime_ns for p in runs.glob("*/checkpoint.npz")] if runs.is_dir() else []
     done = sum(1 for p in runs.glob("*/status.toml") if "finished = true" in p.read_text()) if runs.is_dir() else 0
     return (max(stamps, default=0), len(stamps), done)
+
+
+def _job_ended(job_id) -> bool:
+    """Whether SLURM says the job has ended (False where there is no ``squeue`` to ask)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("squeue") is None:
+        return False
+    try:
+        r = subprocess.run(["squeue", "-h", "-j", str(job_id), "-o", "%T"], capture_output=True, text=True,
+                           timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    if r.returncode != 0:
+        return "invalid job id" in r.stderr.lower()
+    state = r.stdout.strip()
+    return state == "" or state.split()[0] in ("COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "NODE_FAIL",
+                                               "PREEMPTED", "OUT_OF_MEMORY", "BOOT_FAIL", "DEADLINE")
 
 
 def _describe_job(job_id) -> str:
