@@ -76,15 +76,24 @@ def test_a_sweep_on_slurm_gives_the_local_runs_bit_for_bit(slurm, reference, tmp
     assert _wait_for(lambda: not _queue(), timeout=60), _queue()  # the job was ended with the sweep
 
 
-def test_a_job_cancelled_mid_run_is_replaced_and_the_sweep_completes(slurm, reference, tmp_path):
-    s, ref = reference
+def _sweep_mid_run(tmp_path: Path):
+    """A SLURM sweep of BUDGET started in its own session, returned once a run has checkpointed
+    in its driving: (process, study directory)."""
     p = tmp_path / "s.toml"
     p.write_text(BUDGET)
     out = tmp_path / "study"
     proc = subprocess.Popen(_cmd(p, out, "--checkpoint-every", "0.3"), cwd=tmp_path, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if not _wait_for(lambda: _checkpointed_in_drive(out) or proc.poll() is not None, timeout=240):
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail("no checkpoint came")
+    return proc, out
+
+
+def test_a_job_cancelled_mid_run_is_replaced_and_the_sweep_completes(slurm, reference, tmp_path):
+    s, ref = reference
+    proc, out = _sweep_mid_run(tmp_path)
     try:
-        assert _wait_for(lambda: _checkpointed_in_drive(out) or proc.poll() is not None, timeout=240)
         assert proc.poll() is None
         first = _running_jobs()
         assert first
@@ -131,13 +140,8 @@ def test_a_run_longer_than_the_wall_time_completes_across_jobs(slurm, tmp_path):
 
 
 def test_an_interrupted_slurm_sweep_leaves_no_job_and_exits_130(slurm, tmp_path):
-    p = tmp_path / "s.toml"
-    p.write_text(BUDGET)
-    out = tmp_path / "study"
-    proc = subprocess.Popen(_cmd(p, out, "--checkpoint-every", "0.3"), cwd=tmp_path, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, out = _sweep_mid_run(tmp_path)
     try:
-        assert _wait_for(lambda: _checkpointed_in_drive(out) or proc.poll() is not None, timeout=240)
         assert proc.poll() is None and _queue()
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=180)
