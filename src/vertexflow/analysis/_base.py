@@ -26,6 +26,8 @@ __all__ = [
     "unmeasured_reason",
     "sigma_apart",
     "quote",
+    "UNITS",
+    "axis_label",
 ]
 
 
@@ -156,6 +158,18 @@ def get_axis(ax=None):
 
         _, ax = plt.subplots(figsize=(4.5, 3.5), constrained_layout=True)
     return ax
+
+
+#: The model's units of the figures' axes (MODEL.md, "Units and parameters": ``A0 = K = zeta
+#: = 1`` in code, so every number is a multiple of these).
+UNITS = {"length": r"$\sqrt{A_0}$", "force": r"$K A_0^{3/2}$", "time": r"$\zeta/(K A_0)$",
+         "speed": r"$K A_0^{3/2}/\zeta$", "dimensionless": "dimensionless"}
+
+
+def axis_label(name: str, unit: str) -> str:
+    """``"v t ($\\sqrt{A_0}$)"``: an axis label, ``name`` in the model's ``unit`` (a key of
+    :data:`UNITS`, or a unit written out, such as ``"cells"``)."""
+    return f"{name} ({UNITS.get(unit, unit)})"
 
 
 def weighted_linear_fit(x: np.ndarray, y: np.ndarray, sigma: np.ndarray | None = None

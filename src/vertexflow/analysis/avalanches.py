@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, get_axis
+from ._base import AnalysisBase, axis_label, get_axis
 
 __all__ = ["Avalanches", "QuasistaticAvalanches", "compare_velocities", "plot_scan", "plot_velocity_check"]
 
@@ -341,8 +341,8 @@ class Avalanches(AnalysisBase):
         for a, b in zip(r.starts[r.run_index == run], r.ends[r.run_index == run]):
             m = (g >= a - 1e-12) & (g <= b + 1e-12)
             ax.plot(g[m], fs[m], "-", lw=1.2, color="tab:red")
-        ax.set_xlabel("t")
-        ax.set_ylabel("F")
+        ax.set_xlabel(axis_label("t", "time"))
+        ax.set_ylabel(axis_label("F", "force"))
         return ax
 
 
@@ -434,8 +434,9 @@ def plot_scan(table: pd.DataFrame, axes=None):
     axes = np.ravel(axes)
     dt = table.dt_sample.to_numpy()
     panels = [("n_avalanches", None, "number of avalanches"),
-              ("mean_size", "mean_size_err", r"$\langle S\rangle$"),
-              ("tau", "tau_err", r"$\tau$"), ("z_over_df", "z_over_df_err", r"$z/d_f$")]
+              ("mean_size", "mean_size_err", axis_label(r"$\langle S\rangle$", "dimensionless")),
+              ("tau", "tau_err", axis_label(r"$\tau$", "dimensionless")),
+              ("z_over_df", "z_over_df_err", axis_label(r"$z/d_f$", "dimensionless"))]
     sl = table.attrs.get("split_limit", math.nan)
     ml = table.attrs.get("merge_limit", math.nan)
     for ax, (col, err, lab) in zip(axes, panels):
@@ -454,7 +455,7 @@ def plot_scan(table: pd.DataFrame, axes=None):
         if np.isfinite(rec):
             ax.axvline(rec, color="k", ls=":", lw=1)
     for ax in axes[-2:]:
-        ax.set_xlabel(r"$\delta t$ (sampling interval)")
+        ax.set_xlabel(axis_label(r"sampling interval $\delta t$", "time"))
     axes[0].set_title("shaded: split (blue) / merged (red)", fontsize="small")
     return axes
 
@@ -520,7 +521,8 @@ def plot_velocity_check(table: pd.DataFrame, ax=None):
     ax.errorbar(table.v, table.tau, yerr=table.tau_err, fmt="o-", label=r"$\tau$")
     ax.errorbar(table.v, table.z_over_df, yerr=table.z_over_df_err, fmt="s-", label=r"$z/d_f$")
     ax.set_xscale("log")
-    ax.set_xlabel("v")
+    ax.set_xlabel(axis_label("v", "speed"))
+    ax.set_ylabel(axis_label("exponent", "dimensionless"))
     ax.set_title(f"dt_sample = {table.attrs.get('dt_sample', float('nan')):g}", fontsize="small")
     ax.legend(fontsize="small")
     return ax

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, as_rng, get_axis, log_bins, quote, weighted_linear_fit
+from ._base import AnalysisBase, as_rng, axis_label, get_axis, log_bins, quote, weighted_linear_fit
 
 __all__ = ["DurationScaling"]
 
@@ -149,7 +149,7 @@ class DurationScaling(AnalysisBase):
                   label=quote("z_over_df", r.z_over_df, r.z_over_df_err))
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("S")
-        ax.set_ylabel("T")
+        ax.set_xlabel(axis_label("avalanche size S", "dimensionless"))
+        ax.set_ylabel(axis_label("duration T", "time"))
         ax.legend(fontsize="small")
         return ax

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from ._base import AnalysisBase, as_rng, get_axis, quote, weighted_linear_fit
+from ._base import AnalysisBase, as_rng, axis_label, get_axis, quote, weighted_linear_fit
 
 __all__ = ["FiniteSizeScaling"]
 
@@ -293,8 +293,8 @@ class FiniteSizeScaling(AnalysisBase):
                           f"{quote('d_f_collapse', r.collapse_d_f, r.collapse_d_f_err)}")
         else:
             ax.plot([], [], " ", label=f"tau = {tau:.3g}, d_f = {d_f:.3g} (not fitted)")
-        ax.set_xlabel(rf"$S/N^{{d_f/{self.d}}}$")
-        ax.set_ylabel(r"$S^\tau P(S)$")
+        ax.set_xlabel(axis_label(rf"$S/N^{{d_f/{self.d}}}$", "dimensionless"))
+        ax.set_ylabel(axis_label(r"$S^\tau P(S)$", "dimensionless"))
         ax.legend(fontsize="small")
         return ax
 
@@ -313,7 +313,7 @@ class FiniteSizeScaling(AnalysisBase):
                     label=quote("d_f", r.d_f, r.d_f_err))
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("N")
-        ax.set_ylabel("moment ratio")
+        ax.set_xlabel(axis_label("N", "cells"))
+        ax.set_ylabel(axis_label("moment ratio", "dimensionless"))
         ax.legend(fontsize="small")
         return ax

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from ._base import AnalysisBase, as_rng, get_axis, quote
+from ._base import AnalysisBase, as_rng, axis_label, get_axis, quote
 
 __all__ = ["FlowCurve"]
 
@@ -290,8 +290,8 @@ class FlowCurve(AnalysisBase):
             ax.plot(g, r.A * g**r.beta, "k-", gid="quote:beta", label=quote("beta", r.beta, r.beta_err))
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel(r"$\langle F\rangle - F_c(N)$")
-        ax.set_ylabel("v")
+        ax.set_xlabel(axis_label(r"$\langle F\rangle - F_c(N)$", "force"))
+        ax.set_ylabel(axis_label("v", "speed"))
         ax.legend(fontsize="small")
         return ax
 
@@ -304,14 +304,14 @@ class FlowCurve(AnalysisBase):
         if not hasattr(r, "nu"):
             ax.errorbar(t.N, t.F_c, yerr=t.F_c_err, fmt="o")
             ax.set_xscale("log")
-            ax.set_xlabel("N")
+            ax.set_xlabel(axis_label("N", "cells"))
         else:
             x = t.N.to_numpy(float) ** (-r.fss_exponent)
             ax.errorbar(x, t.F_c, yerr=t.F_c_err, fmt="o")
             g = np.linspace(0, x.max() * 1.05, 50)
             ax.plot(g, r.F_c_inf + r.fss_amplitude * g, "k-", gid="quote:nu,F_c_inf",
                     label=f"{quote('nu', r.nu, r.nu_err)}, {quote('F_c_inf', r.F_c_inf, r.F_c_inf_err)}")
-            ax.set_xlabel(r"$N^{-1/(d\nu)}$")
+            ax.set_xlabel(axis_label(r"$N^{-1/(d\nu)}$", "dimensionless"))
             ax.legend(fontsize="small")
-        ax.set_ylabel(r"$F_c(N)$")
+        ax.set_ylabel(axis_label(r"$F_c(N)$", "force"))
         return ax

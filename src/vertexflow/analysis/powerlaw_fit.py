@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy import optimize, special, stats
 
-from ._base import AnalysisBase, as_rng, get_axis, quote
+from ._base import AnalysisBase, as_rng, axis_label, get_axis, quote
 
 __all__ = ["PowerLawFit", "bounded_power_law_mle", "power_law_ks"]
 
@@ -412,7 +412,7 @@ class PowerLawFit(AnalysisBase):
             cdf = np.concatenate([[0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(u))])
             ax.loglog(y, np.clip(1 - cdf, 1e-300, None), "--", color="0.4", gid="quote:tau_cutoff_fit",
                       label=quote("tau_cutoff_fit", r.truncated_tau, getattr(r, "truncated_tau_err", math.nan)))
-        ax.set_xlabel("S")
+        ax.set_xlabel(axis_label("avalanche size S", "dimensionless"))
         ax.set_ylabel(r"$P(S' \geq S)$")
         ax.legend(fontsize="small")
         return ax

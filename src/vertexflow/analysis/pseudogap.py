@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, Results, as_rng, get_axis, quote
+from ._base import AnalysisBase, Results, as_rng, axis_label, get_axis, quote
 
 __all__ = ["BondHistogram", "PseudoGap", "PseudoGapWindows", "binned_theta_mle", "EDGES"]
 
@@ -247,8 +247,8 @@ class PseudoGap(AnalysisBase):
         ax.loglog(l, r.amplitude * l ** (1 + r.theta), "r-", gid="quote:theta",
                   label=quote("theta", r.theta, r.theta_err))
         ax.axvspan(r.lmin, r.lmax, color="tab:red", alpha=0.08, lw=0)
-        ax.set_xlabel(r"bond length l ($\sqrt{A_0}$)")
-        ax.set_ylabel("C(l)")
+        ax.set_xlabel(axis_label("bond length l", "length"))
+        ax.set_ylabel("C(l), fraction of bonds shorter than l")
         ax.legend(fontsize="small")
         return ax
 
@@ -394,8 +394,8 @@ class PseudoGapWindows:
                           norm=norm, shading="flat", cmap="viridis")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel(r"$l_{max}$")
-        ax.set_ylabel(r"$l_{min}$")
+        ax.set_xlabel(axis_label(r"window's upper end $l_{max}$", "length"))
+        ax.set_ylabel(axis_label(r"window's lower end $l_{min}$", "length"))
         ax.figure.colorbar(m, ax=ax, label=r"$\theta$" if quantity == "theta" else "mean sq. residual")
         return ax
 
@@ -408,7 +408,7 @@ class PseudoGapWindows:
         ax.errorbar(np.sqrt(s.lmin * s.lmax), s.theta, yerr=s.theta_err, fmt="s-", ms=3,
                     label="sliding decade, vs centre")
         ax.set_xscale("log")
-        ax.set_xlabel("l")
-        ax.set_ylabel(r"$\theta$")
+        ax.set_xlabel(axis_label("bond length l", "length"))
+        ax.set_ylabel(axis_label(r"$\theta$", "dimensionless"))
         ax.legend(fontsize="small")
         return ax

@@ -8,7 +8,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import AnalysisBase, as_rng, get_axis, round_to_error, round_value, to_markdown_table
+from ._base import AnalysisBase, as_rng, axis_label, get_axis, round_to_error, round_value, to_markdown_table
 
 __all__ = ["ScalingRelations", "verdict"]
 
@@ -231,6 +231,7 @@ class ScalingRelations(AnalysisBase):
         ax.errorbar(x - 0.1, t.predicted, yerr=t.predicted_err_linear, fmt="o", label="relation")
         ax.errorbar(x + 0.1, t.measured, yerr=t.measured_err, fmt="s", label="measured")
         ax.set_xticks(x, t.quantity)
-        ax.set_ylabel("exponent")
+        ax.set_xlabel("exponent")
+        ax.set_ylabel(axis_label("value", "dimensionless"))
         ax.legend(fontsize="small")
         return ax

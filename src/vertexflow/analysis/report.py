@@ -54,7 +54,8 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from ._base import jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table, unmeasured_reason
+from ._base import (axis_label, jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table,
+                    unmeasured_reason)
 
 __all__ = ["RunData", "AnalysisOptions", "Report", "analyze_runs", "run_data_from_run", "reduce_run_data",
            "steady_state_start", "block_mean", "summary_markdown", "choices_text", "not_measured_text",
@@ -230,32 +231,35 @@ def steady_state_start(vt: np.ndarray, F: np.ndarray, kappa: float,
     return start, f"{factor} <F>_late / kappa"
 
 
-def _mean_loading_figure(rep: Report, runs: Sequence[RunData]) -> None:
+def _mean_loading_figure(rep: Report, runs: Sequence[RunData], keys: Sequence[str]) -> None:
     """<F>(v t) over the runs of each v at the largest N (at each v t, the runs that reach it),
-    with F_c(N) of the flow curve dashed."""
+    with F_c(N) of the flow curve dashed. ``keys``: the runs' labels (``rep.line_runs``)."""
     n = max(r.n_cells for r in runs)
     by_v: dict[float, list] = {}
-    for r in runs:
+    for r, key in zip(runs, keys):
         if r.n_cells == n and len(r.coarse[0]) > 1:
-            by_v.setdefault(r.v, []).append(r.coarse)
+            by_v.setdefault(r.v, []).append((r.coarse, key))
     if not by_v:
         return
     fig, ax = _fig()
     for v, rs in sorted(by_v.items(), reverse=True):
         # Over the runs that reach each v t (runs that stopped early drop out of the mean).
-        grid = np.linspace(0.0, max(float(vt[-1]) for vt, _ in rs), 600)
-        vals = np.array([np.where(grid <= vt[-1], np.interp(grid, vt, F), np.nan) for vt, F in rs])
+        grid = np.linspace(0.0, max(float(vt[-1]) for (vt, _), _ in rs), 600)
+        vals = np.array([np.where(grid <= vt[-1], np.interp(grid, vt, F), np.nan) for (vt, F), _ in rs])
         mean = np.nanmean(vals, axis=0)
-        ax.plot(grid, mean, lw=0.9, label=f"v = {v:g} ({len(rs)} runs)")
+        gid = f"mean:{v!r}"
+        rep.line_runs[gid] = [k for _, k in rs]
+        ax.plot(grid, mean, lw=0.9, gid=gid, label=f"{_speed(v)} ({_runs_phrase(len(rs))})")
     fc = rep.objects.get("flow_curve")
     if fc is not None and n in fc.results.F_c:
         ax.axhline(fc.results.F_c[n], color="k", ls="--", lw=0.8, gid=f"quote:F_c(N={n})",
                    label=rep.quote(f"F_c(N={n})"))
-    ax.set_xlabel("v t")
-    ax.set_ylabel("<F>")
-    ax.set_title(f"N = {n}", fontsize=8)
+    ax.set_xlabel(axis_label("v t", "length"))
+    ax.set_ylabel(axis_label(r"$\langle F\rangle$", "force"))
     ax.legend(fontsize="x-small")
     rep.figures["mean_loading"] = fig
+    rep.caption("mean_loading", f"the mean over the runs of each v at N = {n}, {_speeds(by_v)}: {{runs}}",
+                [k for rs in by_v.values() for _, k in rs])
 
 
 #: What a fit of the analysis may raise on data it cannot fit: the quantity is then skipped.
@@ -294,6 +298,8 @@ def _flow_curve_through_the_limit(rep: Report, flow_all: pd.DataFrame, opt) -> N
             line.set_gid("quote:beta_qs")
     ax.set_title("through the quasistatic limit", fontsize=8)
     rep.figures["flow_curve_qs"] = fig
+    rep.caption("flow_curve_qs", f"{_sizes(sizes)}; {_speeds(pts.v)}: {{runs}}, {len(pts)} (N, v) points",
+                [k for (n, _), ks in rep.group_runs.items() if n in sizes for k in ks])
 
 
 def block_mean(x: np.ndarray, n_blocks: int = 10) -> tuple[float, float]:
@@ -316,6 +322,11 @@ class Report:
     ``objects`` (the analysis objects by name), ``tables`` (DataFrames by name), ``figures``
     (matplotlib figures by file stem), ``relations_markdown``.
 
+    Every figure of :func:`analyze_runs` is titled with what it shows (:meth:`caption`: its
+    ``N``, ``v`` and counts of runs and avalanches) and knows the runs it draws
+    (``figure_runs``, ``line_runs``, ``group_runs``: labels), so that :meth:`mark_torn` can
+    mark the runs that tore (``choices["censored"]``) when the report is written.
+
     :meth:`add` keeps a row only if it is a measurement (``_base.unmeasured_reason``: a finite
     value with a finite, positive error no larger than the value's magnitude); otherwise the
     quantity goes to ``skipped`` with the reason, and its would-be value only to
@@ -330,6 +341,13 @@ class Report:
         self.tables: dict[str, pd.DataFrame] = {}
         self.figures: dict[str, Any] = {}
         self.relations_markdown = ""
+        #: The caption of each figure (stem) and the labels of the runs it draws.
+        self.figure_runs: dict[str, tuple[str, list[str]]] = {}
+        #: The labels of the runs each line of a figure draws, by the line's gid ("run:<label>"
+        #: for one run, "mean:<v>" for a mean).
+        self.line_runs: dict[str, list[str]] = {}
+        #: The labels of the runs of each (N, v) with a steady state.
+        self.group_runs: dict[tuple[int, float], list[str]] = {}
 
     def add(self, name, value, err, method, n=None, notes="") -> bool:
         """A row of the exponents table if ``value ± err`` is a measurement (returns True);
@@ -380,6 +398,55 @@ class Report:
                     texts = leg.get_texts()
                     ax.legend(fontsize=texts[0].get_fontsize() if texts else None)
 
+    def caption(self, stem: str, text: str, runs: Sequence[str]) -> None:
+        """Title the figure ``stem`` with ``text``, what it shows (its ``N``, ``v`` and counts);
+        ``{runs}`` in the text becomes the number of ``runs`` (their labels) and, once
+        :meth:`mark_torn` knows them, how many of those tore."""
+        self.figure_runs[stem] = (text, list(runs))
+        self.figures[stem].suptitle(text.replace("{runs}", _runs_phrase(len(runs))), fontsize=7)
+
+    def mark_torn(self, censored: Sequence[dict] | None = None) -> None:
+        """Mark the runs that tore and enter up to their tear (``censored``: dicts with ``run``,
+        the label, and ``used_vt``; default ``choices["censored"]``) in the figures: each one's
+        loading curve dashed, with a cross where it was cut and a legend entry saying so; the
+        mean curves they enter, and every caption, count them."""
+        cens = {x["run"]: float(x["used_vt"]) for x in
+                (censored if censored is not None else self.choices.get("censored", []))}
+        if not cens or getattr(self, "_torn_marked", None) == cens:
+            return
+        self._torn_marked = cens
+        for stem, (text, runs) in self.figure_runs.items():
+            torn = sum(1 for r in runs if r in cens)
+            self.figures[stem].suptitle(text.replace("{runs}", _runs_phrase(len(runs), torn)), fontsize=7)
+        for fig in self.figures.values():
+            for ax in fig.axes:
+                cut, changed = [], False
+                for line in list(ax.get_lines()):
+                    gid = line.get_gid() or ""
+                    torn = [r for r in self.line_runs.get(gid, []) if r in cens]
+                    if not torn:
+                        continue
+                    if gid.startswith("run:"):
+                        x, y = line.get_data()
+                        line.set_linestyle("--")
+                        ax.plot([x[-1]], [y[-1]], "x", color=line.get_color(), ms=5, mew=1.2, zorder=5,
+                                gid=f"torn:{gid[4:]}")
+                        cut.append(cens[gid[4:]])
+                    elif gid.startswith("mean:"):
+                        k = len(torn)
+                        line.set_label(line.get_label().removesuffix(")")
+                                       + f"; {k} torn, in the mean up to {'its' if k == 1 else 'their'} tear)")
+                        changed = True
+                if cut:
+                    ax.plot([], [], ls="--", marker="x", color="0.3", ms=5, mew=1.2, gid="torn",
+                            label=(f"torn: analysed up to the cross (v t = {cut[0]:.1f})" if len(cut) == 1
+                                   else f"torn ({len(cut)} runs): each analysed up to its cross"))
+                    changed = True
+                leg = ax.get_legend()
+                if changed and leg is not None:
+                    texts = leg.get_texts()
+                    ax.legend(fontsize=texts[0].get_fontsize() if texts else None)
+
     @property
     def exponents(self) -> pd.DataFrame:
         return pd.DataFrame(self.exponents_rows, columns=["name", "value", "err", "method", "n", "notes"])
@@ -398,6 +465,7 @@ class Report:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         written = []
+        self.mark_torn()
         self.quote_figures()
         for stem, fig in self.figures.items():
             if fig.get_layout_engine() is not None:
@@ -442,6 +510,62 @@ class Report:
         return written
 
 
+def _where(key: tuple[int, float]) -> str:
+    """``"N = 200, v = 0.001"``: the (N, v) of a group of runs."""
+    return f"N = {key[0]}, {_speed(key[1])}"
+
+
+def _loading_figure(rep: Report, runs: Sequence[RunData], keys: Sequence[str]) -> None:
+    """F(v t) of every run (its coarse loading curve), one colour per (N, v), whose legend
+    entry counts its runs; dotted, the start of each run's steady state. A run that tore is
+    marked when the report is written (:meth:`Report.mark_torn`)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = _fig()
+    by_group: dict[tuple[int, float], list] = {}
+    for r, key in zip(runs, keys):
+        by_group.setdefault((r.n_cells, r.v), []).append((r, key))
+    cmap = plt.get_cmap("tab10" if len(by_group) <= 10 else "tab20")
+    for j, ((n, v), rs) in enumerate(sorted(by_group.items(), key=lambda x: (x[0][0], -x[0][1]))):
+        for i, (r, key) in enumerate(rs):
+            cvt, cF = r.coarse
+            gid = f"run:{key}"
+            rep.line_runs[gid] = [key]
+            ax.plot(cvt, cF, lw=0.6, color=cmap(j % cmap.N), gid=gid,
+                    label=f"{_where((n, v))} ({_runs_phrase(len(rs))})" if i == 0 else None)
+            ax.axvline(r.reduced["vt_start"], color="0.6", lw=0.5, ls=":")
+    ax.plot([], [], color="0.6", lw=0.5, ls=":", label="start of the steady state")
+    qs = any(r.quasistatic for r in runs)
+    ax.set_xlabel(axis_label("v t" + (" (quasistatic: D)" if qs else ""), "length"))
+    ax.set_ylabel(axis_label("F", "force"))
+    ax.legend(fontsize="x-small")
+    rep.figures["loading"] = fig
+    rep.caption("loading", f"{_sizes(n for n, _ in by_group)}; {_speeds(v for _, v in by_group)}: "
+                           "{runs}", keys)
+
+
+def _speed(v: float) -> str:
+    return "v = 0 (quasistatic)" if v == 0 else f"v = {v:g}"
+
+
+def _speeds(vs) -> str:
+    """``"v = 0 (quasistatic), 0.001, 0.01"``: the distinct speeds of ``vs``, slowest first."""
+    vs = sorted({float(v) for v in vs})
+    return "v = " + ", ".join("0 (quasistatic)" if v == 0 else f"{v:g}" for v in vs)
+
+
+def _sizes(ns) -> str:
+    return "N = " + ", ".join(str(int(n)) for n in sorted({int(n) for n in ns}))
+
+
+def _runs_phrase(n: int, torn: int = 0) -> str:
+    """``"3 runs"``, or with torn runs among them ``"3 runs (1 torn, up to its tear)"``."""
+    text = f"{n} run{'' if n == 1 else 's'}"
+    if torn:
+        text += f" ({torn} torn, up to {'its' if torn == 1 else 'their'} tear)"
+    return text
+
+
 def _fig(ncols: int = 1, size=(4.5, 3.5)):
     import matplotlib.pyplot as plt
 
@@ -466,21 +590,15 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
 
     # ---- steady state -------------------------------------------------------------
     steady = []
-    fig, ax = _fig()
     rule_by_run = {}
     runs = [reduce_run_data(r, opt.steady_from, opt.steady_factor) for r in runs]
-    for k, r in enumerate(runs):
+    keys = [r.label or str(k) for k, r in enumerate(runs)]
+    for r, key in zip(runs, keys):
         red = r.reduced
-        steady.append(dict(run=r, t=r.time, F=r.F, bl=r.bond_hist, vt_start=red["vt_start"],
+        steady.append(dict(run=r, key=key, t=r.time, F=r.F, bl=r.bond_hist, vt_start=red["vt_start"],
                            t_start=red["t_start"], load_steps=r.load_steps))
-        rule_by_run[r.label or str(k)] = dict(vt_start=red["vt_start"], rule=red["rule"], n_samples=red["n_samples"])
-        cvt, cF = r.coarse
-        ax.plot(cvt, cF, lw=0.6, label=f"N={r.n_cells}, v={r.v:g}" if k < 8 else None)
-        ax.axvline(red["vt_start"], color="0.6", lw=0.5, ls=":")
-    ax.set_xlabel("v t")
-    ax.set_ylabel("F")
-    ax.legend(fontsize="x-small")
-    rep.figures["loading"] = fig
+        rule_by_run[key] = dict(vt_start=red["vt_start"], rule=red["rule"], n_samples=red["n_samples"])
+    _loading_figure(rep, runs, keys)
     rep.choices["steady_state"] = rule_by_run
 
     groups: dict[tuple[int, float], list[dict]] = {}
@@ -489,6 +607,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             groups.setdefault((s["run"].n_cells, s["run"].v), []).append(s)
     if not groups:
         raise ValueError("no run has a steady state to analyse")
+    rep.group_runs = {k: [s["key"] for s in g] for k, g in groups.items()}
     # The reference group: the slowest driven speed at its largest size. Quasistatic runs
     # (v = 0) are the reference only of a study that has no driven run: they end the flow
     # curve, but a study designs its statistics (seeds, sizes) at its slowest speed.
@@ -532,6 +651,8 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             rep.choices["dt_scan"] = dict(scan.attrs)
             axes = plot_scan(scan)
             rep.figures["avalanche_scan"] = axes[0].figure
+            rep.caption("avalanche_scan", f"{_where(scan_key)}: {{runs}}, their avalanches at each delta_t "
+                                          "(top left: how many)", rep.group_runs[scan_key])
             if dt is None:
                 rec = scan.attrs.get("recommended_dt", math.nan)
                 dt = float(rec) if np.isfinite(rec) else 4 * raw_dt
@@ -575,6 +696,8 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         fig, ax = _fig()
         pl.plot(ax)
         rep.figures["size_distribution"] = fig
+        rep.caption("size_distribution", f"{_where(ref_key)}: {{runs}}, {p.n_tail} of {p.n_total} avalanches "
+                                         f"with S >= xmin = {p.xmin:.3g}", rep.group_runs[ref_key])
     except caught as e:
         rep.not_measured("tau", str(e))
 
@@ -589,6 +712,9 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         fig, ax = _fig()
         ds.plot(ax)
         rep.figures["durations"] = fig
+        rep.caption("durations", f"{_where(ref_key)}: {{runs}}, {ds.results.n_avalanches} avalanches"
+                                 + (f" with S >= {smin:.3g}" if smin is not None else "")
+                                 + f" in {ds.results.n_bins_used} bins", rep.group_runs[ref_key])
     except caught as e:
         rep.not_measured("z_over_df", str(e))
 
@@ -610,6 +736,9 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             fig, ax = _fig()
             plot_velocity_check(vc, ax)
             rep.figures["velocity_check"] = fig
+            counts = ", ".join(f"{r.n_avalanches} at v = {r.v:g}" for r in vc.itertuples())
+            rep.caption("velocity_check", f"N = {N_ref}; {_speeds(vs)}: {{runs}}; avalanches: {counts}",
+                        [k for v in vs for k in rep.group_runs[(N_ref, v)]])
         except caught as e:
             rep.skipped["velocity_check"] = str(e)
     else:
@@ -652,6 +781,9 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             fc.plot(axes[0])
             fc.plot_fss(axes[1])
             rep.figures["flow_curve"] = fig
+            rep.caption("flow_curve", f"{_sizes(flow.n_cells)}; {_speeds(flow.v)}: {{runs}}, {len(flow)} (N, v) "
+                                      "points, each the mean over its runs",
+                        [k for (n, v), ks in rep.group_runs.items() if v > 0 for k in ks])
         except caught as e:
             rep.not_measured("beta", str(e))
             rep.skipped["flow_curve"] = str(e)
@@ -661,7 +793,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
                                      f"points with errors ({n_sizes} sizes: an F_c each, the "
                                      f"amplitude, beta and one degree of freedom); has {len(flow)}")
     _flow_curve_through_the_limit(rep, flow_all, opt)
-    _mean_loading_figure(rep, runs)
+    _mean_loading_figure(rep, runs, keys)
 
     # ---- scaling relations ----------------------------------------------------------
     # Every relation has a row: evaluated when all its inputs are measured, else the row says
@@ -677,6 +809,8 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             fig, ax = _fig()
             sr.plot(ax)
             rep.figures["relations"] = fig
+            rep.caption("relations", f"exponents of {_sizes(n for n, _ in groups)}; {_speeds(v for _, v in groups)}: "
+                                     "{runs}", [k for ks in rep.group_runs.values() for k in ks])
         # beta fixed to its scaling-relation value, when that value is a measurement
         t = table.set_index("quantity")
         if "flow_curve" in rep.objects and "beta" in t.index and t.loc["beta", "status"] == "evaluated":
@@ -721,7 +855,7 @@ def _finite_size(rep: Report, groups: dict, av: dict, pl, opt: AnalysisOptions) 
     speeds = sorted({v for _, v in groups})
     cands = ([0.0] if speeds[0] == 0 else []) + [v for v in speeds if v > 0][:1]
     smin = pl.results.xmin if pl is not None else opt.xmin
-    chosen, by_N, phrases, widest = None, {}, [], {}
+    chosen, by_N, phrases, widest, widest_v = None, {}, [], {}, None
     for v in cands:
         have = {n: av[(n, w)].results.sizes for (n, w) in groups
                 if w == v and av[(n, w)].results.n_avalanches >= FSS_MIN_AVALANCHES}
@@ -732,7 +866,7 @@ def _finite_size(rep: Report, groups: dict, av: dict, pl, opt: AnalysisOptions) 
             break
         phrases.append(_sizes_phrase(Ns, few, v))
         if len(have) > len(widest):
-            widest = have
+            widest, widest_v = have, v
     if chosen is None:
         reason = (" and ".join(phrases) + f"; needs {FSS_MIN_SIZES} or more spanning a factor of {FSS_MIN_SPAN:g}")
         for q in ("d_f", "tau_collapse", "d_f_collapse"):
@@ -752,9 +886,10 @@ def _finite_size(rep: Report, groups: dict, av: dict, pl, opt: AnalysisOptions) 
                         line.set_gid("quote:tau" if tau else None)
                         line.set_label(rep.quote("tau") if tau else "tau = 1.5 (assumed)")
                 axes[1].legend(fontsize="small")
-                axes[1].set_xlabel("S")
+                axes[1].set_xlabel(axis_label("avalanche size S", "dimensionless"))
                 axes[1].set_title("collapse not measured: S^tau P(S) against S", fontsize=7)
                 rep.figures["finite_size"] = fig
+                _finite_size_caption(rep, widest, widest_v, smin)
             except FIT_ERRORS:
                 pass
         return
@@ -797,6 +932,17 @@ def _finite_size(rep: Report, groups: dict, av: dict, pl, opt: AnalysisOptions) 
     fss.plot_cutoff(axes[0], fit="d_f" in {r["name"] for r in rep.exponents_rows})
     fss.plot(axes[1])
     rep.figures["finite_size"] = fig
+    _finite_size_caption(rep, by_N, chosen, smin)
+
+
+def _finite_size_caption(rep: Report, by_N: dict, v: float, smin: float | None) -> None:
+    """The finite-size figure's caption: its speed, runs and avalanches per size (those the
+    moment ratios use, ``S >= smin``)."""
+    counts = ", ".join(f"{int(np.sum(S >= smin)) if smin is not None else len(S)} at N = {n}"
+                       for n, S in sorted(by_N.items()))
+    rep.caption("finite_size", f"{_sizes(by_N)}; {_speed(v)}: {{runs}}; avalanches"
+                               + (f" with S >= {smin:.3g}" if smin is not None else "") + f": {counts}",
+                [k for n in by_N for k in rep.group_runs[(n, v)]])
 
 
 #: The headline's estimator of each exponent with two, and why (docs/analysis.md).
@@ -900,6 +1046,9 @@ def _pseudogap(rep: Report, ref: list, opt: AnalysisOptions) -> None:
         win.plot(axes[1])
         win.plot_windows(axes[2])
         rep.figures["pseudogap"] = fig
+        rep.caption("pseudogap", f"{_where((ref[0]['run'].n_cells, ref[0]['run'].v))}: {{runs}}, "
+                                 f"{g.n_samples} samples of the bond lengths just after avalanches",
+                    [s["key"] for s in ref])
     except FIT_ERRORS as e:
         rep.not_measured("theta", str(e))
         rep.not_measured("theta_mle", str(e))
