@@ -288,7 +288,11 @@ def demo(
     err_console.print(f"loading curve in [bold]{png}[/]")
 
 
-def _demo_figure(run, png: Path) -> None:
+def _demo_figure(run, png: Path, t1_window: float = 10.0) -> None:
+    """The demo's PNG: the last snapshot, the cells of the T1s of the driving's last
+    ``t1_window`` time units outlined (and named in a legend), beside ``F`` and ``kappa v t``
+    against ``v t``, in the model's units (MODEL.md: lengths in ``sqrt(A0)``, forces in
+    ``K A0^(3/2)``)."""
     import matplotlib
     import numpy as np
 
@@ -302,24 +306,28 @@ def _demo_figure(run, png: Path) -> None:
     s = run.series
     kappa = run.config["kappa"]
     if plot_state is not None:
-        fig = plt.figure(figsize=(7.0, 3.2))
+        fig = plt.figure(figsize=(7.0, 3.4))
         ax0 = fig.add_subplot(1, 2, 1)
         ev = run.events
         t_end = float(run.series["time"].values[-1])
-        recent = ev[(ev["phase"] == "drive") & (ev["time"] > t_end - 10.0)]  # the last 10 time units
+        recent = ev[(ev["phase"] == "drive") & (ev["time"] > t_end - t1_window)]
         cells = np.unique(recent[["cell_P", "cell_Q", "cell_A", "cell_B"]].values)
-        plot_state(run, -1, ax=ax0, highlight_cells=cells)
+        n_t1 = len(recent)
+        plot_state(run, -1, ax=ax0, highlight_cells=cells,
+                   highlight_label=f"cells of the {n_t1} T1{'' if n_t1 == 1 else 's'} in the last "
+                                   f"{t1_window:g} time units")
         ax = fig.add_subplot(1, 2, 2)
     else:
         fig, ax = plt.subplots(figsize=(4.0, 3.0))
     ax.plot(s["vt"], s["F"], lw=1.0, color="C0", label="F")
     vt_max = float(s["vt"].max())
-    ax.plot([0, vt_max], [0, kappa * vt_max], ls="--", lw=0.8, color="0.5", label=r"$\kappa v t$")
-    ax.set_xlabel(r"spring displacement $v t$")
-    ax.set_ylabel(r"traction $F = \langle f_\alpha \rangle$")
+    ax.plot([0, vt_max], [0, kappa * vt_max], ls="--", lw=0.8, color="0.5", label=r"$\kappa v t$ (elastic loading)")
+    ax.set_xlabel(r"spring displacement $v t$ ($\sqrt{A_0}$)")
+    ax.set_ylabel(r"traction $F = \langle f_\alpha \rangle$ ($K A_0^{3/2}$)")
     ax.set_ylim(0, 1.15 * float(s["F"].max()))
     ax.legend(frameon=False, loc="lower right")
-    ax.set_title(f"N = {run.config['n_cells']}, v = {run.config['v']:g}", fontsize=9)
+    ax.set_title(f"N = {run.config['n_cells']}, v = {run.config['v']:g} $K A_0^{{3/2}}/\\zeta$, "
+                 rf"$\kappa$ = {kappa:g} $K A_0$", fontsize=9)
     fig.tight_layout()
     fig.savefig(png, dpi=150)
     plt.close(fig)

@@ -294,9 +294,14 @@ class Survey:
     def n_snapshots(self) -> int:
         return 0 if self.table.empty else int(self.table.groupby(["run", "snapshot"]).ngroups)
 
-    def plot(self, ax=None):
-        """``df`` against ``l`` on log-log axes, one colour per snapshot, with the pooled fit."""
+    def plot(self, ax=None, *, n_cells: int | None = None, v: float | None = None):
+        """``df`` against ``l`` on log-log axes, one colour per snapshot, with the pooled fit
+        (its slope rounded to its error, as the report quotes it). The title counts the
+        snapshots, runs and bonds; ``n_cells`` and ``v``, the size and speed of the runs, go
+        first when given."""
         import matplotlib.pyplot as plt
+
+        from .analysis._base import axis_label, round_to_error
 
         if ax is None:
             _, ax = plt.subplots(figsize=(4.5, 3.5))
@@ -307,10 +312,16 @@ class Survey:
             x = np.geomspace(ok["length"].min(), ok["length"].max(), 20)
             c = np.exp(np.mean(np.log(ok["df"]) - self.slope * np.log(ok["length"])))
             ax.loglog(x, c * x ** self.slope, "k-", lw=0.8,
-                      label=rf"$\delta f \sim l^{{{self.slope:.2f} \pm {self.slope_err:.2f}}}$")
+                      label=rf"$\delta f \sim l^{{s}}$, s = {round_to_error(self.slope, self.slope_err)}")
             ax.legend(frameon=False)
-        ax.set_xlabel("bond length $l$")
-        ax.set_ylabel(r"collapse tension $\delta f$")
+        ax.set_xlabel(axis_label("bond length $l$", "length"))
+        ax.set_ylabel(axis_label(r"collapse tension $\delta f$", "force"))
+        n_runs = 0 if self.table.empty else int(self.table["run"].nunique())
+        where = ", ".join(x for x in (f"N = {n_cells}" if n_cells is not None else "",
+                                      f"v = {v:g}" if v is not None else "") if x)
+        ax.set_title((where + ": " if where else "")
+                     + f"{self.n_snapshots} snapshot{'' if self.n_snapshots == 1 else 's'} of {n_runs} "
+                     f"run{'' if n_runs == 1 else 's'}, {len(ok)} of {len(self.table)} bonds collapsed", fontsize=7)
         return ax
 
 

@@ -108,8 +108,8 @@ def plot_loading(run, ax=None, *, at: float | None = None, marker: bool = True, 
             fig = plt.figure(figsize=figsize or (COLUMN_WIDTH, 0.7 * COLUMN_WIDTH))
             ax = fig.add_axes([0.19, 0.18, 0.76, 0.76])
         ax.plot(vt, F, color=color, lw=0.9, label=label)
-        ax.set_xlabel("spring displacement $v t$")
-        ax.set_ylabel("tissue traction $F$")
+        ax.set_xlabel(r"spring displacement $v t$ ($\sqrt{A_0}$)")  # the model's units (MODEL.md)
+        ax.set_ylabel(r"tissue traction $F$ ($K A_0^{3/2}$)")
         if vt.size:
             span = vt.max() - vt.min() if vt.max() > vt.min() else 1.0
             ax.set_xlim(vt.min(), vt.max() + 0.02 * span)

@@ -147,7 +147,8 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
                 highlight_cells=None, *, values=None, label=None, vmin=None, vmax=None,
                 colorbar=True, bonds=True, bond_color=BOND_COLOR, bond_width=0.35,
                 arrow_scale=None, arrow_color="k", highlight_color=HIGHLIGHT_COLOR,
-                highlight_width=1.3, previous=None, dt=None, figsize=None, time=None, cax=None):
+                highlight_width=1.3, previous=None, dt=None, figsize=None, time=None, cax=None,
+                highlight_label=None):
     """Draw ``tissue`` on ``ax`` (a new column-width figure when None) and return the axis.
 
     Parameters
@@ -162,6 +163,9 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         it takes both signs, else sequential).
     arrows : draw each cell's traction ``f_alpha p_alpha`` as an arrow (module docstring).
     highlight_cells : cell indices to outline (e.g. cells of a recent T1).
+    highlight_label : what the outlined cells are (e.g. ``"cells of T1s in the last 10 time
+        units"``): a legend entry under the tissue, "(none)" added when no cell is outlined
+        ("(none on this side)" when those given are all out of view).
     values : (N,) float values overriding ``color_by``'s own (``color_by`` then names the
         quantity for its label and colour scheme).
     label : colour-bar label (default from the quantity).
@@ -172,7 +176,8 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         largest ``|f_alpha|`` gives an arrow 0.8 typical cell widths long.
     previous, dt : the snapshot before this one and the time between them (for ``"speed"``).
     figsize : size of the new figure (inches) when ``ax`` is None.
-    time : if given, written as ``t = ...`` in the top-left corner (on a white box).
+    time : if given, written as ``t = ...`` (in time units ``zeta/(K A0)``) in the top-left
+        corner (on a white box).
     cax : axis to draw the colour bar in (default: a new one beside ``ax``).
 
     The colour mappable is the first ``PolyCollection`` of ``ax.collections`` whose array is
@@ -215,6 +220,7 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
             coll.set_clip_path(clip)
 
         shown = set(int(c) for c in cells)
+        hl, wanted = [], set()
         if highlight_cells is not None:
             wanted = {int(h) for h in np.ravel(highlight_cells)}
             hl = [k for k, c in enumerate(cells) if int(c) in wanted]
@@ -238,8 +244,16 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         ax.set_aspect("equal")
         ax.set_axis_off()
         if time is not None:
-            ax.text(0.01, 0.99, f"$t = {_fmt(time)}$", transform=ax.transAxes, ha="left", va="top", zorder=10,
-                    bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=1.5))
+            ax.text(0.01, 0.99, f"$t = {_fmt(time)}\\ \\zeta/(K A_0)$", transform=ax.transAxes, ha="left",
+                    va="top", zorder=10, bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=1.5))
+        if highlight_label is not None:
+            from matplotlib.patches import Patch
+
+            key = Patch(facecolor="none", edgecolor=highlight_color, linewidth=highlight_width,
+                        label=highlight_label + ("" if hl else " (none on this side)" if wanted else " (none)"))
+            # Under the tissue, clear of the cells (the axes are off).
+            ax.legend(handles=[key], loc="upper center", bbox_to_anchor=(0.5, 0.0), frameon=False,
+                      handlelength=1.4, borderaxespad=0.2)
         if colorbar:
             if cax is not None:
                 cb = ax.figure.colorbar(coll, cax=cax, ticks=ticks)
