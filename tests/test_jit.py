@@ -75,15 +75,28 @@ def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     copy = tmp_path / "install"
     shutil.copytree(Path(vertexflow.__file__).parent, copy / "vertexflow")
     assert _run(cache, PYTHONPATH=str(copy)) == reference
-    assert sum(p.name.startswith(".entries-") for p in cache.iterdir()) == 1
+    # A driven run on the sphere needs only the first stage of the cache: the rest is not compiled.
+    assert [p.name.rsplit("-", 1)[-1] for p in cache.iterdir() if p.name.startswith(".entries-")] == ["driven.pkl"]
     # A second process of that installation loads what the first one filled.
     assert _run(cache, PYTHONPATH=str(copy)) == reference
-    assert sum(p.name.startswith(".entries-") for p in cache.iterdir()) == 1
+    # A process that needs the second stage first (a quasistatic run on the flat box) fills it
+    # after loading the first, and the driven run after it is still the same trajectory.
+    qs_first = """
+import tempfile, pathlib
+from vertexflow.config import make_config
+from vertexflow.runner import run_simulation
+cfg = make_config(geometry="periodic", n_cells=20, driver="quasistatic", delta=0.05, until=0.1, relax=1.0, seed=1)
+run_simulation(cfg, pathlib.Path(tempfile.mkdtemp()) / "qs", checkpoint_every=1e9)
+""" + SCRIPT
+    e = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(copy)}
+    assert _run_env(e, qs_first) == reference
+    assert sorted(p.name.rsplit("-", 1)[-1] for p in cache.iterdir() if p.name.startswith(".entries-")) == [
+        "driven.pkl", "rest.pkl"]
 
 
 def test_the_first_compile_says_what_it_does(tmp_path, monkeypatch, capsys):
-    """A new machine's first command compiles the kernels for about two minutes: it says so at
-    once, and how long it took, instead of sitting silent."""
+    """A new machine's first command compiles the kernels it needs for about a minute: it says so
+    at once, and how long it took, instead of sitting silent."""
     import pickle
     import subprocess
 
@@ -96,6 +109,7 @@ def test_the_first_compile_says_what_it_does(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(subprocess, "run", fake_fill)
     assert _jit._fill(tmp_path) == [("vertexflow.kernels", "step_batches", ())]
     err = capsys.readouterr().err
-    assert "compiling the kernels for this CPU, once" in err and "kernels compiled in" in err
+    assert "compiling the kernels of a driven run on the sphere for this CPU, once" in err
+    assert "compiled in" in err
     # the next command finds them: not a word
     assert _jit._fill(tmp_path) and capsys.readouterr().err == ""

@@ -76,13 +76,16 @@ def _loads_cache_first(dispatcher):
     """Route the dispatcher's compile-on-call (Numba's ``_compile_for_args``, which its compiled
     call path looks up on the instance whenever no loaded overload matches the arguments) through
     ``ensure_compiled``; in the process that fills the cache, note the entry point and its new
-    signatures, in the order of first use."""
+    signatures, in the order of first use.
+
+    A call that finds no loaded overload loads the next stage of the cache (see ``STAGES``) and
+    tries again, so a process loads only the stages that its calls need, always in stage order."""
     plain = dispatcher._compile_for_args
 
     def compile_for_args(*args, **kws):
-        if not _warm_checked:
-            ensure_compiled()
         if not _recording:
+            while _stages_loaded < len(STAGES) and not _loaded_for(dispatcher, args):
+                ensure_compiled(_stages_loaded + 1)
             return plain(*args, **kws)
         before = set(dispatcher.signatures)
         try:
@@ -94,6 +97,16 @@ def _loads_cache_first(dispatcher):
 
     dispatcher._compile_for_args = compile_for_args
     return dispatcher
+
+
+def _loaded_for(dispatcher, args) -> bool:
+    """Whether ``dispatcher`` holds an overload for exactly these arguments' types (as Numba's
+    compile-on-call would look it up)."""
+    from numba.core.dispatcher import OmittedArg
+    from numba.core import types
+
+    key = tuple(types.Omitted(a.value) if isinstance(a, OmittedArg) else dispatcher.typeof_pyval(a) for a in args)
+    return key in dispatcher.overloads
 
 
 # --- the same compiled code in every process ---------------------------------------------------
@@ -115,18 +128,30 @@ def _loads_cache_first(dispatcher):
 # changes nothing). So the marker also lists the entry points in the order in which the filling
 # process first called them (a driven run first), and the first kernel call of every process
 # loads them all in that order before it goes on (``_preload``).
+#
+# The cache is filled in stages (``STAGES``), so that a first command waits only for the kernels
+# it needs: the driven run on the sphere (the demo, a plain ``run``, the paper study) is half of
+# all the compiling. The stages split the one filling order in two, each with its marker;
+# a process loads stage 1 at its first kernel call and stage 2 only when a call finds no loaded
+# kernel (a flat box, a quasistatic run, the collapse tension), so every process still loads
+# its kernels in the filling order, and the process that fills stage 2 loads stage 1 first.
 
 WARMING_ENV = "VERTEXFLOW_WARMING"
 NO_WARMUP_ENV = "VERTEXFLOW_NO_WARMUP"
-_warm_checked = False
+#: The stages of the cache, in filling order, as (name, what it compiles, seconds on two cores).
+STAGES = (("driven", "the kernels of a driven run on the sphere", 60),
+          ("rest", "the remaining kernels (flat box, quasistatic driver, collapse tension)", 60))
+#: How many stages this process has loaded (or found it cannot load: it then compiles in place).
+_stages_loaded = 0
 _warm_lock = threading.RLock()
 #: In the filling process: (module, name, signature) of every kernel called from Python, in order.
 _recording = bool(os.environ.get(WARMING_ENV))
 _entries: list[tuple[str, str, tuple]] = []
 
 
-def _marker(cache: Path) -> Path:
-    """The marker of a complete cache for this CPU model and these kernel source files.
+def _marker(cache: Path, stage: int = 1) -> Path:
+    """The marker of a complete stage (1, 2, ...) of the cache for this CPU model and these
+    kernel source files.
 
     Numba keeps the cache of each source directory apart and trusts an entry only while its
     source file keeps its modification time and size, so the marker names both: another
@@ -141,7 +166,7 @@ def _marker(cache: Path) -> Path:
     for f, _ in _kernel_sources():
         st = f.stat()
         h.update(f"{f.name}:{st.st_mtime_ns}:{st.st_size}".encode())
-    return cache / f".entries-{cpu}-{h.hexdigest()[:16]}.pkl"
+    return cache / f".entries-{cpu}-{h.hexdigest()[:16]}-{STAGES[stage - 1][0]}.pkl"
 
 
 def _read_entries(mark: Path) -> list | None:
@@ -174,32 +199,34 @@ def _preload(entries: list) -> None:
                           stacklevel=3)
 
 
-def ensure_compiled() -> None:
+def ensure_compiled(stage: int = 1) -> None:
     """Make sure the kernels come from the cache in this process, loaded in one order (see above):
-    if the cache of this CPU is not complete, fill it in a subprocess first (once per cache: a
-    minute), then load the entry points. Runs once per process, at the first call of any kernel
-    from Python. Does nothing without a cache directory, in the filling process itself, or when
+    for each stage up to ``stage`` not yet loaded, if the cache of this CPU does not hold it, fill
+    it in a subprocess first (once per cache: a minute a stage), then load its entry points.
+    Runs at the first call of any kernel from Python, and again when a call needs the next
+    stage. Does nothing without a cache directory, in the filling process itself, or when
     ``VERTEXFLOW_NO_WARMUP`` is set; if filling fails, warns and compiles here."""
-    global _warm_checked
-    if _warm_checked:
+    global _stages_loaded
+    if _stages_loaded >= stage:
         return
     with _warm_lock:
-        if _warm_checked:
+        if os.environ.get(WARMING_ENV) or os.environ.get(NO_WARMUP_ENV) or not _numba_config.CACHE_DIR:
+            _stages_loaded = len(STAGES)
             return
-        try:
-            if os.environ.get(WARMING_ENV) or os.environ.get(NO_WARMUP_ENV) or not _numba_config.CACHE_DIR:
+        while _stages_loaded < min(stage, len(STAGES)):
+            entries = _fill(Path(_numba_config.CACHE_DIR), _stages_loaded + 1)
+            if entries is None:  # cannot fill: compile in place from here on
+                _stages_loaded = len(STAGES)
                 return
-            entries = _fill(Path(_numba_config.CACHE_DIR))
-            if entries:
-                _preload(entries)
-        finally:
-            _warm_checked = True
+            _preload(entries)
+            _stages_loaded += 1
 
 
-def _fill(cache: Path) -> list | None:
-    """The entry points of a complete cache, filling it first if needed (None: not possible)."""
+def _fill(cache: Path, stage: int = 1) -> list | None:
+    """The entry points of a complete stage of the cache, filling it first if needed (None: not
+    possible)."""
     try:
-        mark = _marker(cache)
+        mark = _marker(cache, stage)
         if (entries := _read_entries(mark)) is not None:
             return entries
         import fcntl
@@ -220,14 +247,17 @@ def _fill(cache: Path) -> list | None:
                 return entries
             import time
 
-            print("vertexflow: compiling the kernels for this CPU, once (about two minutes on two cores; every "
-                  "later run loads them in under a second) ...", file=sys.stderr, flush=True)
+            _, what, seconds = STAGES[stage - 1]
+            print(f"vertexflow: compiling {what} for this CPU, once (about {seconds // 60 or 1} minute"
+                  f"{'s' if seconds >= 120 else ''} on two cores; later runs load them in under a second) ...",
+                  file=sys.stderr, flush=True)
             t0 = time.perf_counter()
             env = {**os.environ, WARMING_ENV: "1", "NUMBA_CACHE_DIR": str(cache)}
-            r = subprocess.run([sys.executable, "-m", "vertexflow._warmup", str(mark)], env=env,
-                               capture_output=True, text=True, timeout=3600)
+            earlier = [str(_marker(cache, k)) for k in range(1, stage)]
+            r = subprocess.run([sys.executable, "-m", "vertexflow._warmup", str(stage), str(mark), *earlier],
+                               env=env, capture_output=True, text=True, timeout=3600)
             if r.returncode == 0:
-                print(f"vertexflow: kernels compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+                print(f"vertexflow: compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
             if r.returncode != 0 or (entries := _read_entries(mark)) is None:
                 warnings.warn("vertexflow could not fill its kernel cache in a separate process, so the kernels "
                               "are compiled here; results may differ in the last bits from runs whose kernels "
