@@ -30,6 +30,11 @@ def written(tmp_path_factory, fake_run_arrays):
     return rep
 
 
+def _title(fig):
+    """The figure's title, its lines joined (it is wrapped to the figure's width)."""
+    return " ".join(fig.get_suptitle().split())
+
+
 def _axes(fig):
     return [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
 
@@ -70,17 +75,17 @@ def test_axes_say_their_units(written, stem, axis, unit):
 def test_every_figure_is_titled_with_its_N_v_and_counts(written):
     rep = written
     for stem, fig in rep.figures.items():
-        title = fig.get_suptitle()
+        title = _title(fig)
         assert "N = " in title and "v = " in title and " run" in title, (stem, title)
-    ref = rep.figures["size_distribution"].get_suptitle()
+    ref = _title(rep.figures["size_distribution"])
     p = rep.objects["powerlaw"].results
     assert ref.startswith("N = 400, v = 0.001: 1 run") and f"{p.n_tail} of {p.n_total} avalanches" in ref
     ds = rep.objects["durations"].results
-    assert f"{ds.n_avalanches} avalanches" in rep.figures["durations"].get_suptitle()
-    assert rep.figures["loading"].get_suptitle().startswith("N = 100, 200, 400; v = 0.001, 0.004, 0.016: 9 runs")
+    assert f"{ds.n_avalanches} avalanches" in _title(rep.figures["durations"])
+    assert _title(rep.figures["loading"]).startswith("N = 100, 200, 400; v = 0.001, 0.004, 0.016: 9 runs")
     for n in (100, 200, 400):  # the avalanches of each size that the moment ratios use
         S = rep.objects["avalanches"][(n, 0.001)].results.sizes
-        assert f"{int(np.sum(S >= 2.0))} at N = {n}" in rep.figures["finite_size"].get_suptitle()
+        assert f"{int(np.sum(S >= 2.0))} at N = {n}" in _title(rep.figures["finite_size"])
 
 
 def test_the_loading_legend_counts_the_runs_of_each_N_and_v(written):
@@ -105,7 +110,7 @@ def test_a_torn_run_is_marked_where_it_is_drawn_and_counted_in_the_captions(writ
     assert "v = 0.001 (1 run; 1 torn, in the mean up to its tear)" in mean
     assert "v = 0.004 (1 run)" in mean
     for stem in ("loading", "size_distribution", "pseudogap", "mean_loading"):
-        assert "(1 torn, up to its tear)" in rep.figures[stem].get_suptitle(), stem
+        assert "(1 torn, up to its tear)" in _title(rep.figures[stem]), stem
 
 
 def test_without_torn_runs_nothing_is_marked(fake_run_arrays):
@@ -113,7 +118,7 @@ def test_without_torn_runs_nothing_is_marked(fake_run_arrays):
     rep.mark_torn()
     ax = rep.figures["loading"].axes[0]
     assert not any((ln.get_gid() or "").startswith("torn") for ln in ax.get_lines())
-    assert all("torn" not in f.get_suptitle() for f in rep.figures.values())
+    assert all("torn" not in _title(f) for f in rep.figures.values())
     assert {ln.get_linestyle() for ln in ax.get_lines() if (ln.get_gid() or "").startswith("run:")} == {"-"}
 
 
@@ -128,3 +133,13 @@ def test_runs_phrase():
     assert rp._runs_phrase(1) == "1 run"
     assert rp._runs_phrase(3, 2) == "3 runs (2 torn, up to their tear)"
     assert rp._speeds([0.01, 0.0, 0.001, 0.01]) == "v = 0 (quasistatic), 0.001, 0.01"
+
+
+def test_every_title_fits_its_figure(written):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    rep = written
+    for stem, fig in rep.figures.items():
+        (title,) = [t for t in fig.texts if t.get_text() == fig.get_suptitle()]
+        box = title.get_window_extent(FigureCanvasAgg(fig).get_renderer())  # written, so closed
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.width, stem

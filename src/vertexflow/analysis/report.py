@@ -403,7 +403,7 @@ class Report:
         ``{runs}`` in the text becomes the number of ``runs`` (their labels) and, once
         :meth:`mark_torn` knows them, how many of those tore."""
         self.figure_runs[stem] = (text, list(runs))
-        self.figures[stem].suptitle(text.replace("{runs}", _runs_phrase(len(runs))), fontsize=7)
+        _suptitle(self.figures[stem], text.replace("{runs}", _runs_phrase(len(runs))))
 
     def mark_torn(self, censored: Sequence[dict] | None = None) -> None:
         """Mark the runs that tore and enter up to their tear (``censored``: dicts with ``run``,
@@ -417,7 +417,7 @@ class Report:
         self._torn_marked = cens
         for stem, (text, runs) in self.figure_runs.items():
             torn = sum(1 for r in runs if r in cens)
-            self.figures[stem].suptitle(text.replace("{runs}", _runs_phrase(len(runs), torn)), fontsize=7)
+            _suptitle(self.figures[stem], text.replace("{runs}", _runs_phrase(len(runs), torn)))
         for fig in self.figures.values():
             for ax in fig.axes:
                 cut, changed = [], False
@@ -508,6 +508,13 @@ class Report:
         p.write_text(self.relations_markdown or "No scaling relation could be evaluated.\n")
         written.append(p)
         return written
+
+
+def _suptitle(fig, text: str) -> None:
+    """``text`` over ``fig``, wrapped to its width (7 pt: about 16 characters an inch)."""
+    import textwrap
+
+    fig.suptitle("\n".join(textwrap.wrap(text, width=max(40, int(16 * fig.get_figwidth())))), fontsize=7)
 
 
 def _where(key: tuple[int, float]) -> str:
