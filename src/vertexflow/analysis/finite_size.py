@@ -205,10 +205,14 @@ class FiniteSizeScaling(AnalysisBase):
 
     def _optimise(self, tau0: float, d_f0: float) -> tuple[float, float, float]:
         f = lambda p: self.collapse_quality(p[0], p[1])
+        simplex = [[tau0, d_f0], [tau0 + 0.1, d_f0], [tau0, d_f0 + 0.2]]
+        start = [f(p) for p in simplex]
+        if not any(math.isfinite(q) for q in start):
+            # No point of the start overlaps: Nelder-Mead would compare inf with inf (SciPy's
+            # 'invalid value' warning) and never move; the caller reports it as not measured.
+            return tau0, d_f0, math.inf
         res = optimize.minimize(f, [tau0, d_f0], method="Nelder-Mead",
-                                options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 2000,
-                                         "initial_simplex": [[tau0, d_f0], [tau0 + 0.1, d_f0],
-                                                             [tau0, d_f0 + 0.2]]})
+                                options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 2000, "initial_simplex": simplex})
         return float(res.x[0]), float(res.x[1]), float(res.fun)
 
     def optimise_collapse(self, tau0: float | None = None, d_f0: float | None = None,
