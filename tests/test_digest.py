@@ -108,9 +108,10 @@ def test_the_time_stepping_section_has_every_row(tiny):
     label = next(iter(summary["groups"]))
     t = pd.read_csv(out / st.REPORT_DIR / st._slug(label) / "time_stepping.csv")
     at = t[t["where"] == "N = 40, v = 0.02"]
-    assert list(at.quantity) == ["<F>", "T1 rate (per time unit)", *GROUP_FITS]
+    # the runs count their flip-backs, so the rate compared is that of the T1s that rearrange
+    assert list(at.quantity) == ["<F>", "T1 rate without flip-backs (per time unit)", *GROUP_FITS]
     assert (at.pairs == 2).all()
-    # the steady <F> of each pair: measured, with its paired error, next to the study's error
+    # the steady <F> of the adaptive runs and of their twins: measured, with an error, next to the study's
     f = at[at.quantity == "<F>"].iloc[0]
     assert np.isfinite([f.adaptive, f.fixed, f.difference, f.difference_err, f.study_err]).all()
     assert f.difference_err > 0 and abs(f.difference) < 5 * f.difference_err

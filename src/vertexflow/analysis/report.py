@@ -106,6 +106,9 @@ class RunData:
     reduced: dict | None = None
     coarse: tuple | None = None
     t1_steady: dict | None = None
+    #: The time (n,) of every T1 of the run, in order, and whether it is a flip-back (n,) bool
+    #: (``topology.flip_backs``: it undoes the last T1 of the same four cells); None if unknown.
+    t1_flip_backs: tuple | None = None
 
     @property
     def quasistatic(self) -> bool:
@@ -158,6 +161,13 @@ def reduce_run_data(d: RunData, steady_from: float | None = None, steady_factor:
     if d.n_t1 is not None and m.sum() >= 2:
         n = np.asarray(d.n_t1)[m]
         t1 = {"n": int(round(float(n[-1] - n[0]))), "time": float(d.time[m][-1] - d.time[m][0])}
+        if d.t1_flip_backs is not None:
+            # The T1s of the same window (after the first sample, up to the last) that undo the last
+            # one of their four cells: their number depends on the step (docs/convergence.md), so
+            # the time-stepping section compares the T1s that are not flip-backs.
+            tt, back = d.t1_flip_backs
+            w = (tt > d.time[m][0]) & (tt <= d.time[m][-1])
+            t1["flip_backs"] = int(np.count_nonzero(np.asarray(back)[w]))
     ls = None if d.load_steps is None else d.load_steps[d.load_steps.D >= vts].reset_index(drop=True)
     out = RunData(n_cells=d.n_cells, kappa=d.kappa, v=d.v, time=d.time[m], F=d.F[m], vt=d.vt[m],
                   bond_hist=BondHistogram(d.bond_hist.counts[bm]), bond_time=d.bond_time[bm], l_T1=d.l_T1,
@@ -179,6 +189,13 @@ def run_data_from_run(run, label: str = "") -> RunData:
     bl = run.bond_lengths
     bt = np.asarray(bl["time"].values, np.float64) if "time" in bl.coords else np.zeros(bl.shape[0])
     ls = None
+    flips = None
+    ev = getattr(run, "events", None)
+    if ev is not None and len(ev) and {"time", "step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B"} <= set(ev):
+        from ..topology import flip_backs
+
+        rows = ev[["step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B"]].to_numpy(np.int64)
+        flips = (np.asarray(ev["time"].values, np.float64), flip_backs(rows))
     if cfg.get("driver", "driven") == "quasistatic":
         g = getattr(run, "load_steps", None)
         cols = ("D", "F_before", "F_after", "n_t1", "relax_time")
@@ -190,7 +207,8 @@ def run_data_from_run(run, label: str = "") -> RunData:
                    bond_lengths=np.asarray(bl.values), bond_time=bt,
                    l_T1=float(cfg["l_T1"]) if "l_T1" in cfg else None,
                    label=label or str(getattr(run, "path", "")), config=cfg,
-                   n_t1=np.asarray(s["n_t1"].values, np.float64) if "n_t1" in s else None)
+                   n_t1=np.asarray(s["n_t1"].values, np.float64) if "n_t1" in s else None,
+                   t1_flip_backs=flips)
 
 
 @dataclass

@@ -5,11 +5,11 @@ A study that takes adaptive steps repeats some of its runs at fixed steps, same 
 report measures, the adaptive value against the fixed one, their difference with its error,
 and the statistical error the study reports for that quantity:
 
-* at each ``(N, v)`` that has pairs: the steady ``<F>`` and the T1 rate (paired: the mean of
-  the per-pair differences, its error the spread of those differences over sqrt(pairs), or
-  with fewer than three pairs the runs' own errors combined: block means for ``<F>``, Poisson
-  counts for the rate), and ``tau``, ``z/d_f`` and ``theta`` measured on the adaptive runs and
-  on their fixed twins alone, with the study's ``delta_t``, ``xmin`` and pseudo-gap window
+* at each ``(N, v)`` that has pairs: the steady ``<F>`` and the T1 rate (of the T1s that are
+  not flip-backs where the runs count them), the mean of all adaptive runs there against the
+  mean of the fixed twins (two ensembles: the twins part within a few avalanches, see
+  ``_ensembles``), and ``tau``, ``z/d_f`` and ``theta`` measured on the paired adaptive runs
+  and on their fixed twins alone, with the study's ``delta_t``, ``xmin`` and pseudo-gap window
   (difference error: the two bootstrap errors combined);
 * for the quantities of the whole study (``tau``, ``z/d_f``, ``d_f``, ``theta``, ``beta``,
   ``F_c(N)``, ``nu``, ...): the study analysed again with every paired adaptive run replaced by
@@ -20,7 +20,10 @@ and the statistical error the study reports for that quantity:
 A difference is *resolved* when it exceeds twice its error (paired rows) and *beyond the study*
 when it also exceeds the statistical error the study reports for the quantity (substitution
 rows: when it exceeds that error). For a quantity beyond the study the headline table takes the
-substituted value, the one of the fixed-step runs, and says so in its notes.
+substituted value, the one of the fixed-step runs, and says so in its notes. A flow point
+``<F>`` beyond the study takes the fixed twins' value in the ``flow_points`` table, and the
+flow curve is fitted again with it (*flow curve* rows); a flow-curve quantity that this moves
+beyond its error takes the refitted value.
 """
 
 from __future__ import annotations
@@ -54,18 +57,55 @@ class TimeStepping:
     beyond: list[str] = field(default_factory=list)
 
 
-def _paired(a: np.ndarray, ea: np.ndarray, f: np.ndarray, ef: np.ndarray) -> tuple[float, float]:
-    d = np.asarray(a) - np.asarray(f)
-    if len(d) >= 3:
-        return float(np.mean(d)), float(np.std(d, ddof=1) / math.sqrt(len(d)))
-    return float(np.mean(d)), float(np.sqrt(np.nansum(np.asarray(ea) ** 2 + np.asarray(ef) ** 2)) / len(d))
+def _ensembles(quantity: str, where: str, adaptive: Sequence[tuple], fixed: Sequence[tuple],
+               study_err: float) -> dict:
+    """A row comparing one quantity of the adaptive runs of one (N, v) (all of them) with that of
+    the fixed-step twins: ``adaptive`` and ``fixed`` are (value, error) per run.
+
+    The twins part within a few avalanches (the dynamics is chaotic; measured on the paper
+    study, the steady ``F(t)`` of twin and partner correlate by -0.14 to 0.63), so in the steady
+    window they are realisations of two ensembles, not one run twice: the row compares the two
+    ensembles' means. Each mean's error is the spread over its runs over sqrt(runs); the fixed
+    twins are few, so theirs is no less than the adaptive runs' spread over sqrt(twins), nor
+    than their own errors combined. ``study_err`` (NaN: the adaptive mean's error) is the
+    statistical error the study reports."""
+    def mean(rows):
+        x = np.array([r[0] for r in rows], float)
+        e = np.array([r[1] for r in rows], float)
+        ok = np.isfinite(x)
+        x, e = x[ok], e[ok]
+        if not len(x):
+            return math.nan, math.nan, math.nan
+        own = float(np.sqrt(np.nansum(e ** 2)) / len(x))
+        spread = float(np.std(x, ddof=1)) if len(x) >= 2 else math.nan
+        return float(x.mean()), own, spread
+
+    a, a_own, s_a = mean(adaptive)
+    f, f_own, s_f = mean(fixed)
+    n_a = sum(1 for r in adaptive if np.isfinite(r[0]))
+    n_f = sum(1 for r in fixed if np.isfinite(r[0]))
+    a_err = s_a / math.sqrt(n_a) if np.isfinite(s_a) else a_own
+    spread = s_a if np.isfinite(s_a) else s_f
+    bounds = [f_own] + [x / math.sqrt(n_f) for x in (spread, s_f) if n_f and np.isfinite(x)]
+    bounds = [x for x in bounds if np.isfinite(x)]
+    f_err = max(bounds) if bounds else math.nan
+    return dict(quantity=quantity, where=where, pairs=n_f, adaptive=a, adaptive_err=a_err, fixed=f, fixed_err=f_err,
+                difference=a - f, difference_err=float(math.hypot(a_err, f_err)),
+                study_err=study_err if np.isfinite(study_err) else a_err)
 
 
-def _rate(d) -> tuple[float, float]:
+def _rate(d, rearranging: bool = False) -> tuple[float, float]:
+    """The steady T1 rate of a run (per time unit) and its Poisson error: of all T1s, or with
+    ``rearranging`` of those that are not flip-backs (NaN where the run does not say)."""
     t1 = d.t1_steady
     if not t1 or not t1.get("time"):
         return math.nan, math.nan
-    return t1["n"] / t1["time"], math.sqrt(max(t1["n"], 1)) / t1["time"]
+    n = t1["n"]
+    if rearranging:
+        if "flip_backs" not in t1:
+            return math.nan, math.nan
+        n = n - t1["flip_backs"]
+    return n / t1["time"], math.sqrt(max(n, 1)) / t1["time"]
 
 
 def _group_fits(data: Sequence, dt: float, xmin, window, n_boot: int, seed) -> dict:
@@ -131,37 +171,30 @@ def time_stepping(rep, main: Sequence, pairs: Sequence[tuple], options) -> TimeS
         fixed_of[da.label] = df
         groups.setdefault((da.n_cells, da.v), []).append((da, df))
     rows = []
+    fixed_F: dict[tuple[int, float], tuple[float, float, int]] = {}  # the fixed twins' <F> of each (N, v)
     flow = rep.tables.get("flow_points")
     dt = rep.choices.get("dt_sample")
     xmin = rep.choices.get("xmin")
     window = rep.choices.get("pseudogap_window")
     for (n, v), ps in sorted(groups.items()):
         where = f"N = {n}, v = {v:g}"
-        ms = [(block_mean(a.F), block_mean(f.F)) for a, f in ps]
-        a_m = np.array([x[0] for x, _ in ms])
-        a_e = np.array([x[1] for x, _ in ms])
-        f_m = np.array([y[0] for _, y in ms])
-        f_e = np.array([y[1] for _, y in ms])
-        diff, err = _paired(a_m, a_e, f_m, f_e)
+        group = [d for d in main if (d.n_cells, d.v) == (n, v)]
+        twins = [f for _, f in ps]
         study = math.nan
         if flow is not None and len(flow):
             sel = flow[(flow.n_cells == n) & (flow.v == v)]
             study = float(sel.F_err.iloc[0]) if len(sel) else math.nan
-        rows.append(dict(quantity="<F>", where=where, pairs=len(ps), adaptive=float(a_m.mean()),
-                         adaptive_err=float(np.sqrt(np.sum(a_e ** 2)) / len(a_e)), fixed=float(f_m.mean()),
-                         fixed_err=float(np.sqrt(np.sum(f_e ** 2)) / len(f_e)), difference=diff,
-                         difference_err=err, study_err=study))
-        rates = [(_rate(a), _rate(f)) for a, f in ps]
-        ra = np.array([x[0] for x, _ in rates])
-        rf = np.array([y[0] for _, y in rates])
-        diff, err = _paired(ra, np.array([x[1] for x, _ in rates]), rf, np.array([y[1] for _, y in rates]))
-        group_rates = np.array([_rate(d)[0] for d in main if (d.n_cells, d.v) == (n, v)])
-        group_rates = group_rates[np.isfinite(group_rates)]
-        study = (float(np.std(group_rates, ddof=1) / math.sqrt(len(group_rates))) if len(group_rates) >= 2
-                 else math.nan)
-        rows.append(dict(quantity="T1 rate (per time unit)", where=where, pairs=len(ps), adaptive=float(np.mean(ra)),
-                         adaptive_err=math.nan, fixed=float(np.mean(rf)), fixed_err=math.nan, difference=diff,
-                         difference_err=err, study_err=study))
+        row = _ensembles("<F>", where, [block_mean(d.F) for d in group], [block_mean(f.F) for f in twins], study)
+        rows.append(row)
+        fixed_F[(n, v)] = (row["fixed"], row["fixed_err"], len(twins))
+        # Flip-backs (a T1 undone by the next T1 of its four cells) rearrange nothing, and how
+        # many a four-fold vertex makes depends on the step: compare the T1s that are not
+        # flip-backs where every run counts them, all T1s otherwise (and say which).
+        rearranging = all("flip_backs" in (d.t1_steady or {}) for d in [*group, *twins])
+        label = ("T1 rate without flip-backs (per time unit)" if rearranging
+                 else "T1 rate, flip-backs included (per time unit)")
+        ra = [_rate(d, rearranging) for d in group]
+        rows.append(_ensembles(label, where, ra, [_rate(f, rearranging) for f in twins], math.nan))
         if v > 0 and dt is not None and np.isfinite(dt):
             nb = min(opt.n_boot, 100)
             fa_fits = _group_fits([a for a, _ in ps], dt, xmin, window, nb, opt.seed)
@@ -209,6 +242,14 @@ def time_stepping(rep, main: Sequence, pairs: Sequence[tuple], options) -> TimeS
         else:
             verdicts.append(_verdict(r.difference, r.difference_err, r.study_err))
     table["verdict"] = verdicts
+    # Where the step moves a flow point beyond its error, the flow curve takes the fixed-step
+    # value of that point, and is fitted again.
+    moved = [(n, v) for (n, v) in fixed_F if any(
+        (r.quantity == "<F>") and (r.where == f"N = {n}, v = {v:g}") and r.verdict == "beyond the study"
+        for r in table.itertuples())]
+    refit_rows, refit = _refit_flow(rep, fixed_F, moved, opt) if moved else ([], None)
+    if refit_rows:
+        table = pd.concat([table, pd.DataFrame(refit_rows)], ignore_index=True)
     beyond = sorted({r.quantity for r in table.itertuples() if r.verdict == "beyond the study"})
     # Where the step moves a quantity of the study beyond its error, the fixed runs give it.
     for row in rep.exponents_rows:
@@ -218,7 +259,60 @@ def time_stepping(rep, main: Sequence, pairs: Sequence[tuple], options) -> TimeS
             note = (f"adaptive steps gave {round_to_error(row['value'], row['err'])}, beyond the study's error: the "
                     "value with the fixed-step twins in place of their adaptive runs")
             row.update(value=f[0], err=f[1], notes=(row["notes"] + "; " if row["notes"] else "") + note)
+    for row in rep.exponents_rows:  # and a flow-curve quantity moved by the fixed-step flow points
+        sel = table[(table.quantity == row["name"]) & table["where"].str.startswith("flow curve")]
+        if len(sel) and sel.verdict.iloc[0] == "beyond the study" and refit is not None:
+            note = (f"{round_to_error(row['value'], row['err'])} with the adaptive flow points: the fit with the "
+                    "fixed-step <F> where the adaptive one is beyond the study")
+            row.update(value=sel.fixed.iloc[0], err=sel.fixed_err.iloc[0],
+                       notes=(row["notes"] + "; " if row["notes"] else "") + note)
     return TimeStepping(table, _markdown(table, len(pairs)), beyond)
+
+
+FLOW_QUANTITIES = ("beta", "nu", "F_c_inf")
+
+
+def _refit_flow(rep, fixed_F: dict, moved: list, opt) -> tuple[list[dict], object]:
+    """Put the fixed twins' ``<F>`` in place of the adaptive flow points in ``moved`` (the
+    report's ``flow_points`` table gains a ``source`` column), fit the flow curve again, and
+    return rows comparing its quantities with the headline ones (and the fit, or None)."""
+    from .flow_curve import FlowCurve
+    from .report import FIT_ERRORS
+
+    flow = rep.tables["flow_points"].copy()
+    if "source" not in flow:
+        flow["source"] = "adaptive runs"
+    for n, v in moved:
+        m, e, k = fixed_F[(n, v)]
+        sel = (flow.n_cells == n) & (flow.v == v)
+        flow.loc[sel, "F_mean"] = m
+        flow.loc[sel, "F_err"] = e
+        flow.loc[sel, "source"] = f"fixed-step twins ({k})"
+    rep.tables["flow_points"] = flow
+    if rep.get("beta") is None:
+        return [], None  # no flow curve was fitted: there is nothing to fit again
+    pts = flow[flow.v > 0].reset_index(drop=True)
+    try:
+        fc = FlowCurve(pts.v, pts.F_mean, pts.F_err, pts.n_cells, d=opt.d, seed=opt.seed).run()
+    except FIT_ERRORS:
+        return [], None
+    c = fc.results
+    values = {"beta": (c.beta, c.beta_err)}
+    if hasattr(c, "nu"):
+        values.update(nu=(c.nu, c.nu_err), F_c_inf=(c.F_c_inf, c.F_c_inf_err))
+    for n, val in c.F_c.items():
+        values[f"F_c(N={n})"] = (val, c.F_c_err[n])
+    where = "flow curve, fixed-step <F> at " + "; ".join(f"N = {n}, v = {v:g}" for n, v in moved)
+    rows = []
+    for q, (vf, ef) in values.items():
+        a = rep.get(q)
+        if a is None:
+            continue
+        diff = a[0] - vf
+        rows.append(dict(quantity=q, where=where, pairs=len(moved), adaptive=a[0], adaptive_err=a[1], fixed=vf,
+                         fixed_err=ef, difference=diff, difference_err=math.nan, study_err=a[1],
+                         verdict="beyond the study" if abs(diff) > a[1] else "within the study's error"))
+    return rows, fc
 
 
 def _fmt(x: float, e: float | None = None) -> str:
@@ -231,9 +325,12 @@ def _fmt(x: float, e: float | None = None) -> str:
 
 def _markdown(table: pd.DataFrame, n_pairs: int) -> str:
     lines = [f"{n_pairs} runs were repeated at fixed steps (same seed and all); adaptive minus fixed, next to the "
-             "statistical error the study reports for the quantity. Rows at one (N, v) compare the paired runs "
-             "alone; *study* rows compare the whole study with every paired adaptive run replaced by its fixed "
-             "twin (same delta_t and xmin).", "",
+             "statistical error the study reports for the quantity. At one (N, v), <F> and the T1 rate compare "
+             "the mean of all adaptive runs with that of the fixed twins (the twins part within a few avalanches, "
+             "so they are two ensembles, not one run twice), and the fits compare the paired runs alone; *study* "
+             "rows compare the whole study with every paired adaptive run replaced by its fixed twin (same "
+             "delta_t and xmin); *flow curve* rows, the flow curve fitted again with the fixed twins' <F> where "
+             "the adaptive one is beyond the study.", "",
              "| quantity | where | adaptive | fixed | difference | study's error | verdict |",
              "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
     for r in table.itertuples():
@@ -247,11 +344,15 @@ def _markdown(table: pd.DataFrame, n_pairs: int) -> str:
     lines.append("")
     if len(beyond):
         study = beyond[beyond["where"].str.startswith("study")]
-        local = beyond[~beyond["where"].str.startswith("study")]
+        refit = beyond[beyond["where"].str.startswith("flow curve")]
+        local = beyond[~beyond["where"].str.startswith("study") & ~beyond["where"].str.startswith("flow curve")]
         if len(local):
             lines.append("**Adaptive steps move " + ", ".join(sorted(set(local.quantity))) + " beyond what the study "
                          "resolves** at " + "; ".join(sorted(set(local["where"]))) + ": the adaptive steps are not "
                          "licensed for " + ("those quantities." if len(set(local.quantity)) > 1 else "that quantity."))
+        if len(refit):
+            lines.append("With the fixed twins' <F> in the flow curve, " + ", ".join(sorted(set(refit.quantity))) +
+                         " move beyond their errors: their headline values are those of that fit.")
         if len(study):
             lines.append("Of the quantities of the whole study, " + ", ".join(sorted(set(study.quantity))) + " move "
                          "beyond their errors when the fixed-step twins replace their adaptive runs: their headline "
