@@ -46,7 +46,7 @@ import numpy as np
 
 SWEEP_FILE = Path(__file__).resolve().with_suffix(".toml")
 
-#: Column of the series rows (``dynamics.SERIES_VARS``).
+#: Column of the series rows (``vertexflow.schema.SERIES_VARS``).
 S_TIME, S_VT, S_F, S_W, S_NT1, S_SPEED = range(6)
 
 
@@ -104,7 +104,7 @@ def results_from_run(run, case: Case | None = None) -> dict:
     n_t1, mean_speed), ``relax_events`` / ``drive_events`` (step, bond), ``status`` ('ok', 'fold'
     for a crushed or torn cell, 'error' otherwise), ``stop_time``, ``relax_t1``, ``message``,
     the wall time of the run (``wall_drive``) and its ``case``."""
-    from vertexflow.dynamics import SERIES_VARS
+    from vertexflow.schema import SERIES_VARS
 
     def rows(ds):
         if ds is None or not len(ds.get("time", [])):

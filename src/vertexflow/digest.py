@@ -38,6 +38,7 @@ import numpy as np
 
 from . import __version__
 from .errors import VertexflowError
+from .schema import DIGEST_LOAD_STEP_VARS
 
 FORMAT = "vertexflow-digest"
 FORMAT_VERSION = 1
@@ -112,7 +113,7 @@ class Digest:
         ls = None
         if "ls_D" in a:
             ls = pd.DataFrame({c: np.asarray(a[f"ls_{c}"], np.float64)
-                               for c in ("D", "F_before", "F_after", "n_t1", "relax_time")})
+                               for c in DIGEST_LOAD_STEP_VARS})
         cfg = self.config
         d = RunData(n_cells=int(cfg["n_cells"]), kappa=float(cfg["kappa"]), v=float(h["v"]), time=time, F=F, vt=vt,
                     bond_hist=BondHistogram(a["bond_counts"]), bond_time=np.asarray(a["bond_time"], np.float64),
@@ -218,7 +219,7 @@ def make_digest(run, *, name: str | None = None, censor_before: float | None = N
     if not np.array_equal(d.vt, d.v * d.time):
         arrays["vt"] = pack_f64(d.vt)
     if d.load_steps is not None:
-        for c in ("D", "F_before", "F_after", "n_t1", "relax_time"):
+        for c in DIGEST_LOAD_STEP_VARS:
             arrays[f"ls_{c}"] = np.asarray(d.load_steps[c], np.float64)
     counts = d.bond_hist.counts
     arrays["bond_counts"] = counts.astype(np.uint16 if counts.size == 0 or counts.max() < 65536 else np.uint32)

@@ -45,28 +45,16 @@ import xarray as xr
 from .errors import RunLockedError, RunStoreError
 from .geometry import geometry_from_config
 from .mesh import Tissue
+from .schema import (EVENT_COLS, EVENT_PHASES, EVENT_TABLE_COLS, GROUPS, LOAD_STEP_UNITS, LOAD_STEP_VARS,
+                     N_SERIES, SERIES_UNITS, SERIES_VARS, SNAPSHOT_FIELDS)
 
 STORE = "run.zarr"
 CONFIG_FILE = "config.toml"
 STATUS_FILE = "status.toml"
 LOCK_FILE = "run.lock"
 
-#: Store groups and the dimension each grows along.
-GROUPS = {"relax": "time", "series": "time", "events": "event", "bond_lengths": "sample",
-          "snapshots": "snapshot", "load_steps": "load_step"}
 #: Bytes per chunk aimed at along a group's growing dimension (snapshots: one per chunk).
 CHUNK_BYTES = 1 << 19
-
-SNAPSHOT_FIELDS = {
-    "vertices": ("vertex", "xyz"),
-    "cell_vertices": ("cell", "slot"),
-    "cell_sides": ("cell",),
-    "vertex_cells": ("vertex", "three"),
-    "bonds": ("bond", "end"),
-    "vertex_bonds": ("vertex", "three"),
-    "polarity": ("cell", "xyz"),
-    "traction": ("cell",),
-}
 
 
 __all__ = ["Run", "RunStoreError", "StoreWriter", "open_run"]
@@ -293,33 +281,23 @@ def read_status(path: Path) -> dict:
 
 
 def series_dataset(rows: np.ndarray) -> xr.Dataset:
-    """Dataset of series rows (n, 6) ordered as ``dynamics.SERIES_VARS``."""
-    from .dynamics import SERIES_VARS
-
+    """Dataset of series rows (n, 6) ordered as ``schema.SERIES_VARS``."""
     data = {name: ("time", rows[:, k].astype(np.float64)) for k, name in enumerate(SERIES_VARS) if name != "time"}
     ds = xr.Dataset(data, coords={"time": rows[:, 0].astype(np.float64)})
-    units = {"vt": "sqrt(A0)", "F": "K A0^(3/2)", "W": "K A0^2", "n_t1": "count",
-             "mean_speed": "K A0^(3/2)/zeta"}
-    for k, u in units.items():
+    for k, u in SERIES_UNITS.items():
         ds[k].attrs["units"] = u
-    ds["time"].attrs["units"] = "zeta/(K A0)"
     return ds
 
 
 def load_steps_dataset(rows: np.ndarray) -> xr.Dataset:
     """Dataset of quasistatic load-step rows (n, 8): the relaxation clock at the end of each
-    step, then ``quasistatic.LOAD_STEP_VARS``."""
-    from .quasistatic import LOAD_STEP_VARS
-
+    step, then ``schema.LOAD_STEP_VARS``."""
     data = {name: ("load_step", rows[:, k + 1].astype(np.int64 if name == "n_t1" else
                                                      bool if name == "converged" else np.float64))
             for k, name in enumerate(LOAD_STEP_VARS)}
     ds = xr.Dataset(data, coords={"time": ("load_step", rows[:, 0].astype(np.float64))})
-    units = {"D": "sqrt(A0)", "F_before": "K A0^(3/2)", "F_after": "K A0^(3/2)", "n_t1": "count",
-             "relax_time": "zeta/(K A0)", "residual": "K A0^(3/2)"}
-    for k, u in units.items():
+    for k, u in LOAD_STEP_UNITS.items():
         ds[k].attrs["units"] = u
-    ds["time"].attrs["units"] = "zeta/(K A0)"
     return ds
 
 
@@ -327,8 +305,6 @@ def events_dataset(events: np.ndarray, dt: float, time_offset: float, phase: int
                    times: np.ndarray | None = None) -> xr.Dataset:
     """Dataset of T1 event rows (k, 6) ``(step, bond, P, Q, A, B)``; a flip in step s is at (s+1) dt
     (or at ``times`` (k,), when the steps were not all ``dt``)."""
-    from .dynamics import EVENT_COLS
-
     data = {name: ("event", events[:, k].astype(np.int64)) for k, name in enumerate(EVENT_COLS)}
     data["time"] = ("event", (events[:, 0] + 1) * dt + time_offset if times is None else np.asarray(times, float))
     data["phase"] = ("event", np.full(len(events), phase, dtype=np.int8))
@@ -530,17 +506,17 @@ def open_run(path: str | Path) -> Run:
     series, relax, events, bl, snaps = (groups[g] for g in ("series", "relax", "events", "bond_lengths",
                                                             "snapshots"))
     if series is None:
-        series = series_dataset(np.zeros((0, 6)))
+        series = series_dataset(np.zeros((0, N_SERIES)))
     if relax is None:
-        relax = series_dataset(np.zeros((0, 6)))
+        relax = series_dataset(np.zeros((0, N_SERIES)))
     if events is None:
-        ev = pd.DataFrame({k: pd.Series(dtype=np.int64) for k in ("step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B")})
+        ev = pd.DataFrame({k: pd.Series(dtype=np.int64) for k in EVENT_COLS})
         ev.insert(0, "time", pd.Series(dtype=np.float64))
         ev["phase"] = pd.Series(dtype=object)
     else:
         ev = events.to_dataframe().reset_index(drop=True)
-        ev["phase"] = np.where(ev["phase"].values == 0, "relax", "drive")
-        ev = ev[["time", "step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B", "phase"]]
+        ev["phase"] = np.where(ev["phase"].values == 0, *EVENT_PHASES)
+        ev = ev[list(EVENT_TABLE_COLS)]
     if bl is None:
         n_bonds = 3 * (int(meta["config"]["n_cells"]) - 2)
         bond_lengths = xr.DataArray(np.zeros((0, n_bonds), np.float32), dims=("sample", "bond"),

@@ -71,11 +71,10 @@ from .dynamics import C_T1, P_DT, P_LT1
 from .active import rotate, solve3
 from .geometry import disp, put_back
 from .minimise import net_force
+from .schema import LOAD_STEP_VARS  # rows of the ``load_steps`` store group (see ``LoadStep``)
 from .simulation import Simulation
 from .topology import flip_backs
 
-#: Rows of the ``load_steps`` store group, one per load step (see ``LoadStep``).
-LOAD_STEP_VARS = ("D", "F_before", "F_after", "n_t1", "relax_time", "residual", "converged")
 #: Steps of the dynamics between two rest checks.
 CHECK_EVERY = 20
 #: Largest tangential vertex force at rest (K A0^(3/2)).
@@ -129,7 +128,7 @@ class LoadStep:
     after the load and at rest (K A0^(3/2)). n_t1 : T1s in the relaxation. relax_time : time
     the dynamics ran (zeta/(K A0)). steps : its steps. residual : largest tangential force at
     the end. converged : rest reached (see ``QuasistaticDriver``'s ``max_relax_time``). events : (k, 6) int64 T1 rows
-    (``dynamics.EVENT_COLS``), with event_times (k,) their times on the relaxation clock.
+    (``schema.EVENT_COLS``), with event_times (k,) their times on the relaxation clock.
     clock : the relaxation clock at its end (time units, all load steps so far).
     bond_lengths : (E,) float32 at rest after an avalanche (``n_t1 > 0``), else None.
     """
