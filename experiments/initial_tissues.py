@@ -74,10 +74,10 @@ def relax_one(job: dict) -> dict:
         out["stopped"] = None
         out["after"] = _stats(sim.tissue)
     except UnstableError as err:
-        msg = str(err)
-        cell = int(msg.split()[1])
-        out["stopped"] = {"time": sim.time, "cell": cell, "sides": int(t.cell_sides[cell]),
-                          "area0": float(t.areas()[cell]), "message": msg}
+        cell = err.cell
+        out["stopped"] = {"time": sim.time, "cell": cell,
+                          "sides": None if cell is None else int(t.cell_sides[cell]),
+                          "area0": None if cell is None else float(t.areas()[cell]), "message": str(err)}
     out["t1"] = int(sim.counters[0])
     out["seconds"] = time.perf_counter() - t0
     return out
@@ -142,9 +142,10 @@ def summarise(relaxed: list[dict], driven: list[dict]) -> dict:
     for (setting, lam, source, n), rs in sorted(groups.items()):
         ok = [r for r in rs if r["stopped"] is None]
         key = f"{setting}/Lambda={lam}/{source}/N={n}"
+        named = [r["stopped"] for r in rs if r["stopped"] and r["stopped"]["cell"] is not None]
         row = {"runs": len(rs), "stops": len(rs) - len(ok),
-               "stopped_sides": sorted({r["stopped"]["sides"] for r in rs if r["stopped"]}),
-               "stopped_area0_max": max((r["stopped"]["area0"] for r in rs if r["stopped"]), default=None)}
+               "stopped_sides": sorted({st["sides"] for st in named}),
+               "stopped_area0_max": max((st["area0"] for st in named), default=None)}
         for when in ("before", "after"):
             have = rs if when == "before" else ok
             if not have:

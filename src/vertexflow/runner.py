@@ -41,6 +41,7 @@ from .geometry import Sphere, geometry_from_config
 from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, _read_rows, bond_length_dataset,
                  events_dataset, load_steps_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
 from .mesh import make_tissue, validate
+from .schema import SERIES_VARS
 from .simulation import Simulation, check_threads
 
 #: Samples recorded during the relaxation (its own grid; it is not analysed for avalanches).
@@ -53,6 +54,8 @@ CHECKPOINT_EVERY = 300.0
 CALL_SECONDS = 1.0
 
 _PHASES = ("relax", "drive", "done")
+#: The (v t, F) columns of a series row, which the steady-state rule keeps.
+_VT_F = slice(SERIES_VARS.index("vt"), SERIES_VARS.index("F") + 1)
 
 
 class RunExistsError(VertexflowError, FileExistsError):
@@ -155,7 +158,7 @@ class _Recorder:
         series[:, 0] += time_offset
         self.pending["relax" if phase == "relax" else "series"].append(series)
         if self.trace is not None and phase != "relax" and len(series):
-            self.trace.append(series[:, 1:3].copy())  # SERIES_VARS: time, vt, F, ...
+            self.trace.append(series[:, _VT_F].copy())
         if len(chunk.events):
             self.pending["events"].append(events_dataset(chunk.events, self.dt, time_offset,
                                                          0 if phase == "relax" else 1))
@@ -164,12 +167,12 @@ class _Recorder:
                                                                     chunk.bond_length_steps, self.dt))
 
     def add_load_step(self, step, series_row: np.ndarray) -> None:
-        """One quasistatic load step (``quasistatic.LoadStep``): its ``series_row`` (SERIES_VARS,
-        ``time`` the relaxation clock, ``vt`` = D), its row of ``load_steps``, its T1s and, after
-        an avalanche, its bond lengths."""
+        """One quasistatic load step (``quasistatic.LoadStep``): its ``series_row``
+        (``schema.SERIES_VARS``, ``time`` the relaxation clock, ``vt`` = D), its row of
+        ``load_steps``, its T1s and, after an avalanche, its bond lengths."""
         self.pending["series"].append(series_row[None])
         if self.trace is not None:
-            self.trace.append(series_row[None, 1:3].copy())
+            self.trace.append(series_row[None, _VT_F].copy())
         self.pending["load_steps"].append(np.concatenate([[step.clock], step.row()])[None])
         if len(step.events):
             self.pending["events"].append(events_dataset(step.events, self.dt, 0.0, 1, step.event_times))
@@ -251,12 +254,15 @@ def check_state(sim: Simulation) -> None:
         bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
         if bad.any():
             what = "vertex" if name == "vertices" else "cell"
-            raise UnstableError(f"non-finite {name} of {what} {int(np.flatnonzero(bad)[0])} {where}: {cause}")
+            k = int(np.flatnonzero(bad)[0])
+            raise UnstableError(f"non-finite {name} of {what} {k} {where}: {cause}", **{what: k}, step=step,
+                                time=sim.time)
     if isinstance(t.geometry, Sphere):
         dev = np.abs(np.linalg.norm(t.vertices, axis=1) / t.geometry.radius - 1.0)
         if dev.max() > 1e-9:
             m = int(np.argmax(dev))
-            raise UnstableError(f"vertex {m} left the sphere (relative distance {dev[m]:.3g}) {where}")
+            raise UnstableError(f"vertex {m} left the sphere (relative distance {dev[m]:.3g}) {where}",
+                                vertex=m, step=step, time=sim.time)
     try:
         validate(t, geometry=False)
     except TopologyError as err:
@@ -265,11 +271,11 @@ def check_state(sim: Simulation) -> None:
     if np.any(sa <= 0):
         c = int(np.argmin(sa))
         raise UnstableError(f"cell {c} inverted (signed area {sa[c]:.3g}) {where}: {cause}, or the cell was "
-                            "crushed by strong traction (lower v or kappa)")
+                            "crushed by strong traction (lower v or kappa)", cell=c, step=step, time=sim.time)
     bad = _self_intersecting(t)
     if len(bad):
         raise UnstableError(f"cell {int(bad[0])} self-intersects {where}: {cause}, or the cell was crushed "
-                            "by strong traction (lower v or kappa)")
+                            "by strong traction (lower v or kappa)", cell=int(bad[0]), step=step, time=sim.time)
 
 
 def _self_intersecting(t) -> np.ndarray:

@@ -11,6 +11,7 @@ from . import kernels as kn
 from ._jit import ensure_compiled
 from .errors import TopologyError, UnstableError
 from .mesh import Numbering, Tissue
+from .schema import EVENT_COLS, N_SERIES
 
 SERIES_CAPACITY = 4096
 #: Below this many cells ``threads`` > 1 still runs serially: the threads do not pay (measured
@@ -52,8 +53,8 @@ def check_threads(n) -> int:
 class Chunk:
     """What one call of ``Simulation.advance`` produced (arrays copied out of the buffers).
 
-    series : (n, 6) float64 rows of ``dynamics.SERIES_VARS``.
-    events : (k, 6) int64 rows of ``dynamics.EVENT_COLS``.
+    series : (n, 6) float64 rows of ``schema.SERIES_VARS``.
+    events : (k, 6) int64 rows of ``schema.EVENT_COLS``.
     bond_lengths : (j, E) float32, with ``bond_length_steps`` (j,) int64 the step of each row.
     """
 
@@ -143,12 +144,12 @@ class Simulation:
         V, N, E = t.n_vertices, t.n_cells, t.n_bonds
         ms = t.cell_vertices.shape[1]
         self._bl_prev = np.zeros(E)
-        self._series = np.zeros((SERIES_CAPACITY, dyn.N_SERIES))
+        self._series = np.zeros((SERIES_CAPACITY, N_SERIES))
         self._n_series = np.zeros(1, dtype=np.int64)
         self._bl = np.zeros((BONDLENGTH_CAPACITY, E), dtype=np.float32)
         self._bl_step = np.zeros(BONDLENGTH_CAPACITY, dtype=np.int64)
         self._n_bl = np.zeros(1, dtype=np.int64)
-        self._events = np.zeros((4 * E + 1024, len(dyn.EVENT_COLS)), dtype=np.int64)
+        self._events = np.zeros((4 * E + 1024, len(EVENT_COLS)), dtype=np.int64)
         self._n_events = np.zeros(1, dtype=np.int64)
         self._work = (np.zeros((V, 3)), np.zeros((V, 3)), np.zeros((N, 3)), np.zeros(N),
                       np.zeros((4, ms, 3)), np.zeros((V, 3)), np.zeros(E),
@@ -265,10 +266,12 @@ class Simulation:
                 continue
             if status == dyn.STATUS_NONFINITE:
                 raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
-                                    f"the time step dt = {self.dt:g} is probably too large", "nonfinite")
+                                    f"the time step dt = {self.dt:g} is probably too large", "nonfinite",
+                                    step=self.step, time=self.time)
             if status == dyn.STATUS_INVERTED:
                 cell = int(info) if num is None else int(num.cells[info])
-                raise UnstableError(*self._inverted_message(cell, active))
+                raise UnstableError(*self._inverted_message(cell, active), cell=cell, step=self.step,
+                                    time=self.time)
             if status == dyn.STATUS_TOPOLOGY:
                 bond = int(info) if num is None else int(num.bonds[info])
                 raise TopologyError(f"inconsistent topology around bond {bond} at step {self.step}")
