@@ -424,21 +424,37 @@ TLS_HELP = ("With --cluster: your own certificates for the scheduler's TLS, as C
             "[default: a temporary certificate made for this sweep].")
 
 
+class Where:
+    """The options of ``sweep`` and ``reproduce`` that say where the runs go (local workers, a
+    running scheduler, or batch jobs), declared once for both commands."""
+
+    workers = typer.Option(None, "--workers", help="Local worker processes, one thread each [default: one per core].")
+    scheduler = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster).")
+    cluster = typer.Option(None, "--cluster", help="Batch system to start workers on: slurm, pbs, sge, lsf "
+                                                  "(dask-jobqueue).")
+    jobs = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs.")
+    cores_per_job = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job.")
+    walltime = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job.")
+    queue = typer.Option(None, "--queue", help="With --cluster: queue or partition.")
+    tls = typer.Option(None, "--tls", help=TLS_HELP)
+    hours = typer.Option(None, "--hours", help=HOURS_HELP)
+
+
 @app.command()
 def sweep(
     sweep_file: Path = typer.Argument(..., help="Sweep file (TOML): [base], [product], [zip], [[runs]]."),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory (study.toml and runs/)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes, one thread each [default: one per core]."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster)."),
-    cluster: Optional[str] = typer.Option(None, "--cluster", help="Batch system to start workers on: slurm, pbs, sge, lsf (dask-jobqueue)."),
-    jobs: int = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs."),
-    cores_per_job: int = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job."),
-    walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
-    queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
-    tls: Optional[str] = typer.Option(None, "--tls", help=TLS_HELP),
+    workers: Optional[int] = Where.workers,
+    scheduler: Optional[str] = Where.scheduler,
+    cluster: Optional[str] = Where.cluster,
+    jobs: int = Where.jobs,
+    cores_per_job: int = Where.cores_per_job,
+    walltime: str = Where.walltime,
+    queue: Optional[str] = Where.queue,
+    tls: Optional[str] = Where.tls,
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs and their estimated cost; run nothing."),
     checkpoint_every: float = typer.Option(120.0, "--checkpoint-every", help=CHECKPOINT_HELP),
-    hours: Optional[float] = typer.Option(None, "--hours", help=HOURS_HELP),
+    hours: Optional[float] = Where.hours,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run every run of a sweep on Dask: finished runs are skipped, partial ones resumed."""
@@ -575,26 +591,23 @@ def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_
             job_cluster.close()  # cancels every job it asked for
 
 
-CLUSTER_HELP = "Batch system to start workers on: slurm, pbs, sge, lsf (dask-jobqueue)."
-
-
 @app.command()
 def reproduce(
     preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
     conventions: str = typer.Option("model", "--conventions", help="model (MODEL.md) or authors (their code)."),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes [default: one per core]."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler."),
-    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP),
-    jobs: int = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs."),
-    cores_per_job: int = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job."),
-    walltime: str = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job."),
-    queue: Optional[str] = typer.Option(None, "--queue", help="With --cluster: queue or partition."),
-    tls: Optional[str] = typer.Option(None, "--tls", help=TLS_HELP),
+    workers: Optional[int] = Where.workers,
+    scheduler: Optional[str] = Where.scheduler,
+    cluster: Optional[str] = Where.cluster,
+    jobs: int = Where.jobs,
+    cores_per_job: int = Where.cores_per_job,
+    walltime: str = Where.walltime,
+    queue: Optional[str] = Where.queue,
+    tls: Optional[str] = Where.tls,
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the preset's runs and their estimated cost; run "
                                  "nothing and write nothing."),
-    hours: Optional[float] = typer.Option(None, "--hours", help=HOURS_HELP),
+    hours: Optional[float] = Where.hours,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run a preset of the study (a sweep) and write its report: figures and the table of exponents.
