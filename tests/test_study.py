@@ -198,6 +198,105 @@ def test_runs_the_physics_stopped_are_listed_with_their_cause(study, tmp_path):
     assert "and 1 torn runs up to their tear" in md
 
 
+def _reports_written(monkeypatch) -> list:
+    """The analyses ``build_report`` writes, kept (their figures drawn) as each is written."""
+    from vertexflow.analysis.report import Report
+
+    seen, write = [], Report.write
+
+    def keep(self, *args, **kw):
+        seen.append(self)
+        return write(self, *args, **kw)
+
+    monkeypatch.setattr(Report, "write", keep)
+    return seen
+
+
+def _title(fig) -> str:
+    return " ".join(fig.get_suptitle().split())  # wrapped to the figure's width
+
+
+def test_the_report_marks_a_torn_run_in_its_figures_and_nowhere_else(study, tmp_path, monkeypatch):
+    """A run that tore and enters up to its tear is drawn dashed to a cross, named in the
+    legend and counted in the titles; the choices and the numbers are those of a report that
+    does not mark it."""
+    import shutil
+    import tomllib
+
+    from vertexflow.analysis.report import Report
+    from vertexflow.io import STATUS_FILE, write_toml
+
+    s, out, _ = study
+    copy = tmp_path / "study"
+    shutil.copytree(out, copy)
+    name = s.runs[0].name  # not one of the collapse survey's runs, whose survey is kept
+    victim = sw.run_dir(copy, name)
+    end = float(vf.open_run(victim).series["time"][-1])
+    status = tomllib.loads((victim / STATUS_FILE).read_text())
+    status["status"].update(finished=False, state="unstable", cause="torn", time=end + 500.0 - 10.0,
+                            reason="UnstableError: cell 3 ... the tissue tore")
+    write_toml(victim / STATUS_FILE, status)
+    seen = _reports_written(monkeypatch)
+    summary = st.build_report(copy, n_boot=20)
+    (rep,) = seen
+    (used,) = [r["used_vt"] for r in summary["stopped"] if r["name"] == name]
+    ax = rep.figures["loading"].axes[0]
+    lines = {ln.get_gid(): ln for ln in ax.get_lines()}
+    assert lines[f"run:{name}"].get_linestyle() == "--"
+    assert {ln.get_linestyle() for g, ln in lines.items() if (g or "").startswith("run:") and g != f"run:{name}"} == {"-"}
+    cross = lines[f"torn:{name}"]
+    assert cross.get_marker() == "x" and np.allclose(cross.get_xydata()[0], lines[f"run:{name}"].get_xydata()[-1])
+    assert f"torn: analysed up to the cross (v t = {used:.1f})" in [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "(1 torn, up to its tear)" in _title(rep.figures["loading"])
+    # What was written is what a report that marks nothing writes: the choices and every number.
+    folder = copy / st.REPORT_DIR / "model"
+    marked = {p.name: p.read_bytes() for p in folder.iterdir() if p.suffix in (".json", ".csv", ".md")}
+    assert "censored" not in json.loads(marked["exponents.json"])["choices"]
+    monkeypatch.setattr(Report, "mark_torn", lambda self, censored=None: None)
+    plain = tmp_path / "plain"
+    again = st.build_report(copy, n_boot=20, to=plain)
+    assert {p.name: p.read_bytes() for p in (plain / st.REPORT_DIR / "model").iterdir()
+            if p.suffix in (".json", ".csv", ".md")} == marked
+    assert again["groups"] == summary["groups"]
+    assert (plain / "report.md").read_text() == (copy / "report.md").read_text()
+
+
+def test_the_tissue_figure_says_what_it_shows(study):
+    """The report's tissue figure: its run's N and v in the title, the outlined cells named in a
+    legend, the loading curve's axes in the model's units."""
+    from vertexflow.analysis._base import UNITS
+
+    s, out, _ = study
+    _, digests, _ = st.study_digests(out, write=False)
+    fig = st._snapshot_figure(digests)
+    best = max(digests, key=lambda d: (-d.config["v"], d.config["n_cells"], d.name))
+    assert best.name.startswith("N40-v0.02")
+    title = _title(fig)
+    assert title.startswith(f"N = 40, v = 0.02: the last snapshot of {best.name}"), title
+    tissue, curve = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
+    (key,) = [t.get_text() for t in tissue.get_legend().get_texts()]
+    outlined = len(best.snapshot_highlight)
+    assert key == "cells of the T1s since the snapshot before" + ("" if outlined else " (none)"), key
+    assert curve.get_xlabel() == f"v t ({UNITS['length']})" and curve.get_ylabel() == f"F ({UNITS['force']})"
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_the_collapse_figure_of_the_report_names_its_N_and_v(study, tmp_path, monkeypatch):
+    """The collapse-tension figure is titled with the N and v of the runs the survey used (the
+    largest N at the slowest v); its slope is rounded to its error."""
+    s, out, _ = study
+    seen = _reports_written(monkeypatch)
+    summary = st.build_report(out, n_boot=20, to=tmp_path / "again")  # the survey kept: not simulated again
+    (rep,) = seen
+    ax = rep.figures["collapse_tension"].axes[0]
+    assert ax.get_title().startswith("N = 40, v = 0.02: "), ax.get_title()
+    ct = summary["groups"]["model"]["collapse_tension"]
+    (text,) = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert text.endswith(f"s = {round_to_error(ct['slope'], ct['slope_err'])}")
+
+
 def test_a_two_size_study_shows_d_f_as_not_measured(study):
     """N = 30 and 40 at the slowest speed (and a few avalanches each): d_f and the collapse need
     three sizes spanning a factor of 4, so they have no row, the report says why, and no

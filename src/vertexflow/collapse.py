@@ -253,8 +253,11 @@ class CollapseTension:
         return self
 
     def plot(self, ax=None):
-        """``df`` against bond length on log-log axes, with the fitted slope."""
+        """``df`` against bond length on log-log axes, with the fitted slope (rounded to its
+        error, ``round_to_error``), in the model's units."""
         import matplotlib.pyplot as plt
+
+        from .analysis._base import axis_label, round_to_error
 
         if self.results is None:
             raise RuntimeError("call run() first")
@@ -267,10 +270,10 @@ class CollapseTension:
             x = np.geomspace(ok["length"].min(), ok["length"].max(), 20)
             c = np.exp(np.mean(np.log(ok["df"]) - self.results.slope * np.log(ok["length"])))
             ax.loglog(x, c * x ** self.results.slope, "-", lw=0.8,
-                      label=f"slope {self.results.slope:.2f} ± {self.results.slope_err:.2f}")
+                      label=f"slope {round_to_error(self.results.slope, self.results.slope_err)}")
             ax.legend(frameon=False)
-        ax.set_xlabel("bond length $l$")
-        ax.set_ylabel(r"collapse tension $\delta f$")
+        ax.set_xlabel(axis_label("bond length $l$", "length"))
+        ax.set_ylabel(axis_label(r"collapse tension $\delta f$", "force"))
         return ax
 
 

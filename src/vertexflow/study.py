@@ -400,7 +400,8 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
     fixed-step twins of adaptive runs apart (``split_pairs``; the time-stepping section).
     Writes into ``to`` (default ``out``): ``report/<label>/`` (figures, exponents.csv/json,
     tables), ``report.md`` and ``report.html``. Raises ``SweepError`` if ``out`` is not a study
-    or has no run to report on.
+    or has no run to report on. The runs that tore and enter up to their tear are marked in the
+    figures (``Report.mark_torn``: dashed, a cross where each was cut, counted in the titles).
     """
     import matplotlib
 
@@ -448,10 +449,13 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
                 import matplotlib.pyplot as plt
 
                 fig, ax = plt.subplots(figsize=(4.5, 3.5))
-                collapse.plot(ax)
+                collapse.plot(ax, **_survey_where(collapse, main))
                 rep.figures["collapse_tension"] = fig
         if collapse is not None and dest != out:
             _copy_cache(out / REPORT_DIR / _slug(label) / COLLAPSE_CACHE, folder / COLLAPSE_CACHE)
+        # The torn runs analysed up to their tear, dashed with a cross in the figures (the
+        # figures only: the choices and the numbers stay as they are).
+        rep.mark_torn([{"run": n, "used_vt": vt} for n, vt in _censored_in(rep, stopped)])
         written = rep.write(folder)
         sections.append({"label": label, "runs": len(main), "pairs": len(pairs), "report": rep, "folder": folder,
                          "collapse": collapse, "stepping": stepping,
@@ -537,6 +541,20 @@ def _collapse_survey(out: Path, digests, folder: Path, seed: int = 0):
     return res
 
 
+def _survey_where(res, digests) -> dict:
+    """The ``n_cells`` and ``v`` of the runs the collapse survey ``res`` took its snapshots
+    from (``_collapse_survey``: the largest N at the slowest v), as ``Survey.plot`` takes
+    them; one left out if those runs do not share it (or the survey has no row)."""
+    names = set(res.table["run"]) if "run" in res.table else set()
+    cfgs = [d.config for d in digests if d.name in names]
+    out = {}
+    for key, kind in (("n_cells", int), ("v", float)):
+        vals = {c.get(key) for c in cfgs}
+        if len(vals) == 1 and None not in vals:
+            out[key] = kind(vals.pop())
+    return out
+
+
 def _collapse_summary(res) -> dict | None:
     if res is None:
         return None
@@ -605,25 +623,34 @@ def _slug(label: str) -> str:
 
 def _snapshot_figure(digests):
     """The last snapshot of the slowest, largest run, with traction arrows (the cells of the T1s
-    since the snapshot before outlined), and its F(v t)."""
+    since the snapshot before outlined, and named in a legend), and its F(v t), in the model's
+    units; titled with the run, its N and v (and, for a torn run, how far its curve goes)."""
     import matplotlib.pyplot as plt
 
+    from .analysis._base import axis_label
+    from .analysis.report import _speed, _suptitle
     from .viz.tissue import plot_tissue
 
     cands = [d for d in digests if "snap_vertices" in d.arrays]
     if not cands:
         return None
     best = max(cands, key=lambda d: (-d.config["v"], d.config["n_cells"], d.name))
+    v = float(best.config["v"])
     fig = plt.figure(figsize=(8.0, 3.4))
     ax0 = fig.add_subplot(1, 2, 1)
     hl = best.snapshot_highlight
+    # digest.make_digest: the cells of the T1 events after the snapshot before the last, up to it.
     plot_tissue(best.tissue(), ax=ax0, color_by="sides", arrows=True, highlight_cells=hl if len(hl) else None,
-                time=float(best.header["snapshot"]["time"]))
+                time=float(best.header["snapshot"]["time"]),
+                highlight_label="cells of the T1s since the snapshot before")
     ax = fig.add_subplot(1, 2, 2)
     ax.plot(best.arrays["coarse_vt"], best.arrays["coarse_F"], lw=0.7)
-    ax.set_xlabel("v t")
-    ax.set_ylabel("F")
-    ax.set_title(best.name, fontsize=8)
+    ax.set_xlabel(axis_label("v t" + (" (quasistatic: D)" if v == 0 else ""), "length"))
+    ax.set_ylabel(axis_label("F", "force"))
+    cens = best.header.get("censor") if _analysed(best) else None
+    torn = f"; torn, its loading curve up to v t = {float(cens['used_vt']):.1f}" if cens else ""
+    _suptitle(fig, f"N = {best.config['n_cells']}, {_speed(v)}: the last snapshot of {best.name} (the largest N at "
+                   f"the slowest v) and its loading curve{torn}")
     return fig
 
 
