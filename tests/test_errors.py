@@ -97,3 +97,13 @@ def test_the_initial_tissue_study_reads_the_cell_from_the_error():
     out = mod.relax_one(job)
     assert out["stopped"]["cell"] == 61 and out["stopped"]["sides"] == 3
     assert out["stopped"]["area0"] == pytest.approx(0.0356, abs=5e-5)
+
+
+def test_an_interrupted_run_keeps_its_signal_through_pickling():
+    import pickle
+    import signal
+
+    from vertexflow.errors import RunInterrupted
+
+    e = pickle.loads(pickle.dumps(RunInterrupted("stopped by SIGTERM at t = 3", signal.SIGTERM)))
+    assert isinstance(e, RunInterrupted) and e.signal == signal.SIGTERM and str(e) == "stopped by SIGTERM at t = 3"

@@ -52,3 +52,6 @@ class RunInterrupted(VertexflowError):
     def __init__(self, message: str, signal: int):
         super().__init__(message)
         self.signal = signal
+
+    def __reduce__(self):  # pickled across Dask worker processes: the signal is a required argument
+        return type(self), (str(self), self.signal)
