@@ -75,3 +75,20 @@ def test_store_groups_are_laid_out_by_the_schema():
     ls = io.load_steps_dataset(np.arange(16.0).reshape(2, 8))
     assert set(ls.data_vars) == set(schema.LOAD_STEP_VARS)
     assert ls["n_t1"].dtype == np.int64 and ls["converged"].dtype == bool
+
+
+def test_the_engine_and_the_run_import_no_analysis():
+    # The steady-state rule lives below both (vertexflow.steady): the runner, the simulation and
+    # the drivers import nothing from vertexflow.analysis at module level or inside functions.
+    import ast
+    from pathlib import Path
+
+    import vertexflow
+
+    here = Path(vertexflow.__file__).parent
+    for name in ("runner", "simulation", "dynamics", "quasistatic", "minimise", "steady", "io", "checkpoint"):
+        tree = ast.parse((here / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                mod = "." * node.level + node.module
+                assert "analysis" not in mod.split("."), f"{name}.py imports {mod}"

@@ -338,7 +338,7 @@ def survey(runs, *, per_run: int = 2, max_snapshots: int = 6, n_bonds: int = 20,
     (``CollapseTension``, ``kw`` passed on). A snapshot that finds no rest, or whose network
     gives no equilibrium, is skipped with its reason.
     """
-    from .analysis.report import steady_state_start
+    from .steady import steady_state_start
     from .errors import VertexflowError
 
     tables, skipped, done = [], [], 0

@@ -116,7 +116,7 @@ class RunConfig(BaseModel):
     ``steady_window`` and its steady part holds ``steady_avalanches`` avalanches, checked once
     per loading length (``v t`` = 1); ``until`` is then the most it is driven. The onset of the
     steady state is the analysis's rule evaluated on the run so far, ``2 <F>_late / kappa`` with
-    ``<F>_late`` the mean F over the later half of the samples (``runner.steady_progress``).
+    ``<F>_late`` the mean F over the later half of the samples (``steady.steady_progress``).
 
     Conventions: ``polarity_transport`` (``corotate``: polarities turn with the cell, MODEL.md;
     ``project``: only re-projected onto the tangent plane, the authors' code) and

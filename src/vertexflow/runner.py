@@ -43,6 +43,7 @@ from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWrite
 from .mesh import make_tissue, validate
 from .schema import SERIES_VARS
 from .simulation import Simulation, check_threads
+from .steady import steady_progress
 
 #: Samples recorded during the relaxation (its own grid; it is not analysed for avalanches).
 RELAX_SAMPLES = 200
@@ -215,29 +216,6 @@ class _Recorder:
 
 
 ProgressFn = Callable[[str, int, int, dict], None]
-
-def steady_progress(vt: np.ndarray, F: np.ndarray, kappa: float) -> dict:
-    """Where a driven run stands on its way to a steady state long enough.
-
-    ``vt``, ``F``: the samples of the driving so far, shape (n,). The onset is the analysis's
-    rule (``analysis.report.late_mean_onset``), ``2 <F>_late / kappa`` with ``<F>_late`` the
-    mean F over the later half of the samples: while the tissue still loads elastically
-    (F ~ kappa v t) it lies beyond the last sample (1.5 v t), so it cannot be passed before the
-    loading curve has bent over. Returns ``onset_vt``, ``steady_vt`` (v t since the onset,
-    >= 0) and ``avalanches``: the maximal runs of consecutive decreases of F on the recording
-    grid that start after the onset (the avalanches of MODEL.md at delta_t = the recording
-    interval, found as ``analysis.Avalanches`` finds them).
-    """
-    from .analysis.avalanches import _runs_of_decrease
-    from .analysis.report import late_mean_onset
-
-    vt, F = np.asarray(vt, np.float64), np.asarray(F, np.float64)
-    if len(F) < 4:
-        return {"onset_vt": float("inf"), "steady_vt": 0.0, "avalanches": 0}
-    onset = late_mean_onset(F, kappa)
-    starts, _ = _runs_of_decrease(F[vt >= onset], 0.0)
-    return {"onset_vt": onset, "steady_vt": max(0.0, float(vt[-1] - onset)), "avalanches": len(starts)}
-
 
 def check_state(sim: Simulation) -> None:
     """The full validator (``--check-every``): finite state, vertices on the sphere, topology

@@ -23,6 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from ..steady import runs_of_decrease
 from ._base import AnalysisBase, axis_label, get_axis
 
 __all__ = ["Avalanches", "QuasistaticAvalanches", "compare_velocities", "plot_scan", "plot_velocity_check"]
@@ -70,15 +71,7 @@ def resample(t: np.ndarray, F: np.ndarray, dt: float, method: str = "previous"
     raise ValueError(f"unknown resampling method {method!r}")
 
 
-def _runs_of_decrease(Fs: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """Start indices i (sample before first decrease) and end indices j (last decreasing sample)."""
-    dec = Fs[1:] < Fs[:-1] - threshold
-    if not dec.any():
-        return np.zeros(0, int), np.zeros(0, int)
-    d = np.diff(np.concatenate([[0], dec.astype(np.int8), [0]]))
-    starts = np.flatnonzero(d == 1)        # index k of first True in dec -> sample k is "before"
-    ends = np.flatnonzero(d == -1)          # one past last True in dec -> last decreasing sample
-    return starts, ends
+_runs_of_decrease = runs_of_decrease  # the steady-state rule's, one definition (vertexflow.steady)
 
 
 def _loaded(gaps: pd.DataFrame, rate: float, load_frac: float, dt: float) -> np.ndarray:
@@ -168,7 +161,7 @@ class Avalanches(AnalysisBase):
                 continue
             inc = np.diff(fs)
             rises.append(inc[inc >= -self.threshold])
-            i, j = _runs_of_decrease(fs, self.threshold)
+            i, j = runs_of_decrease(fs, self.threshold)
             sizes.append(self.n_cells * (fs[i] - fs[j]) / self.kappa)
             durs.append((j - i) * dt)
             t0s.append(g[i])

@@ -54,6 +54,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from ..steady import late_mean_onset, steady_state_start
 from ._base import (axis_label, jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table,
                     unmeasured_reason)
 
@@ -226,27 +227,6 @@ class AnalysisOptions:
     n_boot: int = 200
     seed: int = 0
     d: int = 2
-
-
-def late_mean_onset(F: np.ndarray, kappa: float, factor: float = 2.0) -> float:
-    """``factor <F>_late / kappa``, with ``<F>_late`` the mean of ``F`` (n,) over its later half:
-    the rule for the start of the steady state in units of ``v t`` (the runner applies it online
-    to end a run steady long enough)."""
-    return factor * float(np.mean(F[len(F) // 2:])) / kappa
-
-
-def steady_state_start(vt: np.ndarray, F: np.ndarray, kappa: float,
-                       steady_from: float | None = None, factor: float = 2.0) -> tuple[float, str]:
-    """Start of the steady state in units of ``v t`` and how it was chosen.
-
-    ``vt``, ``F``: shape (n,). Returns ``(vt_start, rule)``.
-    """
-    if steady_from is not None:
-        return float(steady_from), "given"
-    start = late_mean_onset(F, kappa, factor)
-    if len(vt) and start > vt[0] + 0.8 * (vt[-1] - vt[0]):
-        return float(vt[0] + 0.8 * (vt[-1] - vt[0])), "fallback: last fifth of the run"
-    return start, f"{factor} <F>_late / kappa"
 
 
 def _mean_loading_figure(rep: Report, runs: Sequence[RunData], keys: Sequence[str]) -> None:
