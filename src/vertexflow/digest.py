@@ -190,7 +190,7 @@ def make_digest(run, *, name: str | None = None, censor_before: float | None = N
                 stop: dict | None = None) -> Digest:
     """The digest of ``run`` (``vertexflow.open_run``): its default reduction
     (``analysis.report.reduce_run_data``). ``censor_before``: a torn run enters up to this
-    time (``study.TEAR_MARGIN`` before its tear); ``stop``: the stop's cause, time and reason.
+    time (``analysis.report.TEAR_MARGIN`` before its tear); ``stop``: the stop's cause, time and reason.
     Raises ``DigestError`` if the run leaves nothing to analyse."""
     from .analysis.report import reduce_run_data, run_data_from_run
 
@@ -198,7 +198,7 @@ def make_digest(run, *, name: str | None = None, censor_before: float | None = N
     full = run_data_from_run(run, label=name)
     censor = None
     if censor_before is not None:
-        from .study import trim_run_data
+        from .analysis.report import trim_run_data
 
         full = trim_run_data(full, censor_before)
         if len(full.time) < 10:
@@ -310,3 +310,37 @@ def digest_size(folder: str | Path) -> int:
 
 __all__ = ["Digest", "DigestError", "make_digest", "write_digest", "read_digest", "digest_paths", "pack_f64",
            "unpack_f64", "outputs_sha256", "arrays_sha256", "FORMAT_VERSION", "DIGESTS_DIR", "SUFFIX"]
+
+
+def digest_of_run(path: Path, name: str | None = None) -> Digest | None:
+    """The digest of the run directory ``path`` if it finished or was stopped by the physics,
+    else None. A torn run is censored (``analysis.report.censor_time``); a run stopped for
+    another cause, or torn too early, gets a digest that only records the stop."""
+    import vertexflow as vf
+
+    from .analysis.report import censor_time
+    from .io import CONFIG_FILE, read_status
+
+    path = Path(path)
+    name = name or path.name
+    if not (path / CONFIG_FILE).is_file():
+        return None
+    st = read_status(path)
+    if st.get("finished"):
+        return make_digest(vf.open_run(path), name=name)
+    if st.get("state") != "unstable":
+        return None  # not done: partial, failed or running
+    run = vf.open_run(path)
+    stop = {"cause": st.get("cause") or "unstable", "time": float(st.get("time", 0.0)),
+            "reason": str(st.get("reason", ""))}
+    if stop["cause"] == "torn":
+        try:
+            return make_digest(run, name=name, censor_before=censor_time(stop["time"], float(run.config["v"])),
+                               stop=stop)
+        except DigestError:
+            pass
+    from . import __version__
+
+    header = {"format": "vertexflow-digest", "format_version": FORMAT_VERSION, "name": name, "vertexflow": __version__,
+              "config": dict(run.config), "status": {"state": "stopped", **stop}, "analysed": False}
+    return Digest(_jsonable(header), {})

@@ -38,16 +38,11 @@ import numpy as np
 
 from . import __version__
 from .collapse import MEASURED
+from .analysis.report import TEAR_MARGIN, censor_time, trim_run_data  # noqa: F401 (the censoring rule)
 from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, run_dir, run_state
 
 REPORT_DIR = "report"
 
-#: A run that tore enters the analysis up to this long before its tear (time units), or one
-#: loading length (v t = 1) if that is longer: a tether forms and folds within about 150 time
-#: units (measured at N = 100, v = 1e-2: the most-sided cell had 8 sides 174 time units before
-#: the fold, 14 just 74 before it), and the tissue before it is a flowing tissue like any other.
-#: Leaving torn runs out would keep only the runs that happened to hold together: a bias.
-TEAR_MARGIN = 500.0
 
 
 @dataclass(frozen=True)
@@ -259,55 +254,11 @@ def _index_names(root: Path) -> tuple[dict, list[str]]:
     return data, names
 
 
-def trim_run_data(d, t_end: float):
-    """``d`` (``analysis.report.RunData``, not reduced) cut to the samples at times <= ``t_end``."""
-    from dataclasses import replace
-
-    from .analysis.pseudogap import BondHistogram
-
-    keep = d.time <= t_end
-    bkeep = d.bond_time <= t_end if len(d.bond_time) else np.zeros(0, bool)
-    return replace(d, time=d.time[keep], F=d.F[keep], vt=d.vt[keep],
-                   bond_hist=BondHistogram(d.bond_hist.counts[bkeep]), bond_time=d.bond_time[bkeep],
-                   n_t1=None if d.n_t1 is None else np.asarray(d.n_t1)[keep])
-
-
-def censor_time(stop_time: float, v: float) -> float:
-    """The time up to which a torn run is analysed: ``TEAR_MARGIN`` before its tear, or one
-    loading length (``1/v``) if that is longer."""
-    return stop_time - max(TEAR_MARGIN, 1.0 / v) if v > 0 else stop_time - TEAR_MARGIN
-
-
 def digest_of_run(out: Path, name: str):
-    """The digest of the run ``name`` of the study ``out`` (finished or stopped by the physics),
-    or None if it is neither. A torn run is censored (``censor_time``); a run stopped for
-    another cause, or torn too early, gets a digest that only records the stop."""
-    import vertexflow as vf
+    """The digest of the run ``name`` of the study ``out`` (``digest.digest_of_run``)."""
+    from .digest import digest_of_run as of_dir
 
-    from .digest import Digest, DigestError, make_digest
-    from .io import read_status
-
-    path = run_dir(out, name)
-    state = run_state(path)
-    if state not in ("finished", "stopped"):
-        return None
-    run = vf.open_run(path)
-    if state == "finished":
-        return make_digest(run, name=name)
-    st = read_status(path)
-    stop = {"cause": st.get("cause") or "unstable", "time": float(st.get("time", 0.0)),
-            "reason": str(st.get("reason", ""))}
-    if stop["cause"] == "torn":
-        try:
-            return make_digest(run, name=name, censor_before=censor_time(stop["time"], float(run.config["v"])),
-                               stop=stop)
-        except DigestError:
-            pass
-    from .analysis._base import jsonable
-
-    header = {"format": "vertexflow-digest", "format_version": 1, "name": name, "vertexflow": __version__,
-              "config": dict(run.config), "status": {"state": "stopped", **stop}, "analysed": False}
-    return Digest(jsonable(header), {})
+    return of_dir(run_dir(out, name), name)
 
 
 def study_digests(out: str | Path, *, write: bool = True) -> tuple[dict, list, list[str]]:

@@ -414,12 +414,11 @@ def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY
 def _write_digest(path: Path) -> str:
     """Write the digest of the finished or stopped run ``path`` into its study's ``digests/``
     (``study.study_digests`` does what a sweep missed); the digest's path, or why not."""
-    from .digest import DIGESTS_DIR, status_sha256, write_digest
-    from .study import digest_of_run
+    from .digest import DIGESTS_DIR, digest_of_run, status_sha256, write_digest
 
     out, name = path.parent.parent, path.name
     try:
-        d = digest_of_run(out, name)
+        d = digest_of_run(path, name)
         if d is None:
             return "no digest: the run is not finished"
         d.header["status_sha256"] = status_sha256(path)

@@ -6,8 +6,8 @@ that importing :mod:`vertexflow.analysis` never loads the engine) and handed as 
 
 Each run enters as ``vertexflow report`` reads it, so that both give one answer: through its
 digest (``digest.make_digest``, then ``Digest.run_data``); a run that tore (``status.toml``:
-stopped with cause ``torn``) censored ``study.TEAR_MARGIN`` before its tear
-(``study.censor_time``); a run stopped for another cause, one torn too early, and one that is
+stopped with cause ``torn``) censored ``report.TEAR_MARGIN`` before its tear
+(``report.censor_time``); a run stopped for another cause, one torn too early, and one that is
 not finished are left out. Each such rule is printed when it applies. With ``--steady-from``
 the run enters whole (censored as well) and is reduced by that rule instead of the digest's.
 """
@@ -49,7 +49,7 @@ def load_run(run, label: str, steady_from: float | None = None):
     enters up to (else None). A run left out gives ``(None, why, None)``. See the module
     docstring."""
     from ..digest import DigestError, make_digest
-    from ..study import TEAR_MARGIN, censor_time, trim_run_data
+    from .report import TEAR_MARGIN, censor_time, trim_run_data
 
     name = Path(label).name
     st = dict((getattr(run, "status", None) or {}).get("status", {}))

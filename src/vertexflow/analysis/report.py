@@ -180,6 +180,33 @@ def reduce_run_data(d: RunData, steady_from: float | None = None, steady_factor:
     return out
 
 
+#: A run that tore enters the analysis up to this long before its tear (time units), or one
+#: loading length (v t = 1) if that is longer: a tether forms and folds within about 150 time
+#: units (measured at N = 100, v = 1e-2: the most-sided cell had 8 sides 174 time units before
+#: the fold, 14 just 74 before it), and the tissue before it is a flowing tissue like any other.
+#: Leaving torn runs out would keep only the runs that happened to hold together: a bias.
+TEAR_MARGIN = 500.0
+
+
+def censor_time(stop_time: float, v: float) -> float:
+    """The time up to which a torn run is analysed: ``TEAR_MARGIN`` before its tear, or one
+    loading length (``1/v``) if that is longer."""
+    return stop_time - max(TEAR_MARGIN, 1.0 / v) if v > 0 else stop_time - TEAR_MARGIN
+
+
+def trim_run_data(d: RunData, t_end: float) -> RunData:
+    """``d`` (not reduced) cut to the samples at times <= ``t_end``."""
+    from dataclasses import replace
+
+    from .pseudogap import BondHistogram
+
+    keep = d.time <= t_end
+    bkeep = d.bond_time <= t_end if len(d.bond_time) else np.zeros(0, bool)
+    return replace(d, time=d.time[keep], F=d.F[keep], vt=d.vt[keep],
+                   bond_hist=BondHistogram(d.bond_hist.counts[bkeep]), bond_time=d.bond_time[bkeep],
+                   n_t1=None if d.n_t1 is None else np.asarray(d.n_t1)[keep])
+
+
 def run_data_from_run(run, label: str = "") -> RunData:
     """Adapter from a run object of ``vertexflow.open_run`` (``.config``, ``.series``,
     ``.bond_lengths``) to :class:`RunData`."""
