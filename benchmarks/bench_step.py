@@ -5,7 +5,7 @@
 
 import sys
 
-from vertexflow.benchmark import DEFAULT_SIZES, bench, format_table
+from vertexflow.study.benchmark import DEFAULT_SIZES, bench, format_table
 
 if __name__ == "__main__":
     sizes = tuple(int(a) for a in sys.argv[1:]) or DEFAULT_SIZES

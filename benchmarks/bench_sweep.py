@@ -34,7 +34,7 @@ def _warm() -> None:
     """Import the package and load the compiled kernels in a worker (as the serial baseline is
     warmed in this process), so that the timed sweep measures runs, not start-up."""
     import vertexflow as vf
-    from vertexflow.simulation import Simulation
+    from vertexflow.engine.simulation import Simulation
 
     Simulation(vf.sphere_tissue(100, seed=0), kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002).advance(10)
 
@@ -80,7 +80,7 @@ def main() -> None:
     from distributed import Client
 
     import vertexflow as vf
-    from vertexflow.sweep import LOG_FILE, Sweep, local_cluster, run_sweep
+    from vertexflow.study.sweep import LOG_FILE, Sweep, local_cluster, run_sweep
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=8)

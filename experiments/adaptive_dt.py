@@ -47,7 +47,7 @@ def late(run, lo: float, hi: float) -> tuple[float, float]:
 def lasting_rate(run, lo: float, hi: float) -> float:
     """T1s per unit ``v t`` over ``lo <= v t <= hi`` that are not flip-backs
     (``topology.flip_backs``: a T1 that undoes the last one of the same four cells)."""
-    from vertexflow.topology import flip_backs
+    from vertexflow.engine.topology import flip_backs
 
     ev = run.events
     ev = ev[ev["phase"] == "drive"]
@@ -73,7 +73,7 @@ def analyse(study: Path, partial: bool = False, n_boot: int = 200) -> list[dict]
     from scipy.stats import ks_2samp
 
     from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
-    from vertexflow.io import open_run
+    from vertexflow.runs.io import open_run
 
     runs: dict[tuple[float, int, str], object] = {}
     for d in sorted((study / "runs").iterdir()):

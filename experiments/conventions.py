@@ -97,7 +97,7 @@ def _polarity_stats(run) -> dict:
 
 def collect(root: Path, all_cases: list[dict]) -> dict:
     import vertexflow as vf
-    from vertexflow.sweep import run_dir
+    from vertexflow.study.sweep import run_dir
 
     data = {}
     for case in all_cases:
@@ -233,7 +233,7 @@ def figure(data: dict, tissues: list[int], path: Path) -> None:
 def main() -> None:
     import tomli_w
 
-    from vertexflow.sweep import Sweep, run_sweep
+    from vertexflow.study.sweep import Sweep, run_sweep
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/conventions"))

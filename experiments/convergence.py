@@ -2,9 +2,9 @@
 
 The study behind ``docs/convergence.md``. Its runs are a sweep like any other
 (``experiments/convergence.toml``, written by ``--write-sweep``), run by the sweep machinery
-(``vertexflow.sweep``: Dask workers, finished runs skipped, partial ones resumed, runs the
+(``vertexflow.study.sweep``: Dask workers, finished runs skipped, partial ones resumed, runs the
 physics stopped kept with their series) and analysed here from the study directory. Every run
-follows the reference protocol of ``vertexflow.runner`` on a plain Voronoi tissue from ``seed``
+follows the reference protocol of ``vertexflow.runs.runner`` on a plain Voronoi tissue from ``seed``
 (the study predates the Lloyd-relaxed default): passive relaxation for ``relax`` time units
 with T1s on and springs frozen, then driving from v t = 0.
 
@@ -147,8 +147,8 @@ def count_reversals(case: Case, drive_until: float | None = None) -> dict:
     a diagnostic, not part of the reference protocol.
     """
     from vertexflow.errors import VertexflowError
-    from vertexflow.mesh import sphere_tissue
-    from vertexflow.simulation import Simulation
+    from vertexflow.engine.mesh import sphere_tissue
+    from vertexflow.engine.simulation import Simulation
 
     tissue = sphere_tissue(case.n_cells, case.seed, Lambda=case.Lambda)
     sim = Simulation(tissue, kappa=case.kappa, v=case.v, dt=case.dt, l_T1=case.l_T1,
@@ -301,7 +301,7 @@ def sweep_dict(plan: dict[str, list[tuple]]) -> dict:
 
 def job_name(case: Case, mode: str) -> str:
     """The run directory name of a job (``sweep.run_name`` of its name keys)."""
-    from vertexflow.sweep import run_name
+    from vertexflow.study.sweep import run_name
 
     r = case_run(case, relax_only=mode == "relax")
     return run_name({k: r[k] for k in NAME_KEYS})
@@ -310,7 +310,7 @@ def job_name(case: Case, mode: str) -> str:
 def execute(plan: dict[str, list[tuple]], out: Path, workers: int, only=None) -> None:
     """Run the plan's runs as a sweep into ``out`` (resumable: finished runs are skipped) and its
     diagnostics in processes, cached in ``out/diagnostics``."""
-    from vertexflow.sweep import Sweep, run_sweep
+    from vertexflow.study.sweep import Sweep, run_sweep
 
     chosen = {k: v for k, v in plan.items() if only is None or k in only}
     sweep = Sweep.from_dict(sweep_dict(chosen), source="convergence study")
@@ -335,7 +335,7 @@ def load_results(plan: dict[str, list[tuple]], out: Path) -> dict[str, list[dict
     """Every job of ``plan`` that has a result in ``out``: runs finished or stopped by the
     physics (read back from their directories) and cached diagnostics."""
     import vertexflow as vf
-    from vertexflow.sweep import run_dir, run_state
+    from vertexflow.study.sweep import run_dir, run_state
 
     res: dict[str, list[dict]] = {}
     for key, jobs in plan.items():

@@ -54,11 +54,11 @@ def relax_one(job: dict) -> dict:
     """Relax one tissue; the record of what happened (stop, statistics before and after)."""
     import vertexflow as vf
     from vertexflow.errors import UnstableError
-    from vertexflow.simulation import Simulation
+    from vertexflow.engine.simulation import Simulation
 
     l_T1, relax = SETTINGS[job["setting"]]
     if job["source"] == "authors":
-        from vertexflow.tissue_io import read_tissue
+        from vertexflow.formats.tissue_io import read_tissue
 
         t = read_tissue(job["file"])
         t.Lambda = job["Lambda"]

@@ -38,7 +38,7 @@ def protocol(run) -> tuple[int, str, float]:
 
 def analyse(study: Path, n_boot: int = 200, partial: bool = False) -> list[dict]:
     from vertexflow.analysis.report import AnalysisOptions, analyze_runs, run_data_from_run
-    from vertexflow.io import open_run
+    from vertexflow.runs.io import open_run
 
     groups: dict[tuple[str, float], list] = {}
     for d in sorted((study / "runs").iterdir()):

@@ -23,7 +23,7 @@ import numpy as np
 
 def main(argv=None) -> None:
     import vertexflow as vf
-    from vertexflow.sweep import INDEX_FILE, run_dir
+    from vertexflow.study.sweep import INDEX_FILE, run_dir
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path, help="the study directory of experiments/tearing.toml")

@@ -20,9 +20,9 @@ from pathlib import Path
 
 
 def _driven(geometry: str, where: Path):
-    from .config import make_config
-    from .io import open_run
-    from .runner import run_simulation
+    from .runs.config import make_config
+    from .runs.io import open_run
+    from .runs.runner import run_simulation
 
     cfg = make_config(geometry=geometry, n_cells=20, v=0.05, until=0.5, relax=1.0, dt=0.01, seed=1,
                       snapshot_every=5.0)
@@ -32,8 +32,8 @@ def _driven(geometry: str, where: Path):
 def _at_rest(run) -> None:
     import numpy as np
 
-    from .collapse import CollapseTension, NoRestError, settle
-    from .minimise import Relaxation
+    from .drivers.collapse import CollapseTension, NoRestError, settle
+    from .drivers.minimise import Relaxation
 
     try:  # compiles the collapse kernels; whether this tiny network collapses is no matter
         CollapseTension(run.state(0), bonds=[0], df_step=0.05, df_tol=0.01, max_steps=200).run()
@@ -49,7 +49,7 @@ def _at_rest(run) -> None:
 
 def main(argv: list[str]) -> None:
     os.environ.setdefault("VERTEXFLOW_WARMING", "1")  # this process is the one that compiles
-    from . import _jit
+    from .engine import _jit
 
     stage, mark, earlier = int(argv[0]), Path(argv[1]), [Path(a) for a in argv[2:]]
     for m in earlier:  # what every process that needs this stage has loaded before it
@@ -59,8 +59,8 @@ def main(argv: list[str]) -> None:
         _jit._preload(entries)
     _jit._recording = True
 
-    from .config import make_config
-    from .runner import run_simulation
+    from .runs.config import make_config
+    from .runs.runner import run_simulation
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -75,7 +75,7 @@ def _progress_bar(quiet: bool):
 
 
 def _build_config(config_file: Optional[Path], overrides: dict):
-    from .config import load_config_file, make_config
+    from .runs.config import load_config_file, make_config
 
     values = load_config_file(config_file) if config_file else {}
     values.update({FLAGS[k]: v for k, v in overrides.items() if v is not None})
@@ -83,7 +83,7 @@ def _build_config(config_file: Optional[Path], overrides: dict):
 
 
 def _run_options(checkpoint_every, check_every, threads=1):
-    from .runner import _check_options
+    from .runs.runner import _check_options
 
     try:
         _check_options(checkpoint_every, check_every, threads)
@@ -92,7 +92,7 @@ def _run_options(checkpoint_every, check_every, threads=1):
 
 
 def _report_stop(out: Path) -> None:
-    from .io import read_status
+    from .runs.io import read_status
 
     st = read_status(out)
     if st.get("finished"):
@@ -104,7 +104,7 @@ def _report_stop(out: Path) -> None:
 def _execute(start, out: Path, quiet: bool) -> None:
     """Run ``start(progress)``; turn the package's errors into one line and an exit code."""
     from .errors import RunInterrupted, RunLockedError, RunStoreError
-    from .runner import RunExistsError
+    from .runs.runner import RunExistsError
 
     progress, update = _progress_bar(quiet)
     try:
@@ -132,7 +132,7 @@ SAFE_CELLS = 100
 
 def _warn_small(cfg, name: str) -> None:
     """One line on stderr when the tissue is smaller than a run can be trusted at; not a refusal."""
-    from .config import RunConfig
+    from .runs.config import RunConfig
 
     n = getattr(cfg, "n_cells", None)
     if isinstance(n, int) and n < SAFE_CELLS:
@@ -144,7 +144,7 @@ def _warn_small(cfg, name: str) -> None:
 
 def _resume(run_dir: Path, checkpoint_every: float, check_every: Optional[int], stop_at: Optional[float],
             quiet: bool, threads: int = 1) -> None:
-    from .runner import describe_run_dir, is_finished, resume_run
+    from .runs.runner import describe_run_dir, is_finished, resume_run
 
     _run_options(checkpoint_every, check_every, threads)
     if not run_dir.is_dir():
@@ -219,7 +219,7 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Run the reference protocol: relax, then drive the traction springs until v t = UNTIL."""
-    from .runner import run_simulation
+    from .runs.runner import run_simulation
 
     params = {k: v_ for k, v_ in locals().items() if k in FLAGS}
     if resume is not None:
@@ -268,9 +268,9 @@ def demo(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """A small, quick run (N = 100, about a minute) and a PNG of F against v t."""
-    from .config import make_config
-    from .io import open_run
-    from .runner import run_simulation
+    from .runs.config import make_config
+    from .runs.io import open_run
+    from .runs.runner import run_simulation
 
     # Elastic rise, yielding and flow of a small tissue, quickly: v is large (1e-2).
     cfg = make_config(n_cells=100, seed=1, v=1e-2, kappa=0.01, until=30.0, relax=100.0,
@@ -362,8 +362,8 @@ def bench(
     """Microseconds per active step and steps per second on one core, JIT warm-up apart."""
     from rich.table import Table
 
-    from .benchmark import bench as run_bench
-    from .benchmark import bench_protocol
+    from .study.benchmark import bench as run_bench
+    from .study.benchmark import bench_protocol
 
     ns = _cell_counts("--sizes", sizes, 4)
     import numba
@@ -407,7 +407,7 @@ def bench(
                       f"{r['F_end']:.5f}", f"{r['speedup']:.2f}")
         Console().print(t)
     if rn:
-        from .benchmark import bench_renumber
+        from .study.benchmark import bench_renumber
 
         t = Table(title="after a flow to v t = 16 at v = 0.05: the step in the order the flow left, and renumbered "
                         "(serial, CPU time)")
@@ -458,7 +458,7 @@ def sweep(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run every run of a sweep on Dask: finished runs are skipped, partial ones resumed."""
-    from . import sweep as sw
+    from .study import sweep as sw
 
     _run_options(checkpoint_every, None)
     _check_hours(hours)
@@ -518,7 +518,7 @@ def _check_hours(hours: Optional[float]) -> None:
 
 def _print_budget(res, n_runs: int, hours: float, out: Path, report: bool = False) -> None:
     """The one line of a sweep that its wall-clock budget ended with runs left."""
-    from . import sweep as sw
+    from .study import sweep as sw
 
     # Paused: a checkpoint to continue from; not started: nothing written yet.
     fresh = sum(sw.run_state(sw.run_dir(out, n)) == "new" for n in res.paused)
@@ -554,7 +554,7 @@ def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_
     SIGTERM pauses the running runs and exits 130 or 143 with one line."""
     import shlex
 
-    from . import sweep as sw
+    from .study import sweep as sw
 
     client = job_cluster = None
     try:
@@ -615,8 +615,8 @@ def reproduce(
     It asks before it starts (the answer defaults to no); --yes starts without asking."""
     import os
 
-    from . import study as st
-    from . import sweep as sw
+    from .study import reproduce as st
+    from .study import sweep as sw
 
     _check_hours(hours)
     try:
@@ -665,7 +665,7 @@ def _print_outcomes(res) -> None:
 
 
 def _sweep_progress_printer():
-    from . import sweep as sw
+    from .study import sweep as sw
 
     state = {"last": 0.0}
 
@@ -685,8 +685,8 @@ def _sweep_progress_printer():
 
 
 def _report(out: Path, quiet: bool, to: Optional[Path] = None) -> None:
-    from . import study as st
-    from .digest import DigestError
+    from .study import reproduce as st
+    from .study.digest import DigestError
 
     try:
         summary = st.build_report(out, to=to)
@@ -724,7 +724,7 @@ def compare_cmd(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the comparison (Markdown) here [default: print it]."),
 ):
     """Set the reports of two studies side by side: every exponent, the difference in errors, and <F>."""
-    from . import study as st
+    from .study import reproduce as st
 
     for d in (study_a, study_b):
         if not d.is_dir():
@@ -758,7 +758,7 @@ def _print_plan(rows, out: Path, workers, scheduler) -> None:
 
     from rich.table import Table
 
-    from . import sweep as sw
+    from .study import sweep as sw
 
     table = Table(title=f"sweep into {out}")
     # A quasistatic run has a load step delta in place of v, and reaches a displacement D.

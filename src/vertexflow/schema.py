@@ -1,7 +1,7 @@
 """The names of what a run records: the columns of the series, events and load steps, and the
 groups of the run directory's store.
 
-Plain constants, with no physics and no compiled code, so that storage (``vertexflow.io``),
+Plain constants, with no physics and no compiled code, so that storage (``vertexflow.runs.io``),
 the engine that fills the buffers (``dynamics``, ``simulation``, ``quasistatic``) and the
 readers (``digest``, the analysis) take their names from one place. The engine's buffers are
 laid out in these orders: a kernel writes column ``k`` of a series row as ``SERIES_VARS[k]``.

@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ..steady import runs_of_decrease
+from ..runs.steady import runs_of_decrease
 from ._base import AnalysisBase, axis_label, get_axis
 
 __all__ = ["Avalanches", "QuasistaticAvalanches", "compare_velocities", "plot_scan", "plot_velocity_check"]
@@ -71,7 +71,7 @@ def resample(t: np.ndarray, F: np.ndarray, dt: float, method: str = "previous"
     raise ValueError(f"unknown resampling method {method!r}")
 
 
-_runs_of_decrease = runs_of_decrease  # the steady-state rule's, one definition (vertexflow.steady)
+_runs_of_decrease = runs_of_decrease  # the steady-state rule's, one definition (vertexflow.runs.steady)
 
 
 def _loaded(gaps: pd.DataFrame, rate: float, load_frac: float, dt: float) -> np.ndarray:
@@ -343,7 +343,7 @@ class QuasistaticAvalanches(AnalysisBase):
     """Avalanches of quasistatic runs: every load step whose relaxation made T1s is one.
 
     No sampling interval enters: the quasistatic driver relaxes to rest after each load, so
-    avalanches never overlap (``vertexflow.quasistatic``).
+    avalanches never overlap (``vertexflow.drivers.quasistatic``).
 
     Parameters
     ----------

@@ -48,7 +48,7 @@ def load_run(run, label: str, steady_from: float | None = None):
     note (or None) when that differs from the run as it is, and for a torn run the ``v t`` it
     enters up to (else None). A run left out gives ``(None, why, None)``. See the module
     docstring."""
-    from ..digest import DigestError, make_digest
+    from ..study.digest import DigestError, make_digest
     from .report import TEAR_MARGIN, censor_time, trim_run_data
 
     name = Path(label).name

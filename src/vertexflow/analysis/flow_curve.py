@@ -80,7 +80,7 @@ class FlowCurve(AnalysisBase):
     ``beta`` is optimised (grid + bounded Brent). ``F`` is centred on its mean before the
     solve, so float64 values that differ by ~1e-8 on ~0.1 keep their digits.
 
-    A point at ``v = 0`` is the quasistatic limit of its size (``vertexflow.quasistatic``: the
+    A point at ``v = 0`` is the quasistatic limit of its size (``vertexflow.drivers.quasistatic``: the
     steady mean of a quasistatic run): the model gives ``<F> = F_c(N)`` there, so it measures
     ``F_c(N)`` directly, and the driven points of that size then fix how ``<F>`` approaches it,
     ``<F> - F_c ~ v^(1/beta)``.

@@ -54,7 +54,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from ..steady import late_mean_onset, steady_state_start
+from ..runs.steady import late_mean_onset, steady_state_start
 from ._base import (axis_label, jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table,
                     unmeasured_reason)
 
@@ -85,7 +85,7 @@ class RunData:
     ``reduce_run_data`` keeps the steady state of a run (``reduced`` then says how it was
     chosen), a coarse loading curve (``coarse``: v t and F) and the T1s of the steady state
     (``t1_steady``); every measurement of :func:`analyze_runs` reads only that reduction, which
-    is what a study's digest holds (``vertexflow.digest``).
+    is what a study's digest holds (``vertexflow.study.digest``).
     """
 
     n_cells: int
@@ -220,7 +220,7 @@ def run_data_from_run(run, label: str = "") -> RunData:
     flips = None
     ev = getattr(run, "events", None)
     if ev is not None and len(ev) and {"time", "step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B"} <= set(ev):
-        from ..topology import flip_backs
+        from ..engine.topology import flip_backs
 
         rows = ev[["step", "bond", "cell_P", "cell_Q", "cell_A", "cell_B"]].to_numpy(np.int64)
         flips = (np.asarray(ev["time"].values, np.float64), flip_backs(rows))

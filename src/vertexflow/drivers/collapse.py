@@ -6,7 +6,7 @@ until the bond collapses (its length falls below ``l_T1``); ``df`` at collapse i
 Repeated over many bonds this gives ``df`` against the initial bond length ``l``.
 
 Quasi-static means: at each value of ``df`` the network is relaxed to mechanical equilibrium
-(``vertexflow.minimise``: FIRE, or plain overdamped steps; the same forces as the dynamics plus
+(``vertexflow.drivers.minimise``: FIRE, or plain overdamped steps; the same forces as the dynamics plus
 the extra bond force, with the zero mode that net traction would drive for ever removed: the
 rigid rotation of the sphere, the translation of the flat sheet). ``df`` grows in steps of
 ``df_step`` until the bond collapses, then the collapse point is refined by bisection to
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ._jit import ensure_compiled
+from ..engine._jit import ensure_compiled
 from .minimise import CONVERGED, NOT_CONVERGED, OTHER_COLLAPSED, TARGET_COLLAPSED, Relaxation
 
 # Kept under their old names: the statuses of one relaxation.
@@ -88,7 +88,7 @@ def settle(tissue, *, kappa: float, dt: float = 0.02, l_T1: float = 0.002, t1_ra
     "F_after": mean traction}``; raises ``NoRestError`` after ``max_time`` time units.
     """
     from .minimise import residual
-    from .simulation import Simulation
+    from ..engine.simulation import Simulation
 
     n_chunk = max(1, round(chunk_time / dt))
     sim = Simulation(tissue, kappa=kappa, v=0.0, dt=dt, l_T1=l_T1, t1_ratio=t1_ratio, record_stride=n_chunk,
@@ -135,7 +135,7 @@ class CollapseTension:
     df_step, df_max, df_tol : increment, upper limit and bisection precision of ``df``
         (force units K A0^(3/2)).
     method : the relaxation at each ``df``, ``'fire'`` (default) or ``'overdamped'``
-        (``vertexflow.minimise``); both stop at the same residual force and give the same ``df``
+        (``vertexflow.drivers.minimise``); both stop at the same residual force and give the same ``df``
         to within ``df_tol`` (tested). With FIRE, a relaxation in which another bond collapses is
         done again by overdamped steps, whose verdict stands: inertia can carry a shallow bond
         over its barrier where the quasi-static path would not.
@@ -257,7 +257,7 @@ class CollapseTension:
         error, ``round_to_error``), in the model's units."""
         import matplotlib.pyplot as plt
 
-        from .analysis._base import axis_label, round_to_error
+        from ..analysis._base import axis_label, round_to_error
 
         if self.results is None:
             raise RuntimeError("call run() first")
@@ -304,7 +304,7 @@ class Survey:
         first when given."""
         import matplotlib.pyplot as plt
 
-        from .analysis._base import axis_label, round_to_error
+        from ..analysis._base import axis_label, round_to_error
 
         if ax is None:
             _, ax = plt.subplots(figsize=(4.5, 3.5))
@@ -338,8 +338,8 @@ def survey(runs, *, per_run: int = 2, max_snapshots: int = 6, n_bonds: int = 20,
     (``CollapseTension``, ``kw`` passed on). A snapshot that finds no rest, or whose network
     gives no equilibrium, is skipped with its reason.
     """
-    from .steady import steady_state_start
-    from .errors import VertexflowError
+    from ..runs.steady import steady_state_start
+    from ..errors import VertexflowError
 
     tables, skipped, done = [], [], 0
     for run in runs:

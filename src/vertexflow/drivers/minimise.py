@@ -40,11 +40,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import kernel
-from .active import solve3
-from .dynamics import velocities
-from .energy import energy_gradient_kernel
-from .geometry import disp, normal, put_back
+from ..engine._jit import kernel
+from ..engine.active import solve3
+from ..engine.dynamics import velocities
+from ..engine.energy import energy_gradient_kernel
+from ..engine.geometry import disp, normal, put_back
 
 CONVERGED = 0
 TARGET_COLLAPSED = 1
@@ -269,7 +269,7 @@ def enthalpy(tissue, X=None, bond: int = -1, df: float = 0.0) -> float:
     the cell's vertices unwrapped around its first one, so ``H`` is defined up to a constant per
     cell that does not change while no vertex crosses the box by more than half its size.
     """
-    from .energy import energy
+    from ..engine.energy import energy
 
     t = tissue.copy()
     if X is not None:
@@ -373,8 +373,8 @@ def minimise(tissue, *, method: str = "fire", dt: float = 0.02, dt_max: float = 
     relaxation steps together and ``max_t1`` the flips. A bond shorter than ``l_T1`` is flipped
     (``topology.t1``, new length ``t1_ratio l_T1``) and the relaxation restarts from rest.
     """
-    from .errors import TopologyError
-    from .topology import t1
+    from ..errors import TopologyError
+    from ..engine.topology import t1
 
     t = tissue.copy()
     relax = Relaxation(t, method=method, dt=dt, dt_max=dt_max, tol=tol, max_steps=max_steps, l_T1=l_T1)

@@ -65,15 +65,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import kernel
-from .config import DT_SPRING, DT_STABLE
-from .dynamics import C_T1, P_DT, P_LT1
-from .active import rotate, solve3
-from .geometry import disp, put_back
+from ..engine._jit import kernel
+from ..runs.config import DT_SPRING, DT_STABLE
+from ..engine.dynamics import C_T1, P_DT, P_LT1
+from ..engine.active import rotate, solve3
+from ..engine.geometry import disp, put_back
 from .minimise import net_force
-from .schema import LOAD_STEP_VARS  # rows of the ``load_steps`` store group (see ``LoadStep``)
-from .simulation import Simulation
-from .topology import flip_backs
+from ..schema import LOAD_STEP_VARS  # rows of the ``load_steps`` store group (see ``LoadStep``)
+from ..engine.simulation import Simulation
+from ..engine.topology import flip_backs
 
 #: Steps of the dynamics between two rest checks.
 CHECK_EVERY = 20
@@ -267,7 +267,7 @@ class QuasistaticDriver:
     def __init__(self, sim: Simulation, *, delta: float, tol: float = REST_TOL,
                  check_every: int = CHECK_EVERY, max_relax_time: float = MAX_RELAX_TIME,
                  adaptive: bool = True, back_off: bool = True, D: float = 0.0, clock: float = 0.0):
-        from .dynamics import P_V
+        from ..engine.dynamics import P_V
 
         if sim.fparams[P_V] != 0.0:
             raise ValueError(f"the quasistatic driver relaxes at v = 0; the simulation has v = {sim.fparams[P_V]:g}")
@@ -302,7 +302,7 @@ class QuasistaticDriver:
 
     @property
     def kappa(self) -> float:
-        from .dynamics import P_KAPPA
+        from ..engine.dynamics import P_KAPPA
 
         return float(self.sim.fparams[P_KAPPA])
 

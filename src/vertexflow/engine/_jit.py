@@ -8,7 +8,7 @@ disk so a second start skips the JIT.
 Numba invalidates a cached kernel only when *its own* source file changes, not when a kernel
 it calls (in another module) does, so a stale cache could silently run old physics. The
 cache therefore lives in a directory named after a hash of all the package's kernel sources
-(the modules that define ``@kernel`` functions)
+(the modules anywhere in the package that define ``@kernel`` functions)
 (``~/.cache/vertexflow/numba/<hash>``, or under ``$XDG_CACHE_HOME``); any change to any
 of them starts a fresh cache. Setting ``NUMBA_CACHE_DIR`` overrides this.
 """
@@ -25,17 +25,22 @@ from numba.core import config as _numba_config
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
+#: The package's root directory (this module lives in its ``engine`` room).
+_PACKAGE = Path(__file__).resolve().parent.parent
+
+
 def _kernel_sources() -> list[tuple[Path, bytes]]:
-    """The package's modules that define kernels, with their sources, in name order: editing
-    any other module must not recompile the kernels."""
-    here = Path(__file__).resolve().parent
-    return [(p, src) for p in sorted(here.glob("*.py")) if b"@kernel" in (src := p.read_bytes())]
+    """The package's modules that define kernels (in every room: the engine and the drivers),
+    with their sources, in the order of their paths relative to the package root: editing any
+    other module must not recompile the kernels."""
+    files = sorted(_PACKAGE.rglob("*.py"), key=lambda p: p.relative_to(_PACKAGE).as_posix())
+    return [(p, src) for p in files if b"@kernel" in (src := p.read_bytes())]
 
 
 def _sources_digest() -> str:
     h = hashlib.sha256()
     for p, src in _kernel_sources():
-        h.update(p.name.encode())
+        h.update(p.relative_to(_PACKAGE).as_posix().encode())
         h.update(src)
     return h.hexdigest()[:16]
 
@@ -162,10 +167,10 @@ def _marker(cache: Path, stage: int = 1) -> Path:
 
     cpu = llvm.get_host_cpu_name()
     h = hashlib.sha256(llvm.get_host_cpu_features().flatten().encode())
-    h.update(str(Path(__file__).resolve().parent).encode())
+    h.update(str(_PACKAGE).encode())
     for f, _ in _kernel_sources():
         st = f.stat()
-        h.update(f"{f.name}:{st.st_mtime_ns}:{st.st_size}".encode())
+        h.update(f"{f.relative_to(_PACKAGE).as_posix()}:{st.st_mtime_ns}:{st.st_size}".encode())
     return cache / f".entries-{cpu}-{h.hexdigest()[:16]}-{STAGES[stage - 1][0]}.pkl"
 
 

@@ -31,7 +31,7 @@ from .kernels import (Y_NB, build_batches, build_batches_threads, gather_velocit
                       gather_velocities_threads, implicit_short_bonds, is_finite, move_by, move_by_threads, move_pass,
                       move_pass_threads, reduce_batches, relayout_flipped,
                       flagged_short_bonds, step_batches, step_pass, step_pass_threads)
-from .schema import EVENT_COLS, N_SERIES, SERIES_VARS  # columns of the series and event buffers
+from ..schema import EVENT_COLS, N_SERIES, SERIES_VARS  # columns of the series and event buffers
 from .topology import T1_BAD_TOPOLOGY, T1_DONE, bond_cells, t1_flip
 
 # Status codes returned by ``advance``.

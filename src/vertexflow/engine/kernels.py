@@ -3,7 +3,7 @@
 ``dynamics.advance`` runs these instead of composing the readable reference kernels
 (``energy.energy_gradient_kernel``, ``active.add_traction``, the tangent projection of
 ``dynamics.velocities`` and ``active.corotate_and_load``). The physics and the step order are
-the same (see ``dynamics``); only the bookkeeping differs, and ``tests/test_kernels.py`` checks
+the same (see ``dynamics``); only the bookkeeping differs, and ``tests/engine/test_kernels.py`` checks
 that both give the same step to rounding. A step is two passes:
 
 * **Cell pass** (``step_pass``), over cells batched by side number so that the arithmetic of

@@ -22,7 +22,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import SphericalVoronoi, Voronoi, cKDTree
 
-from .errors import TopologyError
+from ..errors import TopologyError
 from .geometry import PeriodicBox, Sphere
 
 MAX_SIDES = 24
@@ -189,7 +189,7 @@ class Numbering:
     into that order and ``to_external`` back: a pure relabelling, with every table's columns
     (the order in which a vertex sums its cells' forces, the direction of every bond) kept, so
     the compiled step of the relabelled tissue is the step of the original bit for bit
-    (``tests/test_mesh.py``). Only sums over all cells taken in index order (``W`` and ``F``
+    (``tests/engine/test_mesh.py``). Only sums over all cells taken in index order (``W`` and ``F``
     of a recorded sample) differ, in the last bits.
 
     ``for_tissue`` numbers the cells along the Z-order curve of their centres

@@ -9,9 +9,9 @@ import numpy as np
 from . import dynamics as dyn
 from . import kernels as kn
 from ._jit import ensure_compiled
-from .errors import TopologyError, UnstableError
+from ..errors import TopologyError, UnstableError
 from .mesh import Numbering, Tissue
-from .schema import EVENT_COLS, N_SERIES
+from ..schema import EVENT_COLS, N_SERIES
 
 SERIES_CAPACITY = 4096
 #: Below this many cells ``threads`` > 1 still runs serially: the threads do not pay (measured
@@ -132,7 +132,7 @@ class Simulation:
         self.numbering: Numbering | None = None
         # Cells that flips may move to overflow batches between two full rebuilds of the batch
         # layout (-1: ``kernels.overflow_share``; 0: every flip rebuilds). It changes the
-        # speed, never the result (tests/test_dynamics.py).
+        # speed, never the result (tests/engine/test_dynamics.py).
         self.overflow_cells = -1
         self._layout = None  # the cell pass's work arrays, kept between calls (``_batch_layout``)
         self._layout_key = None

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from ._jit import kernel
 
-from .errors import TopologyError
+from ..errors import TopologyError
 from .geometry import disp, normal, put_back
 
 T1_DONE = 0

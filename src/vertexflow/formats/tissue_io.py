@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TopologyError, VertexflowError
-from .geometry import PERIODIC, SPHERE, PeriodicBox, Sphere
-from .mesh import Tissue, build_topology, validate
+from ..errors import TopologyError, VertexflowError
+from ..engine.geometry import PERIODIC, SPHERE, PeriodicBox, Sphere
+from ..engine.mesh import Tissue, build_topology, validate
 
 __all__ = ["TISSUE_FORMATS", "TissueFileError", "file_sha256", "read_tissue", "tissue_from_arrays",
            "write_tissue"]
@@ -463,7 +463,7 @@ def _field_data(tissue: Tissue) -> dict[str, np.ndarray]:
 def _write_vtk(tissue: Tissue, path: Path, fmt: str) -> None:
     import meshio
 
-    from .viz.vtk import as_double, tissue_mesh
+    from ..viz.vtk import as_double, tissue_mesh
 
     mesh = tissue_mesh(tissue)
     if "vertex_id" in mesh.point_data:
@@ -561,7 +561,7 @@ def _read_vtk(path: Path, fmt: str, merge_tol: float, energy: dict) -> Tissue:
             raise TissueFileError(f"{path}: unknown geometry code {kind} (0 sphere, 1 periodic)")
     elif "vertex_id" in pd:
         raise TissueFileError(f"{path}: a periodic tissue (point data 'vertex_id') without the field "
-                              "data 'box'; write it with vertexflow.tissue_io.write_tissue")
+                              "data 'box'; write it with vertexflow.formats.tissue_io.write_tissue")
     else:
         geometry = None
 

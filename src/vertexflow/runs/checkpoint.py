@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import RunStoreError
+from ..errors import RunStoreError
 
 CHECKPOINT_FILE = "checkpoint.npz"
 PREVIOUS_FILE = "checkpoint.prev.npz"

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ConfigError, VertexflowError
+from ..errors import ConfigError, VertexflowError
 
 #: Explicit Euler is limited by the area-elastic modes (stiffness ~K): at Lambda = 0.1 a
 #: relaxing N = 200 tissue integrates at dt = 0.16 and inverts cells within a few steps at
@@ -129,7 +129,7 @@ class RunConfig(BaseModel):
     ``initial_sha256`` is filled in from the file and checked when the run starts).
 
     Driver: ``driver`` ``driven`` (default: anchors dragged at speed ``v``) or ``quasistatic``
-    (``vertexflow.quasistatic``: every anchor advanced by ``delta`` per load step, then the
+    (``vertexflow.drivers.quasistatic``: every anchor advanced by ``delta`` per load step, then the
     tissue relaxed at ``v = 0`` until its largest tangential vertex force is below ``rest_tol``,
     default ``kappa delta / 100``; a relaxation that goes ``rest_max_time`` time units, default
     5000, without a new T1 (flip-backs do not count), or 20 times that in all, is recorded as not
@@ -318,7 +318,7 @@ def _apply_conventions(data: dict) -> dict:
 def _resolve_initial_file(data: dict) -> dict:
     """Check the initial tissue file and fill in what it determines: its format (from the
     extension), its SHA-256, ``n_cells`` and ``geometry`` (refused when given and different)."""
-    from .tissue_io import TissueFileError, _format_of, file_sha256, read_tissue
+    from ..formats.tissue_io import TissueFileError, _format_of, file_sha256, read_tissue
 
     data = dict(data)
     path = Path(data["initial_file"]).expanduser()

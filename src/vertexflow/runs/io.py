@@ -9,7 +9,7 @@ A run directory holds
   ``reason`` (why it stopped), phase, step counts, T1 and refusal totals, wall time, the
   checkpoint's time and ``[status.rows]``, the rows of each store group that belong to the run
   (a killed process may have appended more; readers and resume ignore those);
-* ``checkpoint.npz`` (and ``checkpoint.prev.npz``): the full state, see ``vertexflow.checkpoint``;
+* ``checkpoint.npz`` (and ``checkpoint.prev.npz``): the full state, see ``vertexflow.runs.checkpoint``;
 * ``run.lock``: present while a process writes the directory (its PID and host);
 * ``run.zarr``: a Zarr store with the xarray groups
   ``series`` (coord ``time``; float64 ``vt``, ``F``, ``W``, ``n_t1``, ``mean_speed``),
@@ -42,10 +42,10 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from .errors import RunLockedError, RunStoreError
-from .geometry import geometry_from_config
-from .mesh import Tissue
-from .schema import (EVENT_COLS, EVENT_PHASES, EVENT_TABLE_COLS, GROUPS, LOAD_STEP_UNITS, LOAD_STEP_VARS,
+from ..errors import RunLockedError, RunStoreError
+from ..engine.geometry import geometry_from_config
+from ..engine.mesh import Tissue
+from ..schema import (EVENT_COLS, EVENT_PHASES, EVENT_TABLE_COLS, GROUPS, LOAD_STEP_UNITS, LOAD_STEP_VARS,
                      N_SERIES, SERIES_UNITS, SERIES_VARS, SNAPSHOT_FIELDS)
 
 STORE = "run.zarr"
@@ -401,13 +401,13 @@ class Run:
 
     def plot_loading(self, ax=None, **kw):
         """F against v t on a matplotlib axis (see ``vertexflow.viz``)."""
-        from .viz import plot_loading
+        from ..viz import plot_loading
 
         return plot_loading(self, ax=ax, **kw)
 
     def plot_state(self, i: int = -1, ax=None, **kw):
         """Snapshot ``i`` rendered on a matplotlib axis (see ``vertexflow.viz``)."""
-        from .viz import plot_state
+        from ..viz import plot_state
 
         return plot_state(self, i, ax=ax, **kw)
 

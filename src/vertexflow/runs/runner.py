@@ -7,7 +7,7 @@
     end     : last snapshot, status.toml
 
 Runs that survive. Every ``checkpoint_every`` seconds of wall clock the runner flushes its
-buffered output to the store and then writes a checkpoint (``vertexflow.checkpoint``), so
+buffered output to the store and then writes a checkpoint (``vertexflow.runs.checkpoint``), so
 the two always agree. ``resume_run`` continues from the last checkpoint, first cutting each
 store group back to the checkpoint's rows; because ``Simulation.advance`` gives the same
 result however the steps are chunked, the resumed run is bit-identical to an uninterrupted
@@ -30,19 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from . import checkpoint as ckpt_mod
 from .checkpoint import Checkpoint
 from ._interrupts import on_interrupt
 from .config import FORMAT_VERSION, RunConfig, default_lloyd_steps, read_run_config
-from .errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
+from ..errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
                      VertexflowError)
-from .geometry import Sphere, geometry_from_config
+from ..engine.geometry import Sphere, geometry_from_config
 from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, _read_rows, bond_length_dataset,
                  events_dataset, load_steps_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
-from .mesh import make_tissue, validate
-from .schema import SERIES_VARS
-from .simulation import Simulation, check_threads
+from ..engine.mesh import make_tissue, validate
+from ..schema import SERIES_VARS
+from ..engine.simulation import Simulation, check_threads
 from .steady import steady_progress
 
 #: Samples recorded during the relaxation (its own grid; it is not analysed for avalanches).
@@ -541,7 +541,7 @@ class _Protocol:
 
     def _load_step(self) -> None:
         """One quasistatic load step (``quasistatic.QuasistaticDriver.load``) and its output."""
-        from .quasistatic import QuasistaticDriver
+        from ..drivers.quasistatic import QuasistaticDriver
 
         cfg, sim = self.cfg, self.sim
         if self.driver is None:
@@ -628,8 +628,8 @@ def initial_tissue(cfg: RunConfig):
     if cfg.initial_file is None:
         return make_tissue(cfg.geometry, cfg.n_cells, cfg.seed, Lambda=cfg.Lambda, points=cfg.initial_points,
                            lloyd_steps=cfg.lloyd_steps or default_lloyd_steps(cfg.n_cells))
-    from .mesh import STREAM_POLARITY, _tangent_unit, random_streams
-    from .tissue_io import TissueFileError, file_sha256, read_tissue
+    from ..engine.mesh import STREAM_POLARITY, _tangent_unit, random_streams
+    from ..formats.tissue_io import TissueFileError, file_sha256, read_tissue
 
     path = Path(cfg.initial_file)
     if not path.is_file():

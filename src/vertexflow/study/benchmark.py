@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from . import dynamics as dyn
-from .mesh import sphere_tissue
-from .errors import UnstableError
-from .simulation import Simulation
+from ..engine import dynamics as dyn
+from ..engine.mesh import sphere_tissue
+from ..errors import UnstableError
+from ..engine.simulation import Simulation
 
 DEFAULT_SIZES = (100, 200, 400, 800, 3200, 12800, 51200)
 
@@ -83,7 +83,7 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
     With threads, ``us_per_step`` is wall time (the CPU time of one thread would not count the
     others), and ``speedup`` is the serial row's time over this one.
     """
-    from .simulation import THREADS_MIN_CELLS
+    from ..engine.simulation import THREADS_MIN_CELLS
 
     warm = {}
 
@@ -178,7 +178,7 @@ def bench_protocol(n_cells: int = 200, v: float = 2e-4, until: float = 2.0, seed
     ``core_s`` (CPU time of the stepping thread), ``steps`` (base steps), ``moves`` (steps
     taken), ``n_t1``, ``F_end``, and ``speedup`` (fixed core time over this one).
     """
-    from .config import adaptive_dt_cap
+    from ..runs.config import adaptive_dt_cap
 
     dt, lam, kappa = 0.01, 0.1, 0.01
     base = Simulation(sphere_tissue(n_cells, seed, points="lloyd"), kappa=kappa, v=v, dt=dt, l_T1=0.002)
@@ -212,7 +212,7 @@ def bench_renumber(n_cells: int = 12800, v: float = 0.05, until: float = 16.0, s
     ``ns_per_cell_step`` (best CPU time of the stepping thread) and ``speedup`` (as flowed
     over this one).
     """
-    from .mesh import Numbering
+    from ..engine.mesh import Numbering
 
     for attempt in range(MAX_ATTEMPTS):
         tissue = sphere_tissue(n_cells, seed + SEED_STRIDE * attempt, points="lloyd")

@@ -36,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .errors import VertexflowError
-from .schema import DIGEST_LOAD_STEP_VARS
+from .. import __version__
+from ..errors import VertexflowError
+from ..schema import DIGEST_LOAD_STEP_VARS
 
 FORMAT = "vertexflow-digest"
 FORMAT_VERSION = 1
@@ -98,8 +98,8 @@ class Digest:
         """The reduced ``analysis.report.RunData`` the digest holds."""
         import pandas as pd
 
-        from .analysis.pseudogap import BondHistogram
-        from .analysis.report import RunData
+        from ..analysis.pseudogap import BondHistogram
+        from ..analysis.report import RunData
 
         h, a = self.header, self.arrays
         steady = h["steady"]
@@ -128,8 +128,8 @@ class Digest:
         """The run's last snapshot as a ``Tissue`` (None if it had none)."""
         if "snap_vertices" not in self.arrays:
             return None
-        from .geometry import geometry_from_config
-        from .mesh import Tissue
+        from ..engine.geometry import geometry_from_config
+        from ..engine.mesh import Tissue
 
         cfg = self.config
         arrays = {k: np.ascontiguousarray(self.arrays[f"snap_{k}"]) for k in SNAPSHOT_KEYS}
@@ -156,7 +156,7 @@ def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
 
 def outputs_sha256(path: str | Path) -> str:
     """SHA-256 of a run directory's outputs: config.toml, status.toml and run.zarr's files."""
-    from .io import CONFIG_FILE, STATUS_FILE, STORE
+    from ..runs.io import CONFIG_FILE, STATUS_FILE, STORE
 
     path = Path(path)
     files = [path / CONFIG_FILE, path / STATUS_FILE]
@@ -174,14 +174,14 @@ def outputs_sha256(path: str | Path) -> str:
 def status_sha256(path: str | Path) -> str:
     """SHA-256 of a run directory's status.toml: a digest made before the run's status changed
     (resumed, stopped) is stale."""
-    from .io import STATUS_FILE
+    from ..runs.io import STATUS_FILE
 
     p = Path(path) / STATUS_FILE
     return hashlib.sha256(p.read_bytes() if p.is_file() else b"").hexdigest()
 
 
 def _jsonable(x: Any) -> Any:
-    from .analysis._base import jsonable
+    from ..analysis._base import jsonable
 
     return jsonable(x)
 
@@ -192,13 +192,13 @@ def make_digest(run, *, name: str | None = None, censor_before: float | None = N
     (``analysis.report.reduce_run_data``). ``censor_before``: a torn run enters up to this
     time (``analysis.report.TEAR_MARGIN`` before its tear); ``stop``: the stop's cause, time and reason.
     Raises ``DigestError`` if the run leaves nothing to analyse."""
-    from .analysis.report import reduce_run_data, run_data_from_run
+    from ..analysis.report import reduce_run_data, run_data_from_run
 
     name = name or Path(run.path).name
     full = run_data_from_run(run, label=name)
     censor = None
     if censor_before is not None:
-        from .analysis.report import trim_run_data
+        from ..analysis.report import trim_run_data
 
         full = trim_run_data(full, censor_before)
         if len(full.time) < 10:
@@ -227,7 +227,7 @@ def make_digest(run, *, name: str | None = None, censor_before: float | None = N
     arrays["coarse_vt"], arrays["coarse_F"] = (np.asarray(x, np.float64) for x in d.coarse)
     snapshot = None
     if getattr(run, "n_snapshots", 0):
-        from .viz.run import t1_cells
+        from ..viz.run import t1_cells
 
         t = run.state(-1)
         for k in SNAPSHOT_KEYS:
@@ -318,8 +318,8 @@ def digest_of_run(path: Path, name: str | None = None) -> Digest | None:
     another cause, or torn too early, gets a digest that only records the stop."""
     import vertexflow as vf
 
-    from .analysis.report import censor_time
-    from .io import CONFIG_FILE, read_status
+    from ..analysis.report import censor_time
+    from ..runs.io import CONFIG_FILE, read_status
 
     path = Path(path)
     name = name or path.name
@@ -339,7 +339,7 @@ def digest_of_run(path: Path, name: str | None = None) -> Digest | None:
                                stop=stop)
         except DigestError:
             pass
-    from . import __version__
+    from .. import __version__
 
     header = {"format": "vertexflow-digest", "format_version": FORMAT_VERSION, "name": name, "vertexflow": __version__,
               "config": dict(run.config), "status": {"state": "stopped", **stop}, "analysed": False}

@@ -2,7 +2,7 @@
 
 ``vertexflow reproduce --preset quick --conventions model --out study/`` builds the preset's
 sweep (``preset_sweep``), prints its cost from a calibration on this machine, asks for
-confirmation, runs it (``vertexflow.sweep``) and writes the report (``build_report``):
+confirmation, runs it (``vertexflow.study.sweep``) and writes the report (``build_report``):
 ``study/report.md``, ``study/report.html`` (self-contained: the figures are embedded) and
 ``study/report/`` (every figure as PNG and PDF, the exponents as CSV and JSON, the tables).
 ``vertexflow report study/`` makes the report again from the runs, without simulating.
@@ -36,9 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .collapse import MEASURED
-from .analysis.report import TEAR_MARGIN, censor_time, trim_run_data  # noqa: F401 (the censoring rule)
+from .. import __version__
+from ..drivers.collapse import MEASURED
+from ..analysis.report import TEAR_MARGIN, censor_time, trim_run_data  # noqa: F401 (the censoring rule)
 from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, run_dir, run_state
 
 REPORT_DIR = "report"
@@ -314,7 +314,7 @@ def _stopped_rows(digests) -> list[dict]:
 def group_label(config: dict) -> str:
     """The conventions a run ran under, as a label: the preset name when it is one, with
     whatever differs from it."""
-    from .config import CONVENTIONS
+    from ..runs.config import CONVENTIONS
 
     name = config.get("conventions", "model")
     preset = {"Lambda": 0.1, "polarity_transport": "corotate", **CONVENTIONS.get(name, {})}
@@ -357,7 +357,7 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
     import matplotlib
 
     matplotlib.use("Agg")
-    from .analysis.report import AnalysisOptions, analyze_runs
+    from ..analysis.report import AnalysisOptions, analyze_runs
 
     out = Path(out)
     dest = Path(to) if to is not None else out
@@ -385,7 +385,7 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
             continue
         stepping = None
         if pairs:
-            from .analysis.stepping import time_stepping
+            from ..analysis.stepping import time_stepping
 
             stepping = time_stepping(rep, data, pairs, opts)
             rep.tables["time_stepping"] = stepping.table
@@ -459,7 +459,7 @@ def _collapse_survey(out: Path, digests, folder: Path, seed: int = 0):
     whichever version kept it, and has none if nothing was."""
     import vertexflow as vf
 
-    from .collapse import Survey, survey
+    from ..drivers.collapse import Survey, survey
 
     if not digests:
         return None
@@ -522,7 +522,7 @@ def _span(x, fmt: str) -> str:
 def _slope_unmeasured(res) -> str | None:
     """Why the collapse-tension slope of the survey ``res`` is not a measurement, or None: its
     error comes from resampling whole snapshots, so one snapshot (error 0 or NaN) gives none."""
-    from .analysis._base import unmeasured_reason
+    from ..analysis._base import unmeasured_reason
 
     if not np.isfinite(res.slope):
         return "no bond collapsed"
@@ -534,7 +534,7 @@ def _slope_unmeasured(res) -> str | None:
 
 
 def _collapse_markdown(res) -> list[str]:
-    from .analysis._base import round_to_error
+    from ..analysis._base import round_to_error
 
     if res is None:
         return []
@@ -578,9 +578,9 @@ def _snapshot_figure(digests):
     units; titled with the run, its N and v (and, for a torn run, how far its curve goes)."""
     import matplotlib.pyplot as plt
 
-    from .analysis._base import axis_label
-    from .analysis.report import _speed, _suptitle
-    from .viz.tissue import plot_tissue
+    from ..analysis._base import axis_label
+    from ..analysis.report import _speed, _suptitle
+    from ..viz.tissue import plot_tissue
 
     cands = [d for d in digests if "snap_vertices" in d.arrays]
     if not cands:
@@ -615,7 +615,7 @@ def _movie(out: Path, dest: Path, digests) -> dict | None:
     keeps the one it has), and copied to ``dest``. Returns its run and path."""
     import vertexflow as vf
 
-    from .viz import movie
+    from ..viz import movie
 
     cands = [d for d in digests if d.state == "finished" and _n_snapshots(d) >= 10]
     if not cands:
@@ -690,7 +690,7 @@ def _censored_in(rep, stopped: list[dict]) -> list[tuple[str, float]]:
 
 
 def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], meta: dict) -> str:
-    from .analysis.report import choices_text, not_measured_text, summary_markdown
+    from ..analysis.report import choices_text, not_measured_text, summary_markdown
 
     stopped = meta.get("stopped", [])
     n_censored = sum("used_vt" in r for r in stopped)
@@ -872,7 +872,7 @@ def _measured(x) -> tuple[float, float] | None:
     """``(value, err)`` of a summary's exponent if it is a measurement
     (``analysis._base.unmeasured_reason``), else None (a summary written before 0.13 may hold
     a row whose error exceeds its value)."""
-    from .analysis._base import unmeasured_reason
+    from ..analysis._base import unmeasured_reason
 
     if not x or x[0] is None or x[1] is None:
         return None
@@ -880,7 +880,7 @@ def _measured(x) -> tuple[float, float] | None:
 
 
 def _cell(x) -> str:
-    from .analysis._base import round_to_error
+    from ..analysis._base import round_to_error
 
     return round_to_error(*x) if x else "not measured"
 
@@ -895,7 +895,7 @@ def compare_studies(a: str | Path, b: str | Path) -> str:
     Reads each study's ``report/summary.json`` and flow points (``vertexflow report`` writes
     them). Raises ``SweepError`` if a study has no report.
     """
-    from .analysis._base import round_to_error, round_value
+    from ..analysis._base import round_to_error, round_value
 
     sa, sb = _summary(a), _summary(b)
     lines = [f"# {Path(a).name} against {Path(b).name}", ""]
@@ -949,7 +949,7 @@ def headline_table(summary: dict) -> str:
     that is not a measurement (absent, or an error that is not finite or exceeds the value)
     reads "not measured"; the headline uses the MLE ``tau`` and the moment-ratio ``d_f``
     (docs/analysis.md)."""
-    from .analysis._base import round_to_error
+    from ..analysis._base import round_to_error
 
     groups = summary["groups"]
     measured = {g: {q: x for q, x in groups[g]["exponents"].items() if _measured(x)} for g in groups}

@@ -63,9 +63,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-from . import __version__
-from .config import RunConfig, make_config
-from .errors import ConfigError, VertexflowError
+from .. import __version__
+from ..runs.config import RunConfig, make_config
+from ..errors import ConfigError, VertexflowError
 
 INDEX_FILE = "study.toml"
 LOG_FILE = "sweep.log"
@@ -251,8 +251,8 @@ def calibrate(n_cells: int = 200, steps: int = 3000) -> float:
     process on a short driven run (JIT warm-up excluded)."""
     if "s_per_cell_step" in _CALIBRATION:
         return _CALIBRATION["s_per_cell_step"]
-    from .mesh import sphere_tissue
-    from .simulation import Simulation
+    from ..engine.mesh import sphere_tissue
+    from ..engine.simulation import Simulation
 
     t = sphere_tissue(n_cells, seed=0)
     sim = Simulation(t, kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002, record_stride=100)
@@ -275,7 +275,7 @@ def run_state(path: Path) -> str:
     paused at a sweep's wall-clock budget), ``stopped`` (stopped by
     the physics, ``UnstableError`` or ``TopologyError``: deterministic, so not run again) or
     ``failed`` (stopped by another error: it will be resumed from its last good checkpoint)."""
-    from .io import CONFIG_FILE, read_status
+    from ..runs.io import CONFIG_FILE, read_status
 
     if not (path / CONFIG_FILE).is_file():
         return "new"
@@ -291,7 +291,7 @@ def run_state(path: Path) -> str:
 
 def write_index(sweep: Sweep, out: Path) -> None:
     """``study.toml``: the sweep as given and its runs; an existing index must agree."""
-    from .io import write_toml
+    from ..runs.io import write_toml
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -330,8 +330,8 @@ def _effective(values: dict) -> dict:
 
 
 def _read_run_values(out: Path, name: str) -> dict | None:
-    from .config import read_run_config
-    from .io import CONFIG_FILE
+    from ..runs.config import read_run_config
+    from ..runs.io import CONFIG_FILE
 
     p = run_dir(out, name) / CONFIG_FILE
     if not p.is_file():
@@ -367,9 +367,9 @@ def run_task(values: dict, path: str, checkpoint_every: float = CHECKPOINT_EVERY
     ``cause`` (when not finished), ``cpu_seconds`` (of this attempt), ``wall_seconds`` (of the
     whole run, from its status).
     """
-    from .errors import TopologyError, UnstableError
-    from .io import read_status
-    from .runner import resume_run, run_simulation
+    from ..errors import TopologyError, UnstableError
+    from ..runs.io import read_status
+    from ..runs.runner import resume_run, run_simulation
 
     path = Path(path)
     if not path.parent.parent.is_dir():
@@ -539,7 +539,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
 
 def _sweep_signals(stop: dict, pause: Path):
     """SIGINT and SIGTERM pause the sweep's runs (the first) or stop at once (a second)."""
-    from ._interrupts import on_interrupt
+    from ..runs._interrupts import on_interrupt
 
     def first(signum):
         stop["signum"] = signum
@@ -665,13 +665,13 @@ def _describe_job(job_id) -> str:
 
 
 def _status_reason(out: Path, name: str) -> str:
-    from .io import read_status
+    from ..runs.io import read_status
 
     return str(read_status(run_dir(out, name)).get("reason", "stopped"))
 
 
 def _status_wall(out: Path, name: str) -> float:
-    from .io import read_status
+    from ..runs.io import read_status
 
     return float(read_status(run_dir(out, name)).get("wall_seconds", 0.0))
 
