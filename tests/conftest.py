@@ -22,7 +22,7 @@ def rng():
 def client():
     """A Dask LocalCluster of two single-threaded worker processes, shared by the sweep tests."""
     distributed = pytest.importorskip("distributed")
-    from vertexflow.sweep import local_cluster
+    from vertexflow.study.sweep import local_cluster
 
     cluster = local_cluster(2, dashboard=False, silence_logs=50)
     c = distributed.Client(cluster)

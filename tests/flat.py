@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from vertexflow.geometry import PeriodicBox
-from vertexflow.mesh import Tissue, build_topology
+from vertexflow.engine.geometry import PeriodicBox
+from vertexflow.engine.mesh import Tissue, build_topology
 
 
 def honeycomb(nx: int, ny: int, noise: float = 0.0, seed: int = 0, Lambda: float = 0.1) -> Tissue:

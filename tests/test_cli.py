@@ -105,9 +105,9 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
         (out / "config.toml").write_text("x")
         calls.append((out, force))
 
-    monkeypatch.setattr("vertexflow.runner.run_simulation", fake_run)
+    monkeypatch.setattr("vertexflow.runs.runner.run_simulation", fake_run)
     monkeypatch.setattr(cli_mod, "_demo_figure", lambda run, png: None)
-    monkeypatch.setattr("vertexflow.io.open_run", lambda out: None)
+    monkeypatch.setattr("vertexflow.runs.io.open_run", lambda out: None)
     monkeypatch.setattr(cli_mod, "_report_stop", lambda out: None)
     monkeypatch.chdir(tmp_path)
     for _ in range(3):
@@ -143,7 +143,7 @@ def test_study_commands_answer_bad_input_in_one_line(tmp_path, monkeypatch, args
 @pytest.fixture
 def calibrated(monkeypatch):
     """The cost estimate without timing a run: 100 ns per cell and step."""
-    from vertexflow import sweep
+    from vertexflow.study import sweep
 
     monkeypatch.setitem(sweep._CALIBRATION, "s_per_cell_step", 1e-7)
 
@@ -153,7 +153,7 @@ def test_reproduce_dry_run_prints_the_plan_and_writes_nothing(tmp_path, calibrat
     res = runner.invoke(app, ["reproduce", "--preset", "quick", "--out", str(out), "--dry-run"])
     assert res.exit_code == 0, res.output
     assert "runs to do" in res.output and "core-hours" in res.output
-    from vertexflow.study import preset_sweep
+    from vertexflow.study.reproduce import preset_sweep
 
     spec = preset_sweep("quick", "model")
     assert all(r.name in res.output for r in spec.runs)
@@ -184,7 +184,7 @@ def test_a_run_below_the_safe_size_is_warned_about_in_one_line_and_runs(tmp_path
 
 
 def test_a_run_of_the_safe_size_is_not_warned_about(tmp_path, monkeypatch):
-    monkeypatch.setattr("vertexflow.runner.run_simulation", lambda cfg, out, **kw: out.mkdir())
+    monkeypatch.setattr("vertexflow.runs.runner.run_simulation", lambda cfg, out, **kw: out.mkdir())
     monkeypatch.setattr("vertexflow.cli._report_stop", lambda out: None)
     res = runner.invoke(app, ["run", "--out", str(tmp_path / "x"), "--cells", "100", "-q"])
     assert res.exit_code == 0, res.output

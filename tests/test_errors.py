@@ -11,8 +11,8 @@ import pytest
 
 import vertexflow as vf
 from vertexflow.errors import UnstableError
-from vertexflow.runner import check_state
-from vertexflow.simulation import Simulation
+from vertexflow.runs.runner import check_state
+from vertexflow.engine.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,7 +29,7 @@ def test_unstable_error_keeps_its_fields_through_pickling():
 
 def _collapse():
     """Seed 104: a triangle of area 0.036 shrinks under Lambda = 0.2 and turns over at t = 1.5
-    (tests/test_conventions.py)."""
+    (tests/runs/test_conventions.py)."""
     t = vf.sphere_tissue(100, 104, Lambda=0.2)
     sim = Simulation(t, kappa=0.01, v=0.1, dt=0.01, l_T1=0.04, t1_ratio=1.25, record_stride=10 ** 6)
     with pytest.raises(UnstableError) as err:

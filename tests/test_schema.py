@@ -7,35 +7,45 @@ import sys
 from pathlib import Path
 
 import vertexflow as vf
-from vertexflow import dynamics, io, quasistatic, schema
+from vertexflow.engine import dynamics
+from vertexflow.runs import io
+from vertexflow.drivers import quasistatic
+from vertexflow import schema
 
 SRC = Path(vf.__file__).resolve().parent
 #: Modules of the engine: compiled kernels, the integrator, the drivers.
 PHYSICS = {"active", "collapse", "dynamics", "energy", "kernels", "minimise", "quasistatic", "simulation",
            "topology", "_jit", "_lanes", "_warmup"}
+#: The package's subpackages (``from ..engine import dynamics`` imports ``dynamics``).
+ROOMS = {"engine", "drivers", "runs", "formats", "study", "analysis", "viz"}
 
 
 def _imported(path: Path) -> set[str]:
-    """The package modules (names under ``vertexflow``) a module imports anywhere in its body."""
+    """The package modules (their last names: ``vertexflow.runs.io`` is ``io``) a module imports
+    anywhere in its body."""
+    package = ["vertexflow", *path.resolve().parent.relative_to(SRC).parts]
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
-            if node.level == 1:
-                if node.module:
-                    out.add(node.module.split(".")[0])
-                else:
-                    out.update(a.name.split(".")[0] for a in node.names)
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                parts = base + (node.module.split(".") if node.module else [])
             elif node.module and node.module.split(".")[0] == "vertexflow":
                 parts = node.module.split(".")
-                out.update([parts[1]] if len(parts) > 1 else [a.name for a in node.names])
+            else:
+                continue
+            if parts == ["vertexflow"] or parts[-1] in ROOMS:
+                out.update(a.name for a in node.names)
+            else:
+                out.add(parts[-1])
         elif isinstance(node, ast.Import):
-            out.update(a.name.split(".")[1] for a in node.names if a.name.startswith("vertexflow."))
+            out.update(a.name.split(".")[-1] for a in node.names if a.name.startswith("vertexflow."))
     return out
 
 
 def test_storage_imports_no_physics():
-    assert not _imported(SRC / "io.py") & PHYSICS, _imported(SRC / "io.py") & PHYSICS
-    assert "schema" in _imported(SRC / "io.py")
+    assert not _imported(SRC / "runs" / "io.py") & PHYSICS, _imported(SRC / "runs" / "io.py") & PHYSICS
+    assert "schema" in _imported(SRC / "runs" / "io.py")
     assert _imported(SRC / "schema.py") == set()
 
 
@@ -78,7 +88,7 @@ def test_store_groups_are_laid_out_by_the_schema():
 
 
 def test_the_engine_and_the_run_import_no_analysis():
-    # The steady-state rule lives below both (vertexflow.steady): the runner, the simulation and
+    # The steady-state rule lives below both (vertexflow.runs.steady): the runner, the simulation and
     # the drivers import nothing from vertexflow.analysis at module level or inside functions.
     import ast
     from pathlib import Path
@@ -86,7 +96,8 @@ def test_the_engine_and_the_run_import_no_analysis():
     import vertexflow
 
     here = Path(vertexflow.__file__).parent
-    for name in ("runner", "simulation", "dynamics", "quasistatic", "minimise", "steady", "io", "checkpoint"):
+    for name in ("runs/runner", "engine/simulation", "engine/dynamics", "drivers/quasistatic", "drivers/minimise",
+                 "runs/steady", "runs/io", "runs/checkpoint"):
         tree = ast.parse((here / f"{name}.py").read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module:

@@ -3,7 +3,7 @@
 import numpy as np
 
 import vertexflow as vf
-from vertexflow.geometry import TILT
+from vertexflow.engine.geometry import TILT
 
 
 def triangle_tilts(t, c: int) -> tuple[np.ndarray, np.ndarray]:

@@ -268,8 +268,8 @@ def test_the_figures_quote_the_numbers_of_the_table(tmp_path):
 def _fake_study(root: Path, specs, torn: str | None = None):
     """A study directory of fake runs: study.toml, and per run config.toml, status.toml and a
     duck-typed run object (returned by name) for a monkeypatched ``vertexflow.open_run``."""
-    from vertexflow import sweep as sw
-    from vertexflow.io import write_toml
+    from vertexflow.study import sweep as sw
+    from vertexflow.runs.io import write_toml
 
     from tests.analysis.test_report_cli import _fake_run_object
 
@@ -299,8 +299,8 @@ def test_analyze_and_report_agree_on_tau_with_a_torn_run(tmp_path, monkeypatch):
     import vertexflow as vf
     from typer.testing import CliRunner
 
-    from vertexflow import study as st
-    from vertexflow import sweep as sw
+    from vertexflow.study import reproduce as st
+    from vertexflow.study import sweep as sw
     from vertexflow.cli import app
 
     specs = [(100, 0.001, 1), (100, 0.001, 2), (200, 0.001, 3), (200, 0.001, 4)]

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.collapse import MEASURED, RELAX_CONVERGED, CollapseTension, fit_slope, survey
-from vertexflow.simulation import Simulation
+from vertexflow.drivers.collapse import MEASURED, RELAX_CONVERGED, CollapseTension, fit_slope, survey
+from vertexflow.engine.simulation import Simulation
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def driven(tmp_path_factory):
 
 def test_a_steady_snapshot_is_brought_to_rest_then_its_bonds_collapse(driven):
     from vertexflow.analysis.report import steady_state_start
-    from vertexflow.minimise import residual
+    from vertexflow.drivers.minimise import residual
 
     ct = CollapseTension.from_run(driven, -1, df_step=0.02, df_tol=2e-3)
     # At rest: the largest force below the tolerance with the tractions frozen, no T1 pending,

@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from vertexflow.collapse import Survey  # noqa: E402
+from vertexflow.drivers.collapse import Survey  # noqa: E402
 
 
 def _survey():
@@ -36,7 +36,7 @@ def test_the_legend_rounds_the_slope_to_its_error_and_the_title_counts():
 
 
 def test_the_collapse_tension_of_one_network_rounds_its_slope_to_its_error():
-    from vertexflow.collapse import CollapseResults, CollapseTension
+    from vertexflow.drivers.collapse import CollapseResults, CollapseTension
 
     l = np.geomspace(0.05, 0.5, 8)
     table = pd.DataFrame({"bond": range(8), "length": l, "df": 0.2 * l**1.5, "status": "collapsed"})

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow import minimise as mn
-from vertexflow.simulation import Simulation
+from vertexflow.drivers import minimise as mn
+from vertexflow.engine.simulation import Simulation
 
 
 def _loaded(tissue, f: float, seed: int):
@@ -96,9 +96,9 @@ def test_relaxation_stops_on_a_collapsing_bond_and_refuses_bad_steps(network):
 
 
 def test_minimise_goes_through_t1s_to_rest_and_fire_needs_far_fewer_steps():
-    from vertexflow.energy import energy
-    from vertexflow.mesh import validate
-    from vertexflow.minimise import minimise
+    from vertexflow.engine.energy import energy
+    from vertexflow.engine.mesh import validate
+    from vertexflow.drivers.minimise import minimise
 
     t = vf.sphere_tissue(60, 2, points="voronoi")  # plain Voronoi cells: short bonds collapse
     got = {m: minimise(t, method=m, tol=1e-6, max_steps=2_000_000, l_T1=0.01) for m in ("fire", "overdamped")}

@@ -6,16 +6,16 @@ import pytest
 
 import vertexflow as vf
 from vertexflow.analysis import QuasistaticAvalanches
-from vertexflow.config import make_config
-from vertexflow.energy import energy
+from vertexflow.runs.config import make_config
+from vertexflow.engine.energy import energy
 from vertexflow.errors import UnstableError
-from vertexflow.io import open_run
-from vertexflow.mesh import validate
-from vertexflow.quasistatic import QuasistaticDriver, chord_centres, release_rigid_mode
-from vertexflow.runner import resume_run, run_simulation
-from vertexflow.simulation import Simulation
+from vertexflow.runs.io import open_run
+from vertexflow.engine.mesh import validate
+from vertexflow.drivers.quasistatic import QuasistaticDriver, chord_centres, release_rigid_mode
+from vertexflow.runs.runner import resume_run, run_simulation
+from vertexflow.engine.simulation import Simulation
 
-from .flat import honeycomb
+from ..flat import honeycomb
 
 KAPPA = 0.01
 
@@ -356,9 +356,9 @@ def test_a_mixed_set_scans_delta_t_on_the_driven_runs_and_keeps_the_quasistatic_
 def _stored_state(name):
     from pathlib import Path
 
-    from vertexflow.geometry import geometry_from_config
+    from vertexflow.engine.geometry import geometry_from_config
 
-    state = dict(np.load(Path(__file__).parent / "data" / name))
+    state = dict(np.load(Path(__file__).parents[1] / "data" / name))
     return Simulation.from_state(state, geometry_from_config("sphere", 100))
 
 
@@ -374,7 +374,7 @@ def _stored_state(name):
 
 @pytest.mark.parametrize("rule", ["back-off", "growth-only", "none"])
 def test_the_stored_stalls_come_to_rest_whatever_the_back_off(monkeypatch, rule):
-    from vertexflow import quasistatic
+    from vertexflow.drivers import quasistatic
 
     if rule == "growth-only":
         monkeypatch.setattr(quasistatic, "BACKOFF_PATIENCE", 0)

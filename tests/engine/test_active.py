@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.active import add_traction, corotate_and_load, rotate
-from vertexflow.energy import energy_and_gradient
+from vertexflow.engine.active import add_traction, corotate_and_load, rotate
+from vertexflow.engine.energy import energy_and_gradient
 
 
 def rotation_matrix(axis, angle):
@@ -87,7 +87,7 @@ def test_spring_loads_at_kappa_v_for_a_static_tissue():
 
 
 def test_polarities_stay_unit_and_tangent_in_a_driven_run():
-    from vertexflow.simulation import Simulation
+    from vertexflow.engine.simulation import Simulation
 
     t = vf.sphere_tissue(100, 4)
     sim = Simulation(t, kappa=0.05, v=0.01, dt=0.02, l_T1=0.04, record_stride=100)

@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow import dynamics as dyn
+from vertexflow.engine import dynamics as dyn
 from vertexflow.errors import ConfigError
-from vertexflow.runner import resume_run, run_simulation
-from vertexflow.mesh import validate
-from vertexflow.quasistatic import chord_centres
-from vertexflow.simulation import Simulation
+from vertexflow.runs.runner import resume_run, run_simulation
+from vertexflow.engine.mesh import validate
+from vertexflow.drivers.quasistatic import chord_centres
+from vertexflow.engine.simulation import Simulation
 
-from .flat import honeycomb
-from .test_checkpoint import assert_same_run
+from ..flat import honeycomb
+from ..runs.test_checkpoint import assert_same_run
 
 CAP = 0.0909  # the default cap at Lambda = 0.1
 
@@ -46,7 +46,7 @@ def test_controller_bounds():
 
 def _pair(l, u_i, u_j):
     """Two vertices of one bond of length ``l`` along x on the flat sheet, with velocities."""
-    from vertexflow.geometry import PeriodicBox
+    from vertexflow.engine.geometry import PeriodicBox
 
     X = np.array([[1.0, 1.0, 0.0], [1.0 + l, 1.0, 0.0]])
     U = np.array([u_i, u_j], dtype=float)
@@ -55,7 +55,7 @@ def _pair(l, u_i, u_j):
 
 
 def test_a_short_bond_turns_implicitly_and_keeps_its_mean_and_its_length_motion():
-    from vertexflow.kernels import implicit_short_bonds
+    from vertexflow.engine.kernels import implicit_short_bonds
 
     lam, h = 0.1, 0.09
     for l in (0.002, 0.005, 0.01):
@@ -80,7 +80,7 @@ def test_the_stiffest_mode_is_the_shortest_bonds_turn_and_the_steps_stay_stable_
     # is the turning mode of the shortest bond, 2 Lambda / l_min (power iteration on finite
     # differences of the gradient, tangent to the sphere), so a step of STIFF_SHARE l_min /
     # Lambda is within the explicit stability limit 2 / lambda_max with room to spare.
-    from vertexflow.energy import energy_gradient_kernel
+    from vertexflow.engine.energy import energy_gradient_kernel
 
     # One bond of the relaxed tissue shortened to 0.005 about its middle, as a bond in the
     # pseudo-gap is (the Hessian does not need a state at rest). Measured in a flowing N = 200
@@ -274,7 +274,7 @@ def test_resume_is_bit_identical_with_adaptive_steps(tmp_path):
 
 
 def test_bench_protocol_times_both_modes_side_by_side():
-    from vertexflow.benchmark import bench_protocol
+    from vertexflow.study.benchmark import bench_protocol
 
     fixed, adaptive = bench_protocol(n_cells=40, until=0.1, relax=10.0)
     assert (fixed["mode"], adaptive["mode"]) == ("fixed", "adaptive")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.simulation import Simulation, _concat
+from vertexflow.engine.simulation import Simulation, _concat
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_the_overflow_batches_change_the_speed_never_the_result(cap):
     # After a flip the four cells move to overflow batches and only the batches they left and
     # joined are redone; a full rebuild comes when the overflow is full. Every capacity (0: a
     # rebuild at every flip; 16: a rebuild every few flips; 10 000: never) gives the same run.
-    from vertexflow import kernels
+    from vertexflow.engine import kernels
 
     # The work arrays are kept between calls: the run is also cut into calls here.
     t = vf.sphere_tissue(300, seed=4, points="lloyd")

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.energy import energy_and_gradient
-from vertexflow.topology import t1
+from vertexflow.engine.energy import energy_and_gradient
+from vertexflow.engine.topology import t1
 
 
 def reference_energy(t):
@@ -120,7 +120,7 @@ def test_the_blend_weight_is_odd_and_twice_continuously_differentiable():
     # h(s) replaces sign(s) for |s| < TILT. Its stiffness (h'') must not jump at the edge of
     # the blend: the cubic of 0.9 jumped there from -3/TILT^2 to 0, and a small triangle sitting
     # at s = 0.249 held relaxations in an oscillation no step size damped.
-    from vertexflow.geometry import TILT, tilt_weight
+    from vertexflow.engine.geometry import TILT, tilt_weight
 
     s = np.linspace(-1.5 * TILT, 1.5 * TILT, 3001)
     h = np.array([tilt_weight(x)[0] for x in s])

@@ -8,12 +8,12 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from typer.testing import CliRunner
 
 import vertexflow as vf
-from vertexflow.config import dt_max
+from vertexflow.runs.config import dt_max
 from vertexflow.errors import UnstableError
 from vertexflow.cli import app
 from vertexflow.errors import TopologyError
-from vertexflow.runner import run_simulation
-from vertexflow.topology import REFUSAL_REASONS, t1
+from vertexflow.runs.runner import run_simulation
+from vertexflow.engine.topology import REFUSAL_REASONS, t1
 
 FAST = settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                       HealthCheck.too_slow])

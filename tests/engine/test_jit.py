@@ -9,7 +9,7 @@ import pytest
 
 SCRIPT = """
 import hashlib, numpy as np, vertexflow as vf
-from vertexflow.simulation import Simulation
+from vertexflow.engine.simulation import Simulation
 t = vf.sphere_tissue(60, seed=3)
 sim = Simulation(t, kappa=0.01, v=1e-2, dt=0.01, l_T1=0.002, record_stride=100)
 sim.advance(300, active=False)
@@ -21,7 +21,7 @@ print(hashlib.sha256(sim.tissue.vertices.tobytes() + sim.tissue.traction.tobytes
 # Kernels that the time loop calls, called from Python first (as a test or an analysis would).
 DIRECT_CALLS_FIRST = """
 import numpy as np, vertexflow as vf
-from vertexflow import kernels as kn
+from vertexflow.engine import kernels as kn
 t = vf.sphere_tissue(40, seed=1)
 (order, batches, gv, ca, cs, fo, vslot, w, lr, G, E, acc, lane_of, batch_of, open_batch, lay, bint, bl2,
  affected) = kn.batch_buffers(t.n_vertices, t.n_cells, t.cell_vertices.shape[1], kn.overflow_share(t.n_cells))
@@ -83,8 +83,8 @@ def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     # after loading the first, and the driven run after it is still the same trajectory.
     qs_first = """
 import tempfile, pathlib
-from vertexflow.config import make_config
-from vertexflow.runner import run_simulation
+from vertexflow.runs.config import make_config
+from vertexflow.runs.runner import run_simulation
 cfg = make_config(geometry="periodic", n_cells=20, driver="quasistatic", delta=0.05, until=0.1, relax=1.0, seed=1)
 run_simulation(cfg, pathlib.Path(tempfile.mkdtemp()) / "qs", checkpoint_every=1e9)
 """ + SCRIPT
@@ -100,14 +100,14 @@ def test_the_first_compile_says_what_it_does(tmp_path, monkeypatch, capsys):
     import pickle
     import subprocess
 
-    from vertexflow import _jit
+    from vertexflow.engine import _jit
 
     def fake_fill(cmd, env=None, **kw):  # the filling process, without its two minutes
-        Path(cmd[-1]).write_bytes(pickle.dumps([("vertexflow.kernels", "step_batches", ())]))
+        Path(cmd[-1]).write_bytes(pickle.dumps([("vertexflow.engine.kernels", "step_batches", ())]))
         return subprocess.CompletedProcess(cmd, 0, "", "")
 
     monkeypatch.setattr(subprocess, "run", fake_fill)
-    assert _jit._fill(tmp_path) == [("vertexflow.kernels", "step_batches", ())]
+    assert _jit._fill(tmp_path) == [("vertexflow.engine.kernels", "step_batches", ())]
     err = capsys.readouterr().err
     assert "compiling the kernels of a driven run on the sphere for this CPU, once" in err
     assert "compiled in" in err

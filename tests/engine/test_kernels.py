@@ -1,4 +1,4 @@
-"""The fused step kernels (``vertexflow.kernels``) against the readable reference kernels.
+"""The fused step kernels (``vertexflow.engine.kernels``) against the readable reference kernels.
 
 One step of the fast path must equal, to rounding, the composition of the reference kernels
 (``energy_gradient_kernel`` + ``add_traction`` + tangent projection + ``corotate_and_load``),
@@ -9,15 +9,15 @@ follow a step-by-step reference loop, T1 events included.
 import numpy as np
 import pytest
 
-from vertexflow import kernels as kn
-from vertexflow._lanes import rotate_series
-from vertexflow.active import corotate_and_load, reproject_polarity, rotate
-from vertexflow.dynamics import velocities
-from vertexflow.energy import energy_gradient_kernel
+from vertexflow.engine import kernels as kn
+from vertexflow.engine._lanes import rotate_series
+from vertexflow.engine.active import corotate_and_load, reproject_polarity, rotate
+from vertexflow.engine.dynamics import velocities
+from vertexflow.engine.energy import energy_gradient_kernel
 from vertexflow.errors import UnstableError
-from vertexflow.mesh import Tissue, periodic_tissue, sphere_tissue, validate
-from vertexflow.simulation import Simulation
-from vertexflow.topology import T1_DONE, bond_cells, t1_flip
+from vertexflow.engine.mesh import Tissue, periodic_tissue, sphere_tissue, validate
+from vertexflow.engine.simulation import Simulation
+from vertexflow.engine.topology import T1_DONE, bond_cells, t1_flip
 
 
 def periodic_voronoi(n_cells: int, seed: int = 0) -> Tissue:
@@ -396,10 +396,10 @@ def test_flipped_cells_move_to_overflow_batches_with_the_forces_of_a_fresh_layou
     # Flips one after the other (and two at once), each followed by relayout_flipped: the tables
     # stay consistent, and a pass over the layout with its overflow batches gathers the forces of
     # a layout built from scratch, bit for bit. (That the time loop redoes only the affected
-    # batches is tested on whole runs, tests/test_dynamics.py; step_batches is not called from
+    # batches is tested on whole runs, tests/engine/test_dynamics.py; step_batches is not called from
     # here, since a kernel the loop calls that is first compiled from Python can change the
     # loop's last bits in this process.)
-    from vertexflow.topology import t1
+    from vertexflow.engine.topology import t1
 
     t = tissues[which].copy()
     t.traction[:] = np.random.default_rng(2).normal(0.05, 0.02, t.n_cells)

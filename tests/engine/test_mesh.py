@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.mesh import random_streams, validate
+from vertexflow.engine.mesh import random_streams, validate
 
 
 @pytest.mark.parametrize("n_cells,seed", [(12, 0), (50, 3), (200, 1), (801, 7)])
@@ -89,7 +89,7 @@ def test_bad_cell_count_is_refused():
 
 @pytest.mark.parametrize("n_cells,seed", [(16, 0), (100, 3), (500, 2)])
 def test_periodic_tissue_invariants(n_cells, seed):
-    from vertexflow.mesh import periodic_tissue
+    from vertexflow.engine.mesh import periodic_tissue
 
     t = periodic_tissue(n_cells, seed)
     assert t.n_vertices == 2 * n_cells and t.n_bonds == 3 * n_cells
@@ -130,7 +130,7 @@ def test_the_spatial_numbering_renumbers_the_same_tissue(make):
 def test_a_renumbered_tissue_takes_the_same_step():
     # Positions compared after undoing the permutation: the same step to rounding, and the same
     # T1s in the original cell ids.
-    from vertexflow.simulation import Simulation
+    from vertexflow.engine.simulation import Simulation
 
     t = vf.sphere_tissue(300, 4, points="lloyd", numbering="voronoi")
     rng = np.random.default_rng(0)
@@ -199,7 +199,7 @@ def test_the_whole_tissue_measures_are_those_of_one_cell_at_a_time(geometry):
     np.testing.assert_allclose(t.areas(), areas, rtol=1e-13)
     np.testing.assert_allclose(t.signed_areas(), signed, rtol=1e-12)
     # centroids of the Lloyd step
-    from vertexflow.mesh import _polygon_centroids
+    from vertexflow.engine.mesh import _polygon_centroids
 
     want = []
     for cell in t.cells:
@@ -231,7 +231,7 @@ def test_the_tables_are_those_of_a_loop_over_the_cells(geometry):
 
 
 def test_build_topology_names_what_is_wrong():
-    from vertexflow.mesh import build_topology
+    from vertexflow.engine.mesh import build_topology
 
     tri = [np.array([0, 1, 2]), np.array([0, 2, 3]), np.array([0, 3, 1]), np.array([1, 3, 2])]
     for got, want in zip(build_topology(tri, 4), _loop_topology(tri, 4)):  # a tetrahedron
@@ -281,8 +281,8 @@ def test_a_periodic_voronoi_edge_far_shorter_than_a_cell_keeps_its_two_vertices(
     # Four generators almost on one circle give a Voronoi edge of length ~ their offset from it;
     # two vertices 1e-8 L apart are two vertices (an identification on a grid of 1e-7 L, as
     # before 0.12, merged them into one vertex of four cells).
-    from vertexflow.geometry import PeriodicBox
-    from vertexflow.mesh import _periodic_cells, build_topology
+    from vertexflow.engine.geometry import PeriodicBox
+    from vertexflow.engine.mesh import _periodic_cells, build_topology
 
     n = 64
     box = PeriodicBox.for_cells(n)

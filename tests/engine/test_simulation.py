@@ -5,10 +5,10 @@ import pandas as pd
 import pytest
 
 import vertexflow as vf
-from vertexflow import simulation as simmod
-from vertexflow.mesh import Numbering, validate
-from vertexflow.runner import resume_run, run_simulation
-from vertexflow.simulation import Simulation
+from vertexflow.engine import simulation as simmod
+from vertexflow.engine.mesh import Numbering, validate
+from vertexflow.runs.runner import resume_run, run_simulation
+from vertexflow.engine.simulation import Simulation
 
 TOPOLOGY = ("cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds")
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow import simulation
+from vertexflow.engine import simulation
 from vertexflow.errors import ConfigError
-from vertexflow.runner import run_simulation
-from vertexflow.simulation import Simulation
+from vertexflow.runs.runner import run_simulation
+from vertexflow.engine.simulation import Simulation
 
 needs_two = pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="one core: no threads to compare")
 
@@ -56,7 +56,7 @@ def test_bad_thread_counts_are_refused(tmp_path):
 
 @needs_two
 def test_bench_times_serial_and_threaded_rows(small_threshold):
-    from vertexflow.benchmark import bench, format_table
+    from vertexflow.study.benchmark import bench, format_table
 
     rows = bench(sizes=(100,), steps=50, repeats=1, threads=(1, 2))
     assert [(r["n_cells"], r["threads"]) for r in rows] == [(100, 1), (100, 2)]

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.simulation import Simulation
-from vertexflow.topology import bond_cells, t1
+from vertexflow.engine.simulation import Simulation
+from vertexflow.engine.topology import bond_cells, t1
 
 
 def cells_of(t, b):
@@ -190,7 +190,7 @@ def test_thousands_of_t1s_in_a_driven_run_keep_the_invariants():
 
 
 def test_flip_backs_are_the_t1s_that_undo_the_last_t1_of_the_same_four_cells():
-    from vertexflow.topology import flip_backs
+    from vertexflow.engine.topology import flip_backs
 
     # (step, bond, P, Q, A, B): P and Q lose contact, A and B gain it.
     ev = np.array([

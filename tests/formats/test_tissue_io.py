@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from vertexflow import PeriodicBox, Sphere, TopologyError, periodic_tissue, sphere_tissue, validate
-from vertexflow.tissue_io import (TISSUE_FORMATS, TissueFileError, file_sha256, read_tissue,
+from vertexflow.formats.tissue_io import (TISSUE_FORMATS, TissueFileError, file_sha256, read_tissue,
                                   tissue_from_arrays, write_tissue)
 
-DATA = Path(__file__).parent / "data" / "topospam"
+DATA = Path(__file__).parents[1] / "data" / "topospam"
 COPIED = ["random100v0.txt", "random100v1.txt", "random200v0.txt"]
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "topospam-initial"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "topospam-initial"
 README_SIDES_N100 = {3: 13, 4: 344, 5: 1205, 6: 1458, 7: 777, 8: 250, 9: 49, 10: 4}
 TABLES = ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds")
 

@@ -11,10 +11,10 @@ import pandas as pd
 import pytest
 
 import vertexflow as vf
-from vertexflow import checkpoint
+from vertexflow.runs import checkpoint
 from vertexflow.errors import RunStoreError
-from vertexflow.runner import resume_run, run_simulation
-from vertexflow.simulation import Simulation
+from vertexflow.runs.runner import resume_run, run_simulation
+from vertexflow.engine.simulation import Simulation
 
 #: A tiny protocol: 100 relaxation steps, 5000 driving steps, snapshots on the way.
 SMALL = dict(n_cells=40, seed=5, dt=0.02, relax=2.0, v=0.01, until=1.0, record_every=0.04,

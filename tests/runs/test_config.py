@@ -1,6 +1,6 @@
 import pytest
 
-from vertexflow.config import RunConfig, dt_max, load_config_file, make_config
+from vertexflow.runs.config import RunConfig, dt_max, load_config_file, make_config
 from vertexflow.errors import ConfigError
 
 

@@ -11,11 +11,11 @@ from typer.testing import CliRunner
 
 import vertexflow as vf
 from vertexflow.cli import app
-from vertexflow.config import CONVENTIONS, FORMAT_VERSION, load_config_file
+from vertexflow.runs.config import CONVENTIONS, FORMAT_VERSION, load_config_file
 from vertexflow.errors import ConfigError, UnstableError
-from vertexflow.simulation import Simulation
+from vertexflow.engine.simulation import Simulation
 
-DATA = Path(__file__).parent / "data" / "topospam"
+DATA = Path(__file__).parents[1] / "data" / "topospam"
 AUTHORS_FILE = DATA / "random100v0.txt"
 runner = CliRunner()
 
@@ -153,7 +153,7 @@ def _relax_default_tissue(job):
     conventions, n, seed = job
     cfg = vf.make_config(n_cells=n, seed=seed, conventions=conventions, v=2e-4, until=120.0, dt=0.02,
                          relax=100.0).resolved()
-    from vertexflow.runner import initial_tissue
+    from vertexflow.runs.runner import initial_tissue
 
     sim = Simulation(initial_tissue(cfg), kappa=cfg.kappa, v=cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
                      t1_ratio=cfg.t1_ratio, record_stride=10 ** 6)
@@ -171,7 +171,7 @@ def test_every_preset_size_survives_its_relaxation_over_50_seeds():
     every size, seed 3 at N = 800 and seed 5 at 1600 stopped under the authors' conventions."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from vertexflow.study import PRESETS
+    from vertexflow.study.reproduce import PRESETS
 
     sizes = sorted({n for p in PRESETS.values() for n in p.sizes})
     assert max(sizes) >= 1600

@@ -7,13 +7,13 @@ import pytest
 from typer.testing import CliRunner
 
 import vertexflow as vf
-from vertexflow import checkpoint
+from vertexflow.runs import checkpoint
 from vertexflow.cli import app
-from vertexflow.config import FORMAT_VERSION, read_run_config
+from vertexflow.runs.config import FORMAT_VERSION, read_run_config
 from vertexflow.errors import ConfigError, RunLockedError, TopologyError, UnstableError
-from vertexflow.io import RunLock
-from vertexflow.runner import check_state, resume_run, run_simulation
-from vertexflow.simulation import Simulation
+from vertexflow.runs.io import RunLock
+from vertexflow.runs.runner import check_state, resume_run, run_simulation
+from vertexflow.engine.simulation import Simulation
 
 cli = CliRunner()
 SMALL = dict(n_cells=40, seed=3, v=0.01, until=0.5, relax=2.0, dt=0.02)
@@ -109,7 +109,7 @@ def test_check_state_names_the_broken_vertex_cell_or_table():
 
 
 def test_self_intersection_is_found_on_a_bow_tie():
-    from vertexflow.runner import _self_intersecting
+    from vertexflow.runs.runner import _self_intersecting
 
     sim = _sim()
     t = sim.tissue
@@ -208,7 +208,7 @@ def test_a_snapshot_append_cut_by_a_kill_is_dropped_on_reading(tmp_path, complet
 
 
 def test_the_last_good_checkpoint_is_said_in_words():
-    from vertexflow.runner import _checkpoint_words
+    from vertexflow.runs.runner import _checkpoint_words
 
     assert _checkpoint_words(-50.0, 50.0) == "last good checkpoint: the start of the passive relaxation"
     assert "in the passive relaxation (20 time units before the driving)" in _checkpoint_words(-20.0, 50.0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.runner import resume_run, run_simulation, steady_progress
+from vertexflow.runs.runner import resume_run, run_simulation, steady_progress
 
 
 def test_elastic_loading_is_never_steady():

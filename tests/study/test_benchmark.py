@@ -1,6 +1,6 @@
 import numpy as np
 
-from vertexflow import benchmark as bm
+from vertexflow.study import benchmark as bm
 from vertexflow.errors import UnstableError
 
 

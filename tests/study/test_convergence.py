@@ -3,7 +3,7 @@
 The study (``experiments/convergence.py``) is a sweep analysed from its run directories. The
 fast tests check that its sweep holds every case once with the runner's protocol, that a run
 read back gives the study's arrays, and the elastic part of the loading curve. The slow ones
-(``pytest -m slow tests/test_convergence.py``, about 4 minutes on 2 cores) run a small version
+(``pytest -m slow tests/study/test_convergence.py``, about 4 minutes on 2 cores) run a small version
 of the study as a sweep and hold it to the tolerance stated in the docs.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _load_study():
@@ -45,7 +45,7 @@ def _run(tmp_path, case, relax_only=False):
 
 
 def test_the_study_is_a_sweep_of_every_case_once(tmp_path):
-    from vertexflow import sweep as sw
+    from vertexflow.study import sweep as sw
 
     a = conv.parse(["--out", str(tmp_path), "--seeds", "2", "--seeds-slow", "1", "--relax-seeds", "1",
                     "--seeds-relax-scan", "1", "--seeds-big", "1"])
@@ -141,7 +141,7 @@ SLOW_CASES = {
 def slow_ensembles(tmp_path_factory, client):
     """The small study as a sweep on the test cluster, read back run by run."""
     import vertexflow as vf
-    from vertexflow import sweep as sw
+    from vertexflow.study import sweep as sw
 
     cases = {(n, s): Case(n_cells=100, seed=s, v=1e-2, until=LATE[1], **SLOW_CASES[n])
              for n in SLOW_CASES for s in SLOW_SEEDS}

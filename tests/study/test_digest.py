@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from vertexflow import study as st
-from vertexflow import sweep as sw
+from vertexflow.study import reproduce as st
+from vertexflow.study import sweep as sw
 from vertexflow.cli import app
-from vertexflow.digest import (DIGESTS_DIR, FORMAT_VERSION, SUFFIX, DigestError, arrays_sha256, pack_f64,
+from vertexflow.study.digest import (DIGESTS_DIR, FORMAT_VERSION, SUFFIX, DigestError, arrays_sha256, pack_f64,
                                read_digest, unpack_f64)
 
 

@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from vertexflow import study as st
+from vertexflow.study import reproduce as st
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow

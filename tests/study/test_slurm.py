@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import vertexflow as vf
-from vertexflow import sweep as sw
+from vertexflow.study import sweep as sw
 
 from .test_sweep import _wait_for
 from .test_sweep_budget import BUDGET, _checkpointed_in_drive, _same_study

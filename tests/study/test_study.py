@@ -11,8 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 import vertexflow as vf
-from vertexflow import study as st
-from vertexflow import sweep as sw
+from vertexflow.study import reproduce as st
+from vertexflow.study import sweep as sw
 from vertexflow.analysis._base import round_to_error
 from vertexflow.cli import app
 
@@ -110,7 +110,7 @@ def test_report_of_a_study_equals_the_analysis_of_its_runs(study):
     assert set(saved["exponents"]) == {r["name"] for r in rep.exponents_rows}
     # The collapse tension on steady snapshots of the slowest, largest runs (N = 40, v = 0.02),
     # as the survey gives it on the same runs.
-    from vertexflow.collapse import survey
+    from vertexflow.drivers.collapse import survey
 
     ct = summary["groups"]["model"]["collapse_tension"]
     assert ct["snapshots"] >= 1 and ct["measured"] >= 5, ct
@@ -170,7 +170,7 @@ def test_runs_the_physics_stopped_are_listed_with_their_cause(study, tmp_path):
     import shutil
     import tomllib
 
-    from vertexflow.io import STATUS_FILE, write_toml
+    from vertexflow.runs.io import STATUS_FILE, write_toml
 
     s, out, _ = study
     copy = tmp_path / "study"
@@ -224,7 +224,7 @@ def test_the_report_marks_a_torn_run_in_its_figures_and_nowhere_else(study, tmp_
     import tomllib
 
     from vertexflow.analysis.report import Report
-    from vertexflow.io import STATUS_FILE, write_toml
+    from vertexflow.runs.io import STATUS_FILE, write_toml
 
     s, out, _ = study
     copy = tmp_path / "study"
@@ -332,7 +332,7 @@ def test_analyze_and_report_agree_with_a_torn_run(study, tmp_path):
     import shutil
     import tomllib
 
-    from vertexflow.io import STATUS_FILE, write_toml
+    from vertexflow.runs.io import STATUS_FILE, write_toml
 
     s, out, _ = study
     copy = tmp_path / "study"
@@ -373,7 +373,7 @@ def test_analyze_and_report_agree_with_a_torn_run(study, tmp_path):
 
 
 def _survey(n_snapshots: int, slope: float, slope_err: float):
-    from vertexflow.collapse import Survey
+    from vertexflow.drivers.collapse import Survey
 
     rows = [dict(bond=b, length=0.01 * (b + 1), df=0.02 * (b + 1), status="collapsed", run="N40-v0.02-seed1",
                  snapshot=k, vt=1.0, F=0.02, settle_time=500.0, settle_t1=0) for k in range(n_snapshots) for b in range(6)]

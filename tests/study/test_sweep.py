@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 import vertexflow as vf
-from vertexflow import sweep as sw
+from vertexflow.study import sweep as sw
 from vertexflow.cli import app
 
 TINY = """
@@ -270,7 +270,7 @@ def test_a_running_simulation_lets_other_threads_run():
     """The kernels release the GIL: a Dask worker's event loop (a thread beside the run) keeps
     answering the scheduler while the run computes. Held, the other thread would stand still for
     the whole call."""
-    from vertexflow.simulation import Simulation
+    from vertexflow.engine.simulation import Simulation
 
     sim = Simulation(vf.sphere_tissue(100, 1), kappa=0.01, v=0.01, dt=0.01, l_T1=0.002, record_stride=10**6)
     sim.advance(100)  # loaded and warm

@@ -14,13 +14,13 @@ import pytest
 from typer.testing import CliRunner
 
 import vertexflow as vf
-from vertexflow import sweep as sw
+from vertexflow.study import sweep as sw
 from vertexflow.cli import app
 from vertexflow.errors import ConfigError
-from vertexflow.io import read_status
-from vertexflow.runner import resume_run, run_simulation
+from vertexflow.runs.io import read_status
+from vertexflow.runs.runner import resume_run, run_simulation
 
-from .test_checkpoint import assert_same_run
+from ..runs.test_checkpoint import assert_same_run
 from .test_sweep import _sweep, _wait_for
 
 #: Three runs of 3-6 s each here: the adaptive one goes first (the largest estimate), then N80,
@@ -162,7 +162,7 @@ def test_a_budget_ended_sweep_exits_0_and_says_to_run_it_again(tmp_path, budget_
 
 def test_reproduce_at_its_budget_writes_no_report_and_says_how_to_make_one(tmp_path, budget_reference, client,
                                                                           monkeypatch):
-    from vertexflow import study as st
+    from vertexflow.study import reproduce as st
 
     monkeypatch.setattr(st, "preset_sweep", lambda preset, conventions: budget_reference[0])
     out = tmp_path / "study"

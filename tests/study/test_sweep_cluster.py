@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 import vertexflow as vf
-from vertexflow import sweep as sw
+from vertexflow.study import sweep as sw
 
 from .test_sweep_budget import BUDGET, _checkpointed_in_drive, _same_study
 from .test_sweep import _wait_for
@@ -107,7 +107,7 @@ def test_an_unreachable_study_directory_stops_the_sweep_with_that_line(tmp_path,
 
 
 def test_the_pause_file_pauses_a_run_between_calls_and_it_resumes_bit_for_bit(tmp_path):
-    from vertexflow.runner import resume_run, run_simulation
+    from vertexflow.runs.runner import resume_run, run_simulation
 
     cfg = vf.make_config(n_cells=60, v=0.01, until=3.0, relax=1.0, dt=0.02, record_every=0.5, seed=2)
     ref = tmp_path / "ref"
@@ -120,7 +120,7 @@ def test_the_pause_file_pauses_a_run_between_calls_and_it_resumes_bit_for_bit(tm
     assert st["state"] == "paused" and not st["finished"] and "interrupted" in st["reason"]
     pause.unlink()
     resume_run(out, pause_file=pause)
-    from .test_checkpoint import assert_same_run
+    from ..runs.test_checkpoint import assert_same_run
 
     assert_same_run(vf.open_run(ref), vf.open_run(out))
 

@@ -18,7 +18,7 @@ import xarray as xr
 from scipy.spatial import Voronoi
 
 from vertexflow import PeriodicBox, Tissue, sphere_tissue, validate
-from vertexflow.mesh import build_topology
+from vertexflow.engine.mesh import build_topology
 
 
 def perturbed(tissue: Tissue, rng: np.random.Generator, amplitude: float) -> Tissue:

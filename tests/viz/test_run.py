@@ -51,8 +51,8 @@ def real_run(tmp_path_factory):
     vf = pytest.importorskip("vertexflow")
     if not hasattr(vf, "open_run"):
         pytest.skip("vertexflow.open_run not available")
-    from vertexflow.config import make_config
-    from vertexflow.runner import run_simulation
+    from vertexflow.runs.config import make_config
+    from vertexflow.runs.runner import run_simulation
 
     out = tmp_path_factory.mktemp("viz") / "run"
     cfg = make_config(n_cells=50, seed=3, v=0.01, until=0.05, relax=2.0, snapshot_every=1.0,
