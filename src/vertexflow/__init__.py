@@ -27,3 +27,8 @@ from .formats.tissue_io import TissueFileError, read_tissue, tissue_from_arrays,
 __all__ += ["TissueFileError", "read_tissue", "tissue_from_arrays", "write_tissue"]
 __all__ += ["CollapseTension", "Run", "RunConfig", "energy", "energy_gradient", "make_config", "open_run", "run_simulation"]
 
+# The old module paths of the flat layout (vertexflow.geometry, vertexflow.runner, ...) still
+# import, with a DeprecationWarning: docs/architecture.md lists them.
+from . import _moved
+
+_moved.install()
