@@ -25,6 +25,7 @@ nav:
   - Pictures and movies: visualisation.md
   - Command line: cli.md
   - Python API: api.md
+  - Architecture: architecture.md
 hooks:
   - docs/hooks.py
 plugins:
