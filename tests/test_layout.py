@@ -182,3 +182,17 @@ def test_an_old_path_does_not_hide_a_public_name():
             "assert energy_and_gradient is real.energy_and_gradient\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
+
+
+def test_an_old_path_as_an_attribute_of_the_package():
+    code = ("import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+            "import vertexflow as vf\n"
+            "try:\n    vf.mesh\nexcept DeprecationWarning as w:\n    print('warned:', w)\n"
+            "warnings.simplefilter('ignore', DeprecationWarning)\n"
+            "import vertexflow.engine.mesh as real\n"
+            "assert vf.mesh is real\n"
+            "print('ok')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines() == ["warned: vertexflow.mesh moved to vertexflow.engine.mesh; import it from "
+                                       "there (the old path will be removed)", "ok"], res.stdout

@@ -49,9 +49,16 @@ class _MovedFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
 
 class _Package(types.ModuleType):
-    """The package's module type: importlib binds a module it loads to the name of its old path
-    on the package, which must not hide a public name of the package (``vertexflow.energy`` is
-    the function, as it was before the move, not the module ``vertexflow.engine.energy``)."""
+    """The package's module type. An old module path read as an attribute of the package
+    (``vertexflow.mesh.MAX_SIDES``, as the flat layout allowed) imports it through the finder,
+    with its warning. And importlib binds a module it loads to the name of its old path on the
+    package, which must not hide a public name of the package (``vertexflow.energy`` is the
+    function, as it was before the move, not the module ``vertexflow.engine.energy``)."""
+
+    def __getattr__(self, name):
+        if name in MOVED:
+            return importlib.import_module(f"{self.__name__}.{name}")
+        raise AttributeError(f"module {self.__name__!r} has no attribute {name!r}")
 
     def __setattr__(self, name, value):
         if (name in MOVED and isinstance(value, types.ModuleType) and name in self.__dict__

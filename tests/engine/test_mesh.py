@@ -157,7 +157,7 @@ def test_a_renumbered_tissue_takes_the_same_step():
 
 def _loop_topology(cells, n_vertices):
     n = len(cells)
-    cv = np.full((n, vf.mesh.MAX_SIDES), -1, dtype=np.int32)
+    cv = np.full((n, vf.engine.mesh.MAX_SIDES), -1, dtype=np.int32)
     cs = np.zeros(n, dtype=np.int32)
     vc = np.full((n_vertices, 3), -1, dtype=np.int32)
     filled = np.zeros(n_vertices, dtype=np.int64)
@@ -218,7 +218,7 @@ def test_the_tables_are_those_of_a_loop_over_the_cells(geometry):
     cells = t.cells
     rng = np.random.default_rng(0)
     cells = [cells[c] for c in rng.permutation(len(cells))]  # any cell order
-    for got, want in zip(vf.mesh.build_topology(cells, t.n_vertices), _loop_topology(cells, t.n_vertices)):
+    for got, want in zip(vf.engine.mesh.build_topology(cells, t.n_vertices), _loop_topology(cells, t.n_vertices)):
         np.testing.assert_array_equal(got, want)
     # renumbering: vertices in the order the reordered cells first meet them
     order = rng.permutation(t.n_cells)

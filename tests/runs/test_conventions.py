@@ -192,7 +192,7 @@ def test_run_with_the_authors_conventions_from_their_tissue(tmp_path):
     assert cfg["conventions"] == "authors" and cfg["polarity_transport"] == "project"
     assert (cfg["Lambda"], cfg["l_T1"], cfg["t1_ratio"], cfg["relax"]) == (0.2, 0.04, 1.25, 1.0)
     assert cfg["n_cells"] == 100 and cfg["initial_format"] == "topospam"
-    assert cfg["initial_sha256"] == vf.tissue_io.file_sha256(AUTHORS_FILE)
+    assert cfg["initial_sha256"] == vf.formats.tissue_io.file_sha256(AUTHORS_FILE)
     run = vf.open_run(out)
     assert run.config["initial_sha256"] == cfg["initial_sha256"] and run.config["conventions"] == "authors"
     # The run starts from the file's network, rescaled to R = sqrt(N / 4 pi).

@@ -190,7 +190,7 @@ def _wait_for(pred, timeout=120.0):
 
 
 def _checkpointed(out: Path) -> bool:
-    return any((p / "checkpoint.npz").is_file() and not vf.runner.is_finished(p)
+    return any((p / "checkpoint.npz").is_file() and not vf.runs.runner.is_finished(p)
                for p in (out / sw.RUNS_DIR).glob("*")) if (out / sw.RUNS_DIR).is_dir() else False
 
 
@@ -211,7 +211,7 @@ def test_a_killed_sweep_reruns_to_the_same_results(tmp_path, reference, sig):
     else:
         proc.send_signal(sig)
     proc.wait(timeout=60)
-    finished_before = [r.name for r in s.runs if vf.runner.is_finished(sw.run_dir(out, r.name))]
+    finished_before = [r.name for r in s.runs if vf.runs.runner.is_finished(sw.run_dir(out, r.name))]
     assert len(finished_before) < len(s.runs)
     rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
@@ -231,9 +231,9 @@ def test_a_killed_worker_loses_at_most_a_checkpoint_and_the_sweep_completes(tmp_
     assert _wait_for(lambda: _checkpointed(out))
     # Kill the worker that holds a running, checkpointed run.
     busy = [p for p in (out / sw.RUNS_DIR).glob("*") if (p / "checkpoint.npz").is_file()
-            and not vf.runner.is_finished(p)]
+            and not vf.runs.runner.is_finished(p)]
     lock = busy[0] / "run.lock"
-    pid = vf.io._lock_info(lock.read_text())["pid"] if lock.is_file() else None
+    pid = vf.runs.io._lock_info(lock.read_text())["pid"] if lock.is_file() else None
     assert pid is not None and pid != os.getpid()
     os.kill(pid, signal.SIGKILL)
     th.join(timeout=300)

@@ -118,13 +118,13 @@ def test_a_sweep_killed_mid_slice_continues_to_the_uninterrupted_results(tmp_pat
         return False
 
     assert _wait_for(group_gone, timeout=60), "a worker of the killed sweep survived"
-    assert not all(vf.runner.is_finished(sw.run_dir(out, r.name)) for r in s.runs)
+    assert not all(vf.runs.runner.is_finished(sw.run_dir(out, r.name)) for r in s.runs)
     for _ in range(5):  # the same command, until it no longer says to run it again
         again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         assert again.returncode == 0, again.stdout + again.stderr
         if "run the same command again" not in again.stderr:
             break
-    assert all(vf.runner.is_finished(sw.run_dir(out, r.name)) for r in s.runs)
+    assert all(vf.runs.runner.is_finished(sw.run_dir(out, r.name)) for r in s.runs)
     _same_study(ref, out, s)
 
 
@@ -200,10 +200,10 @@ def test_slices_of_a_run_at_deadlines_make_the_uninterrupted_run(tmp_path, monke
     ref, out = tmp_path / "ref", tmp_path / "sliced"
     run_simulation(cfg, ref)
     # Calls of 50 ms, not 1 s: each slice is cut after several calls, at no set step.
-    monkeypatch.setattr(vf.runner, "CALL_SECONDS", 0.05)
+    monkeypatch.setattr(vf.runs.runner, "CALL_SECONDS", 0.05)
     run_simulation(cfg, out, deadline=time.time() + 0.5)
     paused_at = []
-    while not vf.runner.is_finished(out):
+    while not vf.runs.runner.is_finished(out):
         st = read_status(out)
         assert st["state"] == "paused" and "continue with the same command" in st["reason"]
         paused_at.append(st["time"])
