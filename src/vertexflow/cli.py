@@ -267,7 +267,7 @@ def demo(
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
-    """A small, quick run (N = 100, about a minute) and a PNG of F against v t."""
+    """A small, quick run (N = 100, about 20 s once the kernels are compiled) and a PNG of F against v t."""
     from .runs.config import make_config
     from .runs.io import open_run
     from .runs.runner import run_simulation
