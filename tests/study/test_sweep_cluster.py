@@ -222,3 +222,33 @@ def test_a_job_that_ends_between_two_checks_is_lost_too(tmp_path):
     lost = w.check(c.scheduler_workers([]))  # never seen connected, but the batch system says it ended
     assert [e["job_id"] for e in lost] == [1000] and list(c.worker_spec) == ["SLURMCluster-1"]
     assert w.check(c.scheduler_workers([])) == []  # the new one is queued: not lost
+
+
+def test_a_local_cluster_takes_no_fixed_port_and_warns_of_none():
+    """Another cluster holding Dask's default port 8787 (a sweep beside a notebook) makes a new
+    one say 'Port 8787 is already in use'; the sweep's cluster asks for a free port instead,
+    with its dashboard or without."""
+    import socket
+    import warnings
+
+    pytest.importorskip("distributed")
+    from vertexflow.study.sweep import local_cluster
+
+    holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        holder.close()
+        holder = None  # something holds it already: the case itself
+    try:
+        for dashboard in (True, False):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                cluster = local_cluster(1, dashboard=dashboard, silence_logs=50)
+                cluster.close()
+            assert not [w for w in caught if "8787" in str(w.message)], [str(w.message) for w in caught]
+    finally:
+        if holder is not None:
+            holder.close()

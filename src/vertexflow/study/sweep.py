@@ -704,10 +704,13 @@ def local_cluster(n_workers: int, dashboard: bool = True, **kwargs):
     import dask
     from distributed import LocalCluster
 
+    # The scheduler serves HTTP even without its dashboard pages, on Dask's fixed port 8787 unless
+    # told otherwise (and warns when another cluster holds it): always a free port here.
+    if not dashboard:
+        kwargs["scheduler_kwargs"] = {"dashboard": False, **kwargs.get("scheduler_kwargs", {})}
     with dask.config.set(WORKER_CONFIG):
         return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address="127.0.0.1:0" if dashboard else None,
-                            silence_logs=kwargs.pop("silence_logs", 40), **kwargs)
+                            dashboard_address="127.0.0.1:0", silence_logs=kwargs.pop("silence_logs", 40), **kwargs)
 
 
 def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadline=None, pause=None, stop=None,
