@@ -108,13 +108,14 @@ def test_a_job_cancelled_mid_run_is_replaced_and_the_sweep_completes(slurm, refe
     _same_study(ref, out, s)
 
 
-#: One run of 1-2 minutes here, longer than the one-minute wall time of its jobs.
+#: One run of about two minutes here, longer than the one-minute wall time of its jobs (at
+#: until = 20 it took 57 s on an idle machine and fitted in one job).
 LONG = """
 name = "longer-than-a-job"
 [base]
 kappa = 0.01
 v = 0.001
-until = 20.0
+until = 40.0
 relax = 2.0
 dt = 0.02
 record_every = 1.0

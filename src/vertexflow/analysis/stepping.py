@@ -215,6 +215,10 @@ def time_stepping(rep, main: Sequence, pairs: Sequence[tuple], options) -> TimeS
         sub_opt = replace(opt, dt_sample=dt if dt is not None and np.isfinite(dt) else None, dt_values=None,
                           xmin=xmin, n_boot=min(opt.n_boot, 50))
         sub_rep = analyze_runs(sub, sub_opt)
+        import matplotlib.pyplot as plt
+
+        for fig in sub_rep.figures.values():  # only its numbers are used: its figures are never drawn
+            plt.close(fig)
     except FIT_ERRORS:
         sub_rep = None
     # Every quantity the study reports, measured or not (a row says which).
