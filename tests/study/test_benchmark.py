@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from vertexflow.study import benchmark as bm
 from vertexflow.errors import UnstableError
@@ -63,3 +64,28 @@ def test_every_size_is_timed_over_the_same_steps_and_counts_its_t1s(monkeypatch)
         assert np.isfinite(r["t1_per_kcell_step"]) and r["t1_per_kcell_step"] >= 0
     # a fresh random Voronoi tissue flips its shortest bonds in its first steps
     assert max(r["t1_per_kcell_step"] for r in rows) > 0
+
+
+def test_the_inputs_are_parsed_and_checked_before_anything_is_timed(monkeypatch):
+    import numba
+
+    from vertexflow.errors import ConfigError
+
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", 4)
+    ok = dict(sizes="100, 200,", threads="", steps=None, repeats=3, protocol=False, protocol_cells=200,
+              protocol_until=2.0, renumber="")
+    assert bm.check_inputs(**ok) == {"sizes": [100, 200], "threads": [1, 4], "renumber": []}
+    assert bm.check_inputs(**{**ok, "threads": "2,3", "renumber": "100"})["threads"] == [2, 3]
+    for bad, words in [({"sizes": "2"}, "--sizes: every number of cells must be at least 4, got '2'"),
+                       ({"sizes": "1x"}, "--sizes must be comma-separated integers, got '1x'"),
+                       ({"threads": "5"}, "--threads: every count must be between 1 and 4 (the cores available)"),
+                       ({"threads": "a"}, "--threads must be comma-separated integers"),
+                       ({"protocol": True, "protocol_until": 0.0},
+                        "--protocol-cells must be at least 16 and --protocol-until in (0, 100]"),
+                       ({"renumber": "50"}, "--renumber: every number of cells must be at least 100"),
+                       ({"steps": 0}, "--steps must be from 1 to 1000000, got 0"),
+                       ({"repeats": 101}, "--repeats must be from 1 to 100, got 101")]:
+        with pytest.raises(ConfigError) as err:
+            bm.check_inputs(**{**ok, **bad})
+        assert words in str(err.value) and "\n" not in str(err.value)
+    assert bm.check_inputs(**{**ok, "protocol_until": 0.0})  # checked only with --protocol

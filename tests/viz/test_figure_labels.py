@@ -44,14 +44,14 @@ def test_the_loading_curve_is_in_model_units(fake_run):
 @pytest.fixture
 def demo_figure(fake_run, tmp_path, monkeypatch):
     """The demo's figure of ``fake_run`` (its T1s made while driving), kept open."""
-    from vertexflow import cli
+    from vertexflow.viz import demo_figure
 
     fake_run.events["phase"] = "drive"
     monkeypatch.setattr(plt, "close", lambda fig=None: None)
 
     def draw(**kw):
         before = set(plt.get_fignums())
-        cli._demo_figure(fake_run, tmp_path / "loading.png", **kw)
+        demo_figure(fake_run, tmp_path / "loading.png", **kw)
         (num,) = set(plt.get_fignums()) - before
         return plt.figure(num)
 
@@ -76,3 +76,13 @@ def test_the_demo_figure_names_the_outlined_cells(demo_figure, fake_run):
     assert sum(len(p.get_paths()) for p in _outlines(fig.axes[0])) == len(visible)
     assert r"\sqrt{A_0}" in loading_ax.get_xlabel() and r"K A_0^{3/2}" in loading_ax.get_ylabel()
     assert "N = 60" in loading_ax.get_title() and "v = 0.01" in loading_ax.get_title()
+
+
+def test_the_demo_figure_is_written_and_closed(fake_run, tmp_path):
+    from vertexflow.viz import demo_figure
+
+    fake_run.events["phase"] = "drive"
+    before = set(plt.get_fignums())
+    demo_figure(fake_run, tmp_path / "loading.png")
+    assert (tmp_path / "loading.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert set(plt.get_fignums()) == before

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..engine import dynamics as dyn
 from ..engine.mesh import sphere_tissue
-from ..errors import UnstableError
+from ..errors import ConfigError, UnstableError
 from ..engine.simulation import Simulation
 
 DEFAULT_SIZES = (100, 200, 400, 800, 3200, 12800, 51200)
@@ -149,6 +149,56 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
         r["cache_hit"] = cache_hit
         r["speedup"] = serial[r["n_cells"]] / r["us_per_step"] if r["n_cells"] in serial else float("nan")
     return rows
+
+
+#: Allowed ranges of the benchmark's inputs: cells of a timed size (a sphere needs 4), of the
+#: renumbering flow (a smaller tissue has too few T1s to reorder), and of the --protocol run.
+LEAST_SIZE = 4
+LEAST_RENUMBER = 100
+LEAST_PROTOCOL_CELLS = 16
+MOST_PROTOCOL_UNTIL = 100.0
+MOST_STEPS = 1_000_000
+MOST_REPEATS = 100
+
+
+def cell_counts(option: str, text: str, least: int) -> list[int]:
+    """``text`` as comma-separated numbers of cells, each at least ``least``; ``ConfigError``
+    naming ``option`` otherwise. An empty ``text`` is no sizes."""
+    try:
+        ns = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{option} must be comma-separated integers, got {text!r}") from None
+    if any(n < least for n in ns):
+        raise ConfigError(f"{option}: every number of cells must be at least {least}, got {text!r}")
+    return ns
+
+
+def check_inputs(*, sizes: str, threads: str, steps: int | None, repeats: int, protocol: bool,
+                 protocol_cells: int, protocol_until: float, renumber: str) -> dict:
+    """Check the inputs of ``vertexflow bench`` before anything is timed, in the order of its
+    options, and return them parsed: ``sizes``, ``threads`` and ``renumber`` as lists of ints
+    (``threads`` empty: 1 and all cores). A bad input raises ``ConfigError`` with one line
+    naming the option and its allowed range."""
+    import numba
+
+    ns = cell_counts("--sizes", sizes, LEAST_SIZE)
+    cores = numba.config.NUMBA_NUM_THREADS
+    try:
+        ks = [int(x) for x in threads.split(",") if x.strip()] or sorted({1, cores})
+    except ValueError:
+        raise ConfigError(f"--threads must be comma-separated integers, got {threads!r}") from None
+    if any(not 1 <= k <= cores for k in ks):
+        raise ConfigError(f"--threads: every count must be between 1 and {cores} (the cores available), "
+                          f"got {threads!r}")
+    if protocol and not (protocol_cells >= LEAST_PROTOCOL_CELLS and 0 < protocol_until <= MOST_PROTOCOL_UNTIL):
+        raise ConfigError(f"--protocol-cells must be at least {LEAST_PROTOCOL_CELLS} and --protocol-until in "
+                          f"(0, {MOST_PROTOCOL_UNTIL:g}]")
+    rn = cell_counts("--renumber", renumber, LEAST_RENUMBER)
+    if steps is not None and not 1 <= steps <= MOST_STEPS:
+        raise ConfigError(f"--steps must be from 1 to {MOST_STEPS}, got {steps}")
+    if not 1 <= repeats <= MOST_REPEATS:
+        raise ConfigError(f"--repeats must be from 1 to {MOST_REPEATS}, got {repeats}")
+    return {"sizes": ns, "threads": ks, "renumber": rn}
 
 
 def format_table(rows: list[dict]) -> str:

@@ -839,10 +839,14 @@ def fixed_step_estimate(preset: str, conventions: str) -> dict:
 
 
 def cost(sweep: Sweep, out: Path, workers: int) -> dict:
-    """Estimated core-hours and wall hours of what is left of ``sweep`` in ``out``."""
+    """Estimated core-hours and wall hours of what is left of ``sweep`` in ``out`` on ``workers``
+    workers (``sweep.estimate``); ``upper_bound`` is true when some run ends once it has been
+    steady long enough, so that the estimate, every run driven to its ``until``, is the most."""
     from .sweep import calibrate, estimate, plan
 
-    return estimate(plan(sweep, out), workers, calibrate())
+    est = estimate(plan(sweep, out), workers, calibrate())
+    est["upper_bound"] = any(r.config.steady_window or r.config.steady_avalanches for r in sweep.runs)
+    return est
 
 
 # --- two studies side by side -----------------------------------------------------------------

@@ -450,6 +450,15 @@ class SweepResult:
     def ok(self) -> bool:
         return not self.failed and not self.invalid
 
+    @property
+    def done(self) -> int:
+        """Runs that need nothing more: finished now, finished before, or stopped by the physics."""
+        return len(self.finished) + len(self.skipped) + len(self.stopped)
+
+    @property
+    def core_hours(self) -> float:
+        return self.core_seconds / 3600.0
+
 
 def plan(sweep: Sweep, out: Path) -> list[dict]:
     """Each run's name, state, validity and estimated cost (cell-steps), in the sweep's order."""
@@ -891,11 +900,26 @@ def _wait_ready(ac, timeout: float) -> bool:
 RUN_OVERHEAD_S = 1.0
 
 
+def run_core_seconds(row: dict, s_per_cell_step: float) -> float:
+    """Estimated core seconds of one run of ``plan``: its cell-steps at ``s_per_cell_step``
+    (CPU seconds per cell and step, ``calibrate``) and ``RUN_OVERHEAD_S``."""
+    return row["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S
+
+
+def planned_workers(workers: int | None = None, scheduler: str | None = None, cluster: str | None = None,
+                    jobs: int = 1, cores_per_job: int = 1) -> int | None:
+    """Workers a cost estimate spreads the runs over: with a batch system (``cluster``) those of
+    its jobs, ``jobs * cores_per_job``; else ``workers``; else one per core of this machine, or
+    None for a running ``scheduler`` (its workers are not known here)."""
+    n = jobs * cores_per_job if cluster else workers
+    return n or (None if scheduler else os.cpu_count() or 1)
+
+
 def estimate(rows: list[dict], workers: int, s_per_cell_step: float) -> dict:
     """Core-hours and wall hours of the runs still to do (not finished, valid)."""
     todo = [r for r in rows if r["state"] not in ("finished", "stopped", "invalid")]
-    core = sum(r["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S for r in todo)
-    longest = max((r["cell_steps"] * s_per_cell_step + RUN_OVERHEAD_S for r in todo), default=0.0)
+    core = sum(run_core_seconds(r, s_per_cell_step) for r in todo)
+    longest = max((run_core_seconds(r, s_per_cell_step) for r in todo), default=0.0)
     wall = max(core / max(1, workers), longest)
     return {"runs": len(todo), "core_hours": core / 3600.0, "wall_hours": wall / 3600.0,
             "longest_hours": longest / 3600.0, "s_per_cell_step": s_per_cell_step}

@@ -16,7 +16,7 @@ _NAMES = {
     "COLUMN_WIDTH": "_style", "PAGE_WIDTH": "_style", "journal_style": "_style",
     "movie": "movie",
     "QUANTITIES": "quantities", "cell_quantity": "quantities", "local_speed": "quantities",
-    "plot_loading": "run", "plot_state": "run", "show": "run", "snapshot_index": "run",
+    "demo_figure": "run", "plot_loading": "run", "plot_state": "run", "show": "run", "snapshot_index": "run",
     "t1_cells": "run",
     "DEFAULT_VIEW": "tissue", "plot_tissue": "tissue", "view_basis": "tissue",
     "export_vtk": "vtk", "read_cells": "vtk", "tissue_mesh": "vtk", "write_tissue": "vtk",

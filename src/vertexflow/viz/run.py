@@ -1,4 +1,5 @@
-"""Pictures of a run: one snapshot, the loading curve, and the figure ``vertexflow show`` saves.
+"""Pictures of a run: one snapshot, the loading curve, and the figures ``vertexflow show`` and
+``vertexflow demo`` save.
 
 A *run* is what ``vertexflow.open_run(path)`` returns: ``.config`` (dict), ``.series``
 (xarray.Dataset over ``time`` with ``F``, ``vt``, ...), ``.events`` (pandas DataFrame of T1s
@@ -18,7 +19,7 @@ from ._style import COLUMN_WIDTH, PAGE_WIDTH, journal_style
 from .quantities import resolve_name
 from .tissue import DEFAULT_VIEW, plot_tissue
 
-__all__ = ["as_run", "plot_loading", "plot_state", "show", "snapshot_index", "t1_cells",
+__all__ = ["as_run", "demo_figure", "plot_loading", "plot_state", "show", "snapshot_index", "t1_cells",
            "T1_CELL_COLUMNS"]
 
 #: The event columns naming the four cells of a T1.
@@ -150,6 +151,40 @@ def show(run_dir, at: float | None = None, out=None, *, color_by="sides", view=D
             out.parent.mkdir(parents=True, exist_ok=True)
             fig.savefig(out, dpi=dpi, metadata=_metadata(out))
     return fig
+
+
+def demo_figure(run, png, t1_window: float = 10.0) -> None:
+    """Write the picture of ``vertexflow demo`` to ``png``: the last snapshot, with the cells of
+    the T1s of the driving's last ``t1_window`` time units (zeta/(K A0)) outlined and named in a
+    legend, beside ``F`` and the elastic loading ``kappa v t`` against ``v t``, in the model's
+    units (MODEL.md: lengths in ``sqrt(A0)``, forces in ``K A0^(3/2)``). The figure is closed
+    once written."""
+    run = as_run(run)
+    s = run.series
+    kappa = run.config["kappa"]
+    fig = plt.figure(figsize=(7.0, 3.4))
+    ax0 = fig.add_subplot(1, 2, 1)
+    ev = run.events
+    t_end = float(run.series["time"].values[-1])
+    recent = ev[(ev["phase"] == "drive") & (ev["time"] > t_end - t1_window)]
+    cells = np.unique(recent[list(T1_CELL_COLUMNS)].values)
+    n_t1 = len(recent)
+    plot_state(run, -1, ax=ax0, highlight_cells=cells,
+               highlight_label=f"cells of the {n_t1} T1{'' if n_t1 == 1 else 's'} in the last "
+                               f"{t1_window:g} time units")
+    ax = fig.add_subplot(1, 2, 2)
+    ax.plot(s["vt"], s["F"], lw=1.0, color="C0", label="F")
+    vt_max = float(s["vt"].max())
+    ax.plot([0, vt_max], [0, kappa * vt_max], ls="--", lw=0.8, color="0.5", label=r"$\kappa v t$ (elastic loading)")
+    ax.set_xlabel(r"spring displacement $v t$ ($\sqrt{A_0}$)")
+    ax.set_ylabel(r"traction $F = \langle f_\alpha \rangle$ ($K A_0^{3/2}$)")
+    ax.set_ylim(0, 1.15 * float(s["F"].max()))
+    ax.legend(frameon=False, loc="lower right")
+    ax.set_title(f"N = {run.config['n_cells']}, v = {run.config['v']:g} $K A_0^{{3/2}}/\\zeta$, "
+                 rf"$\kappa$ = {kappa:g} $K A_0$", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png, dpi=150)
+    plt.close(fig)
 
 
 def _metadata(out: Path) -> dict | None:
