@@ -1,7 +1,9 @@
 """The run configuration: one typed, validated record, written with every run.
 
-Every field has a MODEL.md name. Bad input raises ``ConfigError`` with one line naming the
-parameter and its allowed range, before any work starts.
+Every field has a MODEL.md name and a description with its unit; its type, allowed range and
+default are read from its declaration by ``describe_field``, which is where the command line
+takes its options from. Bad input raises ``ConfigError`` with one line naming the parameter and
+its allowed range, before any work starts.
 
 A run's ``config.toml`` carries ``format_version`` (``FORMAT_VERSION``). Version 1, the
 layout before the field existed, has the same parameters and loads unchanged; a file from a
@@ -11,8 +13,9 @@ newer vertexflow, or with a version this one never wrote, is refused with the re
 from __future__ import annotations
 
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -101,6 +104,37 @@ def default_lloyd_steps(n_cells: int) -> int:
     return 1 if n_cells < LLOYD_TWO_STEPS_FROM else 2
 
 
+#: Below this many cells a run is for tests only: at N = 30 and 40, 9 of 12 driven runs crushed a
+#: cell within a few thousand time units (docs/study.md, "Sizes start at 100"). Not a refusal.
+SAFE_CELLS = 100
+
+
+def _times(factor: float, expr: str) -> str:
+    """``factor expr`` as written in a formula (``expr`` alone for a factor of 1)."""
+    return expr if factor == 1 else f"{factor:g} {expr}"
+
+
+def _preset_words(name: str) -> str:
+    """The values a preset of ``CONVENTIONS`` sets, as ``field`` value pairs."""
+    return ", ".join(f"``{k}`` {_value_text(v)}" for k, v in CONVENTIONS[name].items())
+
+
+def _number_text(x: float) -> str:
+    """A bound or a default as written in a help text: 0.001, 5000, 2^63."""
+    if isinstance(x, int):
+        return f"2^{x.bit_length() - 1}" if x >= 2**32 and x & (x - 1) == 0 else str(x)
+    return str(int(x)) if x.is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
+def _value_text(value: Any) -> str:
+    """A field's value as a configuration file writes it: true/false, numbers, names."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return _number_text(value)
+    return str(value)
+
+
 class RunConfig(BaseModel):
     """Parameters of one run of the reference protocol (units: A0 = K = zeta = 1).
 
@@ -150,37 +184,77 @@ class RunConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    geometry: Literal["sphere", "periodic"] = "sphere"
-    n_cells: int = Field(200, ge=4, le=1_000_000)
-    Lambda: float = Field(0.1, ge=0.0, le=10.0)
-    kappa: float = Field(0.01, gt=0.0, le=1e3)
-    v: float = Field(1e-3, gt=0.0, le=10.0)
-    dt: float = Field(0.01, gt=0.0)
-    l_T1: float = Field(0.002, gt=0.0, le=0.2)
-    t1_ratio: float = Field(1.25, gt=1.0, le=10.0)
-    seed: int = Field(0, ge=0, lt=2**63)
-    until: float = Field(2.0, gt=0.0)
-    relax: float = Field(100.0, ge=0.0)
-    record_every: float | None = Field(None, gt=0.0)
-    snapshot_every: float | None = Field(None, gt=0.0)
-    steady_window: float | None = Field(None, gt=0.0)
-    steady_avalanches: int | None = Field(None, ge=1, le=10**9)
-    polarity_transport: Literal["corotate", "project"] = "corotate"
-    conventions: Literal["model", "authors"] = "model"
+    geometry: Literal["sphere", "periodic"] = Field(
+        "sphere", description="Space of the tissue: sphere, or periodic (a flat bi-periodic box)")
+    n_cells: int = Field(200, ge=4, le=1_000_000,
+                         description=f"Number of cells N (safe from {SAFE_CELLS}; see docs/study.md)")
+    Lambda: float = Field(0.1, ge=0.0, le=10.0, description="Perimeter tension Lambda (K A0^(3/2))")
+    kappa: float = Field(0.01, gt=0.0, le=1e3, description="Traction spring stiffness kappa (K A0)")
+    v: float = Field(1e-3, gt=0.0, le=10.0, description="Anchor speed v (K A0^(3/2)/zeta)")
+    dt: float = Field(0.01, gt=0.0, description=(
+        "Time step (zeta/(K A0)); with ``dt_mode`` adaptive the smallest step; at most "
+        f"min({DT_STABLE:g} / (1 + Lambda), {DT_SPRING:g} / kappa, {_times(DT_T1, 'l_T1 / Lambda')})"))
+    l_T1: float = Field(0.002, gt=0.0, le=0.2, description="T1 threshold bond length l_T1 (sqrt(A0))")
+    t1_ratio: float = Field(1.25, gt=1.0, le=10.0, description="Length of the new bond of a T1, in units of l_T1")
+    seed: int = Field(0, ge=0, lt=2**63, description="Seed of all random streams")
+    until: float = Field(2.0, gt=0.0, description=(
+        "End of driving, in units of v t (sqrt(A0)); with ``steady_window`` or ``steady_avalanches``, "
+        "the most it is driven; quasistatic runs: the total anchor displacement D"))
+    relax: float = Field(100.0, ge=0.0, description=(
+        "Passive relaxation time before driving, T1s on and no traction (zeta/(K A0))"))
+    record_every: float | None = Field(None, gt=0.0, description=(
+        "Time between samples (zeta/(K A0)), rounded to whole steps; quasistatic runs take one "
+        "sample per load step"), json_schema_extra={"unset": "min(1, until / v / 1000)"})
+    snapshot_every: float | None = Field(None, gt=0.0, description=(
+        "Time between full-state snapshots (zeta/(K A0); quasistatic runs: anchor displacement D)"),
+        json_schema_extra={"unset": "start and end of driving only"})
+    steady_window: float | None = Field(None, gt=0.0, description=(
+        "End the driving once the run has been in steady state this long (v t)"),
+        json_schema_extra={"unset": "off"})
+    steady_avalanches: int | None = Field(None, ge=1, le=10**9, description=(
+        "End the driving once the steady part holds this many avalanches (with ``steady_window``: both)"),
+        json_schema_extra={"unset": "off"})
+    polarity_transport: Literal["corotate", "project"] = Field("corotate", description=(
+        "corotate (polarities turn with the cell, MODEL.md) or project (only re-projected onto the "
+        "tangent plane, the authors' code)"))
+    conventions: Literal["model", "authors"] = Field("model", description=(
+        "Preset of conventions, filling in the parameters not given: model (MODEL.md) or authors "
+        f"({_preset_words('authors')})"))
     # Lloyd steps by default: no tiny cell collapses in the relaxation (docs/conventions.md);
     # ``lloyd_steps`` None is the size rule ``default_lloyd_steps``.
-    initial_points: Literal["voronoi", "lloyd"] = "lloyd"
-    lloyd_steps: int | None = Field(None, ge=1, le=100)
-    initial_file: str | None = None
-    initial_format: Literal["topospam", "vtu", "vtk"] | None = None
-    initial_sha256: str | None = None
-    allow_large_dt: bool = False
-    driver: Literal["driven", "quasistatic"] = "driven"
-    delta: float = Field(0.02, gt=0.0, le=1.0)
-    rest_tol: float | None = Field(None, gt=0.0)
-    rest_max_time: float = Field(5000.0, gt=0.0, le=1e7)
-    dt_mode: Literal["fixed", "adaptive"] = "fixed"
-    dt_cap: float | None = Field(None, gt=0.0)
+    initial_points: Literal["voronoi", "lloyd"] = Field("lloyd", description=(
+        "Initial centres: voronoi (uniform random, Poisson) or lloyd (regularised by ``lloyd_steps`` "
+        "Lloyd iterations)"))
+    lloyd_steps: int | None = Field(None, ge=1, le=100, description="Lloyd iterations of ``initial_points`` lloyd",
+                                    json_schema_extra={"unset": f"1 below {LLOYD_TWO_STEPS_FROM} cells, 2 from "
+                                                                f"{LLOYD_TWO_STEPS_FROM}"})
+    initial_file: str | None = Field(None, description=(
+        "Start from this tissue file (.txt: the authors' format, .vtu, .vtk); it sets ``n_cells`` and "
+        "``geometry``"), json_schema_extra={"unset": "a random tissue, see ``initial_points``"})
+    initial_format: Literal["topospam", "vtu", "vtk"] | None = Field(None, description=(
+        "Format of ``initial_file``"), json_schema_extra={"unset": "from the extension"})
+    initial_sha256: str | None = Field(None, description=(
+        "SHA-256 of ``initial_file``, checked whenever the run reads the file"),
+        json_schema_extra={"unset": "filled in from the file"})
+    allow_large_dt: bool = Field(False, description=(
+        "Lift the T1 bound on dt (never the stability bounds), for studies of what a too large step "
+        "does, not for results"))
+    driver: Literal["driven", "quasistatic"] = Field("driven", description=(
+        "driven (anchors at speed v) or quasistatic (advance every anchor by ``delta``, relax to rest, "
+        "repeat to D = ``until``)"))
+    delta: float = Field(0.02, gt=0.0, le=1.0, description="Quasistatic anchor advance per load step (sqrt(A0))")
+    rest_tol: float | None = Field(None, gt=0.0, description=(
+        "Quasistatic rest: largest tangential vertex force (K A0^(3/2)), below kappa delta / 2"),
+        json_schema_extra={"unset": "kappa delta / 100"})
+    rest_max_time: float = Field(5000.0, gt=0.0, le=1e7, description=(
+        "Quasistatic: longest stretch of a relaxation without a new T1 before the load step is "
+        "recorded as not at rest (zeta/(K A0))"))
+    dt_mode: Literal["fixed", "adaptive"] = Field("fixed", description=(
+        "fixed (every step dt) or adaptive (whole multiples of dt, as large as the vertex speeds and the "
+        "shortest bond allow, up to ``dt_cap``)"))
+    dt_cap: float | None = Field(None, gt=0.0, description=(
+        "Largest adaptive step (zeta/(K A0)), at most the stability bound"),
+        json_schema_extra={"unset": f"max(dt, min({DT_ADAPTIVE:g} / (1 + Lambda), {DT_SPRING:g} / kappa))"})
 
     @model_validator(mode="before")
     @classmethod
@@ -306,6 +380,60 @@ class RunConfig(BaseModel):
     def steps(self, time: float) -> int:
         """Number of whole steps covering ``time``."""
         return int(round(time / self.dt))
+
+
+@dataclass(frozen=True)
+class FieldDoc:
+    """What a ``RunConfig`` field takes, in words, read from its declaration alone.
+
+    ``kind`` is the type of one value (``int``, ``float``, ``str`` or ``bool``; the field may also
+    be None when ``default`` is the text of what None stands for); ``choices`` the names a
+    ``Literal`` field allows; ``bounds`` the range its constraints allow (``"4 <= n_cells <=
+    1000000"``), None without constraints; ``default`` the default as text (the value, or the
+    ``unset`` text of a field whose default is None; None when it has neither). ``description``
+    and ``default`` name other fields as ````field```` (a front end shows its own name for it).
+    """
+
+    name: str
+    kind: type
+    description: str
+    choices: tuple[str, ...] | None
+    bounds: str | None
+    default: str | None
+
+
+def describe_field(name: str) -> FieldDoc:
+    """The ``FieldDoc`` of the ``RunConfig`` field ``name``: its type, description, allowed
+    range (from ``ge``/``gt``/``le``/``lt`` and ``Literal`` choices) and default."""
+    info = RunConfig.model_fields[name]
+    kinds = [a for a in get_args(info.annotation) if a is not type(None)] or [info.annotation]
+    if get_origin(info.annotation) is Literal:
+        kinds = [info.annotation]
+    (kind,) = kinds
+    choices = None
+    if get_origin(kind) is Literal:
+        choices, kind = tuple(get_args(kind)), str
+    lower = upper = None
+    for m in info.metadata:
+        for attr, op in (("ge", "<="), ("gt", "<")):
+            if getattr(m, attr, None) is not None:
+                lower = f"{_number_text(getattr(m, attr))} {op} "
+        for attr, op in (("le", "<="), ("lt", "<")):
+            if getattr(m, attr, None) is not None:
+                upper = f" {op} {_number_text(getattr(m, attr))}"
+    if lower and upper:
+        bounds = f"{lower}{name}{upper}"
+    elif lower:  # "0 < dt" reads better as "dt > 0"
+        value, op = lower.split()
+        bounds = f"{name} {'>=' if op == '<=' else '>'} {value}"
+    elif upper:
+        bounds = f"{name}{upper}"
+    else:
+        bounds = None
+    extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+    default = _value_text(info.default) if info.default is not None else extra.get("unset")
+    return FieldDoc(name=name, kind=kind, description=info.description or "", choices=choices, bounds=bounds,
+                    default=default)
 
 
 def _apply_conventions(data: dict) -> dict:
