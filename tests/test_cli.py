@@ -106,7 +106,7 @@ def test_demo_never_overwrites_an_earlier_demo(tmp_path, monkeypatch):
         calls.append((out, force))
 
     monkeypatch.setattr("vertexflow.runs.runner.run_simulation", fake_run)
-    monkeypatch.setattr(cli_mod, "_demo_figure", lambda run, png: None)
+    monkeypatch.setattr("vertexflow.viz.demo_figure", lambda run, png: None)
     monkeypatch.setattr("vertexflow.runs.io.open_run", lambda out: None)
     monkeypatch.setattr(cli_mod, "_report_stop", lambda out: None)
     monkeypatch.chdir(tmp_path)

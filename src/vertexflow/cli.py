@@ -8,15 +8,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import inspect
+import re
 import sys
+import typing
 from pathlib import Path
-from typing import Optional
+from typing import Any, Callable, Optional
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from .errors import ConfigError, VertexflowError
+from .runs.config import SAFE_CELLS, RunConfig, describe_field
 
 # Help texts are plain text, not rich markup: a sweep file's [base] and [[runs]] and every
 # "[default: X]" stay as written, and flags show no type.
@@ -24,17 +30,121 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                   help="Vertex-model simulations of epithelial tissues driven by random cell traction.")
 err_console = Console(stderr=True, soft_wrap=True)
 
-#: CLI flag name -> RunConfig field.
-FLAGS = {
-    "cells": "n_cells", "lambda_": "Lambda", "kappa": "kappa", "v": "v", "dt": "dt", "l_t1": "l_T1",
-    "t1_ratio": "t1_ratio", "seed": "seed", "until": "until", "relax": "relax",
-    "record_every": "record_every", "snapshot_every": "snapshot_every", "geometry": "geometry",
-    "conventions": "conventions", "polarity_transport": "polarity_transport", "points": "initial_points",
-    "lloyd_steps": "lloyd_steps", "initial": "initial_file", "initial_format": "initial_format",
-    "steady_window": "steady_window", "steady_avalanches": "steady_avalanches",
-    "driver": "driver", "delta": "delta", "rest_tol": "rest_tol", "rest_max_time": "rest_max_time",
-    "dt_mode": "dt_mode", "dt_cap": "dt_cap",
-}
+# --- options declared once ---------------------------------------------------------------------
+#
+# The run configuration's fields are options of ``run`` whose type, help, allowed range and
+# default are read from the field's declaration in ``RunConfig`` (``describe_field``): nothing of
+# them is written here but the flag's name and the order of the help. Options that several
+# commands take (``Where``) are declared once as an ``OptionGroup``.
+
+#: The ``RunConfig`` fields that ``run`` takes as options, in the order of its help; the option of
+#: a field is ``--`` and its name in lower case with "-" for "_", unless ``FLAG_NAMES`` names it.
+RUN_FIELDS = ("geometry", "n_cells", "Lambda", "kappa", "v", "dt", "dt_mode", "dt_cap", "l_T1", "t1_ratio", "seed",
+              "until", "steady_window", "steady_avalanches", "relax", "record_every", "snapshot_every",
+              "conventions", "polarity_transport", "initial_points", "lloyd_steps", "initial_file", "initial_format",
+              "driver", "delta", "rest_tol", "rest_max_time")
+FLAG_NAMES = {"n_cells": "--cells", "initial_points": "--points", "initial_file": "--initial"}
+#: The fields that are no option, and why (a config file may still set them).
+NOT_OPTIONS = {"initial_sha256": "filled in from the file of --initial",
+               "allow_large_dt": "for studies of what a too large step does, not for results"}
+#: Option types other than the field's: a file is a path.
+_OPTION_TYPES = {"initial_file": Path}
+
+
+def flag(name: str) -> str:
+    """The option of the ``RunConfig`` field ``name``: ``--cells`` for ``n_cells``, ``--l-t1`` for ``l_T1``."""
+    return FLAG_NAMES.get(name, "--" + name.lower().replace("_", "-"))
+
+
+#: RunConfig field -> the option of ``run`` that sets it.
+FLAGS = {name: flag(name) for name in RUN_FIELDS}
+
+
+def _names_to_flags(text: str, flags: dict[str, str]) -> str:
+    """``text`` with each ````field```` written as its option in ``flags``, else as its name."""
+    return re.sub(r"``(\w+)``", lambda m: flags.get(m.group(1), m.group(1)), text)
+
+
+def config_help(name: str, flags: dict[str, str] = FLAGS) -> str:
+    """The help of the option of the ``RunConfig`` field ``name``, ``"DESCRIPTION; RANGE [default:
+    DEFAULT]."`` (``describe_field``), the fields it names written as their options in ``flags``."""
+    d = describe_field(name)
+    text = _names_to_flags(d.description, flags) + (f"; {d.bounds}" if d.bounds else "")
+    if d.default is not None:
+        text += f" [default: {_names_to_flags(d.default, flags)}]"
+    return text + "."
+
+
+def config_option(name: str, *, flags: dict[str, str] = FLAGS, model_default: bool = False):
+    """A ``typer.Option`` for the ``RunConfig`` field ``name`` (``config_help``; a ``Literal``
+    field shows its choices as ``<a|b>``). Its value is None when not given, so that a config
+    file's value stands, unless ``model_default``: then it is the field's default."""
+    d = describe_field(name)
+    default = RunConfig.model_fields[name].default if model_default else None
+    return typer.Option(default, flag(name), help=config_help(name, flags), show_default=False,
+                        metavar=f"<{'|'.join(d.choices)}>" if d.choices else None)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptionGroup:
+    """Options declared once for several commands. ``params`` are signature parameters whose
+    defaults are ``typer.Option``s; a command parameter whose default is the group stands for
+    them all (``_expand_groups``) and receives ``build(**values)``, values by parameter name."""
+
+    params: tuple[inspect.Parameter, ...]
+    build: Callable[..., Any]
+
+
+def _option_param(name: str, annotation, option) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=option, annotation=annotation)
+
+
+def _option(default, *decls: str, help: str):
+    """A field of an options dataclass: its default, and its flags and help in the metadata."""
+    return dataclasses.field(default=default, metadata={"decls": decls, "help": help})
+
+
+def _option_group(cls) -> OptionGroup:
+    """The ``OptionGroup`` of the dataclass ``cls`` (fields made with ``_option``), in field order;
+    a command given it receives a ``cls``."""
+    hints = typing.get_type_hints(cls)
+    return OptionGroup(tuple(_option_param(f.name, hints[f.name], typer.Option(f.default, *f.metadata["decls"],
+                                                                             help=f.metadata["help"]))
+                             for f in dataclasses.fields(cls)), cls)
+
+
+#: The options of ``run`` for the configuration's fields; the command receives them as a dict,
+#: field -> value (None: not given).
+RUN_OPTIONS = OptionGroup(tuple(_option_param(name, Optional[_OPTION_TYPES.get(name, describe_field(name).kind)],
+                                              config_option(name)) for name in RUN_FIELDS), dict)
+
+
+def _expand_groups(func):
+    """``func`` with every parameter whose default is an ``OptionGroup`` replaced, in the
+    signature typer reads, by the group's options; called, it gathers their values back."""
+    hints = typing.get_type_hints(func)
+    params, groups = [], {}
+    for p in inspect.signature(func).parameters.values():
+        if isinstance(p.default, OptionGroup):
+            groups[p.name] = p.default
+            params.extend(p.default.params)
+        else:
+            params.append(p.replace(annotation=hints.get(p.name, p.annotation)))
+
+    @functools.wraps(func)
+    def command(**values):
+        for name, group in groups.items():
+            values[name] = group.build(**{q.name: values.pop(q.name) for q in group.params})
+        return func(**values)
+
+    command.__signature__ = inspect.Signature(params)
+    command.__annotations__ = {p.name: p.annotation for p in params}
+    return command
+
+
+def _command(*args, **kwargs):
+    """``app.command``, for a function whose parameters may stand for ``OptionGroup``s."""
+    return lambda func: app.command(*args, **kwargs)(_expand_groups(func))
 
 
 def _version(value: bool) -> None:
@@ -75,10 +185,12 @@ def _progress_bar(quiet: bool):
 
 
 def _build_config(config_file: Optional[Path], overrides: dict):
+    """The ``RunConfig`` of a config file (if any) with the given fields (field -> value, None:
+    not given) over it."""
     from .runs.config import load_config_file, make_config
 
     values = load_config_file(config_file) if config_file else {}
-    values.update({FLAGS[k]: v for k, v in overrides.items() if v is not None})
+    values.update({k: v for k, v in overrides.items() if v is not None})
     return make_config(**values)
 
 
@@ -125,15 +237,9 @@ def _execute(start, out: Path, quiet: bool) -> None:
     _report_stop(out)
 
 
-#: Below this many cells a run is for tests only: at N = 30 and 40, 9 of 12 driven runs crushed a
-#: cell within a few thousand time units (docs/study.md, "Sizes start at 100").
-SAFE_CELLS = 100
-
-
 def _warn_small(cfg, name: str) -> None:
-    """One line on stderr when the tissue is smaller than a run can be trusted at; not a refusal."""
-    from .runs.config import RunConfig
-
+    """One line on stderr when the tissue is smaller than a run can be trusted at (``SAFE_CELLS``);
+    not a refusal."""
     n = getattr(cfg, "n_cells", None)
     if isinstance(n, int) and n < SAFE_CELLS:
         top = next((m.le for m in RunConfig.model_fields["n_cells"].metadata if hasattr(m, "le")), None)
@@ -165,51 +271,11 @@ HOURS_HELP = ("Wall-clock budget in hours: at its end the running runs checkpoin
               "the same command again continues.")
 
 
-@app.command()
+@_command()
 def run(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Run directory to create."),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of parameters; flags override it."),
-    geometry: Optional[str] = typer.Option(None, "--geometry", help="'sphere' or 'periodic' (flat bi-periodic box) [default: sphere]."),
-    cells: Optional[int] = typer.Option(None, "--cells", help="Number of cells N (safe from 100; see docs/study.md) [default: 200]."),
-    lambda_: Optional[float] = typer.Option(None, "--lambda", help="Perimeter tension Lambda [default: 0.1]."),
-    kappa: Optional[float] = typer.Option(None, "--kappa", help="Traction spring stiffness kappa [default: 0.01]."),
-    v: Optional[float] = typer.Option(None, "--v", help="Anchor speed v [default: 1e-3]."),
-    dt: Optional[float] = typer.Option(None, "--dt", help="Time step; with --dt-mode adaptive the smallest step [default: 0.01]."),
-    dt_mode: Optional[str] = typer.Option(None, "--dt-mode", help="'fixed' (every step dt) or 'adaptive' (whole "
-                                          "multiples of dt, as large as the vertex speeds and the shortest bond "
-                                          "allow, up to --dt-cap) [default: fixed]."),
-    dt_cap: Optional[float] = typer.Option(None, "--dt-cap", help="Largest adaptive step [default: 0.1 / (1 + Lambda)]."),
-    l_t1: Optional[float] = typer.Option(None, "--l-t1", help="T1 threshold bond length l_T1 [default: 0.002]."),
-    t1_ratio: Optional[float] = typer.Option(None, "--t1-ratio", help="New bond length after a T1 / l_T1 [default: 1.25]."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of all random streams [default: 0]."),
-    until: Optional[float] = typer.Option(None, "--until", help="End of driving, in units of v t; with "
-                                          "--steady-window or --steady-avalanches, the most it is driven "
-                                          "[default: 2]."),
-    steady_window: Optional[float] = typer.Option(None, "--steady-window", help="End the driving once the run has "
-                                                  "been in steady state this long (v t) [default: off]."),
-    steady_avalanches: Optional[int] = typer.Option(None, "--steady-avalanches", help="End the driving once the "
-                                                    "steady part holds this many avalanches (with --steady-window: "
-                                                    "both) [default: off]."),
-    relax: Optional[float] = typer.Option(None, "--relax", help="Passive relaxation time before driving [default: 100]."),
-    record_every: Optional[float] = typer.Option(None, "--record-every", help="Time between samples [default: min(1, run/1000)]."),
-    snapshot_every: Optional[float] = typer.Option(None, "--snapshot-every", help="Time between snapshots [default: start and end only]."),
-    conventions: Optional[str] = typer.Option(None, "--conventions", help="'model' (MODEL.md) or 'authors' (Lambda 0.2, "
-                                              "project, l_T1 0.04, t1_ratio 1.25, relax 50); flags override [default: model]."),
-    polarity_transport: Optional[str] = typer.Option(None, "--polarity-transport",
-                                                     help="'corotate' (turn with the cell) or 'project' (re-project only) [default: corotate]."),
-    points: Optional[str] = typer.Option(None, "--points", help="Initial centres: 'voronoi' (Poisson) or 'lloyd' (regularised) [default: lloyd]."),
-    lloyd_steps: Optional[int] = typer.Option(None, "--lloyd-steps", help="Lloyd iterations of --points lloyd [default: 1 below 400 cells, 2 from 400]."),
-    initial: Optional[Path] = typer.Option(None, "--initial", help="Start from this tissue file (.txt: the authors' format, .vtu, .vtk)."),
-    initial_format: Optional[str] = typer.Option(None, "--initial-format", help="Format of --initial: topospam, vtu or vtk [default: from the extension]."),
-    driver: Optional[str] = typer.Option(None, "--driver", help="'driven' (anchors at speed v) or 'quasistatic' "
-                                         "(advance every anchor by --delta, relax to rest, repeat to D = --until) "
-                                         "[default: driven]."),
-    delta: Optional[float] = typer.Option(None, "--delta", help="Quasistatic anchor advance per load step [default: 0.02]."),
-    rest_tol: Optional[float] = typer.Option(None, "--rest-tol", help="Quasistatic rest: largest tangential vertex "
-                                             "force [default: kappa delta / 100]."),
-    rest_max_time: Optional[float] = typer.Option(None, "--rest-max-time", help="Quasistatic: longest stretch of a "
-                                                  "relaxation without a new T1 before the load step is recorded as not at rest "
-                                                  "[default: 5000]."),
+    fields: dict = RUN_OPTIONS,
     force: bool = typer.Option(False, "--force", help="Overwrite an existing run directory."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue this run directory from its last checkpoint."),
     checkpoint_every: float = typer.Option(300.0, "--checkpoint-every", help=CHECKPOINT_HELP),
@@ -221,9 +287,8 @@ def run(
     """Run the reference protocol: relax, then drive the traction springs until v t = UNTIL."""
     from .runs.runner import run_simulation
 
-    params = {k: v_ for k, v_ in locals().items() if k in FLAGS}
     if resume is not None:
-        given = [f"--{k.rstrip('_').replace('_', '-')}" for k, v_ in params.items() if v_ is not None]
+        given = [FLAGS[k] for k, v_ in fields.items() if v_ is not None]
         if config is not None:
             given.insert(0, "--config")
         if force:
@@ -237,11 +302,11 @@ def run(
     if out is None:
         _fail("give the run directory to create with --out (or --resume DIR to continue one)")
     try:
-        cfg = _build_config(config, params)
+        cfg = _build_config(config, fields)
     except ConfigError as e:
         _fail(str(e))
     _run_options(checkpoint_every, check_every, threads)
-    _warn_small(cfg, "--cells" if cells is not None else "n_cells")
+    _warn_small(cfg, FLAGS["n_cells"] if fields["n_cells"] is not None else "n_cells")
     _execute(lambda update: run_simulation(cfg, out, force=force, progress=update,
                                            checkpoint_every=checkpoint_every, check_every=check_every,
                                            stop_at=stop_at, threads=threads), out, quiet)
@@ -283,65 +348,13 @@ def demo(
             out = Path(f"demo-run-{k}")
     # The same refusals, interruptions and messages as `run` (an existing --out needs --force).
     _execute(lambda update: run_simulation(cfg, out, force=force, progress=update), out, quiet)
+    from .viz import demo_figure
+    from .viz.cli import _use_agg
+
+    _use_agg()
     png = out / "loading.png"
-    _demo_figure(open_run(out), png)
+    demo_figure(open_run(out), png)
     err_console.print(f"loading curve in [bold]{png}[/]")
-
-
-def _demo_figure(run, png: Path, t1_window: float = 10.0) -> None:
-    """The demo's PNG: the last snapshot, the cells of the T1s of the driving's last
-    ``t1_window`` time units outlined (and named in a legend), beside ``F`` and ``kappa v t``
-    against ``v t``, in the model's units (MODEL.md: lengths in ``sqrt(A0)``, forces in
-    ``K A0^(3/2)``)."""
-    import matplotlib
-    import numpy as np
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    try:
-        from .viz import plot_state
-    except ImportError:
-        plot_state = None
-    s = run.series
-    kappa = run.config["kappa"]
-    if plot_state is not None:
-        fig = plt.figure(figsize=(7.0, 3.4))
-        ax0 = fig.add_subplot(1, 2, 1)
-        ev = run.events
-        t_end = float(run.series["time"].values[-1])
-        recent = ev[(ev["phase"] == "drive") & (ev["time"] > t_end - t1_window)]
-        cells = np.unique(recent[["cell_P", "cell_Q", "cell_A", "cell_B"]].values)
-        n_t1 = len(recent)
-        plot_state(run, -1, ax=ax0, highlight_cells=cells,
-                   highlight_label=f"cells of the {n_t1} T1{'' if n_t1 == 1 else 's'} in the last "
-                                   f"{t1_window:g} time units")
-        ax = fig.add_subplot(1, 2, 2)
-    else:
-        fig, ax = plt.subplots(figsize=(4.0, 3.0))
-    ax.plot(s["vt"], s["F"], lw=1.0, color="C0", label="F")
-    vt_max = float(s["vt"].max())
-    ax.plot([0, vt_max], [0, kappa * vt_max], ls="--", lw=0.8, color="0.5", label=r"$\kappa v t$ (elastic loading)")
-    ax.set_xlabel(r"spring displacement $v t$ ($\sqrt{A_0}$)")
-    ax.set_ylabel(r"traction $F = \langle f_\alpha \rangle$ ($K A_0^{3/2}$)")
-    ax.set_ylim(0, 1.15 * float(s["F"].max()))
-    ax.legend(frameon=False, loc="lower right")
-    ax.set_title(f"N = {run.config['n_cells']}, v = {run.config['v']:g} $K A_0^{{3/2}}/\\zeta$, "
-                 rf"$\kappa$ = {kappa:g} $K A_0$", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(png, dpi=150)
-    plt.close(fig)
-
-
-def _cell_counts(option: str, text: str, least: int) -> list[int]:
-    """``text`` as comma-separated numbers of cells of at least ``least``, or a clear error."""
-    try:
-        ns = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        _fail(f"{option} must be comma-separated integers, got {text!r}")
-    if any(n < least for n in ns):
-        _fail(f"{option}: every number of cells must be at least {least}, got {text!r}")
-    return ns
 
 
 @app.command()
@@ -363,25 +376,14 @@ def bench(
     from rich.table import Table
 
     from .study.benchmark import bench as run_bench
-    from .study.benchmark import bench_protocol
+    from .study.benchmark import bench_protocol, check_inputs
 
-    ns = _cell_counts("--sizes", sizes, 4)
-    import numba
-
-    cores = numba.config.NUMBA_NUM_THREADS
     try:
-        ks = [int(x) for x in threads.split(",") if x.strip()] or sorted({1, cores})
-    except ValueError:
-        _fail(f"--threads must be comma-separated integers, got {threads!r}")
-    if any(not 1 <= k <= cores for k in ks):
-        _fail(f"--threads: every count must be between 1 and {cores} (the cores available), got {threads!r}")
-    if protocol and not (protocol_cells >= 16 and 0 < protocol_until <= 100):
-        _fail("--protocol-cells must be at least 16 and --protocol-until in (0, 100]")
-    rn = _cell_counts("--renumber", renumber, 100)
-    if steps is not None and not 1 <= steps <= 1_000_000:
-        _fail(f"--steps must be from 1 to 1000000, got {steps}")
-    if not 1 <= repeats <= 100:
-        _fail(f"--repeats must be from 1 to 100, got {repeats}")
+        given = check_inputs(sizes=sizes, threads=threads, steps=steps, repeats=repeats, protocol=protocol,
+                             protocol_cells=protocol_cells, protocol_until=protocol_until, renumber=renumber)
+    except ConfigError as e:
+        _fail(str(e))
+    ns, ks, rn = given["sizes"], given["threads"], given["renumber"]
     rows = run_bench(sizes=tuple(ns), steps=steps, repeats=repeats, threads=tuple(ks)) if ns else []
     table = Table(title="active step, sphere (serial: CPU time of the stepping thread; threaded: wall time)")
     for col in ("N", "threads", "µs/step", "ns/cell/step", "steps/s", "wall µs/step", "speed-up",
@@ -424,55 +426,59 @@ TLS_HELP = ("With --cluster: your own certificates for the scheduler's TLS, as C
             "[default: a temporary certificate made for this sweep].")
 
 
+@dataclasses.dataclass(frozen=True)
 class Where:
-    """The options of ``sweep`` and ``reproduce`` that say where the runs go (local workers, a
-    running scheduler, or batch jobs), declared once for both commands."""
+    """Where the runs of ``sweep`` and ``reproduce`` go (local workers, a running scheduler, or
+    batch jobs) and their wall-clock budget: the options of both commands, declared once."""
 
-    workers = typer.Option(None, "--workers", help="Local worker processes, one thread each [default: one per core].")
-    scheduler = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster).")
-    cluster = typer.Option(None, "--cluster", help="Batch system to start workers on: slurm, pbs, sge, lsf "
-                                                  "(dask-jobqueue).")
-    jobs = typer.Option(1, "--jobs", help="With --cluster: number of batch jobs.")
-    cores_per_job = typer.Option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job.")
-    walltime = typer.Option("12:00:00", "--walltime", help="With --cluster: wall time of each job.")
-    queue = typer.Option(None, "--queue", help="With --cluster: queue or partition.")
-    tls = typer.Option(None, "--tls", help=TLS_HELP)
-    hours = typer.Option(None, "--hours", help=HOURS_HELP)
+    workers: Optional[int] = _option(None, "--workers", help="Local worker processes, one thread each "
+                                     "[default: one per core].")
+    scheduler: Optional[str] = _option(None, "--scheduler", help="Address of a running Dask scheduler (a cluster).")
+    cluster: Optional[str] = _option(None, "--cluster", help="Batch system to start workers on: slurm, pbs, sge, "
+                                     "lsf (dask-jobqueue).")
+    jobs: int = _option(1, "--jobs", help="With --cluster: number of batch jobs.")
+    cores_per_job: int = _option(1, "--cores-per-job", help="With --cluster: single-threaded workers per job.")
+    walltime: str = _option("12:00:00", "--walltime", help="With --cluster: wall time of each job.")
+    queue: Optional[str] = _option(None, "--queue", help="With --cluster: queue or partition.")
+    tls: Optional[str] = _option(None, "--tls", help=TLS_HELP)
+    hours: Optional[float] = _option(None, "--hours", help=HOURS_HELP)
+
+    def planned_workers(self) -> Optional[int]:
+        """The workers a cost estimate spreads the runs over (``sweep.planned_workers``)."""
+        from .study.sweep import planned_workers
+
+        return planned_workers(self.workers, self.scheduler, self.cluster, self.jobs, self.cores_per_job)
 
 
-@app.command()
+#: The options of ``Where``, for a command parameter ``where: Where = WHERE``.
+WHERE = _option_group(Where)
+
+
+@_command()
 def sweep(
     sweep_file: Path = typer.Argument(..., help="Sweep file (TOML): [base], [product], [zip], [[runs]]."),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory (study.toml and runs/)."),
-    workers: Optional[int] = Where.workers,
-    scheduler: Optional[str] = Where.scheduler,
-    cluster: Optional[str] = Where.cluster,
-    jobs: int = Where.jobs,
-    cores_per_job: int = Where.cores_per_job,
-    walltime: str = Where.walltime,
-    queue: Optional[str] = Where.queue,
-    tls: Optional[str] = Where.tls,
+    where: Where = WHERE,
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs and their estimated cost; run nothing."),
     checkpoint_every: float = typer.Option(120.0, "--checkpoint-every", help=CHECKPOINT_HELP),
-    hours: Optional[float] = Where.hours,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run every run of a sweep on Dask: finished runs are skipped, partial ones resumed."""
     from .study import sweep as sw
 
     _run_options(checkpoint_every, None)
-    _check_hours(hours)
-    if workers is not None and workers < 1:
-        _fail(f"--workers must be >= 1 (got {workers})")
+    _check_hours(where.hours)
+    if where.workers is not None and where.workers < 1:
+        _fail(f"--workers must be >= 1 (got {where.workers})")
     try:
         spec = sw.Sweep.from_file(sweep_file)
         rows = sw.plan(spec, out)
     except ConfigError as e:
         _fail(str(e))
     if dry_run:
-        _print_plan(rows, out, workers if not cluster else jobs * cores_per_job, scheduler)
+        _print_plan(rows, out, where)
         return
-    if cluster and scheduler:
+    if where.cluster and where.scheduler:
         _fail("give --cluster or --scheduler, not both")
     progress = None
     bar = None
@@ -488,23 +494,20 @@ def sweep(
                 bar.add_task("sweep", total=info["total"], info=text)
             bar.update(bar.tasks[0].id, completed=info["done"] + info["failed"] + info["stopped"], total=info["total"],
                        info=text)
-    kw = dict(workers=workers, scheduler=scheduler, cluster=cluster, jobs=jobs, cores_per_job=cores_per_job,
-              walltime=walltime, queue=queue, tls=tls, checkpoint_every=checkpoint_every, hours=hours,
-              progress=progress)
     if bar is not None:
         with bar:
-            res = _run_sweep(spec, out, **kw)
+            res = _run_sweep(spec, out, where, progress=progress, checkpoint_every=checkpoint_every)
     else:
-        res = _run_sweep(spec, out, **kw)
+        res = _run_sweep(spec, out, where, progress=progress, checkpoint_every=checkpoint_every)
     err_console.print(f"{len(res.finished)} runs finished, {len(res.skipped)} already done, "
                       f"{len(res.stopped)} stopped by the physics, {len(res.failed) + len(res.invalid)} failed; "
                       f"{sw.format_duration(res.core_seconds)} of core time "
-                    f"({res.core_seconds / 3600:.3g} core-hours) in all, "
+                      f"({res.core_hours:.3g} core-hours) in all, "
                       f"{sw.format_duration(res.wall_seconds)} of wall time; index in {out / sw.INDEX_FILE}",
                       highlight=False)
     _print_outcomes(res)
     if res.paused:
-        _print_budget(res, len(spec.runs), hours, out)
+        _print_budget(res, len(spec.runs), where.hours, out)
     if not res.ok:
         raise typer.Exit(1)
 
@@ -522,8 +525,7 @@ def _print_budget(res, n_runs: int, hours: float, out: Path, report: bool = Fals
 
     # Paused: a checkpoint to continue from; not started: nothing written yet.
     fresh = sum(sw.run_state(sw.run_dir(out, n)) == "new" for n in res.paused)
-    done = len(res.finished) + len(res.skipped) + len(res.stopped)
-    line = (f"budget of {hours:g} h reached: {done} of {n_runs} runs done ({len(res.paused) - fresh} paused, "
+    line = (f"budget of {hours:g} h reached: {res.done} of {n_runs} runs done ({len(res.paused) - fresh} paused, "
             f"{fresh} not started); run the same command again to continue")
     if report:
         line += f"; the report is written when every run is done (from the finished runs now: vertexflow report {out})"
@@ -547,36 +549,35 @@ def _security(tls: Optional[str]):
                     tls_scheduler_key=key, tls_worker_cert=cert, tls_worker_key=key, require_encryption=True)
 
 
-def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_job, walltime, queue,
-               hours, progress, checkpoint_every: float = 120.0, tls: Optional[str] = None):
-    """``sweep.run_sweep`` for the commands: on a batch system (``--cluster``) it starts the
-    jobs, replaces those the batch system ends and cancels them all at the end; Ctrl-C or
-    SIGTERM pauses the running runs and exits 130 or 143 with one line."""
+def _run_sweep(spec, out: Path, where: Where, *, progress, checkpoint_every: float = 120.0):
+    """``sweep.run_sweep`` for the commands, its runs sent ``where`` says: on a batch system
+    (``--cluster``) it starts the jobs, replaces those the batch system ends and cancels them all
+    at the end; Ctrl-C or SIGTERM pauses the running runs and exits 130 or 143 with one line."""
     import shlex
 
     from .study import sweep as sw
 
     client = job_cluster = None
+    w = where
     try:
-        if cluster:
+        if w.cluster:
             from distributed import Client
 
-            extra = {"queue": queue} if queue else {}
-            job_cluster = sw.jobqueue_cluster(cluster, jobs=jobs, cores_per_job=cores_per_job, walltime=walltime,
-                                              security=_security(tls), **extra)
+            extra = {"queue": w.queue} if w.queue else {}
+            job_cluster = sw.jobqueue_cluster(w.cluster, jobs=w.jobs, cores_per_job=w.cores_per_job,
+                                              walltime=w.walltime, security=_security(w.tls), **extra)
             client = Client(job_cluster, security=getattr(job_cluster, "security", None))
-            err_console.print(f"{jobs} {cluster} jobs of {cores_per_job} workers asked for; runs start as they begin",
-                              highlight=False)
-        return sw.run_sweep(spec, out, client=client, workers=workers, scheduler=scheduler,
-                            checkpoint_every=checkpoint_every, progress=progress, hours=hours,
-                            cluster=job_cluster, jobs=jobs)
+            err_console.print(f"{w.jobs} {w.cluster} jobs of {w.cores_per_job} workers asked for; runs start as they "
+                              "begin", highlight=False)
+        return sw.run_sweep(spec, out, client=client, workers=w.workers, scheduler=w.scheduler,
+                            checkpoint_every=checkpoint_every, progress=progress, hours=w.hours,
+                            cluster=job_cluster, jobs=w.jobs)
     except ConfigError as e:
         _fail(str(e))
     except sw.SweepInterrupted as e:
         r = e.result
-        done = len(r.finished) + len(r.skipped) + len(r.stopped)
         command = " ".join(shlex.quote(a) for a in ["vertexflow", *sys.argv[1:]])
-        err_console.print(f"{e}: {done} of {len(spec.runs)} runs done, {len(r.paused)} paused at their checkpoints"
+        err_console.print(f"{e}: {r.done} of {len(spec.runs)} runs done, {len(r.paused)} paused at their checkpoints"
                           + (", the batch jobs cancelled" if job_cluster is not None else "")
                           + f"; continue with: {command}", highlight=False)
         raise typer.Exit(128 + e.signum)
@@ -591,64 +592,51 @@ def _run_sweep(spec, out: Path, *, workers, scheduler, cluster, jobs, cores_per_
             job_cluster.close()  # cancels every job it asked for
 
 
-@app.command()
+@_command()
 def reproduce(
     preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
-    conventions: str = typer.Option("model", "--conventions", help="model (MODEL.md) or authors (their code)."),
+    conventions: str = config_option("conventions", flags={}, model_default=True),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
-    workers: Optional[int] = Where.workers,
-    scheduler: Optional[str] = Where.scheduler,
-    cluster: Optional[str] = Where.cluster,
-    jobs: int = Where.jobs,
-    cores_per_job: int = Where.cores_per_job,
-    walltime: str = Where.walltime,
-    queue: Optional[str] = Where.queue,
-    tls: Optional[str] = Where.tls,
+    where: Where = WHERE,
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the preset's runs and their estimated cost; run "
                                  "nothing and write nothing."),
-    hours: Optional[float] = Where.hours,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress view."),
 ):
     """Run a preset of the study (a sweep) and write its report: figures and the table of exponents.
 
     It asks before it starts (the answer defaults to no); --yes starts without asking."""
-    import os
-
     from .study import reproduce as st
     from .study import sweep as sw
 
-    _check_hours(hours)
+    _check_hours(where.hours)
     try:
         spec = st.preset_sweep(preset, conventions)
         if dry_run:
             rows = sw.plan(spec, out)
-        n = jobs * cores_per_job if cluster else workers or (1 if scheduler else os.cpu_count() or 1)
+        n = where.planned_workers() or 1
         est = st.cost(spec, out, n)
     except ConfigError as e:
         _fail(str(e))
     if dry_run:
-        _print_plan(rows, out, workers if not cluster else jobs * cores_per_job, scheduler)
+        _print_plan(rows, out, where)
         return
     err_console.print(f"preset {preset} under the {conventions} conventions: {len(spec.runs)} runs, {est['runs']} "
                       f"to do; about {est['core_hours']:.3g} core-hours, {sw.format_duration(est['wall_hours'] * 3600)} "
                       f"of wall time on {n} worker{'s' if n > 1 else ''}"
-                      + (" at most (each run ends once it has been steady long enough)" if any(
-                          r.config.steady_window or r.config.steady_avalanches for r in spec.runs) else "")
+                      + (" at most (each run ends once it has been steady long enough)" if est["upper_bound"] else "")
                       + " (calibrated here: "
                       f"{est['s_per_cell_step'] * 1e9:.0f} ns per cell and step)", highlight=False)
     if est["runs"] and not yes and not typer.confirm("start?", default=False, err=True):
         err_console.print("nothing started", highlight=False)
         raise typer.Exit(0)
-    if cluster and scheduler:
+    if where.cluster and where.scheduler:
         _fail("give --cluster or --scheduler, not both")
     if est["runs"]:
-        res = _run_sweep(spec, out, workers=workers, scheduler=scheduler, cluster=cluster, jobs=jobs,
-                         cores_per_job=cores_per_job, walltime=walltime, queue=queue, hours=hours, tls=tls,
-                         progress=None if quiet else _sweep_progress_printer())
+        res = _run_sweep(spec, out, where, progress=None if quiet else _sweep_progress_printer())
         _print_outcomes(res)
         if res.paused:  # the report is made of every run: not yet
-            _print_budget(res, len(spec.runs), hours, out, report=True)
+            _print_budget(res, len(spec.runs), where.hours, out, report=True)
             return
     _report(out, quiet)
 
@@ -753,9 +741,8 @@ def report_cmd(
     _report(study_dir, quiet, to=out)
 
 
-def _print_plan(rows, out: Path, workers, scheduler) -> None:
-    import os
-
+def _print_plan(rows, out: Path, where: Where) -> None:
+    """The table of a sweep's planned runs and the line of their cost, on the workers of ``where``."""
     from rich.table import Table
 
     from .study import sweep as sw
@@ -774,14 +761,14 @@ def _print_plan(rows, out: Path, workers, scheduler) -> None:
                       *(("", "", "", "") if c is None else
                         (str(c.n_cells), f"delta {c.delta:g}" if c.quasistatic else f"{c.v:g}", f"{c.dt:g}",
                          f"{c.until:g}")),
-                      f"{(r['cell_steps'] * s + sw.RUN_OVERHEAD_S) / 60:.2f}" if r["state"] != "invalid" else "")
+                      f"{sw.run_core_seconds(r, s) / 60:.2f}" if r["state"] != "invalid" else "")
     Console().print(table)
-    n = workers or (None if scheduler else os.cpu_count() or 1)
+    n = where.planned_workers()
     est = sw.estimate(rows, n or 1, s)
-    where = f"{n} local workers" if n else f"the cluster at {scheduler} (wall time for 1 worker)"
+    on = f"{n} local workers" if n else f"the cluster at {where.scheduler} (wall time for 1 worker)"
     Console().print(f"{est['runs']} runs to do: {sw.format_duration(est['core_hours'] * 3600)} of core time "
                     f"({est['core_hours']:.3g} core-hours), about {sw.format_duration(est['wall_hours'] * 3600)} "
-                    f"of wall time on {where} (calibrated here: "
+                    f"of wall time on {on} (calibrated here: "
                     f"{s * 1e9:.0f} ns per cell and step)", highlight=False)
 
 
