@@ -21,10 +21,12 @@ def test_unstable_error_keeps_its_fields_through_pickling():
     err = UnstableError("cell 61 (3 sides; ...) inverted", "crushed", cell=61, step=150, time=1.5)
     back = pickle.loads(pickle.dumps(err))
     assert type(back) is UnstableError and str(back) == str(err)
-    assert (back.cause, back.cell, back.vertex, back.step, back.time) == ("crushed", 61, None, 150, 1.5)
+    assert (back.cause, back.cell, back.vertex, back.bond, back.step, back.time) == ("crushed", 61, None, None, 150, 1.5)
+    bond = pickle.loads(pickle.dumps(UnstableError("bond 7 collapsed", bond=7)))
+    assert bond.bond == 7 and bond.cell is None
     # The message alone, as before: every field None.
     old = pickle.loads(pickle.dumps(UnstableError("a cell folded")))
-    assert (old.cause, old.cell, old.vertex, old.step, old.time) == (None,) * 5
+    assert (old.cause, old.cell, old.vertex, old.bond, old.step, old.time) == (None,) * 6
 
 
 def _collapse():

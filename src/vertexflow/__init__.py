@@ -8,7 +8,7 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+src"
 
 from .errors import ConfigError, TopologyError, UnstableError, VertexflowError
-from .engine.geometry import PeriodicBox, Sphere
+from .engine.spaces import PeriodicBox, Sphere
 from .engine.mesh import Tissue, make_tissue, periodic_tissue, sphere_tissue, validate
 
 __all__ = [

@@ -18,18 +18,20 @@ class UnstableError(VertexflowError):
     A run that stops so is deterministic: resumed from its checkpoint, it stops again.
 
     What the raising site knew, as data (None where it does not apply or is not known):
-    ``cell`` the offending cell, ``vertex`` the offending vertex, ``step`` the step at which it
+    ``cell`` the offending cell, ``vertex`` the offending vertex, ``bond`` the offending bond, ``step`` the step at which it
     was found, ``time`` the time then (zeta/(K A0): the ``Simulation``'s clock, step times dt,
     as the message gives it). Cell and vertex ids are the tissue's own. The attributes survive pickling, so they reach
     the parent of a worker process.
     """
 
     def __init__(self, message: str, cause: str | None = None, *, cell: int | None = None,
-                 vertex: int | None = None, step: int | None = None, time: float | None = None):
+                 vertex: int | None = None, bond: int | None = None, step: int | None = None,
+                 time: float | None = None):
         super().__init__(message)
         self.cause = cause
         self.cell = None if cell is None else int(cell)
         self.vertex = None if vertex is None else int(vertex)
+        self.bond = None if bond is None else int(bond)
         self.step = None if step is None else int(step)
         self.time = None if time is None else float(time)
 

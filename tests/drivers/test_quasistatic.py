@@ -11,7 +11,7 @@ from vertexflow.engine.energy import energy
 from vertexflow.errors import UnstableError
 from vertexflow.runs.io import open_run
 from vertexflow.engine.mesh import validate
-from vertexflow.drivers.quasistatic import QuasistaticDriver, chord_centres, release_rigid_mode
+from vertexflow.drivers.quasistatic import QuasistaticDriver, release_rigid_mode
 from vertexflow.runs.runner import resume_run, run_simulation
 from vertexflow.engine.simulation import Simulation
 
@@ -47,10 +47,10 @@ def test_the_rigid_mode_release_zeroes_the_net_traction_torque_and_leaves_the_sh
     rng = np.random.default_rng(1)
     t.traction = 0.05 + 0.01 * rng.random(t.n_cells)
     W0, L0 = energy(t), t.bond_lengths()
-    Xc0, f0 = chord_centres(t), t.traction.copy()
+    Xc0, f0 = t.centres(), t.traction.copy()
     size = release_rigid_mode(t, KAPPA)
     assert size > 0
-    Xc = chord_centres(t)
+    Xc = t.centres()
     if geometry == "sphere":
         net = (t.traction[:, None] * np.cross(Xc, t.polarity)).sum(axis=0)
         np.testing.assert_allclose(np.linalg.norm(t.polarity, axis=1), 1.0, atol=1e-12)
@@ -88,11 +88,11 @@ def test_the_spring_identity_holds_after_every_load_step_on_the_flat_sheet(flat_
     # identity F = kappa D - kappa <p . (Xc - Xc(0))> holds to rounding.
     qs = _driver(flat_rest, delta=0.02, transport="project")
     t = qs.sim.tissue
-    Xc0, p = chord_centres(t), t.polarity.copy()
+    Xc0, p = t.centres(), t.polarity.copy()
     for _ in range(5):
         s = qs.load()
         assert s.n_t1 == 0
-        d = np.array([t.geometry.displacement(a, b) for a, b in zip(Xc0, chord_centres(t))])
+        d = np.array([t.geometry.displacement(a, b) for a, b in zip(Xc0, t.centres())])
         rhs = KAPPA * s.D - KAPPA * np.mean(np.sum(p * d, axis=1))
         assert s.F_after == pytest.approx(rhs, rel=1e-9, abs=1e-15)
         assert s.F_before - s.F_after > 0  # the tissue gives a little along its tractions
@@ -101,11 +101,11 @@ def test_the_spring_identity_holds_after_every_load_step_on_the_flat_sheet(flat_
 def test_the_spring_identity_holds_on_the_sphere_with_co_rotating_polarities(sphere_rest):
     qs = _driver(sphere_rest, delta=0.02)
     t = qs.sim.tissue
-    Xc0, p0 = chord_centres(t), t.polarity.copy()
+    Xc0, p0 = t.centres(), t.polarity.copy()
     for _ in range(4):
         s = qs.load()
     lag = KAPPA * s.D - s.F_after
-    rhs = KAPPA * np.mean(np.sum(0.5 * (p0 + t.polarity) * (chord_centres(t) - Xc0), axis=1))
+    rhs = KAPPA * np.mean(np.sum(0.5 * (p0 + t.polarity) * (t.centres() - Xc0), axis=1))
     assert lag > 0
     assert lag == pytest.approx(rhs, rel=0.02)
 

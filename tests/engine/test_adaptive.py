@@ -9,7 +9,6 @@ from vertexflow.engine import dynamics as dyn
 from vertexflow.errors import ConfigError
 from vertexflow.runs.runner import resume_run, run_simulation
 from vertexflow.engine.mesh import validate
-from vertexflow.drivers.quasistatic import chord_centres
 from vertexflow.engine.simulation import Simulation
 
 from ..flat import honeycomb
@@ -209,11 +208,11 @@ def test_the_spring_identity_holds_exactly_with_adaptive_steps():
     t0 = rest.tissue
     sim = Simulation(t0, kappa=0.01, v=1e-3, dt=0.01, l_T1=0.002, record_stride=100, dt_cap=CAP,
                      polarity_transport="project")
-    p, xc0, f0 = t0.polarity.copy(), chord_centres(t0), t0.traction.mean()
+    p, xc0, f0 = t0.polarity.copy(), t0.centres(), t0.traction.mean()
     for _ in range(5):
         out = sim.advance(4000)
         t = sim.tissue
-        d = np.array([t.geometry.displacement(a, b) for a, b in zip(xc0, chord_centres(t))])
+        d = np.array([t.geometry.displacement(a, b) for a, b in zip(xc0, t.centres())])
         rhs = f0 + 0.01 * out.series[-1, 1] - 0.01 * np.mean(np.sum(p * d, axis=1))
         assert t.traction.mean() == pytest.approx(rhs, rel=1e-9, abs=1e-15)
     assert sim.counters[dyn.C_T1] == 0 and sim.counters[dyn.C_MOVES] < 20_000 / 4

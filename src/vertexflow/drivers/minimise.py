@@ -41,10 +41,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..engine._jit import kernel
-from ..engine.active import solve3
 from ..engine.dynamics import velocities
 from ..engine.energy import energy_gradient_kernel
-from ..engine.geometry import disp, normal, put_back
+from ..engine.spaces import disp, drop_normal, normal, put_back, remove_rigid
 
 CONVERGED = 0
 TARGET_COLLAPSED = 1
@@ -82,48 +81,7 @@ def net_force(X, cell_vertices, cell_sides, polarity, traction, kind, params, K,
             force[m, 0] += sg * (ex - en * nx)
             force[m, 1] += sg * (ey - en * ny)
             force[m, 2] += sg * (ez - en * nz)
-    if len(params) == 1:
-        # The rigid rotation omega = I^-1 sum X x u (sphere).
-        lx = 0.0
-        ly = 0.0
-        lz = 0.0
-        i00 = 0.0
-        i01 = 0.0
-        i02 = 0.0
-        i11 = 0.0
-        i12 = 0.0
-        i22 = 0.0
-        for m in range(V):
-            x0 = X[m, 0]
-            x1 = X[m, 1]
-            x2 = X[m, 2]
-            lx += x1 * force[m, 2] - x2 * force[m, 1]
-            ly += x2 * force[m, 0] - x0 * force[m, 2]
-            lz += x0 * force[m, 1] - x1 * force[m, 0]
-            r2 = x0 * x0 + x1 * x1 + x2 * x2
-            i00 += r2 - x0 * x0
-            i11 += r2 - x1 * x1
-            i22 += r2 - x2 * x2
-            i01 -= x0 * x1
-            i02 -= x0 * x2
-            i12 -= x1 * x2
-        w0, w1, w2 = solve3(i00, i01, i02, i11, i12, i22, lx, ly, lz)
-        for m in range(V):
-            force[m, 0] -= w1 * X[m, 2] - w2 * X[m, 1]
-            force[m, 1] -= w2 * X[m, 0] - w0 * X[m, 2]
-            force[m, 2] -= w0 * X[m, 1] - w1 * X[m, 0]
-    else:
-        # The uniform translation (flat sheet): the mean force.
-        mx = 0.0
-        my = 0.0
-        for m in range(V):
-            mx += force[m, 0]
-            my += force[m, 1]
-        mx /= V
-        my /= V
-        for m in range(V):
-            force[m, 0] -= mx
-            force[m, 1] -= my
+    remove_rigid(kind, params, X, force)
     umax = 0.0
     for m in range(V):
         u2 = force[m, 0] ** 2 + force[m, 1] ** 2 + force[m, 2] ** 2
@@ -236,13 +194,7 @@ def relax_fire(X, cell_vertices, cell_sides, bonds, polarity, traction, kind, pa
             X[m, 1] += dt * vel[m, 1]
             X[m, 2] += dt * vel[m, 2]
             put_back(kind, params, X, m)
-            if len(params) == 1:
-                # The velocity stays tangent: its part along the new normal is dropped.
-                r2 = X[m, 0] ** 2 + X[m, 1] ** 2 + X[m, 2] ** 2
-                vr = (vel[m, 0] * X[m, 0] + vel[m, 1] * X[m, 1] + vel[m, 2] * X[m, 2]) / r2
-                vel[m, 0] -= vr * X[m, 0]
-                vel[m, 1] -= vr * X[m, 1]
-                vel[m, 2] -= vr * X[m, 2]
+            drop_normal(kind, params, X, vel, m)
         b = _shortest_below(X, bonds, kind, params, l_T1)
         if b >= 0:
             return s + 1, TARGET_COLLAPSED if b == bond else OTHER_COLLAPSED, b, umax

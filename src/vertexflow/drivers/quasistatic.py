@@ -68,8 +68,7 @@ import numpy as np
 from ..engine._jit import kernel
 from ..runs.config import DT_SPRING, DT_STABLE
 from ..engine.dynamics import C_T1, P_DT, P_LT1
-from ..engine.active import rotate, solve3
-from ..engine.geometry import disp, put_back
+from ..engine.spaces import disp, release_rigid
 from .minimise import net_force
 from ..schema import LOAD_STEP_VARS  # rows of the ``load_steps`` store group (see ``LoadStep``)
 from ..engine.simulation import Simulation
@@ -152,81 +151,10 @@ class LoadStep:
                          float(self.converged)])
 
 
-def chord_centres(tissue) -> np.ndarray:
-    """Cell centres ``Xc`` (N, 3): the vertex mean (minimum image on the torus), vectorised."""
-    t = tissue
-    cv, m = t.cell_vertices, t.cell_sides.astype(np.int64)
-    ms = int(m.max())
-    cv = cv[:, :ms]
-    valid = np.arange(ms)[None, :] < m[:, None]
-    x = t.vertices[np.where(valid, cv, cv[:, :1])]
-    d = t.geometry.displacement(x[:, :1], x) * valid[..., None]
-    return x[:, 0] + d.sum(axis=1) / m[:, None]
-
-
 @kernel
 def _release(X, cell_vertices, cell_sides, polarity, traction, kind, params, kappa):
-    """``release_rigid_mode`` in place. Returns the motion's size."""
-    N = cell_sides.shape[0]
-    if len(params) == 1:  # sphere: the rotation theta = (kappa sum c c^T)^-1 sum f c
-        c = np.empty((N, 3))
-        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-        b0 = b1 = b2 = 0.0
-        for a in range(N):
-            m = cell_sides[a]
-            x = 0.0
-            y = 0.0
-            z = 0.0
-            for k in range(m):
-                v = cell_vertices[a, k]
-                x += X[v, 0]
-                y += X[v, 1]
-                z += X[v, 2]
-            x /= m
-            y /= m
-            z /= m
-            c0 = y * polarity[a, 2] - z * polarity[a, 1]
-            c1 = z * polarity[a, 0] - x * polarity[a, 2]
-            c2 = x * polarity[a, 1] - y * polarity[a, 0]
-            c[a, 0] = c0
-            c[a, 1] = c1
-            c[a, 2] = c2
-            f = traction[a]
-            b0 += f * c0
-            b1 += f * c1
-            b2 += f * c2
-            a00 += c0 * c0
-            a01 += c0 * c1
-            a02 += c0 * c2
-            a11 += c1 * c1
-            a12 += c1 * c2
-            a22 += c2 * c2
-        tx, ty, tz = solve3(kappa * a00, kappa * a01, kappa * a02, kappa * a11, kappa * a12, kappa * a22,
-                            b0, b1, b2)
-        for v in range(X.shape[0]):
-            X[v, 0], X[v, 1], X[v, 2] = rotate(X[v, 0], X[v, 1], X[v, 2], tx, ty, tz)
-            put_back(kind, params, X, v)
-        for a in range(N):
-            polarity[a, 0], polarity[a, 1], polarity[a, 2] = rotate(polarity[a, 0], polarity[a, 1],
-                                                                    polarity[a, 2], tx, ty, tz)
-            traction[a] -= kappa * (c[a, 0] * tx + c[a, 1] * ty + c[a, 2] * tz)
-        return np.sqrt(tx * tx + ty * ty + tz * tz)
-    # Flat sheet: the translation U = (kappa sum p p^T)^-1 sum f p, in the plane.
-    A2 = np.zeros((2, 2))
-    b2 = np.zeros(2)
-    for a in range(N):
-        for i in range(2):
-            b2[i] += traction[a] * polarity[a, i]
-            for j in range(2):
-                A2[i, j] += kappa * polarity[a, i] * polarity[a, j]
-    U = np.linalg.solve(A2, b2)
-    for v in range(X.shape[0]):
-        X[v, 0] += U[0]
-        X[v, 1] += U[1]
-        put_back(kind, params, X, v)
-    for a in range(N):
-        traction[a] -= kappa * (polarity[a, 0] * U[0] + polarity[a, 1] * U[1])
-    return np.sqrt(U[0] * U[0] + U[1] * U[1])
+    """``release_rigid_mode`` in place (the space's rigid motion). Returns the motion's size."""
+    return release_rigid(kind, params, X, cell_vertices, cell_sides, polarity, traction, kappa)
 
 
 def release_rigid_mode(tissue, kappa: float) -> float:

@@ -29,12 +29,17 @@ FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 _PACKAGE = Path(__file__).resolve().parent.parent
 
 
+#: What marks a module whose source is compiled: it defines kernels, or overloads that kernels
+#: call (the spaces' dispatching primitives).
+_KERNEL_MARKS = (b"@kernel", b"overload(")
+
+
 def _kernel_sources() -> list[tuple[Path, bytes]]:
-    """The package's modules that define kernels (in every room: the engine and the drivers),
+    """The package's modules that define kernels or overloads (in every room: the engine and the drivers),
     with their sources, in the order of their paths relative to the package root: editing any
     other module must not recompile the kernels."""
     files = sorted(_PACKAGE.rglob("*.py"), key=lambda p: p.relative_to(_PACKAGE).as_posix())
-    return [(p, src) for p in files if b"@kernel" in (src := p.read_bytes())]
+    return [(p, src) for p in files if any(m in (src := p.read_bytes()) for m in _KERNEL_MARKS)]
 
 
 def _sources_digest() -> str:

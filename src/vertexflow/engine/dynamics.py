@@ -26,7 +26,7 @@ from ._jit import kernel
 
 from .active import add_traction, reproject_polarity
 from .energy import energy_gradient_kernel
-from .geometry import disp, normal
+from .spaces import disp, normal
 from .kernels import (Y_NB, build_batches, build_batches_threads, gather_velocities,
                       gather_velocities_threads, implicit_short_bonds, is_finite, move_by, move_by_threads, move_pass,
                       move_pass_threads, reduce_batches, relayout_flipped,

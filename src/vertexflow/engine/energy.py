@@ -34,7 +34,8 @@ from __future__ import annotations
 import numpy as np
 from ._jit import kernel
 
-from .geometry import disp, normal, tilt_weight
+from .geometry import tilt_weight
+from .spaces import disp, normal, normal_turn
 
 
 @kernel
@@ -162,13 +163,11 @@ def energy_gradient_kernel(X, cell_vertices, cell_sides, kind, params, K, A0, La
         gx *= inv_m
         gy *= inv_m
         gz *= inv_m
-        if len(params) == 1:
-            # The sphere's normal n = Xc/|Xc| turns with the centre: dn = (I - n n^T) dXc / |Xc|,
-            # dXc = sum dX / M, so every vertex gets sum h' (I - n n^T) c / (2 M |Xc|).
-            ir = inv_m / np.sqrt(cx0 * cx0 + cy0 * cy0 + cz0 * cz0)
-            gx -= 0.5 * dnx * ir
-            gy -= 0.5 * dny * ir
-            gz -= 0.5 * dnz * ir
+        # Where the normal turns with the centre, every vertex gets sum h' (I - n n^T) c / (2 M |Xc|).
+        ir = normal_turn(kind, params, cx0, cy0, cz0, inv_m)
+        gx -= 0.5 * dnx * ir
+        gy -= 0.5 * dny * ir
+        gz -= 0.5 * dnz * ir
         pref = K * (area - A0)
         half_lam = 0.5 * Lam
         for k in range(m):

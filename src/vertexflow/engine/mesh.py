@@ -23,7 +23,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import SphericalVoronoi, Voronoi, cKDTree
 
 from ..errors import TopologyError
-from .geometry import PeriodicBox, Sphere
+from .spaces import PeriodicBox, Space, Sphere
 
 MAX_SIDES = 24
 
@@ -51,7 +51,7 @@ class Tissue:
     cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds : topology tables (see module).
     polarity : (N, 3) float64, unit polarity ``p_alpha`` tangent at each cell centre.
     traction : (N,) float64, signed traction magnitude ``f_alpha`` (force units K A0^(3/2)).
-    geometry : ``Sphere`` or ``PeriodicBox``.
+    geometry : the space (``Sphere``, ``PeriodicBox``: ``engine.spaces``).
     K, A0, Lambda : area stiffness, preferred area and perimeter tension of the energy.
     """
 
@@ -63,7 +63,7 @@ class Tissue:
     vertex_bonds: np.ndarray
     polarity: np.ndarray
     traction: np.ndarray
-    geometry: Sphere | PeriodicBox
+    geometry: Space
     K: float = 1.0
     A0: float = 1.0
     Lambda: float = 0.1
@@ -103,10 +103,7 @@ class Tissue:
 
     def centres(self) -> np.ndarray:
         """Cell centres ``Xc`` (N, 3): the plain vertex mean (minimum image on the torus)."""
-        out = np.empty((self.n_cells, 3))
-        for idx, x in _cells_by_sides(self.vertices, self.cell_vertices, self.cell_sides):
-            out[idx] = x[:, 0] + self.geometry.displacement(x[:, :1], x).mean(axis=1)
-        return out
+        return self.geometry.cell_centres(self.vertices, self.cell_vertices, self.cell_sides)
 
     def areas(self) -> np.ndarray:
         """Cell areas (N,) by the centroid triangulation of MODEL.md."""
@@ -293,9 +290,7 @@ def morton_keys(points: np.ndarray) -> np.ndarray:
 def spatial_order(tissue: "Tissue") -> np.ndarray:
     """The cells (N,) in Z-order of their centres (x, y on the flat sheet): numbered so, cells
     that are neighbours in space are mostly neighbours in memory (``Tissue.renumbered``)."""
-    c = tissue.centres()
-    if isinstance(tissue.geometry, PeriodicBox):
-        c = c[:, :2]
+    c = tissue.geometry.order_coordinates(tissue.centres())
     return np.argsort(morton_keys(c), kind="stable")
 
 
@@ -418,10 +413,8 @@ def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def expected_counts(n_cells: int, geometry) -> tuple[int, int]:
-    """(V, E) fixed by Euler's formula: sphere 2(N-2), 3(N-2); torus 2N, 3N."""
-    if isinstance(geometry, Sphere):
-        return 2 * (n_cells - 2), 3 * (n_cells - 2)
-    return 2 * n_cells, 3 * n_cells
+    """(V, E) fixed by Euler's formula: sphere 2(N-2), 3(N-2); torus 2N, 3N (``Space.euler_counts``)."""
+    return geometry.euler_counts(n_cells)
 
 
 def validate(tissue: Tissue, *, geometry: bool = True) -> None:
@@ -443,10 +436,10 @@ def validate(tissue: Tissue, *, geometry: bool = True) -> None:
     if np.any(sides < 3):
         c = int(np.flatnonzero(sides < 3)[0])
         raise TopologyError(f"cell {c} has {sides[c]} sides; every cell needs at least 3")
-    want_total = 6 * n - 12 if isinstance(t.geometry, Sphere) else 6 * n
+    want_total = t.geometry.total_sides(n)
     if int(sides.sum()) != want_total:
         raise TopologyError(f"sum of sides {int(sides.sum())} != {want_total}: mean sides must be exactly "
-                            f"{'6 - 12/N' if isinstance(t.geometry, Sphere) else '6'}")
+                            f"{t.geometry.mean_sides()}")
     if not np.all(np.isfinite(t.vertices)):
         raise TopologyError("non-finite vertex positions")
     # Rebuild the tables from the cell lists and compare as sets.

@@ -21,7 +21,7 @@ import numpy as np
 from ._jit import kernel
 
 from ..errors import TopologyError
-from .geometry import disp, normal, put_back
+from .spaces import disp, normal, put_back
 
 T1_DONE = 0
 T1_REFUSED_THREE_SIDED = 1

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TopologyError, VertexflowError
-from ..engine.geometry import PERIODIC, SPHERE, PeriodicBox, Sphere
+from ..engine.spaces import SPACES, Space, Sphere, space_of_kind
+from ..engine.spaces.sphere import ON_SPHERE_RTOL
 from ..engine.mesh import Tissue, build_topology, validate
 
 __all__ = ["TISSUE_FORMATS", "TissueFileError", "file_sha256", "read_tissue", "tissue_from_arrays",
@@ -42,9 +43,6 @@ __all__ = ["TISSUE_FORMATS", "TissueFileError", "file_sha256", "read_tissue", "t
 
 #: Format names and their file extensions.
 TISSUE_FORMATS = {"topospam": ".txt", "vtu": ".vtu", "vtk": ".vtk"}
-
-#: Relative distance from the sphere within which a vertex counts as on it (kept bit for bit).
-ON_SPHERE_RTOL = 1e-12
 
 #: A polarity whose tangent part is smaller than this fraction of it counts as normal.
 _NORMAL_POLARITY_RTOL = 1e-10
@@ -121,16 +119,12 @@ def tissue_from_arrays(vertices, cells, polarity=None, *, geometry=None, tractio
               (("Lambda", Lambda), ("K", K), ("A0", A0))}
     if not params["A0"] > 0:
         raise ValueError(f"A0 must be > 0, got {A0!r}")
-    r = np.linalg.norm(X, axis=1)
     if geometry is None:
-        geometry = Sphere(float(r.mean()))
-    if not isinstance(geometry, (Sphere, PeriodicBox)):
-        raise TypeError(f"geometry must be a Sphere or a PeriodicBox, got {type(geometry).__name__}")
-    if isinstance(geometry, Sphere):
-        if not (np.isfinite(geometry.radius) and geometry.radius > 0):
-            raise ValueError(f"the sphere's radius must be finite and > 0, got {geometry.radius!r}")
-        if np.any(r == 0):
-            raise ValueError(f"vertex {int(np.flatnonzero(r == 0)[0])} is at the centre of the sphere")
+        geometry = Sphere(float(np.linalg.norm(X, axis=1).mean()))
+    if not isinstance(geometry, Space):
+        raise TypeError(f"geometry must be a space ({', '.join(c.__name__ for c in SPACES.values())}), "
+                        f"got {type(geometry).__name__}")
+    geometry.check()
     X = _on_manifold(geometry, X)
     cell_list = [_oriented(geometry, X, cell, c) for c, cell in enumerate(cell_list)]
     cv, cs, vc, bonds, vb = build_topology(cell_list, X.shape[0])
@@ -203,13 +197,7 @@ def _cell_list(cells, n_vertices: int) -> list[np.ndarray]:
 
 def _on_manifold(geometry, X: np.ndarray) -> np.ndarray:
     """``X`` with the vertices that are off the manifold put back; the others untouched."""
-    if isinstance(geometry, Sphere):
-        r = np.linalg.norm(X, axis=1)
-        off = ~(np.abs(r / geometry.radius - 1.0) <= ON_SPHERE_RTOL)
-    else:
-        x, y = X[:, 0], X[:, 1]
-        inside = (x >= 0) & (x < geometry.Lx) & (y >= 0) & (y < geometry.Ly) & (X[:, 2] == 0)
-        off = ~inside
+    off = geometry.off_manifold(X)
     if np.any(off):
         X = X.copy()
         X[off] = geometry.put_back(X[off])
@@ -433,7 +421,7 @@ def _read_topospam(path: Path, merge_tol: float, energy: dict) -> Tissue:
 
 
 def _write_topospam(tissue: Tissue, path: Path) -> None:
-    if not isinstance(tissue.geometry, Sphere):
+    if tissue.geometry.name != "sphere":  # the authors' format has no field for a box
         raise ValueError("the topospam format holds spherical tissues only; this tissue is on a "
                          f"{type(tissue.geometry).__name__}: write it as 'vtu' or 'vtk'")
     X = np.asarray(tissue.vertices, dtype=float)
@@ -450,11 +438,7 @@ def _write_topospam(tissue: Tissue, path: Path) -> None:
 
 def _field_data(tissue: Tissue) -> dict[str, np.ndarray]:
     g = tissue.geometry
-    fd = {"geometry": np.array([g.kind], dtype=float)}
-    if isinstance(g, Sphere):
-        fd["radius"] = np.array([g.radius], dtype=float)
-    else:
-        fd["box"] = np.array([g.Lx, g.Ly, g.shear_offset], dtype=float)
+    fd = {"geometry": np.array([g.kind], dtype=float), **g.field_data()}
     for k in ("K", "A0", "Lambda"):
         fd[k] = np.array([getattr(tissue, k)], dtype=float)
     return fd
@@ -553,19 +537,18 @@ def _read_vtk(path: Path, fmt: str, merge_tol: float, energy: dict) -> Tissue:
     params.update(energy)
     if "geometry" in fd:
         kind = int(round(field("geometry", 1)[0]))
-        if kind == SPHERE:
-            geometry = Sphere(float(field("radius", 1)[0]))
-        elif kind == PERIODIC:
-            geometry = PeriodicBox(*map(float, field("box", 3)))
-        else:
-            raise TissueFileError(f"{path}: unknown geometry code {kind} (0 sphere, 1 periodic)")
+        space = space_of_kind(kind)
+        if space is None:
+            known = ", ".join(f"{c.kind} {c.name}" for c in SPACES.values())
+            raise TissueFileError(f"{path}: unknown geometry code {kind} ({known})")
+        geometry = space.from_field_data(field)
     elif "vertex_id" in pd:
         raise TissueFileError(f"{path}: a periodic tissue (point data 'vertex_id') without the field "
                               "data 'box'; write it with vertexflow.formats.tissue_io.write_tissue")
     else:
         geometry = None
 
-    if isinstance(geometry, PeriodicBox):
+    if geometry is not None and "vertex_id" in pd:  # a periodic tissue's polygons drawn from copies
         vid = np.asarray(pd["vertex_id"]).astype(np.int64).ravel()
         if vid.size != points.shape[0] or vid.min() < 0:
             raise TissueFileError(f"{path}: point data 'vertex_id' must give one vertex id >= 0 per point")

@@ -37,7 +37,7 @@ from ._interrupts import on_interrupt
 from .config import FORMAT_VERSION, RunConfig, default_lloyd_steps, read_run_config
 from ..errors import (ConfigError, RunInterrupted, RunStoreError, TopologyError, UnstableError,
                      VertexflowError)
-from ..engine.geometry import Sphere, geometry_from_config
+from ..engine.geometry import geometry_from_config
 from .io import (CONFIG_FILE, LOCK_FILE, STATUS_FILE, STORE, RunLock, StoreWriter, _read_rows, bond_length_dataset,
                  events_dataset, load_steps_dataset, read_status, series_dataset, snapshot_dataset, write_toml)
 from ..engine.mesh import make_tissue, validate
@@ -235,12 +235,10 @@ def check_state(sim: Simulation) -> None:
             k = int(np.flatnonzero(bad)[0])
             raise UnstableError(f"non-finite {name} of {what} {k} {where}: {cause}", **{what: k}, step=step,
                                 time=sim.time)
-    if isinstance(t.geometry, Sphere):
-        dev = np.abs(np.linalg.norm(t.vertices, axis=1) / t.geometry.radius - 1.0)
-        if dev.max() > 1e-9:
-            m = int(np.argmax(dev))
-            raise UnstableError(f"vertex {m} left the sphere (relative distance {dev[m]:.3g}) {where}",
-                                vertex=m, step=step, time=sim.time)
+    dev, m = t.geometry.manifold_error(t.vertices)
+    if dev > 1e-9:
+        raise UnstableError(f"vertex {m} left the {t.geometry.name} (relative distance {dev:.3g}) {where}",
+                            vertex=m, step=step, time=sim.time)
     try:
         validate(t, geometry=False)
     except TopologyError as err:
@@ -662,14 +660,10 @@ def initial_tissue(cfg: RunConfig):
 def _rescaled(tissue, geometry):
     """``tissue`` scaled to ``geometry`` (a sphere of another radius, or a box of other sides)."""
     t = tissue.copy()
-    if isinstance(geometry, Sphere):
-        t.vertices = geometry.put_back(t.vertices * (geometry.radius / tissue.geometry.radius))
-    else:
-        old = tissue.geometry
-        if old.shear_offset != 0.0:
-            raise ConfigError("initial_file: a sheared periodic box cannot be rescaled to a run's box")
-        scale = np.array([geometry.Lx / old.Lx, geometry.Ly / old.Ly, 1.0])
-        t.vertices = geometry.put_back(t.vertices * scale)
+    try:
+        t.vertices = geometry.rescaled(t.vertices, tissue.geometry)
+    except ValueError as e:
+        raise ConfigError(f"initial_file: {e} (a run's own)") from None
     t.geometry = geometry
     return t
 

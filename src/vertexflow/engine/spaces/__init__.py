@@ -1,0 +1,17 @@
+"""The spaces a tissue lives in, one module each: ``sphere`` and ``flat`` (the bi-periodic box).
+
+A space holds its NumPy form (a ``Space`` subclass: ``Sphere``, ``PeriodicBox``) and its compiled
+primitives side by side, and registers both (``_base.register``). Kernels call the dispatching
+primitives exported here (``disp``, ``normal``, ``put_back``, ...), which resolve to the right
+space's while the kernel is compiled; Python code calls the space's methods. Adding a space is
+one new module and its import below (docs/architecture.md).
+"""
+
+from ._base import (PRIMITIVES, SPACES, Space, disp, drop_normal, normal, normal_dir, normal_turn, put_back,
+                    register, release_rigid, remove_rigid, space_named, space_of_kind, tangent_on)
+from .flat import PERIODIC, PeriodicBox
+from .sphere import SPHERE, Sphere
+
+__all__ = ["PERIODIC", "PRIMITIVES", "SPACES", "SPHERE", "PeriodicBox", "Space", "Sphere", "disp",
+           "drop_normal", "normal", "normal_dir", "normal_turn", "put_back", "register", "release_rigid",
+           "remove_rigid", "space_named", "space_of_kind", "tangent_on"]
