@@ -96,7 +96,8 @@ def test_the_engine_and_the_run_import_no_analysis():
     import vertexflow
 
     here = Path(vertexflow.__file__).parent
-    for name in ("runs/runner", "engine/simulation", "engine/dynamics", "drivers/quasistatic", "drivers/minimise",
+    for name in ("runs/runner", "runs/protocol", "runs/operations", "runs/drive", "runs/recorder", "runs/validate",
+                 "runs/rundir", "engine/simulation", "engine/dynamics", "drivers/quasistatic", "drivers/minimise",
                  "runs/steady", "runs/io", "runs/checkpoint"):
         tree = ast.parse((here / f"{name}.py").read_text())
         for node in ast.walk(tree):

@@ -200,7 +200,7 @@ def test_slices_of_a_run_at_deadlines_make_the_uninterrupted_run(tmp_path, monke
     ref, out = tmp_path / "ref", tmp_path / "sliced"
     run_simulation(cfg, ref)
     # Calls of 50 ms, not 1 s: each slice is cut after several calls, at no set step.
-    monkeypatch.setattr(vf.runs.runner, "CALL_SECONDS", 0.05)
+    monkeypatch.setattr(vf.runs.drive, "CALL_SECONDS", 0.05)
     run_simulation(cfg, out, deadline=time.time() + 0.5)
     paused_at = []
     while not vf.runs.runner.is_finished(out):
