@@ -9,8 +9,9 @@ one new module and its import below (docs/architecture.md).
 
 from ._base import (PRIMITIVES, SPACES, Space, disp, drop_normal, normal, normal_dir, normal_turn, put_back,
                     register, release_rigid, remove_rigid, space_named, space_of_kind, tangent_on)
+# Registered in this order (the order in which messages list them): the sphere first.
+from .sphere import SPHERE, Sphere  # noqa: I001
 from .flat import PERIODIC, PeriodicBox
-from .sphere import SPHERE, Sphere
 
 __all__ = ["PERIODIC", "PRIMITIVES", "SPACES", "SPHERE", "PeriodicBox", "Space", "Sphere", "disp",
            "drop_normal", "normal", "normal_dir", "normal_turn", "put_back", "register", "release_rigid",
