@@ -37,10 +37,9 @@ import numpy as np
 from numba import prange
 
 from ._jit import kernel
-from .active import tangent_unit
+from .active import rotate, solve3, tangent_unit
 from .geometry import TILT, tilt_weight
 from .spaces import disp, normal_dir, put_back, tangent_on
-from .vec3 import rotate, solve3
 from ._lanes import (BATCH, CS_ROWS, L_CN, L_F, L_FN, L_P, L_PN, L_TH, L_W, LR_ROWS, S_I, S_XC,
                      SMALL_ANGLE_SQ, rotate_series, rsqrt)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jit import kernel
-from ..vec3 import rotate, solve3
+from ..active import rotate, solve3
 from ._base import Space, register
 
 SPHERE = 0
