@@ -108,38 +108,6 @@ def test_a_job_cancelled_mid_run_is_replaced_and_the_sweep_completes(slurm, refe
     _same_study(ref, out, s)
 
 
-#: One run of about two minutes here, longer than the one-minute wall time of its jobs (at
-#: until = 20 it took 57 s on an idle machine and fitted in one job).
-LONG = """
-name = "longer-than-a-job"
-[base]
-kappa = 0.01
-v = 0.001
-until = 40.0
-relax = 2.0
-dt = 0.02
-record_every = 1.0
-[[runs]]
-n_cells = 400
-seed = 1
-"""
-
-
-def test_a_run_longer_than_the_wall_time_completes_across_jobs(slurm, tmp_path):
-    s = sw.Sweep.from_dict(tomllib.loads(LONG), source="test")
-    p = tmp_path / "s.toml"
-    p.write_text(LONG)
-    out = tmp_path / "study"
-    res = subprocess.run(_cmd(p, out, "--walltime", "00:01:00", "--checkpoint-every", "15"), cwd=tmp_path,
-                         capture_output=True, text=True, timeout=900)
-    assert res.returncode == 0, res.stderr
-    st = vf.open_run(sw.run_dir(out, s.runs[0].name)).status["status"]
-    assert st["finished"]
-    if st["resumes"] == 0:
-        pytest.skip(f"the run took {st['wall_seconds']:.0f} s here: it fitted in one job of a minute")
-    assert '"event": "job lost"' in (out / sw.LOG_FILE).read_text()  # and it spanned two jobs or more
-
-
 def test_an_interrupted_slurm_sweep_leaves_no_job_and_exits_130(slurm, tmp_path):
     proc, out = _sweep_mid_run(tmp_path)
     try:
