@@ -1,6 +1,6 @@
 """A run longer than the wall time of its SLURM jobs completes across jobs (a live SLURM, as in
-``test_slurm``). Slow but not timing-sensitive: the run only has to outlast a one-minute job, and
-work beside it makes it longer, so it runs with the other slow tests, two at a time."""
+``test_slurm``). Run alone with the timing tests: beside the other slow tests its SLURM job
+made a third process on two cores and slowed them more than it saved."""
 
 import subprocess
 import tomllib
@@ -12,7 +12,7 @@ from vertexflow.study import sweep as sw
 
 from .test_slurm import _cmd, slurm  # noqa: F401  (the fixture)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timing]
 
 
 #: One run of about 90 s here, longer than the one-minute wall time of its jobs (at until = 20
