@@ -66,9 +66,6 @@ def polygon_area(y: np.ndarray, n: np.ndarray):
     return float(area) if np.ndim(area) == 0 else area
 
 
-_polygon_area = polygon_area
-
-
 def geometry_from_config(name: str, n_cells: int, A0: float = 1.0) -> Space:
     """The space called ``name`` (``'sphere'`` or ``'periodic'``) sized for ``n_cells`` cells."""
     return space_named(name, n_cells, A0)
