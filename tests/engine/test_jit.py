@@ -79,8 +79,14 @@ def test_the_process_that_fills_the_cache_runs_the_cached_code(tmp_path):
     assert [p.name.rsplit("-", 1)[-1] for p in cache.iterdir() if p.name.startswith(".entries-")] == ["driven.pkl"]
     # A second process of that installation loads what the first one filled.
     assert _run(cache, PYTHONPATH=str(copy)) == reference
-    # A process that needs the second stage first (a quasistatic run on the flat box) fills it
-    # after loading the first, and the driven run after it is still the same trajectory.
+    # The second stage is filled by the same subprocess path (CI fills both so before the
+    # suite); compiling it again here would cost a minute and a half of the slow step for no new
+    # path. What it adds is the order of loading, which the next test checks on the usual cache.
+
+
+def test_a_process_that_needs_the_second_stage_first_runs_the_same_driven_trajectory():
+    # A quasistatic run on the flat box first: the process loads stage 1, then stage 2, then the
+    # driven run on the sphere gives what a process that loaded stage 1 alone gives.
     qs_first = """
 import tempfile, pathlib
 from vertexflow.runs.config import make_config
@@ -88,10 +94,7 @@ from vertexflow.runs.runner import run_simulation
 cfg = make_config(geometry="periodic", n_cells=20, driver="quasistatic", delta=0.05, until=0.1, relax=1.0, seed=1)
 run_simulation(cfg, pathlib.Path(tempfile.mkdtemp()) / "qs", checkpoint_every=1e9)
 """ + SCRIPT
-    e = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(copy)}
-    assert _run_env(e, qs_first) == reference
-    assert sorted(p.name.rsplit("-", 1)[-1] for p in cache.iterdir() if p.name.startswith(".entries-")) == [
-        "driven.pkl", "rest.pkl"]
+    assert _run_env(dict(os.environ), qs_first) == _run_default()
 
 
 def test_the_first_compile_says_what_it_does(tmp_path, monkeypatch, capsys):

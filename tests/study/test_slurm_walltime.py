@@ -1,6 +1,7 @@
 """A run longer than the wall time of its SLURM jobs completes across jobs (a live SLURM, as in
-``test_slurm``). Run alone with the timing tests: beside the other slow tests its SLURM job
-made a third process on two cores and slowed them more than it saved."""
+``test_slurm``). Its job mostly keeps one core busy for two minutes: CI runs it beside the
+second stage of the kernel cache, which compiles on the other (beside the slow physics tests
+its job made a third process on two cores and slowed them more than it saved)."""
 
 import subprocess
 import tomllib
