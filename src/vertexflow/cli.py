@@ -596,6 +596,8 @@ def _run_sweep(spec, out: Path, where: Where, *, progress, checkpoint_every: flo
 def reproduce(
     preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
     conventions: str = config_option("conventions", flags={}, model_default=True),
+    geometry: str = typer.Option("sphere", "--geometry", help="sphere, or periodic: the same preset on the flat "
+                                 "bi-periodic box (the sphere-versus-flat comparison).", metavar="<sphere|periodic>"),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
     where: Where = WHERE,
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),
@@ -611,7 +613,7 @@ def reproduce(
 
     _check_hours(where.hours)
     try:
-        spec = st.preset_sweep(preset, conventions)
+        spec = st.preset_sweep(preset, conventions, geometry)
         if dry_run:
             rows = sw.plan(spec, out)
         n = where.planned_workers() or 1
@@ -621,7 +623,9 @@ def reproduce(
     if dry_run:
         _print_plan(rows, out, where)
         return
-    err_console.print(f"preset {preset} under the {conventions} conventions: {len(spec.runs)} runs, {est['runs']} "
+    err_console.print(f"preset {preset} under the {conventions} conventions"
+                      + (f" on the {geometry} box" if geometry != "sphere" else "")
+                      + f": {len(spec.runs)} runs, {est['runs']} "
                       f"to do; about {est['core_hours']:.3g} core-hours, {sw.format_duration(est['wall_hours'] * 3600)} "
                       f"of wall time on {n} worker{'s' if n > 1 else ''}"
                       + (" at most (each run ends once it has been steady long enough)" if est["upper_bound"] else "")

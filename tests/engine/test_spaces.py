@@ -59,10 +59,11 @@ def test_euler_counts_follow_the_characteristic():
 
 
 def test_the_registry_names_every_space_once():
-    assert set(spaces.SPACES) == {"sphere", "periodic"}
+    assert list(spaces.SPACES) == ["sphere", "periodic", "sheared"]
     assert spaces.space_of_kind(0) is Sphere and spaces.space_of_kind(1) is PeriodicBox
+    assert spaces.space_of_kind(2) is spaces.ShearedBox
     assert spaces.space_named("periodic", 64) == PeriodicBox(8.0, 8.0)
-    with pytest.raises(ValueError, match="geometry must be one of 'sphere', 'periodic'"):
+    with pytest.raises(ValueError, match="geometry must be one of 'sphere', 'periodic', 'sheared'"):
         spaces.space_named("torus", 10)
     for space in spaces.SPACES.values():
         assert issubclass(space, Space)

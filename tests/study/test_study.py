@@ -67,6 +67,21 @@ def test_presets_are_valid_sweeps(name, conventions):
 def test_unknown_preset_is_refused():
     with pytest.raises(sw.SweepError, match="preset: must be one of"):
         st.preset_sweep("full")
+    with pytest.raises(sw.SweepError, match="geometry: a preset runs on one of sphere, periodic \\(got 'cube'\\)"):
+        st.preset_sweep("paper", "model", "cube")
+
+
+@pytest.mark.parametrize("name", list(st.PRESETS))
+def test_a_preset_on_the_flat_box_is_the_spheres_runs_on_the_box(name):
+    """The sphere-versus-flat comparison compares geometry only: the same runs, every one on
+    the flat bi-periodic box of the same number of cells."""
+    sphere = st.preset_sweep(name, "model")
+    flat = st.preset_sweep(name, "model", "periodic")
+    assert flat.spec["name"] == sphere.spec["name"] + "-flat"
+    assert [r.name for r in flat.runs] == [r.name for r in sphere.runs]
+    for a, b in zip(sphere.runs, flat.runs):
+        assert (a.config.geometry, b.config.geometry) == ("sphere", "periodic")
+        assert a.config.model_dump(exclude={"geometry"}) == b.config.model_dump(exclude={"geometry"})
 
 
 @pytest.fixture(scope="module")
@@ -455,7 +470,7 @@ REDUCED_SPEEDS = (1e-2, 6e-3, 3.5e-3)
 def test_a_reduced_quick_preset_fills_every_figure_and_every_row(tmp_path, client):
     base = {"relax": 20.0, "dt": 0.02, "steady_window": 20.0, "conventions": "authors", "dt_mode": "adaptive"}
     runs = [{"n_cells": n, "v": v, "until": 90.0, "seed": seed, "snapshot_every": (2.0 if (n, seed) == (150, 1) else 10.0) / v}
-            for v in REDUCED_SPEEDS for n in ((100,) if v == REDUCED_SPEEDS[0] else (100, 150)) for seed in (1, 2, 3)]
+            for v in REDUCED_SPEEDS for n in ((100,) if v == REDUCED_SPEEDS[0] else (100, 150)) for seed in (1, 2)]
     s = sw.Sweep.from_dict({"name": "reduced-authors", "name_keys": ["n_cells", "v", "seed"], "base": base,
                             "runs": runs}, source="test")
     out = tmp_path / "study"

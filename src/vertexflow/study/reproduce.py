@@ -173,6 +173,8 @@ PRESETS: dict[str, Preset] = {
                                            Block((100, 200), "near:1e-3", 6, _FIXED)))),
 }
 CONVENTION_NAMES = ("model", "authors")
+#: The spaces a preset runs on: the random-traction tissue on the sphere and on the flat box.
+PRESET_GEOMETRIES = ("sphere", "periodic")
 
 
 def _block_speeds(block: Block, speeds: tuple) -> list:
@@ -191,15 +193,24 @@ def _block_speeds(block: Block, speeds: tuple) -> list:
     raise ValueError(f"unknown block speeds {block.speeds!r}")
 
 
-def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
-    """The ``Sweep`` of a preset under ``conventions`` (``model`` or ``authors``)."""
+def preset_sweep(preset: str | Preset, conventions: str = "model", geometry: str = "sphere") -> Sweep:
+    """The ``Sweep`` of a preset under ``conventions`` (``model`` or ``authors``), on the sphere or
+    on the flat bi-periodic box (``geometry = "periodic"``: the same sizes, speeds, seeds and
+    blocks, so that the two studies compare geometry only; its name ends in ``-flat``)."""
+    from ..engine.spaces import SPACES
+
     p = PRESETS.get(preset) if isinstance(preset, str) else preset
     if p is None:
         raise SweepError(f"preset: must be one of {', '.join(PRESETS)} (got {preset!r})")
     if conventions not in CONVENTION_NAMES:
         raise SweepError(f"conventions: must be one of {', '.join(CONVENTION_NAMES)} (got {conventions!r})")
+    if geometry not in PRESET_GEOMETRIES:
+        raise SweepError(f"geometry: a preset runs on one of {', '.join(PRESET_GEOMETRIES)} (got {geometry!r})")
+    assert geometry in SPACES
     base = {k: v for k, v in p.base.items() if k not in ("snapshot_every_vt", "movie_every_vt")}
     base["conventions"] = conventions
+    if geometry != "sphere":
+        base["geometry"] = geometry
     runs = []
     speeds = p.speeds_for(conventions)
     slowest = min(v for v, _ in speeds)
@@ -234,7 +245,8 @@ def preset_sweep(preset: str | Preset, conventions: str = "model") -> Sweep:
                         runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
                                      "snapshot_every": every / v, **block.extra})
         name_keys = ["n_cells", "v", "seed", "driver", "dt_mode"]
-    spec = {"name": f"{p.name}-{conventions}", "description": p.purpose, "name_keys": name_keys,
+    suffix = {"sphere": "", "periodic": "-flat"}[geometry]
+    spec = {"name": f"{p.name}-{conventions}{suffix}", "description": p.purpose, "name_keys": name_keys,
             "base": base, "runs": runs}
     return Sweep.from_dict(spec, source=f"preset {p.name}")
 
