@@ -1,0 +1,198 @@
+"""Uniform shear of a tissue in the sheared box: the stress, the shear modulus, and athermal
+quasistatic shear (AQS).
+
+The comparison case of MODEL.md's measurement 10: the same vertex model, driven not by the
+cells' random tractions but by the strain ``gamma`` of its Lees–Edwards box
+(``engine.spaces.ShearedBox``; docs/model.md, "The sheared box"). No traction acts
+(``f_alpha = 0``); the tissue's only load is the box.
+
+**AQS** (as sheared glasses are studied, and as Nguyen, Huang and Bi shear Voronoi tissues,
+arXiv:2409.04383). One strain step:
+
+1. the affine shear ``x -> x + delta_gamma y``, the box's strain raised by ``delta_gamma``
+   (``ShearedBox.affine``); ``sigma_before`` is the stress just after it;
+2. the network relaxes to the nearest minimum of ``W`` at that strain: FIRE on the manifold
+   with T1s through the engine's one T1 code (``minimise``: a bond below ``l_T1`` is flipped to
+   ``t1_ratio l_T1`` under the same refusals as the dynamics, and the relaxation goes on from
+   there); ``sigma_after`` is the stress at rest.
+
+Every relaxation that makes T1s is one avalanche, exactly. Its size is
+
+    S = A (sigma_before - sigma_after) / kappa_gamma,
+
+the stress drop over the stiffness ``kappa_gamma`` of the driven shear's spring (MODEL.md's
+``S = N dF / kappa`` with ``N -> A`` and ``kappa -> kappa_gamma``), so that the sizes of the
+quasistatic and the driven shear are on one scale, as those of the quasistatic and the driven
+traction are; in AQS ``kappa_gamma`` is only that unit.
+
+**The shear modulus** (``shear_modulus``) at a minimum, measured independently of any loading
+curve from the Hessian (Maloney and Lemaitre, Phys. Rev. E 74, 016118, 2006):
+
+    G = (1/A) [ d^2W/dgamma^2 - Xi . H^+ . Xi ],   Xi = d(dW/dX)/dgamma,   H = d^2W/dX dX,
+
+the affine modulus less the relaxation of the non-affine displacements, derivatives in
+``gamma`` taken along the affine flow and ``H^+`` the pseudo-inverse without the two
+translations. It is the slope ``d sigma / d gamma`` of the quasistatic stress between T1s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..engine.energy import energy_and_gradient
+from ..engine.spaces import ShearedBox
+from .minimise import CONVERGED, minimise
+
+#: Strain step of the quasistatic shear (dimensionless): small against the strain between
+#: avalanches (about 1e-2 at N = 100; docs/shear.md).
+DELTA_GAMMA = 1e-3
+#: The driven shear's spring stiffness (stress per strain, K A0): the unit of the sizes.
+KAPPA_GAMMA = 0.01
+#: Largest tangential vertex force at rest in a strain step (K A0^(3/2)).
+REST_TOL = 1e-6
+
+
+def _box(tissue) -> ShearedBox:
+    g = tissue.geometry
+    if not isinstance(g, ShearedBox):
+        raise TypeError(f"uniform shear needs a tissue in the sheared box (geometry 'sheared'), not in the {g.name}; "
+                        "make one with sheared_tissue")
+    return g
+
+
+def sheared_tissue(tissue, gamma: float = 0.0):
+    """A flat tissue (any box of the flat kind) as a tissue of the sheared box at strain 0, then
+    carried affinely to ``gamma``. No traction: ``f_alpha = 0``."""
+    g = tissue.geometry
+    if g.chi != 0 or not hasattr(g, "Lx") or g.shear_offset != 0.0:
+        raise ValueError(f"a sheared tissue is made from an unsheared flat box, not from the {g.name}")
+    t = dataclasses.replace(tissue.copy(), geometry=ShearedBox(g.Lx, g.Ly))
+    t.traction[:] = 0.0
+    return shear(t, gamma) if gamma else t
+
+
+def shear(tissue, d_gamma: float):
+    """``tissue`` (a new one) carried by the affine shear ``d_gamma``: positions ``x += d_gamma y``,
+    the box's strain by ``d_gamma`` (``ShearedBox.affine``)."""
+    X, box = _box(tissue).affine(tissue.vertices, float(d_gamma))
+    return dataclasses.replace(tissue.copy(), vertices=X, geometry=box)
+
+
+def stress(tissue) -> float:
+    """``sigma_xy = (1/A) dW/dgamma`` of ``tissue`` (K A0: energy per area, force per length)."""
+    return _box(tissue).stress(tissue.vertices, tissue.bonds, tissue.Lambda)
+
+
+@dataclass(frozen=True)
+class ShearModulus:
+    """``G = G_affine - G_relax`` (K A0, as the stress) at a minimum; ``zero_modes``: the
+    eigenvalues of the Hessian set aside (the two translations, and any other below ``rcond``)."""
+
+    G: float
+    G_affine: float
+    G_relax: float
+    zero_modes: int
+
+
+def _gradient(t, X=None, box=None) -> np.ndarray:
+    s = t if X is None else dataclasses.replace(t, vertices=X, geometry=box or t.geometry)
+    return energy_and_gradient(s)[1][:, :2].ravel()
+
+
+def shear_modulus(tissue, h: float = 1e-6, rcond: float = 1e-8) -> ShearModulus:
+    """The quasistatic shear modulus of ``tissue`` at rest (see the module docstring), by central
+    differences of the analytic gradient (``h``: the step in position and in strain). Costs
+    ``4 V + 2`` gradients and the eigendecomposition of a ``2V x 2V`` matrix: meant for the
+    tissues of tests and of the elastic-loading check (a few hundred cells)."""
+    t = tissue
+    box = _box(t)
+    X0 = np.ascontiguousarray(t.vertices, dtype=float)
+    n = 2 * t.n_vertices
+    H = np.empty((n, n))
+    for j in range(n):
+        Xp, Xm = X0.copy(), X0.copy()
+        Xp[j // 2, j % 2] += h
+        Xm[j // 2, j % 2] -= h
+        H[:, j] = (_gradient(t, Xp) - _gradient(t, Xm)) / (2 * h)
+    H = 0.5 * (H + H.T)
+    sp, sm = shear(t, h), shear(t, -h)
+    xi = (_gradient(sp) - _gradient(sm)) / (2 * h)
+    W_gg = (energy_and_gradient(sp)[0] - 2 * energy_and_gradient(t)[0] + energy_and_gradient(sm)[0]) / h ** 2
+    w, v = np.linalg.eigh(H)
+    keep = w > rcond * np.abs(w).max()
+    proj = v[:, keep].T @ xi
+    relax = float(np.sum(proj ** 2 / w[keep]))
+    A = box.area
+    return ShearModulus(float((W_gg - relax) / A), float(W_gg / A), relax / A, int((~keep).sum()))
+
+
+@dataclass
+class ShearStep:
+    """What one quasistatic strain step did.
+
+    gamma : the box strain after it. sigma_before, sigma_after : the stress just after the
+    affine shear and at rest. n_t1 : T1s of its relaxation (``bonds``: the bonds flipped, in
+    order). steps : relaxation steps. residual : largest tangential force at the end.
+    converged : rest reached.
+    """
+
+    gamma: float
+    sigma_before: float
+    sigma_after: float
+    n_t1: int
+    steps: int
+    residual: float
+    converged: bool
+    bonds: list[int] = field(default_factory=list, repr=False)
+
+
+class QuasistaticShear:
+    """Athermal quasistatic shear of a tissue in the sheared box (module docstring).
+
+    Parameters
+    ----------
+    tissue : a tissue in the sheared box (``sheared_tissue``); copied.
+    delta_gamma : strain per step (dimensionless; negative shears the other way).
+    l_T1, t1_ratio : the T1 threshold and new-bond length (in ``l_T1``), as in the dynamics.
+    kappa_gamma : the unit of the avalanche sizes (``size``).
+    tol : largest tangential vertex force at rest. dt, dt_max, max_steps : FIRE's (``minimise``).
+    """
+
+    def __init__(self, tissue, *, delta_gamma: float = DELTA_GAMMA, l_T1: float = 0.002, t1_ratio: float = 1.25,
+                 kappa_gamma: float = KAPPA_GAMMA, tol: float = REST_TOL, dt: float = 0.02, dt_max: float = 0.1,
+                 max_steps: int = 200_000):
+        _box(tissue)
+        if not (np.isfinite(delta_gamma) and delta_gamma != 0.0):
+            raise ValueError(f"delta_gamma must be a finite non-zero strain, got {delta_gamma!r}")
+        if not kappa_gamma > 0:
+            raise ValueError(f"kappa_gamma must be > 0, got {kappa_gamma!r}")
+        self.tissue = tissue.copy()
+        self.delta_gamma = float(delta_gamma)
+        self.l_T1, self.t1_ratio, self.kappa_gamma = float(l_T1), float(t1_ratio), float(kappa_gamma)
+        self.tol, self.dt, self.dt_max, self.max_steps = float(tol), float(dt), float(dt_max), int(max_steps)
+
+    @property
+    def gamma(self) -> float:
+        return float(self.tissue.geometry.gamma)
+
+    def relax(self):
+        """Bring the tissue to rest at its strain (T1s included); the ``minimise`` result."""
+        m = minimise(self.tissue, method="fire", dt=self.dt, dt_max=self.dt_max, tol=self.tol,
+                     max_steps=self.max_steps, l_T1=self.l_T1, t1_ratio=self.t1_ratio)
+        self.tissue = m.tissue
+        return m
+
+    def step(self, delta_gamma: float | None = None) -> ShearStep:
+        """One strain step (default ``delta_gamma``), then rest."""
+        self.tissue = shear(self.tissue, self.delta_gamma if delta_gamma is None else delta_gamma)
+        before = stress(self.tissue)
+        m = self.relax()
+        return ShearStep(self.gamma, before, stress(self.tissue), len(m.t1), m.steps, m.residual,
+                         m.status == CONVERGED, list(m.t1))
+
+    def size(self, s: ShearStep) -> float:
+        """The avalanche size ``S = A (sigma_before - sigma_after) / kappa_gamma`` of a step (A0)."""
+        return self.tissue.geometry.area * (s.sigma_before - s.sigma_after) / self.kappa_gamma

@@ -1,0 +1,75 @@
+"""Uniform shear in the sheared box: elastic loading against the modulus of the Hessian, and
+athermal quasistatic shear whose avalanches are its relaxations with T1s (docs/shear.md)."""
+
+import numpy as np
+import pytest
+
+import vertexflow as vf
+from vertexflow.drivers import shear as sh
+from vertexflow.engine.mesh import validate
+
+
+@pytest.fixture(scope="module")
+def at_rest():
+    """A 64-cell tissue in the sheared box, at rest at zero strain."""
+    q = sh.QuasistaticShear(sh.sheared_tissue(vf.periodic_tissue(64, 3, points="lloyd", lloyd_steps=3)))
+    assert q.relax().converged
+    return q.tissue
+
+
+def test_elastic_loading_under_shear_is_linear_with_the_modulus_of_the_hessian(at_rest):
+    G = sh.shear_modulus(at_rest)
+    assert G.zero_modes == 2  # the two translations of the flat box
+    assert 0 < G.G < G.G_affine  # the non-affine relaxation softens the affine response
+    q = sh.QuasistaticShear(at_rest, delta_gamma=2e-4, tol=1e-8)
+    s0 = sh.stress(q.tissue)
+    steps = [q.step() for _ in range(6)]
+    assert all(s.n_t1 == 0 and s.converged for s in steps)
+    gamma = np.array([0.0] + [s.gamma for s in steps])
+    sigma = np.array([s0] + [s.sigma_after for s in steps])
+    slope, intercept = np.polyfit(gamma, sigma, 1)
+    # linear: the points lie on the line to far better than the rise over the window
+    assert np.abs(sigma - (slope * gamma + intercept)).max() < 1e-3 * (sigma[-1] - sigma[0])
+    # the slope of the quasistatic loading is the modulus of the Hessian (measured: 0.15 %)
+    assert slope == pytest.approx(G.G, rel=0.01)
+    # and each strain step is first affine (the stress rises by G_affine d_gamma), then relaxes
+    for s, prev in zip(steps, sigma[:-1]):
+        assert s.sigma_before - prev == pytest.approx(G.G_affine * 2e-4, rel=0.02)
+
+
+def test_quasistatic_shear_yields_through_avalanches_that_are_its_relaxations_with_t1s(at_rest):
+    q = sh.QuasistaticShear(at_rest, delta_gamma=5e-3)
+    steps = [q.step() for _ in range(300)]
+    assert all(s.converged for s in steps)
+    assert all(s.n_t1 == len(s.bonds) for s in steps)
+    avalanches = [s for s in steps if s.n_t1]
+    assert len(avalanches) >= 5 and sum(s.n_t1 for s in avalanches) >= 30
+    # a relaxation without T1s only relaxes the affine step's non-affine part: no drop beyond it
+    G = sh.shear_modulus(at_rest)
+    elastic = [s for s in steps if not s.n_t1]
+    assert all(s.sigma_after - s.sigma_before > -G.G_affine * 5e-3 for s in elastic)
+    # the avalanches drop the stress (sizes S = A d_sigma / kappa_gamma, positive), and the
+    # stress-strain curve saturates: it stops rising once the tissue flows
+    sizes = np.array([q.size(s) for s in avalanches])
+    assert (sizes > 0).mean() >= 0.8
+    sigma = np.array([s.sigma_after for s in steps])
+    assert sigma[:20].max() < sigma[150:].mean() and sigma[150:].max() < 2 * sigma[150:].mean()
+    # the network keeps every invariant
+    t = q.tissue
+    validate(t)
+    assert (t.cell_sides >= 3).all() and (t.signed_areas() > 0).all()
+    assert t.areas().sum() == pytest.approx(t.geometry.area, rel=1e-10)
+    assert q.gamma == pytest.approx(300 * 5e-3)
+
+
+def test_shearing_needs_the_sheared_box_and_a_strain_step():
+    sphere = vf.sphere_tissue(20, 1)
+    with pytest.raises(ValueError, match="from an unsheared flat box, not from the sphere"):
+        sh.sheared_tissue(sphere)
+    with pytest.raises(TypeError, match="needs a tissue in the sheared box"):
+        sh.stress(vf.periodic_tissue(16, 1))
+    t = sh.sheared_tissue(vf.periodic_tissue(16, 1))
+    with pytest.raises(ValueError, match="delta_gamma must be a finite non-zero strain"):
+        sh.QuasistaticShear(t, delta_gamma=0.0)
+    with pytest.raises(ValueError, match="kappa_gamma must be > 0"):
+        sh.QuasistaticShear(t, kappa_gamma=0.0)
