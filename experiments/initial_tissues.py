@@ -75,7 +75,7 @@ def relax_one(job: dict) -> dict:
         out["after"] = _stats(sim.tissue)
     except UnstableError as err:
         cell = err.cell
-        out["stopped"] = {"time": sim.time, "cell": cell,
+        out["stopped"] = {"time": err.time, "cell": cell,
                           "sides": None if cell is None else int(t.cell_sides[cell]),
                           "area0": None if cell is None else float(t.areas()[cell]), "message": str(err)}
     out["t1"] = int(sim.counters[0])

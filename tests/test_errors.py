@@ -29,6 +29,27 @@ def test_unstable_error_keeps_its_fields_through_pickling():
     assert (old.cause, old.cell, old.vertex, old.bond, old.step, old.time) == (None,) * 6
 
 
+def test_the_message_is_built_from_the_fields():
+    err = UnstableError(what="cell 12 inverted (signed area -0.01)", cause="crushed", cell=12, step=30,
+                        time=0.3, dt=0.01)
+    assert str(err) == ("cell 12 inverted (signed area -0.01) at step 30 (t = 0.3): the time step dt = 0.01 "
+                        "is probably too large, or the cell was crushed by strong traction (lower v or kappa)")
+    assert (err.what, err.cell, err.step, err.time, err.dt) == ("cell 12 inverted (signed area -0.01)", 12, 30,
+                                                                0.3, 0.01)
+    back = pickle.loads(pickle.dumps(err))
+    assert str(back) == str(err)
+    assert {k: getattr(back, k) for k in vars(err)} == vars(err)
+    # An explanation of its own replaces the cause's; no cause, no explanation; a place only as known.
+    assert str(UnstableError(what="bond 7 collapsed", why="it had no room", bond=7, step=3)) == \
+        "bond 7 collapsed at step 3: it had no room"
+    assert str(UnstableError(what="vertex 5 left the sphere", vertex=5, time=2.0)) == "vertex 5 left the sphere at t = 2"
+    # A whole message, structured or not, is kept exactly.
+    whole = "non-finite velocity at step 4 (t = 0.04): the time step dt = 0.01 is probably too large"
+    assert str(UnstableError(whole, "nonfinite", step=4, time=0.04)) == whole
+    with pytest.raises(TypeError):
+        UnstableError()
+
+
 def _collapse():
     """Seed 104: a triangle of area 0.036 shrinks under Lambda = 0.2 and turns over at t = 1.5
     (tests/runs/test_conventions.py)."""

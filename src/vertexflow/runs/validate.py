@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import TopologyError, UnstableError
+from ..errors import TopologyError, UnstableError, at_step
 from ..engine.mesh import validate
 from ..engine.simulation import Simulation
 
@@ -17,34 +17,31 @@ def check_state(sim: Simulation) -> None:
     Raises ``UnstableError`` (geometry) or ``TopologyError`` (tables) naming the step and the
     vertex, cell or invariant.
     """
-    t, step, dt = sim.tissue, sim.step, sim.dt
-    where = f"at step {step} (t = {sim.time:.6g})"
-    cause = f"the time step dt = {dt:g} is probably too large"
+    t = sim.tissue
+    at = dict(step=sim.step, time=sim.time, dt=sim.dt)  # where every stop below is found
     for name in ("vertices", "polarity", "traction"):
         a = getattr(t, name)
         bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
         if bad.any():
             what = "vertex" if name == "vertices" else "cell"
             k = int(np.flatnonzero(bad)[0])
-            raise UnstableError(f"non-finite {name} of {what} {k} {where}: {cause}", **{what: k}, step=step,
-                                time=sim.time)
+            raise UnstableError(what=f"non-finite {name} of {what} {k}", cause="nonfinite", **{what: k}, **at)
     dev, m = t.geometry.manifold_error(t.vertices)
     if dev > 1e-9:
-        raise UnstableError(f"vertex {m} left the {t.geometry.name} (relative distance {dev:.3g}) {where}",
-                            vertex=m, step=step, time=sim.time)
+        raise UnstableError(what=f"vertex {m} left the {t.geometry.name} (relative distance {dev:.3g})",
+                            vertex=m, **at)
     try:
         validate(t, geometry=False)
     except TopologyError as err:
-        raise TopologyError(f"{err} {where}") from None
+        raise TopologyError(f"{err} {at_step(sim.step, sim.time)}") from None
     sa = t.signed_areas()
     if np.any(sa <= 0):
         c = int(np.argmin(sa))
-        raise UnstableError(f"cell {c} inverted (signed area {sa[c]:.3g}) {where}: {cause}, or the cell was "
-                            "crushed by strong traction (lower v or kappa)", cell=c, step=step, time=sim.time)
+        raise UnstableError(what=f"cell {c} inverted (signed area {sa[c]:.3g})", cause="crushed", cell=c, **at)
     bad = _self_intersecting(t)
     if len(bad):
-        raise UnstableError(f"cell {int(bad[0])} self-intersects {where}: {cause}, or the cell was crushed "
-                            "by strong traction (lower v or kappa)", cell=int(bad[0]), step=step, time=sim.time)
+        c = int(bad[0])
+        raise UnstableError(what=f"cell {c} self-intersects", cause="crushed", cell=c, **at)
 
 
 def _self_intersecting(t) -> np.ndarray:
