@@ -578,8 +578,9 @@ def _periodic_cells(pts: np.ndarray, box: PeriodicBox) -> tuple[np.ndarray, list
     return put[np.sort(first)], cells
 
 
-#: Cell numberings of a built tissue: along the Z-order curve of the centres (the default), or
-#: as the Voronoi diagram lists them (the tissues of vertexflow before 0.9, exactly).
+#: Cell numberings of a built tissue: along the Z-order curve of the centres (the default: large
+#: tissues stay in cache), or as the Voronoi diagram lists them (for what needs the diagram's own
+#: ids, such as a test pinned to one cell of a seeded tissue).
 NUMBERINGS = ("morton", "voronoi")
 
 
@@ -624,8 +625,9 @@ def sphere_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: float 
 
     ``numbering``: ``"morton"`` numbers the cells along the Z-order curve of their centres and
     the vertices in the order those cells first meet them (``spatial_order``), which keeps
-    large tissues in cache; ``"voronoi"`` keeps the order of the Voronoi diagram, the numbering
-    of vertexflow before 0.9. The cells, positions and polarities are the same either way.
+    large tissues in cache; ``"voronoi"`` keeps the order in which the Voronoi diagram lists the
+    cells, for what needs the diagram's own ids. The cells, positions and polarities are the
+    same either way.
 
     >>> t = sphere_tissue(50, seed=1)
     >>> t.vertices.shape, t.bonds.shape

@@ -18,7 +18,9 @@ from .config import RunConfig
 from ..engine.dynamics import C_T1, P_V
 from ..engine.simulation import Simulation
 
-#: Wall-clock seconds a call of ``Simulation.advance`` aims at (0.25 until 0.11).
+#: Wall-clock seconds a call of ``Simulation.advance`` aims at: long enough that a call's fixed
+#: cost (the batch tables built afresh and one cell pass: 17 ms at 51 200 cells) stays under 2 %,
+#: short enough that the progress bar and a signal wait at most that long.
 CALL_SECONDS = 1.0
 
 

@@ -61,8 +61,8 @@ def bench(sizes=DEFAULT_SIZES, steps=None, seed: int = 1, repeats: int = 3, thre
         largest N, between 50 and 20000). A fresh tissue relaxes its shortest bonds through a
         burst of T1s that fades over the first thousands of steps, and the T1s cost the step
         more in a large tissue (serial, and out of cache): sizes timed over different stretches
-        of the run (0.11 gave each about 4e6 / N steps) compare different T1 rates, 0.004 T1s
-        per 1000 cells and step at N = 3 200 against 0.13 at 51 200 (benchmarks/README.md).
+        of the run would compare different T1 rates (with about 4e6 / N steps each, 0.004 T1s
+        per 1000 cells and step at N = 3 200 against 0.13 at 51 200; benchmarks/README.md).
     seed : seed of the tissues.
     repeats : timed rounds over all cases (sizes and thread counts in turn); each case's
         fastest is reported.

@@ -874,8 +874,8 @@ def _flow_points(out: Path, label: str):
 
 def _measured(x) -> tuple[float, float] | None:
     """``(value, err)`` of a summary's exponent if it is a measurement
-    (``analysis._base.unmeasured_reason``), else None (a summary written before 0.13 may hold
-    a row whose error exceeds its value)."""
+    (``analysis._base.unmeasured_reason``), else None: a summary read back is checked again,
+    as it may hold a row whose error exceeds its value, which is no measurement."""
     from ..analysis._base import unmeasured_reason
 
     if not x or x[0] is None or x[1] is None:
