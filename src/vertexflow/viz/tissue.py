@@ -8,6 +8,9 @@ centre normal faces away from the viewer are culled; the others are drawn far to
 Periodic box: each cell is unwrapped about its first vertex (minimum image), its periodic images
 are drawn as well, and everything is clipped to the box, which is outlined.
 
+The picture is chosen by the type of the tissue's space (``functools.singledispatch``), so a
+subclass of a space is drawn as that space is.
+
 Arrows: each visible cell's traction ``f_alpha p_alpha`` as an arrow centred on the cell
 centre, length proportional to ``f_alpha`` (a negative traction points against ``p_alpha``).
 When every ``f_alpha`` is zero (the start of driving) the arrows show the polarity ``p_alpha``
@@ -16,6 +19,9 @@ alone, at a fixed length.
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import numpy as np
 import matplotlib as mpl
 import matplotlib.pyplot as plt
@@ -23,8 +29,10 @@ from matplotlib.collections import PolyCollection
 from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.patches import Circle, Rectangle
 
+from ..engine.spaces import PeriodicBox, Sphere
 from ._style import COLUMN_WIDTH, journal_style
 from .quantities import QUANTITIES, Quantity, cell_quantity
+from .vtk import unwrapped_cells
 
 __all__ = ["plot_tissue", "view_basis", "DEFAULT_VIEW"]
 
@@ -102,45 +110,68 @@ def _new_axes(figsize, colorbar: bool):
     return ax, cax
 
 
-def _sphere_polygons(tissue, view):
-    """Visible cells far to near: (order (n,), 2D polygons list, centres2d (n,2), basis)."""
+@dataclass
+class _Frame:
+    """How a tissue is laid out on the axis: the cells drawn (one per polygon, periodic images
+    repeat a cell), their 2D polygons, every cell's 2D centre, the view's basis (None in a flat
+    space), the clip path (None where nothing is clipped) and the axis limits."""
+
+    cells: np.ndarray
+    polys: list
+    centres2d: np.ndarray
+    basis: np.ndarray | None
+    clip: object | None
+    lim: tuple
+
+
+@functools.singledispatch
+def _frame(space, tissue, ax, view) -> _Frame:
+    """Lay ``tissue`` out on ``ax`` for its ``space``, with the space's own marks (the sphere's
+    disc, the box's outline)."""
+    raise TypeError(f"plot_tissue cannot draw a tissue in a {type(space).__name__}: it draws a Sphere and "
+                    "a PeriodicBox (and their subclasses)")
+
+
+@_frame.register(Sphere)
+def _(space, tissue, ax, view) -> _Frame:
+    # Visible cells far to near, orthographic projection.
     basis = view_basis(view)
     X = np.asarray(tissue.vertices, float)
     centres = tissue.centres()
-    normals = tissue.geometry.normal(centres)
+    normals = space.normal(centres)
     facing = normals @ basis[2]
     visible = np.flatnonzero(facing > 0.0)
     depth = centres[visible] @ basis[2]
     order = visible[np.argsort(depth, kind="stable")]
     P = X @ basis[:2].T
     polys = [P[tissue.cell_vertices[c, : tissue.cell_sides[c]]] for c in order]
-    return order, polys, centres @ basis[:2].T, basis
+    R = space.radius
+    ax.add_patch(Circle((0, 0), R, facecolor="white", edgecolor="0.5", lw=0.5, zorder=0))
+    lim = (-1.04 * R, 1.04 * R)
+    return _Frame(order, polys, centres @ basis[:2].T, basis, None, (lim, lim))
 
 
-def _box_polygons(tissue):
-    """Cells unwrapped and their periodic images: (cells (k,), polygons, centres2d (N,2), shifts)."""
-    g = tissue.geometry
-    X = np.asarray(tissue.vertices, float)
+@_frame.register(PeriodicBox)
+def _(space, tissue, ax, view) -> _Frame:
+    # Cells unwrapped in the box and their periodic images, clipped to the box.
     base, centres = [], np.empty((tissue.n_cells, 2))
-    for c in range(tissue.n_cells):
-        x = X[tissue.cell_vertices[c, : tissue.cell_sides[c]]]
-        y = x[0] + g.displacement(x[0], x)
-        centre = y.mean(axis=0)
-        wrapped = g.put_back(centre)
-        y = y + (wrapped - centre)
+    for c, (_, y, wrapped) in enumerate(unwrapped_cells(tissue)):
         base.append(y[:, :2])
         centres[c] = wrapped[:2]
     cells, polys = [], []
-    shifts = [(i * g.Lx + j * g.shear_offset, j * g.Ly) for j in (-1, 0, 1) for i in (-1, 0, 1)]
+    Lx, Ly = space.Lx, space.Ly
+    shifts = [(i * Lx + j * space.shear_offset, j * Ly) for j in (-1, 0, 1) for i in (-1, 0, 1)]
     for c in range(tissue.n_cells):
         for sx, sy in shifts:
             poly = base[c] + (sx, sy)
-            if (poly[:, 0].max() < 0 or poly[:, 0].min() > g.Lx or poly[:, 1].max() < 0
-                    or poly[:, 1].min() > g.Ly):
+            if poly[:, 0].max() < 0 or poly[:, 0].min() > Lx or poly[:, 1].max() < 0 or poly[:, 1].min() > Ly:
                 continue
             cells.append(c)
             polys.append(poly)
-    return np.asarray(cells, dtype=int), polys, centres
+    clip = Rectangle((0, 0), Lx, Ly, transform=ax.transData, facecolor="none")
+    ax.add_patch(Rectangle((0, 0), Lx, Ly, facecolor="none", edgecolor="k", lw=0.6, zorder=5))
+    m = 0.02 * max(Lx, Ly)
+    return _Frame(np.asarray(cells, dtype=int), polys, centres, None, clip, ((-m, Lx + m), (-m, Ly + m)))
 
 
 def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None, arrows=True,
@@ -153,7 +184,7 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
 
     Parameters
     ----------
-    tissue : ``Tissue`` on a ``Sphere`` or a ``PeriodicBox``.
+    tissue : ``Tissue`` on a ``Sphere`` or a ``PeriodicBox`` (or a subclass of either).
     color_by : cell quantity: ``"sides"`` (default), ``"area"``, ``"perimeter"``,
         ``"traction"`` (alias ``"f_alpha"``) or ``"speed"`` (needs ``previous`` and ``dt``,
         or ``values``), or an array (N,) of values to colour by (then give ``label``).
@@ -198,19 +229,8 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
         if values.shape != (tissue.n_cells,):
             raise ValueError(f"values must have shape ({tissue.n_cells},), got {values.shape}")
         cm, norm, ticks, bar_range = _colour_scheme(values, q, cmap, vmin, vmax)
-        spherical = tissue.geometry.name == "sphere"
-        if spherical:
-            cells, polys, centres2d, basis = _sphere_polygons(tissue, view)
-            R = tissue.geometry.radius
-            ax.add_patch(Circle((0, 0), R, facecolor="white", edgecolor="0.5", lw=0.5, zorder=0))
-            clip = None
-            lim = ((-1.04 * R, 1.04 * R), (-1.04 * R, 1.04 * R))
-        else:
-            cells, polys, centres2d = _box_polygons(tissue)
-            g = tissue.geometry
-            clip = Rectangle((0, 0), g.Lx, g.Ly, transform=ax.transData, facecolor="none")
-            m = 0.02 * max(g.Lx, g.Ly)
-            lim = ((-m, g.Lx + m), (-m, g.Ly + m))
+        frame = _frame(tissue.geometry, tissue, ax, view)
+        cells, polys, clip = frame.cells, frame.polys, frame.clip
         coll = PolyCollection(polys, array=values[cells], cmap=cm, norm=norm,
                               edgecolors=bond_color if bonds else "face",
                               linewidths=bond_width if bonds else 0.2, zorder=1,
@@ -233,14 +253,10 @@ def plot_tissue(tissue, ax=None, color_by="sides", view=DEFAULT_VIEW, cmap=None,
                     hcoll.set_clip_path(clip)
 
         if arrows:
-            _draw_arrows(ax, tissue, sorted(shown), centres2d, basis if spherical else None,
-                         arrow_scale, arrow_color, clip)
+            _draw_arrows(ax, tissue, sorted(shown), frame.centres2d, frame.basis, arrow_scale, arrow_color, clip)
 
-        if not spherical:
-            ax.add_patch(Rectangle((0, 0), tissue.geometry.Lx, tissue.geometry.Ly,
-                                   facecolor="none", edgecolor="k", lw=0.6, zorder=5))
-        ax.set_xlim(*lim[0])
-        ax.set_ylim(*lim[1])
+        ax.set_xlim(*frame.lim[0])
+        ax.set_ylim(*frame.lim[1])
         ax.set_aspect("equal")
         ax.set_axis_off()
         if time is not None:

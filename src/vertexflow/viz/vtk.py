@@ -10,7 +10,8 @@ points in the tissue's counter-clockwise vertex order. On the sphere the points 
 tissue's vertices (point ``m`` is vertex ``m``). On the periodic box each cell gets its own
 copy of its vertices, unwrapped about its first vertex (minimum image) with the centre put back
 in the box, so no polygon is stretched across the box; the point data ``vertex_id`` then gives
-the tissue vertex of each point.
+the tissue vertex of each point. The points are chosen by the type of the tissue's space
+(``functools.singledispatch``), so a subclass of a space is exported as that space is.
 
 Cell data: ``sides`` (int32; float64 in legacy ``.vtk``, whose integer types VTK's reader
 does not take from meshio), ``area``, ``perimeter``, ``traction`` (``f_alpha``),
@@ -20,14 +21,16 @@ of the run, whatever ``every`` is; NaN at the first; see ``vertexflow.viz.quanti
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from ..engine.spaces import PeriodicBox, Sphere
 from .quantities import local_speed
 
-__all__ = ["tissue_mesh", "write_tissue", "export_vtk", "read_cells", "CELL_DATA"]
+__all__ = ["tissue_mesh", "write_tissue", "export_vtk", "read_cells", "unwrapped_cells", "CELL_DATA"]
 
 CELL_DATA = ("sides", "area", "perimeter", "traction", "polarity", "speed", "cell_id")
 
@@ -56,25 +59,7 @@ def tissue_mesh(tissue, *, previous=None, dt: float | None = None):
 
     sides = np.asarray(tissue.cell_sides, dtype=np.int64)
     n = sides.size
-    if tissue.geometry.name == "sphere":
-        points = np.asarray(tissue.vertices, float)
-        conn = [np.asarray(tissue.cell_vertices[c, : sides[c]], dtype=np.int64) for c in range(n)]
-        point_data = {}
-    else:
-        g = tissue.geometry
-        pts, conn, vid, k = [], [], [], 0
-        for c in range(n):
-            idx = np.asarray(tissue.cell_vertices[c, : sides[c]], dtype=np.int64)
-            x = np.asarray(tissue.vertices, float)[idx]
-            y = x[0] + g.displacement(x[0], x)
-            centre = y.mean(axis=0)
-            y = y + (g.put_back(centre) - centre)
-            pts.append(y)
-            conn.append(np.arange(k, k + idx.size))
-            vid.append(idx)
-            k += idx.size
-        points = np.concatenate(pts) if pts else np.zeros((0, 3))
-        point_data = {"vertex_id": np.concatenate(vid).astype(np.int64) if vid else np.zeros(0, int)}
+    points, conn, point_data = _polygons(tissue.geometry, tissue)
     data = {
         "sides": sides.astype(np.int32),
         "area": tissue.areas(),
@@ -90,6 +75,49 @@ def tissue_mesh(tissue, *, previous=None, dt: float | None = None):
         for k, v in data.items():
             cell_data[k].append(v[a:b])
     return meshio.Mesh(points, blocks, point_data=point_data, cell_data=cell_data)
+
+
+def unwrapped_cells(tissue):
+    """Each cell of a tissue in a periodic space as ``(vertex ids, positions, centre)``: its
+    vertices unwrapped about its first one (minimum image) and shifted so that its centre (the
+    mean of those positions) lies in the box, so that no polygon is stretched across the box."""
+    g = tissue.geometry
+    X = np.asarray(tissue.vertices, float)
+    for c in range(tissue.n_cells):
+        idx = np.asarray(tissue.cell_vertices[c, : tissue.cell_sides[c]], dtype=np.int64)
+        x = X[idx]
+        y = x[0] + g.displacement(x[0], x)
+        centre = y.mean(axis=0)
+        wrapped = g.put_back(centre)
+        yield idx, y + (wrapped - centre), wrapped
+
+
+@functools.singledispatch
+def _polygons(space, tissue):
+    """``(points, connectivity of each cell, point data)`` of ``tissue`` in its ``space``."""
+    raise TypeError(f"no VTK export of a tissue in a {type(space).__name__}: it knows a Sphere and a "
+                    "PeriodicBox (and their subclasses)")
+
+
+@_polygons.register(Sphere)
+def _(space, tissue):
+    # The tissue's vertices are the points: a closed surface needs no copies.
+    sides = tissue.cell_sides
+    conn = [np.asarray(tissue.cell_vertices[c, : sides[c]], dtype=np.int64) for c in range(tissue.n_cells)]
+    return np.asarray(tissue.vertices, float), conn, {}
+
+
+@_polygons.register(PeriodicBox)
+def _(space, tissue):
+    # Every cell has its own copy of its vertices, unwrapped in the box; vertex_id names them.
+    pts, conn, vid, k = [], [], [], 0
+    for idx, y, _ in unwrapped_cells(tissue):
+        pts.append(y)
+        conn.append(np.arange(k, k + idx.size))
+        vid.append(idx)
+        k += idx.size
+    points = np.concatenate(pts) if pts else np.zeros((0, 3))
+    return points, conn, {"vertex_id": np.concatenate(vid).astype(np.int64) if vid else np.zeros(0, int)}
 
 
 def write_tissue(tissue, path, *, previous=None, dt=None, binary: bool = True) -> Path:
