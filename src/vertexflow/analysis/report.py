@@ -606,25 +606,47 @@ def _fig(ncols: int = 1, size=(4.5, 3.5)):
 
 
 def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None) -> Report:
-    """Run every measurement that the given runs allow (see the module docstring)."""
-    from .avalanches import Avalanches, QuasistaticAvalanches, compare_velocities, plot_scan, plot_velocity_check
-    from .durations import DurationScaling
-    from .flow_curve import FlowCurve
-    from .powerlaw_fit import PowerLawFit
-    from .relations import ScalingRelations
+    """Run every measurement that the given runs allow (see the module docstring).
 
+    The steps, in this order (each adds its numbers, figures and choices to the report): the
+    steady state of each run, the groups of runs of one (N, v) and the reference group, the
+    sampling interval of the avalanches, the avalanches of every group, their size distribution
+    and durations, the finite-size scaling, the velocity check, the pseudo-gap, the flow curve
+    and the scaling relations.
+    """
     opt = options or AnalysisOptions()
     if not runs:
         raise ValueError("no runs to analyse")
     rep = Report()
     rep.choices["options"] = asdict(opt)
-    caught = FIT_ERRORS
+    runs, keys, steady = _steady_states(rep, runs, opt)
+    groups, ref_key = _groups(rep, steady)
+    dt = _sampling_interval(rep, groups, ref_key, opt)
+    av = _group_avalanches(rep, groups, dt)
+    sizes, durations = av[ref_key].results.sizes, av[ref_key].results.durations
+    pl = _size_distribution(rep, sizes, ref_key, opt)
+    # The smallest avalanche of the duration fit and the velocity check: the size fit's xmin.
+    smin = pl.results.xmin if pl is not None else opt.xmin
+    _durations(rep, sizes, durations, smin, ref_key, opt)
+    _finite_size(rep, groups, av, pl, opt)
+    _estimator_agreement(rep)
+    _velocity_check(rep, groups, ref_key, dt, smin, opt)
+    _pseudogap(rep, groups[ref_key], opt)
+    flow_all = _flow_points(rep, groups)
+    _flow_curve(rep, flow_all, opt)
+    _flow_curve_through_the_limit(rep, flow_all, opt)
+    _mean_loading_figure(rep, runs, keys)
+    _scaling_relations(rep, groups, flow_all, opt)
+    rep.choices["groups"] = [dict(n_cells=n, v=v, n_runs=len(g)) for (n, v), g in sorted(groups.items())]
+    return rep
 
-    # ---- steady state -------------------------------------------------------------
-    steady = []
-    rule_by_run = {}
+
+def _steady_states(rep: Report, runs: Sequence[RunData], opt: AnalysisOptions) -> tuple[list, list, list]:
+    """Each run reduced to its steady state (``reduce_run_data``), its key (label, else its
+    index) and its steady part as a dict; the loading figure and each run's rule."""
     runs = [reduce_run_data(r, opt.steady_from, opt.steady_factor) for r in runs]
     keys = [r.label or str(k) for k, r in enumerate(runs)]
+    steady, rule_by_run = [], {}
     for r, key in zip(runs, keys):
         red = r.reduced
         steady.append(dict(run=r, key=key, t=r.time, F=r.F, bl=r.bond_hist, vt_start=red["vt_start"],
@@ -632,7 +654,11 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rule_by_run[key] = dict(vt_start=red["vt_start"], rule=red["rule"], n_samples=red["n_samples"])
     _loading_figure(rep, runs, keys)
     rep.choices["steady_state"] = rule_by_run
+    return runs, keys, steady
 
+
+def _groups(rep: Report, steady: list[dict]) -> tuple[dict, tuple[int, float]]:
+    """The runs with a steady state grouped by (N, v), and the key of the reference group."""
     groups: dict[tuple[int, float], list[dict]] = {}
     for s in steady:
         if len(s["t"]) >= 2:
@@ -646,19 +672,26 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
     pool = [k for k in groups if k[1] > 0] or list(groups)
     v_min = min(v for _, v in pool)
     N_ref = max(n for n, v in pool if v == v_min)
-    ref_key = (N_ref, v_min)
-    ref = groups[ref_key]
-    kappa = ref[0]["run"].kappa
+    ref = groups[(N_ref, v_min)]
     rep.choices["reference_group"] = {"n_cells": N_ref, "v": v_min, "n_runs": len(ref)}
     rep.choices["reference_runs"] = [s["run"].label for s in ref]
+    return groups, (N_ref, v_min)
 
-    def avalanches(key, dt):
-        g = groups[key]
-        if g[0]["run"].quasistatic:
-            return QuasistaticAvalanches.from_frames([s["load_steps"] for s in g], key[0], g[0]["run"].kappa)
-        return Avalanches([s["t"] for s in g], [s["F"] for s in g], key[0], g[0]["run"].kappa, dt)
 
-    # ---- dt_sample ----------------------------------------------------------------
+def _avalanches(groups: dict, key: tuple[int, float], dt: float):
+    """The avalanches of group ``key``: of its load steps (quasistatic), else sampled every ``dt``."""
+    from .avalanches import Avalanches, QuasistaticAvalanches
+
+    g = groups[key]
+    if g[0]["run"].quasistatic:
+        return QuasistaticAvalanches.from_frames([s["load_steps"] for s in g], key[0], g[0]["run"].kappa)
+    return Avalanches([s["t"] for s in g], [s["F"] for s in g], key[0], g[0]["run"].kappa, dt)
+
+
+def _sampling_interval(rep: Report, groups: dict, ref_key: tuple[int, float], opt: AnalysisOptions) -> float:
+    """``dt_sample``: given, or the one the scan over ``dt_values`` recommends (module docstring)."""
+    from .avalanches import plot_scan
+
     # Quasistatic runs (v = 0) need no sampling interval; the scan runs on the slowest driven
     # group at the largest N, when there is one.
     driven = [k for k in groups if k[1] > 0]
@@ -677,8 +710,8 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         dts = (np.asarray(opt.dt_values, float) if opt.dt_values is not None
                else raw_dt * 2.0 ** np.arange(9))
         try:
-            scan = avalanches(scan_key, dts[0]).scan(dts, xmin=opt.xmin, xmax=opt.xmax,
-                                                    n_boot=min(opt.n_boot, 100), seed=opt.seed)
+            scan = _avalanches(groups, scan_key, dts[0]).scan(dts, xmin=opt.xmin, xmax=opt.xmax,
+                                                              n_boot=min(opt.n_boot, 100), seed=opt.seed)
             rep.tables["avalanche_scan"] = scan
             rep.choices["dt_scan"] = dict(scan.attrs)
             axes = plot_scan(scan)
@@ -690,7 +723,7 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
                 dt = float(rec) if np.isfinite(rec) else 4 * raw_dt
                 rep.choices["dt_sample_rule"] = ("scan recommended" if np.isfinite(rec)
                                                  else "fallback: 4 recording intervals")
-        except caught as e:
+        except FIT_ERRORS as e:
             rep.skipped["avalanche_scan"] = str(e)
             dt = 4 * raw_dt if dt is None else dt
             rep.choices.setdefault("dt_sample_rule", "fallback: 4 recording intervals")
@@ -698,20 +731,27 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rep.choices["dt_sample_rule"] = "given"
     rep.choices["dt_sample"] = dt
     rep.choices["recording_interval"] = raw_dt
+    return dt
 
-    av = {key: avalanches(key, dt).run() for key in groups}
+
+def _group_avalanches(rep: Report, groups: dict, dt: float) -> dict:
+    """The avalanches of every group, and the table of their counts."""
+    av = {key: _avalanches(groups, key, dt).run() for key in groups}
     rep.objects["avalanches"] = av
     rep.tables["avalanche_counts"] = pd.DataFrame(
         [dict(n_cells=k[0], v=k[1], n_runs=len(groups[k]), n_avalanches=a.results.n_avalanches,
               mean_size=a.results.mean_size, mean_size_err=a.results.mean_size_err)
          for k, a in sorted(av.items())])
-    S_ref = av[ref_key].results.sizes
-    T_ref = av[ref_key].results.durations
+    return av
 
-    # ---- size distribution ----------------------------------------------------------
+
+def _size_distribution(rep: Report, sizes: np.ndarray, ref_key: tuple[int, float], opt: AnalysisOptions):
+    """``tau`` (and its cutoff fit) from the reference group's sizes; the fit, or None if it failed."""
+    from .powerlaw_fit import PowerLawFit
+
     pl = None
     try:
-        pl = PowerLawFit(S_ref, xmin=opt.xmin, xmax=opt.xmax, n_boot=opt.n_boot, seed=opt.seed).run()
+        pl = PowerLawFit(sizes, xmin=opt.xmin, xmax=opt.xmax, n_boot=opt.n_boot, seed=opt.seed).run()
         p = pl.results
         rep.add("tau", p.tau, p.tau_err, "MLE, bootstrap", p.n_tail,
                 f"xmin={p.xmin:.4g} ({p.xmin_method}), xmax={p.xmax}")
@@ -730,13 +770,18 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rep.figures["size_distribution"] = fig
         rep.caption("size_distribution", f"{_where(ref_key)}: {{runs}}, {p.n_tail} of {p.n_total} avalanches "
                                          f"with S >= xmin = {p.xmin:.3g}", rep.group_runs[ref_key])
-    except caught as e:
+    except FIT_ERRORS as e:
         rep.not_measured("tau", str(e))
+    return pl
 
-    # ---- durations ------------------------------------------------------------------
+
+def _durations(rep: Report, sizes: np.ndarray, durations: np.ndarray, smin: float | None,
+               ref_key: tuple[int, float], opt: AnalysisOptions) -> None:
+    """``z / d_f`` from the durations of the reference group's avalanches of size ``smin`` or more."""
+    from .durations import DurationScaling
+
     try:
-        smin = pl.results.xmin if pl is not None else opt.xmin
-        ds = DurationScaling(S_ref, T_ref, smin=smin, n_boot=opt.n_boot, seed=opt.seed).run()
+        ds = DurationScaling(sizes, durations, smin=smin, n_boot=opt.n_boot, seed=opt.seed).run()
         rep.add("z_over_df", ds.results.z_over_df, ds.results.z_over_df_err,
                 "log-binned means, bootstrap", ds.results.n_avalanches,
                 f"S >= {smin:.4g}" if smin is not None else "all S")
@@ -747,39 +792,39 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
         rep.caption("durations", f"{_where(ref_key)}: {{runs}}, {ds.results.n_avalanches} avalanches"
                                  + (f" with S >= {smin:.3g}" if smin is not None else "")
                                  + f" in {ds.results.n_bins_used} bins", rep.group_runs[ref_key])
-    except caught as e:
+    except FIT_ERRORS as e:
         rep.not_measured("z_over_df", str(e))
 
-    # ---- finite-size scaling --------------------------------------------------------
-    _finite_size(rep, groups, av, pl, opt)
-    _estimator_agreement(rep)
 
-    # ---- velocity check -------------------------------------------------------------
+def _velocity_check(rep: Report, groups: dict, ref_key: tuple[int, float], dt: float, smin: float | None,
+                    opt: AnalysisOptions) -> None:
+    """The avalanche statistics at each driven v of the reference N, side by side."""
+    from .avalanches import compare_velocities, plot_velocity_check
+
+    N_ref = ref_key[0]
     vs = sorted(v for n, v in groups if n == N_ref and v > 0)
-    if len(vs) >= 2:
-        try:
-            data = {v: ([s["t"] for s in groups[(N_ref, v)]], [s["F"] for s in groups[(N_ref, v)]])
-                    for v in vs}
-            smin = pl.results.xmin if pl is not None else opt.xmin
-            vc = compare_velocities(data, N_ref, kappa, dt, xmin=smin, xmax=opt.xmax,
-                                    duration_smin=smin, n_boot=min(opt.n_boot, 100),
-                                    seed=opt.seed)
-            rep.tables["velocity_check"] = vc
-            fig, ax = _fig()
-            plot_velocity_check(vc, ax)
-            rep.figures["velocity_check"] = fig
-            counts = ", ".join(f"{r.n_avalanches} at v = {r.v:g}" for r in vc.itertuples())
-            rep.caption("velocity_check", f"N = {N_ref}; {_speeds(vs)}: {{runs}}; avalanches: {counts}",
-                        [k for v in vs for k in rep.group_runs[(N_ref, v)]])
-        except caught as e:
-            rep.skipped["velocity_check"] = str(e)
-    else:
+    if len(vs) < 2:
         rep.skipped["velocity_check"] = "one v only at the reference N"
+        return
+    try:
+        data = {v: ([s["t"] for s in groups[(N_ref, v)]], [s["F"] for s in groups[(N_ref, v)]])
+                for v in vs}
+        vc = compare_velocities(data, N_ref, groups[ref_key][0]["run"].kappa, dt, xmin=smin, xmax=opt.xmax,
+                                duration_smin=smin, n_boot=min(opt.n_boot, 100), seed=opt.seed)
+        rep.tables["velocity_check"] = vc
+        fig, ax = _fig()
+        plot_velocity_check(vc, ax)
+        rep.figures["velocity_check"] = fig
+        counts = ", ".join(f"{r.n_avalanches} at v = {r.v:g}" for r in vc.itertuples())
+        rep.caption("velocity_check", f"N = {N_ref}; {_speeds(vs)}: {{runs}}; avalanches: {counts}",
+                    [k for v in vs for k in rep.group_runs[(N_ref, v)]])
+    except FIT_ERRORS as e:
+        rep.skipped["velocity_check"] = str(e)
 
-    # ---- pseudo-gap -----------------------------------------------------------------
-    _pseudogap(rep, ref, opt)
 
-    # ---- flow curve -----------------------------------------------------------------
+def _flow_points(rep: Report, groups: dict) -> pd.DataFrame:
+    """The steady mean ``F`` of every (N, v) with its error (module docstring), and the
+    quasistatic ones as ``F_qs(N)``."""
     rows = []
     for (n, v), g in sorted(groups.items()):
         ms = [block_mean(s["F"]) for s in g]
@@ -794,42 +839,57 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             rep.add(f"F_qs(N={n})", rows[-1]["F_mean"], err, "quasistatic steady mean, block means", len(g))
     flow_all = pd.DataFrame(rows)
     rep.tables["flow_points"] = flow_all
-    flow = flow_all[flow_all.v > 0].reset_index(drop=True)
+    return flow_all
+
+
+def _driven_points(flow_all: pd.DataFrame) -> pd.DataFrame:
+    """The flow points of the driven runs (v > 0), those a Herschel-Bulkley fit takes."""
+    return flow_all[flow_all.v > 0].reset_index(drop=True)
+
+
+def _flow_curve(rep: Report, flow_all: pd.DataFrame, opt: AnalysisOptions) -> None:
+    """The Herschel-Bulkley fit of the driven flow points: ``beta``, ``F_c(N)``, ``nu``, ``F_c_inf``."""
+    from .flow_curve import FlowCurve
+
+    flow = _driven_points(flow_all)
     n_sizes = flow.n_cells.nunique()
-    if flow.groupby("n_cells").v.nunique().max() >= 3 and len(flow) >= n_sizes + 3 \
-            and np.all(flow.F_err > 0):
-        try:
-            fc = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, d=opt.d, seed=opt.seed).run()
-            c = fc.results
-            rep.add("beta", c.beta, c.beta_err, "Herschel-Bulkley, covariance", len(flow))
-            for n, val in c.F_c.items():
-                rep.add(f"F_c(N={n})", val, c.F_c_err[n], "Herschel-Bulkley", None)
-            if hasattr(c, "nu"):
-                rep.add("nu", c.nu, c.nu_err, "F_c(N) - F_c(inf) ~ N^(-1/(d nu))", n_sizes,
-                        f"Monte Carlo err {round_error(c.nu_err_mc)}")
-                rep.add("F_c_inf", c.F_c_inf, c.F_c_inf_err, "finite-size extrapolation", n_sizes)
-            rep.objects["flow_curve"] = fc
-            fig, axes = _fig(2)
-            fc.plot(axes[0])
-            fc.plot_fss(axes[1])
-            rep.figures["flow_curve"] = fig
-            rep.caption("flow_curve", f"{_sizes(flow.n_cells)}; {_speeds(flow.v)}: {{runs}}, {len(flow)} (N, v) "
-                                      "points, each the mean over its runs",
-                        [k for (n, v), ks in rep.group_runs.items() if v > 0 for k in ks])
-        except caught as e:
-            rep.not_measured("beta", str(e))
-            rep.skipped["flow_curve"] = str(e)
-    else:
+    if not (flow.groupby("n_cells").v.nunique().max() >= 3 and len(flow) >= n_sizes + 3
+            and np.all(flow.F_err > 0)):
         # F_c per size, the amplitude and beta, and a degree of freedom to judge the fit
         rep.skipped["flow_curve"] = (f"needs three or more v at one N and {n_sizes + 3} or more "
                                      f"points with errors ({n_sizes} sizes: an F_c each, the "
                                      f"amplitude, beta and one degree of freedom); has {len(flow)}")
-    _flow_curve_through_the_limit(rep, flow_all, opt)
-    _mean_loading_figure(rep, runs, keys)
+        return
+    try:
+        fc = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, d=opt.d, seed=opt.seed).run()
+        c = fc.results
+        rep.add("beta", c.beta, c.beta_err, "Herschel-Bulkley, covariance", len(flow))
+        for n, val in c.F_c.items():
+            rep.add(f"F_c(N={n})", val, c.F_c_err[n], "Herschel-Bulkley", None)
+        if hasattr(c, "nu"):
+            rep.add("nu", c.nu, c.nu_err, "F_c(N) - F_c(inf) ~ N^(-1/(d nu))", n_sizes,
+                    f"Monte Carlo err {round_error(c.nu_err_mc)}")
+            rep.add("F_c_inf", c.F_c_inf, c.F_c_inf_err, "finite-size extrapolation", n_sizes)
+        rep.objects["flow_curve"] = fc
+        fig, axes = _fig(2)
+        fc.plot(axes[0])
+        fc.plot_fss(axes[1])
+        rep.figures["flow_curve"] = fig
+        rep.caption("flow_curve", f"{_sizes(flow.n_cells)}; {_speeds(flow.v)}: {{runs}}, {len(flow)} (N, v) "
+                                  "points, each the mean over its runs",
+                    [k for (n, v), ks in rep.group_runs.items() if v > 0 for k in ks])
+    except FIT_ERRORS as e:
+        rep.not_measured("beta", str(e))
+        rep.skipped["flow_curve"] = str(e)
 
-    # ---- scaling relations ----------------------------------------------------------
-    # Every relation has a row: evaluated when all its inputs are measured, else the row says
-    # which input is not.
+
+def _scaling_relations(rep: Report, groups: dict, flow_all: pd.DataFrame, opt: AnalysisOptions) -> None:
+    """Every scaling relation has a row: evaluated when all its inputs are measured, else the
+    row says which input is not. Then ``nu`` again with ``beta`` fixed to its relation's value,
+    when that value is a measurement."""
+    from .flow_curve import FlowCurve
+    from .relations import ScalingRelations
+
     try:
         kw = {k: rep.get(k) for k in ("tau", "theta", "d_f", "z_over_df", "beta", "nu")}
         sr = ScalingRelations(**kw, d=opt.d, seed=opt.seed).run()
@@ -843,7 +903,6 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
             rep.figures["relations"] = fig
             rep.caption("relations", f"exponents of {_sizes(n for n, _ in groups)}; {_speeds(v for _, v in groups)}: "
                                      "{runs}", [k for ks in rep.group_runs.values() for k in ks])
-        # beta fixed to its scaling-relation value, when that value is a measurement
         t = table.set_index("quantity")
         if "flow_curve" in rep.objects and "beta" in t.index and t.loc["beta", "status"] == "evaluated":
             b, be = float(t.loc["beta", "predicted"]), float(t.loc["beta", "predicted_err_linear"])
@@ -852,15 +911,14 @@ def analyze_runs(runs: Sequence[RunData], options: AnalysisOptions | None = None
                 rep.skipped["nu_beta_fixed"] = (f"the relation's beta {why}" if why is not None
                                                 else "the relation's beta lies outside [0.2, 10]")
             else:
+                flow = _driven_points(flow_all)
                 fcf = FlowCurve(flow.v, flow.F_mean, flow.F_err, flow.n_cells, beta=b, d=opt.d).run()
                 rep.tables["flow_fixed_beta"] = fcf.results.F_c_table
                 if hasattr(fcf.results, "nu"):
                     rep.add("nu_beta_fixed", fcf.results.nu, fcf.results.nu_err,
-                            f"flow curve with beta fixed to {round_to_error(b, be)}", n_sizes)
-    except caught as e:
+                            f"flow curve with beta fixed to {round_to_error(b, be)}", flow.n_cells.nunique())
+    except FIT_ERRORS as e:
         rep.skipped["scaling_relations"] = str(e)
-    rep.choices["groups"] = [dict(n_cells=n, v=v, n_runs=len(g)) for (n, v), g in sorted(groups.items())]
-    return rep
 
 
 #: Sizes with fewer avalanches than this at a speed stay out of the finite-size scaling.
