@@ -38,43 +38,41 @@ import csv
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from vertexflow.runs.config import RunConfig, make_config
+from vertexflow.schema import N_SERIES, SERIES_VARS
+
 SWEEP_FILE = Path(__file__).resolve().with_suffix(".toml")
 
-#: Column of the series rows (``vertexflow.schema.SERIES_VARS``).
-S_TIME, S_VT, S_F, S_W, S_NT1, S_SPEED = range(6)
+#: Column of each series quantity in the study's rows, which hold ``SERIES_VARS`` in order.
+S_TIME, S_VT, S_F, S_W, S_NT1, S_SPEED = map(SERIES_VARS.index, ("time", "vt", "F", "W", "n_t1", "mean_speed"))
+
+#: The study's values of the run parameters where they are not ``RunConfig``'s defaults: the
+#: reference protocol on a plain Voronoi tissue of 100 cells, driven at v = 0.01 to v t = 20.
+CASE_DEFAULTS = {"n_cells": 100, "v": 1e-2, "until": 20.0, "record_every": 1.0, "initial_points": "voronoi"}
+#: The parameters a case gives its sweep entry (in this order), beside ``record_every``.
+RUN_KEYS = ("n_cells", "seed", "v", "dt", "l_T1", "relax", "until", "Lambda", "kappa", "t1_ratio",
+            "initial_points")
 
 
-@dataclass(frozen=True)
-class Case:
-    """One run: the parameters the study varies, the rest at the reference protocol's values."""
+def make_case(**values) -> RunConfig:
+    """One case of the study: the configuration of its driven run, ``CASE_DEFAULTS`` where not
+    given. A step beyond the T1 bound (``dt > l_T1 / Lambda``) is allowed: the study shows what
+    it does."""
+    values = {**CASE_DEFAULTS, **values}
+    given = RunConfig.model_construct(**values)  # the defaults filled in, not yet checked
+    if given.dt > given.l_T1 / given.Lambda:
+        values.setdefault("allow_large_dt", True)
+    return make_config(**values)
 
-    n_cells: int = 100
-    seed: int = 0
-    v: float = 1e-2
-    dt: float = 0.01
-    l_T1: float = 0.002
-    relax: float = 100.0
-    until: float = 20.0
-    record_every: float = 1.0
-    Lambda: float = 0.1
-    kappa: float = 0.01
-    t1_ratio: float = 1.25
 
-    @property
-    def tag(self) -> str:
-        return (f"N{self.n_cells}_v{self.v:g}_dt{self.dt:g}_l{self.l_T1:g}_r{self.relax:g}"
-                f"_u{self.until:g}_s{self.seed}")
-
-    @property
-    def cost(self) -> float:
-        """Relative cost (steps times cells), to schedule the longest runs first."""
-        return (self.relax + self.until / self.v) / self.dt * self.n_cells
+def case_tag(case: RunConfig) -> str:
+    """The file name stem of a case's cached diagnostic."""
+    return (f"N{case.n_cells}_v{case.v:g}_dt{case.dt:g}_l{case.l_T1:g}_r{case.relax:g}"
+            f"_u{case.until:g}_s{case.seed}")
 
 
 #: A relaxation-only run drives this far (v t) after its relaxation: just enough to be a run.
@@ -84,31 +82,29 @@ RELAX_ONLY_UNTIL = 1e-3
 NAME_KEYS = ["n_cells", "v", "dt", "l_T1", "relax", "until", "seed"]
 
 
-def case_run(case: Case, relax_only: bool = False) -> dict:
+def case_run(case: RunConfig, relax_only: bool = False) -> dict:
     """The sweep entry (run parameters) of ``case``: the runner's protocol on a plain Voronoi
     tissue. A relaxation-only run (the relaxation study) drives for ``RELAX_ONLY_UNTIL``."""
-    until = RELAX_ONLY_UNTIL if relax_only else case.until
-    run = {"n_cells": case.n_cells, "seed": case.seed, "v": case.v, "dt": case.dt, "l_T1": case.l_T1,
-           "relax": case.relax, "until": until, "Lambda": case.Lambda, "kappa": case.kappa,
-           "t1_ratio": case.t1_ratio, "initial_points": "voronoi"}
-    duration = until / case.v
-    run["record_every"] = min(case.record_every, duration)
-    if case.dt > case.l_T1 / case.Lambda:
-        run["allow_large_dt"] = True  # the study shows what a step beyond the T1 bound does
+    run = {k: getattr(case, k) for k in RUN_KEYS}
+    if relax_only:
+        run["until"] = RELAX_ONLY_UNTIL
+    run["record_every"] = min(case.record_every, run["until"] / case.v)
+    if case.allow_large_dt:
+        run["allow_large_dt"] = True
     return run
 
 
-def results_from_run(run, case: Case | None = None) -> dict:
+def results_from_run(run, case: RunConfig | None = None) -> dict:
     """A run read back (``vertexflow.open_run``, finished or stopped by the physics) as the
     study's dict of arrays and scalars: ``relax`` and ``drive`` series rows (time, vt, F, W,
     n_t1, mean_speed), ``relax_events`` / ``drive_events`` (step, bond), ``status`` ('ok', 'fold'
     for a crushed or torn cell, 'error' otherwise), ``stop_time``, ``relax_t1``, ``message``,
-    the wall time of the run (``wall_drive``) and its ``case``."""
-    from vertexflow.schema import SERIES_VARS
+    the wall time of the run (``wall_drive``) and its ``case`` (the case's parameters; the run's
+    own when no case is given)."""
 
     def rows(ds):
         if ds is None or not len(ds.get("time", [])):
-            return np.zeros((0, len(SERIES_VARS)))
+            return np.zeros((0, N_SERIES))
         return np.column_stack([np.asarray(ds[k].values, float) for k in SERIES_VARS])
 
     st = run.status.get("status", {})
@@ -123,21 +119,20 @@ def results_from_run(run, case: Case | None = None) -> dict:
         drive_events = np.column_stack([step[~rel], bond[~rel]])
     else:
         relax_events = drive_events = np.zeros((0, 2), np.int64)
-    cfg = run.config
     if case is None:
-        case = Case(**{k: type(getattr(Case, k))(cfg[k]) for k in Case.__dataclass_fields__ if k in cfg})
+        case = make_config(**run.config)
     out = {"status": "ok" if state == "finished" else ("fold" if cause in ("crushed", "torn") else "error"),
            "stop_time": float(st.get("time", np.nan)) if state != "finished" else np.nan,
            "stop_cell": -1, "stop_sides": -1, "message": str(st.get("reason", "")),
            "relax_t1": int(st.get("t1_relax", len(relax_events))),
            "wall_relax": 0.0, "wall_drive": float(st.get("wall_seconds", 0.0)),
            "relax": rows(run.relax), "drive": rows(run.series),
-           "relax_events": relax_events, "drive_events": drive_events, "case": asdict(case)}
+           "relax_events": relax_events, "drive_events": drive_events, "case": case.model_dump()}
     out["phase_stopped"] = "" if state == "finished" else str(st.get("phase", ""))
     return out
 
 
-def count_reversals(case: Case, drive_until: float | None = None) -> dict:
+def count_reversals(case: RunConfig, drive_until: float | None = None) -> dict:
     """Step ``case`` one step at a time and count the bonds that pass through zero length
     within one step (missed T1s: the bond vector reverses, ``e_new . e_old < 0``, without a
     T1 on it in that step), in the relaxation and in the driving (to ``drive_until`` in v t).
@@ -268,11 +263,11 @@ def repeat_flips(events: np.ndarray, dt: float, within: float) -> int:
 # --------------------------------------------------------------------------------------------
 # Running the plan.
 
-def _diagnostic(case: Case, path: str) -> tuple[str, float]:
+def _diagnostic(case: RunConfig, path: str) -> tuple[str, float]:
     t0 = time.perf_counter()
     res = count_reversals(case)
     meta = {k: v for k, v in res.items() if not isinstance(v, np.ndarray)}
-    meta["case"] = asdict(case)
+    meta["case"] = case.model_dump()
     tmp = path + ".tmp.npz"
     np.savez_compressed(tmp, meta=json.dumps(meta))
     os.replace(tmp, path)
@@ -299,7 +294,7 @@ def sweep_dict(plan: dict[str, list[tuple]]) -> dict:
             "(docs/convergence.md)", "name_keys": NAME_KEYS, "runs": runs}
 
 
-def job_name(case: Case, mode: str) -> str:
+def job_name(case: RunConfig, mode: str) -> str:
     """The run directory name of a job (``sweep.run_name`` of its name keys)."""
     from vertexflow.study.sweep import run_name
 
@@ -309,26 +304,30 @@ def job_name(case: Case, mode: str) -> str:
 
 def execute(plan: dict[str, list[tuple]], out: Path, workers: int, only=None) -> None:
     """Run the plan's runs as a sweep into ``out`` (resumable: finished runs are skipped) and its
-    diagnostics in processes, cached in ``out/diagnostics``."""
-    from vertexflow.study.sweep import Sweep, run_sweep
+    diagnostics, cached in ``out/diagnostics``, both on the sweep's cluster of ``workers``
+    processes (``sweep.local_cluster``)."""
+    from distributed import Client, as_completed
+
+    from vertexflow.study.sweep import Sweep, local_cluster, run_sweep
 
     chosen = {k: v for k, v in plan.items() if only is None or k in only}
     sweep = Sweep.from_dict(sweep_dict(chosen), source="convergence study")
-    if sweep.runs:
-        res = run_sweep(sweep, out, workers=workers)
-        print(f"sweep: {len(res.finished)} finished, {len(res.skipped)} already done, "
-              f"{len(res.stopped)} stopped by the physics, {len(res.failed)} failed", flush=True)
     diag = out / "diagnostics"
     diag.mkdir(parents=True, exist_ok=True)
-    todo = [(c, str(diag / f"{c.tag}_reversals.npz")) for jobs in chosen.values()
+    todo = [(c, str(diag / f"{case_tag(c)}_reversals.npz")) for jobs in chosen.values()
             for c, mode, _ in jobs if mode == "reversals"]
     todo = [j for j in todo if not Path(j[1]).exists()]
-    if todo:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            futs = [ex.submit(_diagnostic, c, p) for c, p in todo]
-            for i, f in enumerate(as_completed(futs), 1):
-                path, wall = f.result()
-                print(f"[{i}/{len(todo)}] {Path(path).stem}  {wall:.1f} s", flush=True)
+    if not sweep.runs and not todo:
+        return
+    with local_cluster(workers) as cluster, Client(cluster) as client:
+        if sweep.runs:
+            res = run_sweep(sweep, out, client=client)
+            print(f"sweep: {len(res.finished)} finished, {len(res.skipped)} already done, "
+                  f"{len(res.stopped)} stopped by the physics, {len(res.failed)} failed", flush=True)
+        futures = [client.submit(_diagnostic, c, p, pure=False) for c, p in todo]
+        for i, f in enumerate(as_completed(futures), 1):
+            path, wall = f.result()
+            print(f"[{i}/{len(todo)}] {Path(path).stem}  {wall:.1f} s", flush=True)
 
 
 def load_results(plan: dict[str, list[tuple]], out: Path) -> dict[str, list[dict]]:
@@ -342,7 +341,7 @@ def load_results(plan: dict[str, list[tuple]], out: Path) -> dict[str, list[dict
         got = []
         for case, mode, name in jobs:
             if mode == "reversals":
-                p = out / "diagnostics" / f"{case.tag}_reversals.npz"
+                p = out / "diagnostics" / f"{case_tag(case)}_reversals.npz"
                 if p.exists():
                     got.append(_load_npz(p))
                 continue
@@ -363,18 +362,18 @@ def build_plan(a) -> dict[str, list[tuple]]:
     plan: dict[str, list] = {}
 
     def job(case, mode="run"):
-        return (case, mode, job_name(case, mode) if mode != "reversals" else case.tag)
+        return (case, mode, job_name(case, mode) if mode != "reversals" else case_tag(case))
 
-    plan["dt"] = [job(Case(seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until, **base))
+    plan["dt"] = [job(make_case(seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until, **base))
                   for dt in a.dt for s in (seeds[:a.seeds_fine] if a.seeds_fine and dt < a.dt_ref else seeds)]
     if a.v_slow > 0:
-        plan["dt_slow"] = [job(Case(seed=s, v=a.v_slow, dt=dt, l_T1=a.l_t1_ref, until=a.until_slow,
+        plan["dt_slow"] = [job(make_case(seed=s, v=a.v_slow, dt=dt, l_T1=a.l_t1_ref, until=a.until_slow,
                                     record_every=a.record_slow, **base))
                            for dt in a.dt_slow for s in seeds[:a.seeds_slow]]
-    plan["lt1"] = [job(Case(seed=s, v=a.v, dt=a.lt1_dt, l_T1=l, until=a.until, **base))
+    plan["lt1"] = [job(make_case(seed=s, v=a.v, dt=a.lt1_dt, l_T1=l, until=a.until, **base))
                    for l in a.l_t1 for s in seeds]
     if a.relax_scan:
-        plan["relax_scan"] = [job(Case(seed=s, v=a.v, dt=a.dt_default, l_T1=a.l_t1_ref, until=a.until,
+        plan["relax_scan"] = [job(make_case(seed=s, v=a.v, dt=a.dt_default, l_T1=a.l_t1_ref, until=a.until,
                                        **{**base, "relax": r}))
                               for r in a.relax_scan for s in seeds[:a.seeds_relax_scan]]
     if a.relax_study > 0:
@@ -382,20 +381,20 @@ def build_plan(a) -> dict[str, list[tuple]]:
         for n in (a.n_cells, a.n_big) if a.n_big > 0 else (a.n_cells,):
             for s in seeds[:a.relax_seeds]:
                 for dt in a.relax_dt:
-                    rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref,
+                    rs.append(job(make_case(n_cells=n, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref,
                                        relax=a.relax_study, Lambda=a.Lambda, kappa=a.kappa),
                                   mode="relax"))
                 for l in (min(a.l_t1), max(a.l_t1)):
                     if l != a.l_t1_ref:
-                        rs.append(job(Case(n_cells=n, seed=s, v=a.v, dt=a.dt_default, l_T1=l,
+                        rs.append(job(make_case(n_cells=n, seed=s, v=a.v, dt=a.dt_default, l_T1=l,
                                            relax=a.relax_study, Lambda=a.Lambda, kappa=a.kappa),
                                       mode="relax"))
         plan["relax_study"] = rs
     if a.stuck:
-        plan["stuck"] = [job(Case(seed=a.seed0, v=a.v, dt=dt, l_T1=l, until=a.until, **base), mode="reversals")
+        plan["stuck"] = [job(make_case(seed=a.seed0, v=a.v, dt=dt, l_T1=l, until=a.until, **base), mode="reversals")
                          for l, dt in (tuple(map(float, x.split(":"))) for x in a.stuck)]
     if a.n_big > 0 and a.seeds_big > 0:
-        plan["big"] = [job(Case(n_cells=a.n_big, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until,
+        plan["big"] = [job(make_case(n_cells=a.n_big, seed=s, v=a.v, dt=dt, l_T1=a.l_t1_ref, until=a.until,
                                 relax=a.relax, Lambda=a.Lambda, kappa=a.kappa))
                        for dt in a.big_dt for s in range(a.seed0, a.seed0 + a.seeds_big)]
     return plan
@@ -440,7 +439,7 @@ def summarise_group(results: list[dict], ref: list[dict], grid, elastic, late, n
     out["W_late"] = float(np.nanmean(wl)) / n_cells
     out["W_late_se"] = float(np.nanstd(wl, ddof=1) / np.sqrt(np.isfinite(wl).sum())) / n_cells
     ra = t1_rates(results, late, n_cells)
-    rb = t1_rates([ref[i] if i is not None else {"drive": np.zeros((0, 6))} for i in idx], late, n_cells)
+    rb = t1_rates([ref[i] if i is not None else {"drive": np.zeros((0, N_SERIES))} for i in idx], late, n_cells)
     out["t1_rate"], out["t1_rate_se"] = _mean_se(ra)
     out["t1_rate_ref"], _ = _mean_se(rb)
     out["t1_rate_diff_paired"], out["t1_rate_se_paired"] = _mean_se(ra - rb)

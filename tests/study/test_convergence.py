@@ -31,7 +31,6 @@ def _load_study():
 
 
 conv = _load_study()
-Case = conv.Case
 
 
 # ----------------------------------------------------------------------------------- fast
@@ -67,7 +66,7 @@ def test_a_run_read_back_gives_the_study_its_arrays(tmp_path):
     """The study reads the runner's runs: its rows are the run's series, its counts the run's."""
     import vertexflow as vf
 
-    case = Case(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5, record_every=0.1)
+    case = conv.make_case(n_cells=50, seed=3, v=1e-2, dt=0.01, relax=5.0, until=0.5, record_every=0.1)
     res = _run(tmp_path, case)
     run = vf.open_run(tmp_path / conv.job_name(case, "run"))
     assert res["status"] == "ok"
@@ -89,7 +88,8 @@ def test_elastic_loading_is_kappa_v_t_for_two_dt(tmp_path):
     grid = np.linspace(0.5, 2.0, 16)
     curves = {}
     for dt in (0.01, 0.02):
-        res = _run(tmp_path, Case(n_cells=100, seed=1, v=1e-2, dt=dt, relax=100.0, until=2.0, record_every=0.1))
+        case = conv.make_case(n_cells=100, seed=1, v=1e-2, dt=dt, relax=100.0, until=2.0, record_every=0.1)
+        res = _run(tmp_path, case)
         assert res["status"] == "ok"
         curves[dt] = conv.on_grid(res["drive"], grid)
         ratio = curves[dt] / (0.01 * grid)
@@ -143,7 +143,7 @@ def slow_ensembles(tmp_path_factory, client):
     import vertexflow as vf
     from vertexflow.study import sweep as sw
 
-    cases = {(n, s): Case(n_cells=100, seed=s, v=1e-2, until=LATE[1], **SLOW_CASES[n])
+    cases = {(n, s): conv.make_case(n_cells=100, seed=s, v=1e-2, until=LATE[1], **SLOW_CASES[n])
              for n in SLOW_CASES for s in SLOW_SEEDS}
     spec = {"name": "convergence-small", "name_keys": conv.NAME_KEYS, "runs": [conv.case_run(c) for c in cases.values()]}
     out = tmp_path_factory.mktemp("convergence") / "study"
