@@ -18,6 +18,10 @@ new bond 1.25 l_T1 ('authors'), and MODEL.md's l_T1 = 0.002 for 100 time units (
     python experiments/initial_tissues.py --out runs/initial --workers 2
     python experiments/initial_tissues.py --out runs/initial --report-only
 
+The relaxations and the driven runs share one cluster of ``--workers`` processes, the sweep's
+(``vertexflow.study.sweep.local_cluster``); the driven runs are a sweep (``OUT/drive``, a study
+directory: finished runs are kept and not run again).
+
 The authors' tissues are read from ``--authors`` (default: ``shared/data/topospam-initial``
 beside the repository; skipped when absent).
 """
@@ -27,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -83,21 +86,31 @@ def relax_one(job: dict) -> dict:
     return out
 
 
-def drive_one(job: dict) -> dict:
-    """A driven run of the reference protocol (through the runner): its F(v t) series."""
-    import tempfile
+#: The parameters that name a driven run of the sweep (its point process and seed).
+DRIVE_NAME_KEYS = ["initial_points", "seed"]
 
+
+def drive(client, items: list[dict], out: Path) -> list[dict]:
+    """The driven runs of ``items`` (``drive_jobs``) as a sweep into the study directory ``out``
+    on ``client``; each job with its F(v t) series and T1 count, or why the physics stopped it."""
     import vertexflow as vf
+    from vertexflow.study.sweep import Sweep, run_dir, run_name, run_state, run_sweep
 
-    with tempfile.TemporaryDirectory() as d:
-        cfg = vf.make_config(**job["config"])
-        try:
-            vf.run_simulation(cfg, Path(d) / "run", checkpoint_every=1e9)
-            run = vf.open_run(Path(d) / "run")
-            return dict(job, vt=run.series["vt"].values.tolist(), F=run.series["F"].values.tolist(),
-                        n_t1=int(run.series["n_t1"].values[-1]), stopped=None)
-        except vf.UnstableError as err:
-            return dict(job, stopped=str(err))
+    spec = {"name": "initial-tissues-drive", "description": "paired driven runs of the initial-tissue study",
+            "name_keys": DRIVE_NAME_KEYS, "runs": [j["config"] for j in items]}
+    res = run_sweep(Sweep.from_dict(spec, source="initial-tissue study"), out, client=client)
+    if res.failed or res.invalid:
+        raise SystemExit(f"driven runs that failed: {res.failed or res.invalid}")
+    done = []
+    for job in items:
+        path = run_dir(out, run_name({k: job["config"][k] for k in DRIVE_NAME_KEYS}))
+        run = vf.open_run(path)
+        if run_state(path) != "finished":
+            done.append(dict(job, stopped=str(run.status["status"].get("reason", "stopped"))))
+            continue
+        done.append(dict(job, vt=run.series["vt"].values.tolist(), F=run.series["F"].values.tolist(),
+                         n_t1=int(run.series["n_t1"].values[-1]), stopped=None))
+    return done
 
 
 def jobs(n_seeds: int, n_seeds_200: int, authors: Path | None) -> list[dict]:
@@ -125,13 +138,6 @@ def drive_jobs(n_seeds: int) -> list[dict]:
                 "n_cells": 100, "seed": seed, "v": 1e-2, "until": 20.0, "record_every": 1.0,
                 "initial_points": points, "lloyd_steps": steps}})
     return out
-
-
-def run_all(fn, items, workers: int) -> list[dict]:
-    if workers <= 1:
-        return [fn(j) for j in items]
-    with ProcessPoolExecutor(workers) as ex:
-        return list(ex.map(fn, items, chunksize=4))
 
 
 def summarise(relaxed: list[dict], driven: list[dict]) -> dict:
@@ -236,10 +242,15 @@ def main() -> None:
     if args.report_only:
         data = json.loads(raw.read_text())
     else:
+        from distributed import Client
+
+        from vertexflow.study.sweep import local_cluster
+
         authors = args.authors if args.authors.is_dir() else None
         t0 = time.perf_counter()
-        relaxed = run_all(relax_one, jobs(args.seeds, args.seeds_200, authors), args.workers)
-        driven = run_all(drive_one, drive_jobs(args.drive_seeds), args.workers) if args.drive_seeds else []
+        with local_cluster(args.workers) as cluster, Client(cluster) as client:
+            relaxed = client.gather(client.map(relax_one, jobs(args.seeds, args.seeds_200, authors), pure=False))
+            driven = drive(client, drive_jobs(args.drive_seeds), args.out / "drive") if args.drive_seeds else []
         data = {"relaxed": relaxed, "driven": driven, "wall_seconds": time.perf_counter() - t0}
         raw.write_text(json.dumps(data))
     summary = summarise(data["relaxed"], data["driven"])
