@@ -94,16 +94,17 @@ def drive(client, items: list[dict], out: Path) -> list[dict]:
     """The driven runs of ``items`` (``drive_jobs``) as a sweep into the study directory ``out``
     on ``client``; each job with its F(v t) series and T1 count, or why the physics stopped it."""
     import vertexflow as vf
-    from vertexflow.study.sweep import Sweep, run_dir, run_name, run_state, run_sweep
+    from vertexflow.study.sweep import Sweep, run_dir, run_state, run_sweep
 
     spec = {"name": "initial-tissues-drive", "description": "paired driven runs of the initial-tissue study",
             "name_keys": DRIVE_NAME_KEYS, "runs": [j["config"] for j in items]}
-    res = run_sweep(Sweep.from_dict(spec, source="initial-tissue study"), out, client=client)
+    sweep = Sweep.from_dict(spec, source="initial-tissue study")
+    res = run_sweep(sweep, out, client=client)
     if res.failed or res.invalid:
         raise SystemExit(f"driven runs that failed: {res.failed or res.invalid}")
     done = []
-    for job in items:
-        path = run_dir(out, run_name({k: job["config"][k] for k in DRIVE_NAME_KEYS}))
+    for job, spec_run in zip(items, sweep.runs):  # the sweep's runs are its entries, in order
+        path = run_dir(out, spec_run.name)
         run = vf.open_run(path)
         if run_state(path) != "finished":
             done.append(dict(job, stopped=str(run.status["status"].get("reason", "stopped"))))
