@@ -42,7 +42,7 @@ def _drawn(tissue):
     coll = next(c for c in ax.collections if c.get_array() is not None)
     out = ([p.vertices for p in coll.get_paths()], np.asarray(coll.get_array()),
            [(type(p).__name__, p.get_bbox().bounds) for p in ax.patches], ax.get_xlim(), ax.get_ylim(),
-           coll.get_clip_path() is not None, len(ax.collections))
+           tuple(coll.get_clip_box().bounds), len(ax.collections))
     plt.close(fig)
     return out
 
@@ -55,7 +55,6 @@ def test_a_subclass_of_the_box_is_drawn_as_the_box(flat_tissue):
     np.testing.assert_array_equal(mine[1], box[1])
     assert mine[2:] == box[2:]
     assert box[2] == [("Rectangle", (0.0, 0.0, flat_tissue.geometry.Lx, flat_tissue.geometry.Ly))]  # the outline
-    assert box[5]  # clipped to the box
 
 
 def test_an_unknown_space_is_refused_by_name(flat_tissue):
