@@ -20,6 +20,7 @@ nav:
   - Sweeps: sweeps.md
   - Reproducing the study: study.md
   - The quasistatic limit: quasistatic.md
+  - Uniform shear: shear.md
   - An example report: quick-report/index.md
   - Analysis: analysis.md
   - Pictures and movies: visualisation.md

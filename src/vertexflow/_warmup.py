@@ -6,7 +6,8 @@ entry points with the same argument types as real runs. Stage 1: a tiny driven r
 sphere through the runner (relaxation, driving, recording, snapshots, T1s). Stage 2, after
 loading the entry points of stage 1 from the cache as every process does: a collapse-tension
 measurement (FIRE and overdamped relaxations) and the settling of a snapshot to rest on the
-sphere, the same on the flat box after a driven run there, and tiny quasistatic runs on both.
+sphere, the same on the flat box after a driven run there, tiny quasistatic runs on both, and
+the uniform shear of the sheared box (a quasistatic strain step and a driven shear).
 The two stages together are the one filling order of the kernels. It writes the entry points
 it called, in order, to MARKER (``_jit.write_entries``): the marker of a complete stage.
 """
@@ -47,6 +48,18 @@ def _at_rest(run) -> None:
         pass
 
 
+def _sheared() -> None:
+    """The uniform shear: a quasistatic strain step and a driven shear (stress, records, T1s)."""
+    from .drivers import shear as sh
+    from .engine.mesh import periodic_tissue
+
+    t = sh.sheared_tissue(periodic_tissue(20, 1))
+    sh.QuasistaticShear(t, delta_gamma=0.01, max_steps=200).step()
+    sim = sh.DrivenShear(t, shear_rate=0.05, dt=0.01, record_stride=5)
+    sim.record()
+    sim.advance(50)
+
+
 def main(argv: list[str]) -> None:
     os.environ.setdefault("VERTEXFLOW_WARMING", "1")  # this process is the one that compiles
     from .engine import _jit
@@ -73,6 +86,7 @@ def main(argv: list[str]) -> None:
                 cfg = make_config(geometry=geometry, n_cells=20, driver="quasistatic", delta=0.05, until=0.1,
                                   relax=1.0, dt=0.01, seed=1)
                 run_simulation(cfg, tmp / f"qs-{geometry}", checkpoint_every=1e9)
+            _sheared()
         else:
             raise SystemExit(f"no stage {stage}: there are {len(_jit.STAGES)}")
     _jit.write_entries(mark)

@@ -20,9 +20,18 @@ from __future__ import annotations
 SERIES_VARS = ("time", "vt", "F", "W", "n_t1", "mean_speed")
 #: Width of a series row.
 N_SERIES = len(SERIES_VARS)
+#: Columns of a series row of the driven shear (float64, in buffer order; ``drivers.shear``):
+#: ``time``; ``gamma_drive`` the strain ``shear_rate t`` of the spring's far end (the analogue of
+#: v t); ``sigma`` the spring's stress (the analogue of F; with an imposed strain rate the
+#: tissue's stress); ``sigma_xy`` the tissue's shear stress (1/A) dW/dgamma; ``gamma`` the box
+#: strain; ``W`` the elastic energy; ``n_t1`` the T1s made so far.
+SHEAR_SERIES_VARS = ("time", "gamma_drive", "sigma", "sigma_xy", "gamma", "W", "n_t1")
 #: Units of each series column, written as the ``units`` attribute of the store's variables.
 SERIES_UNITS = {"vt": "sqrt(A0)", "F": "K A0^(3/2)", "W": "K A0^2", "n_t1": "count",
                 "mean_speed": "K A0^(3/2)/zeta", "time": "zeta/(K A0)"}
+#: Units of each column of the driven shear's series.
+SHEAR_SERIES_UNITS = {"time": "zeta/(K A0)", "gamma_drive": "1", "sigma": "K A0", "sigma_xy": "K A0", "gamma": "1",
+                      "W": "K A0^2", "n_t1": "count"}
 
 #: Columns of a T1 event row (int64), in buffer order: ``step`` the step in which the bond
 #: flipped (the flip is at (step + 1) dt with fixed steps); ``bond`` the bond; ``cell_P`` and

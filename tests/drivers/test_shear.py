@@ -73,3 +73,76 @@ def test_shearing_needs_the_sheared_box_and_a_strain_step():
         sh.QuasistaticShear(t, delta_gamma=0.0)
     with pytest.raises(ValueError, match="kappa_gamma must be > 0"):
         sh.QuasistaticShear(t, kappa_gamma=0.0)
+
+
+# --------------------------------------------------------------------------- the driven shear
+
+def _same(a, b):
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
+
+
+def test_a_driven_shear_run_resumes_bit_for_bit(at_rest):
+    kw = dict(shear_rate=1e-2, dt=0.02, record_stride=25)
+    whole = sh.DrivenShear(at_rest, **kw)
+    whole.record()
+    c = whole.advance(9000)
+    assert whole.counters[0] > 0  # T1s happened: the resume crosses flips
+    half = sh.DrivenShear(at_rest, **kw)
+    half.record()
+    c1 = half.advance(4000)
+    state = half.get_state()
+    resumed = sh.DrivenShear.from_state(state, sh.ShearedBox(at_rest.geometry.Lx, at_rest.geometry.Ly))
+    c2 = resumed.advance(5000)
+    _same(whole.get_state(), resumed.get_state())
+    np.testing.assert_array_equal(c.series, np.concatenate([c1.series, c2.series]))
+    np.testing.assert_array_equal(c.events, np.concatenate([c1.events, c2.events]))
+    assert resumed.tissue.geometry == whole.tissue.geometry and whole.tissue.geometry.gamma == whole.gamma
+
+
+def test_the_driven_shear_loads_the_spring_and_yields_through_stress_drops_with_t1s(at_rest):
+    sim = sh.DrivenShear(at_rest, shear_rate=1e-2, dt=0.02, record_stride=10)
+    sim.record()
+    s = sim.advance(20000).series
+    cols = {name: s[:, k] for k, name in enumerate(sh.SHEAR_SERIES_VARS)}
+    t = cols["time"]
+    assert np.allclose(cols["gamma_drive"], 1e-2 * t, rtol=1e-12)
+    # the spring law: sigma = kappa_gamma (gamma_drive - gamma) + its start, at every sample
+    np.testing.assert_allclose(cols["sigma"], sim.sparams[sh.S_KAPPA] * (cols["gamma_drive"] - cols["gamma"] + cols["gamma"][0]),
+                               atol=1e-9)
+    # the box follows the tissue's stress: gammadot = mu_gamma (sigma - sigma_xy), on average
+    rate = np.gradient(cols["gamma"], t)
+    np.testing.assert_allclose(np.mean(rate[5:-5]), np.mean(sh.MU_GAMMA * (cols["sigma"] - cols["sigma_xy"])[5:-5]),
+                               rtol=0.05)
+    # yielding: T1s, and the stress drops during them
+    n_t1 = cols["n_t1"]
+    assert n_t1[-1] >= 8
+    drops = np.flatnonzero(np.diff(cols["sigma"]) < 0)
+    assert len(drops) and np.diff(n_t1)[drops].sum() > 0
+    t_ = sim.tissue
+    validate(t_)
+    assert (t_.signed_areas() > 0).all() and t_.areas().sum() == pytest.approx(t_.geometry.area, rel=1e-10)
+
+
+def test_an_imposed_strain_rate_strains_the_box_uniformly_and_records_the_tissues_stress(at_rest):
+    sim = sh.DrivenShear(at_rest, shear_rate=2e-3, drive="rate", dt=0.02, record_stride=50)
+    s = sim.advance(2000).series
+    cols = {name: s[:, k] for k, name in enumerate(sh.SHEAR_SERIES_VARS)}
+    np.testing.assert_allclose(cols["gamma"], 2e-3 * cols["time"], rtol=1e-9, atol=1e-12)
+    # sigma is the tissue's stress of the step before the sample, sigma_xy the sample's own
+    np.testing.assert_allclose(cols["sigma"], cols["sigma_xy"], atol=2e-3 * 0.02 * 0.1)
+
+
+def test_the_driven_shear_refuses_what_it_cannot_run(at_rest):
+    with pytest.raises(ValueError, match="drive must be one of spring, rate"):
+        sh.DrivenShear(at_rest, shear_rate=1e-3, drive="stress")
+    with pytest.raises(ValueError, match="kappa_gamma must be finite and > 0"):
+        sh.DrivenShear(at_rest, shear_rate=1e-3, kappa_gamma=0.0)
+    with pytest.raises(ValueError, match="shear_rate must be finite"):
+        sh.DrivenShear(at_rest, shear_rate=np.nan)
+    with pytest.raises(TypeError, match="needs a tissue in the sheared box"):
+        sh.DrivenShear(vf.periodic_tissue(16, 1), shear_rate=1e-3)
+    pulled = at_rest.copy()
+    pulled.traction[:] = 0.1
+    with pytest.raises(ValueError, match="carries no traction"):
+        sh.DrivenShear(pulled, shear_rate=1e-3)

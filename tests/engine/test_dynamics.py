@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import vertexflow as vf
-from vertexflow.engine.simulation import Simulation, _concat
+from vertexflow.engine.simulation import Simulation, concat_chunks
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_the_overflow_batches_change_the_speed_never_the_result(cap):
         sim = Simulation(t, kappa=0.01, v=0.05, dt=0.005, l_T1=0.04, record_stride=50, dt_cap=cap)
         sim.overflow_cells = cells
         out = [sim.advance(n) for n in ((4000,) if cells == -1 else (1000, 50, 2950))]
-        runs.append((sim, _concat(out)))
+        runs.append((sim, concat_chunks(out)))
     (a, oa) = runs[0]
     # Enough flips to fill the default capacity several times over.
     assert 4 * a.counters[0] > 2 * kernels.overflow_share(t.n_cells)

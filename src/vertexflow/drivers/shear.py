@@ -42,8 +42,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..engine import dynamics as _dyn
 from ..engine.energy import energy_and_gradient
+from ..engine.simulation import SERIES_CAPACITY, Chunk, Simulation, concat_chunks
 from ..engine.spaces import ShearedBox
+from ..schema import SHEAR_SERIES_VARS  # the columns of the driven shear's series
+from ._shear_loop import N_SPARAMS, S_IMPOSED, S_KAPPA, S_MU, S_RATE, record_shear, shear_advance  # noqa: F401
 from .minimise import CONVERGED, minimise
 
 #: Strain step of the quasistatic shear (dimensionless): small against the strain between
@@ -196,3 +200,154 @@ class QuasistaticShear:
     def size(self, s: ShearStep) -> float:
         """The avalanche size ``S = A (sigma_before - sigma_after) / kappa_gamma`` of a step (A0)."""
         return self.tissue.geometry.area * (s.sigma_before - s.sigma_after) / self.kappa_gamma
+
+
+# --------------------------------------------------------------------------- the driven shear
+#
+# The box strain is pulled through a spring, as each cell's traction is (MODEL.md): the spring's
+# far end moves at the strain rate ``shear_rate``, and its stress ``sigma`` (the analogue of F)
+# acts on the box, whose strain follows with mobility ``mu_gamma`` against the tissue's stress;
+# the vertices are dragged against the box's affine flow (docs/shear.md, "The driven shear"):
+#
+#     dX_m/dt      = gammadot y_m e_x - dW/dX_m
+#     gammadot     = mu_gamma (sigma - sigma_xy)
+#     d sigma / dt = kappa_gamma (shear_rate - gammadot)
+#
+# ``drive = "rate"`` imposes ``gammadot = shear_rate`` instead and records ``sigma = sigma_xy``.
+
+#: The driven shear's box mobility (strain rate per stress, 1/zeta). The box relaxes a stress
+#: difference in ``1 / (mu_gamma (G + kappa_gamma))``: 0.17 time units at G = 0.05, faster
+#: than the tissue's own modes (the area modes relax in about 1, the bonds' in ``1/Lambda`` =
+#: 10), so that the box is never what an avalanche waits for: at ``mu_gamma = 1`` (17 time
+#: units) an avalanche's stress drop (about 4e-4 at N = 64) moved the box at ``1e-3 / time``,
+#: below a drive of ``1e-2``, and the spring's stress never fell. Stable while
+#: ``dt mu_gamma (G_affine + kappa_gamma) < 2`` (0.16 at dt = 0.02).
+MU_GAMMA = 100.0
+DRIVES = ("spring", "rate")
+
+
+class DrivenShear(Simulation):
+    """The driven shear of a tissue in the sheared box (the equations above; docs/shear.md).
+
+    Parameters
+    ----------
+    tissue : a tissue in the sheared box with no traction (``sheared_tissue``); copied.
+    shear_rate : the strain rate of the spring's far end (1 / time; the analogue of ``v``).
+    kappa_gamma : the spring's stiffness (stress per strain, K A0; the analogue of ``kappa``).
+    mu_gamma : the box's mobility (strain rate per stress).
+    drive : ``"spring"``, or ``"rate"`` (the box strains at ``shear_rate`` and ``sigma`` is the
+        tissue's stress).
+    sigma : the spring's stress at the start (0, as every traction starts at 0).
+    dt, l_T1, t1_ratio, record_stride, polarity_transport, threads : as ``Simulation`` (fixed
+        steps only).
+
+    ``advance`` returns a ``Chunk`` whose series rows are ``schema.SHEAR_SERIES_VARS``. The state
+    (``get_state``) adds ``shear.box`` (gamma, sigma) and ``shear.sparams`` to the
+    ``Simulation``'s; ``from_state`` continues it bit for bit.
+    """
+
+    def __init__(self, tissue, *, shear_rate: float, kappa_gamma: float = KAPPA_GAMMA, mu_gamma: float = MU_GAMMA,
+                 drive: str = "spring", sigma: float = 0.0, dt: float = 0.02, l_T1: float = 0.002,
+                 t1_ratio: float = 1.25, record_stride: int = 50, polarity_transport: str = "corotate",
+                 threads: int = 1):
+        box = _box(tissue)
+        if drive not in DRIVES:
+            raise ValueError(f"drive must be one of {', '.join(DRIVES)}, got {drive!r}")
+        for name, value in (("shear_rate", shear_rate), ("sigma", sigma)):
+            if not np.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        for name, value in (("kappa_gamma", kappa_gamma), ("mu_gamma", mu_gamma)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if np.any(tissue.traction != 0.0):
+            raise ValueError("a sheared tissue carries no traction: set its traction to 0 (sheared_tissue does)")
+        super().__init__(tissue, kappa=0.0, v=0.0, dt=dt, l_T1=l_T1, t1_ratio=t1_ratio, record_stride=record_stride,
+                         polarity_transport=polarity_transport, threads=threads, renumber_every=0)
+        self.box = np.array([box.gamma, float(sigma)])
+        self.sparams = np.array([float(shear_rate), float(kappa_gamma), float(mu_gamma),
+                                 1.0 if drive == "rate" else 0.0])
+        self._series = np.zeros((SERIES_CAPACITY, len(SHEAR_SERIES_VARS)))
+
+    @property
+    def gamma(self) -> float:
+        """The box strain."""
+        return float(self.box[0])
+
+    @property
+    def sigma(self) -> float:
+        """The spring's stress (with ``drive = "rate"``: the tissue's stress at the last step)."""
+        return float(self.box[1])
+
+    def sigma_xy(self) -> float:
+        """The tissue's shear stress now."""
+        return stress(self.tissue)
+
+    def _sync_box(self) -> None:
+        self._own.geometry = self._own.geometry.at_strain(float(self.box[0]))
+
+    def record(self, active: bool = False) -> None:
+        """Append a sample of the current state (a ``SHEAR_SERIES_VARS`` row)."""
+        t = self.tissue
+        g = t.geometry
+        w = self._work
+        if self._n_series[0] + 1 > self._series.shape[0] or self._n_bl[0] + 1 > self._bl.shape[0]:
+            raise RuntimeError("drain() the buffers before recording")
+        record_shear(self.step, t.vertices, t.cell_vertices, t.cell_sides, t.bonds, t.polarity, t.traction, g.kind,
+                      g.params, self.fparams, self.sparams, self.box, stress(t), self.counters, self.tracker,
+                      self.bl_prev, self._series, self._n_series, self._bl, self._bl_step, self._n_bl, w[0], w[1],
+                      w[2], w[3], w[4], w[6])
+
+    def _advance(self, n_steps: int, active: bool, max_moves: int | None) -> Chunk:
+        t, bl_prev = self._working()
+        g = t.geometry
+        done_total = 0
+        chunks = []
+        while done_total < n_steps:
+            done, status, info = shear_advance(
+                t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds, t.polarity,
+                t.traction, g.kind, float(g.Lx), float(g.Ly), self.box, self.fparams, self.sparams, self.step,
+                n_steps - done_total, self.record_stride, self.counters, self.tracker, bl_prev, self._series,
+                self._n_series, self._bl, self._bl_step, self._n_bl, self._events, self._n_events, *self._work,
+                self._chunks(), self._batch_layout())
+            self.step += int(done)
+            done_total += int(done)
+            self._sync_box()
+            if status == _dyn.STATUS_FLUSH:
+                chunks.append(self.drain())
+                continue
+            self._raise_for(status, info, False)
+        chunks.append(self.drain())
+        return concat_chunks(chunks)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        out = super().get_state()
+        out["shear.box"] = self.box.copy()
+        out["shear.sparams"] = self.sparams.copy()
+        return out
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray], geometry, *, meta: dict | None = None) -> "DrivenShear":
+        """Rebuild the ``DrivenShear`` whose ``get_state()`` gave ``state``; ``geometry``: its sheared
+        box at any strain (the state's own strain is taken)."""
+        box = np.asarray(state["shear.box"], dtype=np.float64)
+        sp = np.asarray(state["shear.sparams"], dtype=np.float64)
+        if box.shape != (2,) or sp.shape != (N_SPARAMS,):
+            raise ValueError(f"shear.box and shear.sparams have shapes {box.shape} and {sp.shape}, "
+                             f"expected (2,) and ({N_SPARAMS},)")
+        base = Simulation.from_state(state, _box_of(geometry).at_strain(float(box[0])), meta=meta)
+        sim = cls(base.tissue, shear_rate=float(sp[S_RATE]), kappa_gamma=float(sp[S_KAPPA]), mu_gamma=float(sp[S_MU]),
+                  drive="rate" if sp[S_IMPOSED] > 0.5 else "spring", dt=base.dt, record_stride=base.record_stride,
+                  polarity_transport=base.polarity_transport)
+        sim.fparams[:] = base.fparams
+        sim.step = base.step
+        for k in ("counters", "tracker", "bl_prev"):
+            setattr(sim, k, getattr(base, k).copy())
+        sim.box = box.copy()
+        sim.sparams = sp.copy()
+        return sim
+
+
+def _box_of(geometry) -> ShearedBox:
+    if not isinstance(geometry, ShearedBox):
+        raise TypeError(f"a driven shear's state continues in the sheared box, not in the {geometry.name}")
+    return geometry

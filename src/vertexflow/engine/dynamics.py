@@ -125,18 +125,28 @@ def record_sample(step, X, cell_vertices, cell_sides, bonds, polarity, traction,
     series[k, 5] = sp
     n_series[0] = k + 1
     if active:
-        dec = 1.0 if (tracker[2] >= 0 and F < tracker[0]) else 0.0
-        if tracker[1] > 0.5 and dec < 0.5:
-            r = n_bl[0]
-            for b in range(bl_prev.shape[0]):
-                bl_buf[r, b] = bl_prev[b]
-            bl_step[r] = np.int64(tracker[2])
-            n_bl[0] = r + 1
-        tracker[0] = F
-        tracker[1] = dec
-        tracker[2] = step
+        track_decrease(F, step, tracker, bl_prev, bl_buf, bl_step, n_bl, lengths)
+
+
+@kernel
+def track_decrease(value, step, tracker, bl_prev, bl_buf, bl_step, n_bl, lengths):
+    """Follow the decreases of the driving stress ``value`` (F, or the shear's sigma) from sample to
+    sample, and keep the bond lengths at the end of each: ``tracker`` (3,) holds (the previous
+    sample's value, 1 if it was a decrease, its step); when the previous sample ended a decrease,
+    its bond lengths (``bl_prev``) are appended to ``bl_buf`` with its step in ``bl_step``. Then
+    this sample's ``lengths`` (E,) become ``bl_prev``."""
+    dec = 1.0 if (tracker[2] >= 0 and value < tracker[0]) else 0.0
+    if tracker[1] > 0.5 and dec < 0.5:
+        r = n_bl[0]
         for b in range(bl_prev.shape[0]):
-            bl_prev[b] = lengths[b]
+            bl_buf[r, b] = bl_prev[b]
+        bl_step[r] = np.int64(tracker[2])
+        n_bl[0] = r + 1
+    tracker[0] = value
+    tracker[1] = dec
+    tracker[2] = step
+    for b in range(bl_prev.shape[0]):
+        bl_prev[b] = lengths[b]
 
 
 #: Share of the explicit stability limit ``l / Lambda`` of a bond's turning mode that an
@@ -226,6 +236,84 @@ def batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vsl
                                      vslot, lane_of, batch_of, open_batch, lay, n_chunks)
     return build_batches(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
                          lane_of, batch_of, open_batch, lay)
+
+
+@kernel
+def t1_phase(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction, kind,
+             params, K, A0, Lam, kappa, v, dt, lt1_sq, lt1_flag, l_new, active, rot, ms, event_step,
+             counters, events, n_events, cand, cand_len, touched, cells4, touched_cells, layout,
+             n_batches, n_chunks, bad, n_short, l2min):
+    """Step 7 of a time loop, after a cell pass that flagged short bonds: flip them (shortest
+    first, ties by index, skipping bonds whose cells an earlier flip touched), record each flip
+    as an event of ``event_step``, re-project the flipped cells' polarities and redo the forces
+    of the next step on the new network (``dt``: the base step of that cell pass).
+
+    Returns ``(broken, n_batches, bad, n_short, l2min)``: ``broken`` the bond whose topology is
+    inconsistent (-1: none; the loop stops with ``STATUS_TOPOLOGY``), and the batch count and
+    the cell pass's returns after the flips (unchanged when none was made). Shared by the time
+    loops (``advance``, the driven shear's).
+    """
+    (order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc, lane_of, batch_of, open_batch,
+     lay, bint, bl2, affected) = layout
+    n_cand = flagged_short_bonds(X, bonds, vertex_bonds, cell_vertices, cell_sides, order,
+                                 batches, n_batches, bint, kind, params, lt1_sq, cand,
+                                 cand_len)
+    n_touched = 0
+    for idx in range(n_cand):
+        b = cand[idx]
+        if not bond_cells(b, bonds, vertex_cells, cell_vertices, cell_sides, cells4):
+            return b, n_batches, bad, n_short, l2min
+        skip = False
+        for q in range(4):
+            if touched[cells4[q]]:
+                skip = True
+        if skip:
+            counters[C_DEFERRED] += 1
+            continue
+        code = t1_flip(b, X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds,
+                       kind, params, l_new, cells4)
+        if code == T1_DONE:
+            counters[C_T1] += 1
+            r = n_events[0]
+            events[r, 0] = event_step
+            events[r, 1] = b
+            for q in range(4):
+                events[r, 2 + q] = cells4[q]
+                touched[cells4[q]] = True
+                touched_cells[n_touched] = cells4[q]
+                n_touched += 1
+            n_events[0] = r + 1
+        elif code == T1_BAD_TOPOLOGY:
+            return b, n_batches, bad, n_short, l2min
+        else:
+            counters[code] += 1
+    if n_touched > 0:
+        reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity,
+                           touched_cells, n_touched)
+        for q in range(n_touched):
+            touched[touched_cells[q]] = False
+        # New network: redo the forces of the next step, on the batches that the
+        # flipped cells left and joined (or on all, after a full rebuild).
+        n_aff = relayout_flipped(touched_cells, n_touched, cell_vertices, cell_sides,
+                                 vertex_cells, order, batches, gv, vslot, lane_of,
+                                 batch_of, open_batch, lay, affected)
+        if n_aff < 0:
+            n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order,
+                                    batches, gv, vslot, lane_of, batch_of, open_batch,
+                                    lay, n_chunks)
+            bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
+                                            polarity, traction, kind, params, K, A0, Lam,
+                                            kappa, v, dt, lt1_flag, active, False, rot, w,
+                                            lr, gbuf, ebuf, acc, bint, bl2, ms, n_chunks)
+        else:
+            n_batches = lay[Y_NB]
+            for a in range(n_aff):
+                step_batches(X, order, batches, affected[a], affected[a] + 1, gv, ca, cs,
+                             fo, polarity, traction, kind, params, K, A0, Lam, kappa, v,
+                             dt, lt1_flag, active, False, rot, w, lr, gbuf, ebuf, acc,
+                             bint, bl2)
+            bad, n_short, l2min = reduce_batches(bint, bl2, n_batches)
+    return -1, n_batches, bad, n_short, l2min
 
 
 @kernel
@@ -354,64 +442,13 @@ def advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, pol
                                         n_chunks)
         # 7. T1 on the new positions.
         if n_short > 0:
-            n_cand = flagged_short_bonds(X, bonds, vertex_bonds, cell_vertices, cell_sides, order,
-                                         batches, n_batches, bint, kind, params, lt1_sq, cand,
-                                         cand_len)
-            n_touched = 0
-            for idx in range(n_cand):
-                b = cand[idx]
-                if not bond_cells(b, bonds, vertex_cells, cell_vertices, cell_sides, cells4):
-                    return s + m, STATUS_TOPOLOGY, b
-                skip = False
-                for q in range(4):
-                    if touched[cells4[q]]:
-                        skip = True
-                if skip:
-                    counters[C_DEFERRED] += 1
-                    continue
-                code = t1_flip(b, X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds,
-                               kind, params, l_new, cells4)
-                if code == T1_DONE:
-                    counters[C_T1] += 1
-                    r = n_events[0]
-                    events[r, 0] = step + m - 1
-                    events[r, 1] = b
-                    for q in range(4):
-                        events[r, 2 + q] = cells4[q]
-                        touched[cells4[q]] = True
-                        touched_cells[n_touched] = cells4[q]
-                        n_touched += 1
-                    n_events[0] = r + 1
-                elif code == T1_BAD_TOPOLOGY:
-                    return s + m, STATUS_TOPOLOGY, b
-                else:
-                    counters[code] += 1
-            if n_touched > 0:
-                reproject_polarity(X, cell_vertices, cell_sides, kind, params, polarity,
-                                   touched_cells, n_touched)
-                for q in range(n_touched):
-                    touched[touched_cells[q]] = False
-                # New network: redo the forces of the next step, on the batches that the
-                # flipped cells left and joined (or on all, after a full rebuild).
-                n_aff = relayout_flipped(touched_cells, n_touched, cell_vertices, cell_sides,
-                                         vertex_cells, order, batches, gv, vslot, lane_of,
-                                         batch_of, open_batch, lay, affected)
-                if n_aff < 0:
-                    n_batches = batches_for(cell_vertices, cell_sides, vertex_cells, order,
-                                            batches, gv, vslot, lane_of, batch_of, open_batch,
-                                            lay, n_chunks)
-                    bad, n_short, l2min = cell_pass(X, order, batches, n_batches, gv, ca, cs, fo,
-                                                    polarity, traction, kind, params, K, A0, Lam,
-                                                    kappa, v, dt, lt1_flag, active, False, rot, w,
-                                                    lr, gbuf, ebuf, acc, bint, bl2, ms, n_chunks)
-                else:
-                    n_batches = lay[Y_NB]
-                    for a in range(n_aff):
-                        step_batches(X, order, batches, affected[a], affected[a] + 1, gv, ca, cs,
-                                     fo, polarity, traction, kind, params, K, A0, Lam, kappa, v,
-                                     dt, lt1_flag, active, False, rot, w, lr, gbuf, ebuf, acc,
-                                     bint, bl2)
-                    bad, n_short, l2min = reduce_batches(bint, bl2, n_batches)
+            broken, n_batches, bad, n_short, l2min = t1_phase(
+                X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bonds, polarity, traction, kind,
+                params, K, A0, Lam, kappa, v, dt, lt1_sq, lt1_flag, l_new, active, rot, ms, step + m - 1,
+                counters, events, n_events, cand, cand_len, touched, cells4, touched_cells, layout,
+                n_batches, n_chunks, bad, n_short, l2min)
+            if broken >= 0:
+                return s + m, STATUS_TOPOLOGY, broken
         s += m
         moves += 1
         counters[C_MOVES] += 1

@@ -225,7 +225,7 @@ class Simulation:
             if left is not None and left <= 0:
                 break
             chunks.append(self._advance(min(end, (self.step // stride + 1) * stride) - self.step, active, left))
-        return _concat(chunks)
+        return concat_chunks(chunks)
 
     @property
     def renumber_stride(self) -> int:
@@ -264,19 +264,25 @@ class Simulation:
             if status == dyn.STATUS_FLUSH:
                 chunks.append(self.drain())
                 continue
-            if status == dyn.STATUS_NONFINITE:
-                raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
-                                    f"the time step dt = {self.dt:g} is probably too large", "nonfinite",
-                                    step=self.step, time=self.time)
-            if status == dyn.STATUS_INVERTED:
-                cell = int(info) if num is None else int(num.cells[info])
-                raise UnstableError(*self._inverted_message(cell, active), cell=cell, step=self.step,
-                                    time=self.time)
-            if status == dyn.STATUS_TOPOLOGY:
-                bond = int(info) if num is None else int(num.bonds[info])
-                raise TopologyError(f"inconsistent topology around bond {bond} at step {self.step}")
+            self._raise_for(status, info, active)
         chunks.append(self.drain())
-        return _concat(chunks)
+        return concat_chunks(chunks)
+
+    def _raise_for(self, status: int, info: int, active: bool) -> None:
+        """Raise the error that a time loop's ``status`` (``dynamics.STATUS_*``) and ``info`` (the
+        offending cell or bond, in the loop's ``numbering``) stand for; nothing for DONE."""
+        num = self.numbering
+        if status == dyn.STATUS_NONFINITE:
+            raise UnstableError(f"non-finite velocity at step {self.step} (t = {self.time:.6g}): "
+                                f"the time step dt = {self.dt:g} is probably too large", "nonfinite",
+                                step=self.step, time=self.time)
+        if status == dyn.STATUS_INVERTED:
+            cell = int(info) if num is None else int(num.cells[info])
+            raise UnstableError(*self._inverted_message(cell, active), cell=cell, step=self.step,
+                                time=self.time)
+        if status == dyn.STATUS_TOPOLOGY:
+            bond = int(info) if num is None else int(num.bonds[info])
+            raise TopologyError(f"inconsistent topology around bond {bond} at step {self.step}")
 
     @property
     def tissue(self) -> Tissue:
@@ -479,7 +485,8 @@ class Simulation:
         self._bl[nb0:nb, num.bonds] = bl
 
 
-def _concat(chunks: list[Chunk]) -> Chunk:
+def concat_chunks(chunks: list[Chunk]) -> Chunk:
+    """The chunks of consecutive calls as one ``Chunk``."""
     if len(chunks) == 1:
         return chunks[0]
     return Chunk(np.concatenate([c.series for c in chunks]), np.concatenate([c.events for c in chunks]),

@@ -59,10 +59,21 @@ def wound_offset(gamma: float, Lx: float, Ly: float) -> float:
     strain or the box is not finite (``ShearedBox.check`` says which)."""
     if not (math.isfinite(gamma * Ly) and math.isfinite(Lx) and Lx > 0):
         return math.nan
-    off = math.fmod(gamma * Ly, Lx)
-    if off < 0.0:
-        off += Lx
+    s = gamma * Ly
+    off = s - Lx * math.floor(s / Lx)
     return 0.0 if off >= Lx else off
+
+
+@kernel(fastmath=False)
+def offset_of(gamma, Lx, Ly):
+    """``wound_offset`` in the time loop of the driven shear: the same formula in plain IEEE
+    arithmetic (no fast-math contraction), so that both hand the kernels the same shift to the
+    last bit."""
+    s = gamma * Ly
+    off = s - Lx * np.floor(s / Lx)
+    if off >= Lx:
+        off = 0.0
+    return off
 
 
 @dataclass(frozen=True)
