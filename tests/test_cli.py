@@ -160,6 +160,18 @@ def test_reproduce_dry_run_prints_the_plan_and_writes_nothing(tmp_path, calibrat
     assert not out.exists()
 
 
+def test_reproduce_on_the_flat_box_says_so_and_refuses_another_space_in_one_line(tmp_path, calibrated):
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["reproduce", "--preset", "quick", "--geometry", "periodic", "--out", str(out)],
+                        input="n\n")
+    assert res.exit_code == 0, res.output
+    assert "preset quick under the model conventions on the periodic box:" in res.output
+    assert not out.exists()
+    res = runner.invoke(app, ["reproduce", "--preset", "quick", "--geometry", "cube", "--out", str(out), "--dry-run"])
+    assert res.exit_code == 2 and "geometry: a preset runs on one of sphere, periodic (got 'cube')" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("answer", ["n\n", "\n"])
 def test_reproduce_answered_no_starts_nothing(tmp_path, calibrated, answer):
     out = tmp_path / "study"
