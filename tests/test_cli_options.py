@@ -191,3 +191,13 @@ def test_sweep_and_reproduce_share_one_set_of_cluster_options():
     assert {f: sweep[f] for f in WHERE_FLAGS} == {f: reproduce[f] for f in WHERE_FLAGS}
     for f in WHERE_FLAGS:  # written once
         assert CLI_SOURCE.count(f'"{f}"') == 1, f
+
+
+def test_the_bench_sizes_default_is_the_benchmarks_own():
+    import inspect
+
+    from vertexflow import cli
+    from vertexflow.study.benchmark import DEFAULT_SIZES
+
+    default = inspect.signature(cli.bench).parameters["sizes"].default.default
+    assert default == ",".join(map(str, DEFAULT_SIZES))

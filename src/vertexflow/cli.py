@@ -359,6 +359,8 @@ def demo(
 
 @app.command()
 def bench(
+    # study.benchmark.DEFAULT_SIZES, written out: importing it here would load the engine for --help
+    # (tests/test_cli_options.py holds the two the same)
     sizes: str = typer.Option("100,200,400,800,3200,12800,51200", "--sizes", help="Comma-separated numbers of cells "
                               "('' with --protocol: the protocol run only)."),
     threads: str = typer.Option("", "--threads", help="Comma-separated thread counts to time [default: 1 and all cores]."),
@@ -596,8 +598,7 @@ def _run_sweep(spec, out: Path, where: Where, *, progress, checkpoint_every: flo
 def reproduce(
     preset: str = typer.Option("quick", "--preset", help="quick (minutes on a laptop), paper, or paper+."),
     conventions: str = config_option("conventions", flags={}, model_default=True),
-    geometry: str = typer.Option("sphere", "--geometry", help="sphere, or periodic: the same preset on the flat "
-                                 "bi-periodic box (the sphere-versus-flat comparison).", metavar="<sphere|periodic>"),
+    geometry: str = config_option("geometry", flags={}, model_default=True),
     out: Path = typer.Option(..., "--out", "-o", help="Study directory."),
     where: Where = WHERE,
     yes: bool = typer.Option(False, "--yes", "-y", help="Start without asking for confirmation of the cost."),

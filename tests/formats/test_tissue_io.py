@@ -320,7 +320,7 @@ def test_bad_arrays_name_the_argument(sphere60):
         tissue_from_arrays(X, [c + 0.5 for c in cells])
     with pytest.raises(ValueError, match="A0 must be > 0"):
         tissue_from_arrays(X, cells, A0=0.0)
-    with pytest.raises(TypeError, match=r"geometry must be a space \(Sphere, PeriodicBox\)"):
+    with pytest.raises(TypeError, match=r"geometry must be a space \(Sphere, PeriodicBox, ShearedBox\)"):
         tissue_from_arrays(X, cells, geometry="sphere")
 
 

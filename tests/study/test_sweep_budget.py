@@ -164,7 +164,7 @@ def test_reproduce_at_its_budget_writes_no_report_and_says_how_to_make_one(tmp_p
                                                                           monkeypatch):
     from vertexflow.study import reproduce as st
 
-    monkeypatch.setattr(st, "preset_sweep", lambda preset, conventions: budget_reference[0])
+    monkeypatch.setattr(st, "preset_sweep", lambda preset, conventions, geometry="sphere": budget_reference[0])
     out = tmp_path / "study"
     res = CliRunner().invoke(app, ["reproduce", "--out", str(out), "--scheduler", client.scheduler.address,
                                    "--yes", "-q", "--hours", f"{BUDGET_S / 3600:.6g}"])

@@ -152,7 +152,7 @@ def track_decrease(value, step, tracker, bl_prev, bl_buf, bl_step, n_bl, lengths
 #: Share of the explicit stability limit ``l / Lambda`` of a bond's turning mode that an
 #: adaptive step takes explicitly: bonds whose mode has ``lambda h > 2 STIFF_SHARE`` are turned
 #: implicitly (``kernels.implicit_short_bonds``), the others decay by ``|1 - lambda h| <= 0.4``
-#: per step. Before 0.11 it bounded the step itself (0.5 until 0.10, 0.7 in 0.10).
+#: per step.
 STIFF_SHARE = 0.7
 LAM_H_MAX = 2.0 * STIFF_SHARE
 
@@ -175,9 +175,9 @@ def adaptive_moves(u2max, dt, dt_cap, l_T1):
 
     The stiffest modes, the turning of short bonds (``lambda = 2 Lambda / l``, measured as the
     largest eigenvalue of the Hessian of ``W`` in a flowing tissue: ``(0.975 to 1.07)
-    2 Lambda / l_min``), do not bound the step since 0.11: ``advance`` takes them implicitly
-    where ``lambda h > LAM_H_MAX`` (``kernels.implicit_short_bonds``). Until 0.10 they held the
-    step below ``STIFF_SHARE max(l_min, l_T1) / Lambda``, which set 70 % of the moves.
+    2 Lambda / l_min``), do not bound the step: ``advance`` takes them implicitly where
+    ``lambda h > LAM_H_MAX`` (``kernels.implicit_short_bonds``); bounding the step by them
+    instead (``STIFF_SHARE max(l_min, l_T1) / Lambda``) would set 70 % of the moves.
     """
     h = dt_cap
     if u2max > 0.0:

@@ -86,7 +86,7 @@ class Space:
             out[idx] = x[:, 0] + self.displacement(x[:, :1], x).mean(axis=1)
         return out
 
-    # -- what callers used to branch on ----------------------------------------------------
+    # -- what callers would otherwise branch on --------------------------------------------
     def euler_counts(self, n_cells: int) -> tuple[int, int]:
         """``(V, E)`` of a network of ``n_cells`` cells with three bonds at every vertex:
         ``V = 2 (N - chi)``, ``E = 3 (N - chi)``."""

@@ -126,10 +126,9 @@ class ShearedBox(PeriodicBox):
         super().check()
 
     def rescaled(self, X: np.ndarray, old: PeriodicBox) -> np.ndarray:
-        if old.shear_offset != 0.0 or self.shear_offset != 0.0:
-            raise ValueError("a sheared box cannot be rescaled to another box unless both are unstrained "
-                             "(or wound back to a whole strain period)")
-        return self.put_back(X * np.array([self.Lx / old.Lx, self.Ly / old.Ly, 1.0]))
+        if self.shear_offset != 0.0:
+            raise ValueError("a tissue can be rescaled into a sheared box only at a whole strain period")
+        return super().rescaled(X, old)
 
     def field_data(self) -> dict[str, np.ndarray]:
         return {"box": np.array([self.Lx, self.Ly, self.shear_offset], dtype=float),
