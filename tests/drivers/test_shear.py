@@ -146,3 +146,27 @@ def test_the_driven_shear_refuses_what_it_cannot_run(at_rest):
     pulled.traction[:] = 0.1
     with pytest.raises(ValueError, match="carries no traction"):
         sh.DrivenShear(pulled, shear_rate=1e-3)
+
+
+def test_the_driven_shears_avalanches_are_found_by_the_traction_analysis(at_rest):
+    """One analysis for both drivings: ``Avalanches`` on the spring's stress, with the box area for
+    ``N`` and ``kappa_gamma`` for ``kappa``, gives ``S = A d sigma / kappa_gamma``; the large ones
+    are where the T1s are."""
+    from vertexflow.analysis import Avalanches
+
+    sim = sh.DrivenShear(at_rest, shear_rate=1e-2, dt=0.02, record_stride=10)
+    sim.record()
+    s = sim.advance(30000).series
+    cols = {name: s[:, k] for k, name in enumerate(sh.SHEAR_SERIES_VARS)}
+    A = at_rest.geometry.area
+    assert A == pytest.approx(64)
+    r = Avalanches(cols["time"], cols["sigma"], n_cells=int(round(A)), kappa=sh.KAPPA_GAMMA, dt_sample=0.2).run().results
+    assert r.n_avalanches >= 3
+    # the samples the analysis took at its grid times: the last recorded at or before each
+    k_start = np.searchsorted(cols["time"], r.starts, side="right") - 1
+    k_end = np.searchsorted(cols["time"], r.ends, side="right") - 1
+    np.testing.assert_allclose(r.sizes, A * (cols["sigma"][k_start] - cols["sigma"][k_end]) / sh.KAPPA_GAMMA,
+                               rtol=1e-9)
+    big = r.sizes > np.median(r.sizes)
+    t1_in = cols["n_t1"][k_end] - cols["n_t1"][np.maximum(k_start - 1, 0)]
+    assert (t1_in[big] > 0).mean() >= 0.8
