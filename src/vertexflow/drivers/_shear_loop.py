@@ -9,7 +9,6 @@ import numpy as np
 from ..engine import dynamics as _dyn
 from ..engine._jit import kernel
 from ..engine.kernels import is_finite
-from ..engine.spaces import put_back
 from ..engine.spaces.sheared import offset_of, shear_stress
 
 #: Indices into the float64 ``sparams`` of the driven shear.
@@ -98,9 +97,15 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
             box[1] += kg * (rate0 - rate) * dt
         box[0] += dg
         params = (Lx, Ly, offset_of(box[0], Lx, Ly))
+        # The affine flow moves x only, by less than a box length: wrapping x back is what
+        # put_back would do for a y inside the box, without its divisions.
         for m in range(V):
-            X[m, 0] += dg * X[m, 1]
-            put_back(kind, params, X, m)
+            x = X[m, 0] + dg * X[m, 1]
+            if x >= Lx:
+                x -= Lx
+            elif x < 0.0:
+                x += Lx
+            X[m, 0] = x
         bad, n_short, l2min = _dyn.cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
                                              kind, params, K, A0, Lam, 0.0, 0.0, dt, lt1_flag, False, True, rot,
                                              w, lr, gbuf, ebuf, acc, bint, bl2, ms, n_chunks)

@@ -48,9 +48,9 @@ def shear_stress(X, bonds, kind, params, Lam):
         i = bonds[b, 0]
         j = bonds[b, 1]
         dx, dy, dz = disp(kind, params, X[i, 0], X[i, 1], X[i, 2], X[j, 0], X[j, 1], X[j, 2])
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if length > 0.0:
-            s += dx * dy / length
+        # no test for a bond of zero length: the T1s keep every bond above l_T1 > 0, and a branch
+        # here would keep the sum from being vectorised
+        s += dx * dy / np.sqrt(dx * dx + dy * dy + dz * dz)
     return Lam * s / (params[0] * params[1])
 
 
