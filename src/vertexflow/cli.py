@@ -762,7 +762,9 @@ def _print_plan(rows, out: Path, where: Where) -> None:
     s = sw.calibrate()
     for r in rows:
         c = r.get("config")
-        table.add_row(r["name"], r["state"] if r["state"] != "invalid" else f"invalid: {r['reason']}",
+        state = (f"invalid: {r['reason']}" if r["state"] == "invalid"
+                 else f"{r['state']} (digest)" if "digest" in r else r["state"])
+        table.add_row(r["name"], state,
                       *(("", "", "", "") if c is None else
                         (str(c.n_cells), f"delta {c.delta:g}" if c.quasistatic else f"{c.v:g}", f"{c.dt:g}",
                          f"{c.until:g}")),

@@ -113,6 +113,7 @@ def test_a_sweep_runs_everything_then_nothing_then_only_what_was_deleted(tmp_pat
     keep = tmp_path / "kept"
     shutil.copytree(sw.run_dir(out, victim), keep)
     shutil.rmtree(sw.run_dir(out, victim))
+    (out / "digests" / f"{victim}.digest.npz").unlink()  # the digest alone would stand for the run
     third = sw.run_sweep(s, out, client=client)
     assert third.finished == [victim] and len(third.skipped) == 7
     _same_run(keep, sw.run_dir(out, victim))
@@ -153,6 +154,32 @@ def test_a_run_made_with_another_configuration_is_not_taken(tmp_path, client):
                    tmp_path, "o.toml")
     with pytest.raises(sw.SweepError, match="another configuration"):
         sw.run_sweep(other, out, client=client)
+
+
+def test_a_run_lost_with_its_machine_but_whose_digest_was_kept_is_done(tmp_path, client):
+    s = _sweep(TINY.replace("[30, 40]", "[30]").replace("[1, 2]", "[1]"), tmp_path)
+    out = tmp_path / "study"
+    first = sw.run_sweep(s, out, client=client)
+    assert len(first.finished) == 2
+    lost, kept = (r.name for r in s.runs)
+    shutil.rmtree(sw.run_dir(out, lost))
+    rows = {r["name"]: r for r in sw.plan(s, out)}
+    assert rows[lost]["state"] == "finished" and "digest" in rows[lost] and "digest" not in rows[kept]
+    again = sw.run_sweep(s, out, client=client)
+    assert again.finished == [] and sorted(again.skipped) == sorted([lost, kept])
+    assert again.core_seconds == pytest.approx(first.core_seconds)
+    assert not sw.run_dir(out, lost).exists()  # nothing was run again
+    # A digest of another configuration, or a damaged one, stands for nothing: the run is new.
+    cfg = next(r.config for r in s.runs if r.name == lost)
+    assert sw.kept_digest(out, lost, cfg.model_copy(update={"kappa": 0.02})) is None
+    log = [json.loads(x) for x in (out / sw.LOG_FILE).read_text().splitlines()]
+    assert {"run": lost, "event": "digest of another configuration", "fields": ["kappa"]}.items() <= log[-1].items()
+    path = out / "digests" / f"{lost}.digest.npz"
+    path.write_bytes(path.read_bytes()[:200])
+    assert sw.kept_digest(out, lost, cfg) is None
+    third = sw.run_sweep(s, out, client=client)
+    assert third.finished == [lost]
+    _same_run(sw.run_dir(out, lost), sw.run_dir(out, lost))
 
 
 # --- kills ------------------------------------------------------------------------------------------

@@ -33,13 +33,15 @@ scheduler (``--scheduler ADDRESS``, e.g. one started by dask-jobqueue on SLURM o
 docs/sweeps.md). The longest runs go first.
 
 A sweep is idempotent and resumable: a finished run is skipped, a partial one resumes from its
-last checkpoint (a worker killed mid-run loses at most one checkpoint interval), a run whose
+last checkpoint, a run whose directory is gone but whose digest is in ``study/digests/`` (made
+from the same configuration: a study's digests kept, its runs lost with a machine) counts as
+done (a worker killed mid-run loses at most one checkpoint interval), a run whose
 configuration is invalid is reported at once, and a run that fails is retried once (from its
 checkpoint) and then reported with its reason; the rest of the sweep goes on. A run that the
 physics stops (``UnstableError``: a cell folded, the tissue tore; or a ``TopologyError``) is
 *stopped*, not failed: the engine is deterministic, so running it again from its checkpoint
 would stop it at the same step. It is reported with its reason and cause, kept with its output
-up to the stop, and not run again (remove its directory to run it anew). Nothing is ever
+up to the stop, and not run again (remove its directory and its digest to run it anew). Nothing is ever
 silently dropped or overwritten: ``study/sweep.log`` (JSON lines) keeps every attempt.
 
 A sweep can be given a wall-clock budget (``hours``): at its deadline every running run
@@ -460,8 +462,34 @@ class SweepResult:
         return self.core_seconds / 3600.0
 
 
+def kept_digest(out: Path, name: str, cfg: RunConfig):
+    """The digest of the run ``name`` in ``out/digests`` if it stands for a run of ``cfg``
+    (every field both record agrees), else None. A digest is what a study keeps of a run, so
+    a run whose directory was lost with a machine but whose digest was kept is done: running
+    it again would give the same digest (the engine is deterministic)."""
+    from .digest import DIGESTS_DIR, SUFFIX, DigestError, read_digest
+
+    path = Path(out) / DIGESTS_DIR / f"{name}{SUFFIX}"
+    if not path.is_file():
+        return None
+    try:
+        d = read_digest(path)
+    except DigestError as err:
+        _log(out, run=name, event="digest unusable", reason=str(err))
+        return None
+    want = cfg.resolved().model_dump()
+    have = d.config
+    differ = sorted(k for k in want.keys() & have.keys() if want[k] != have[k])
+    if differ:
+        _log(out, run=name, event="digest of another configuration", fields=differ)
+        return None
+    return d
+
+
 def plan(sweep: Sweep, out: Path) -> list[dict]:
-    """Each run's name, state, validity and estimated cost (cell-steps), in the sweep's order."""
+    """Each run's name, state, validity and estimated cost (cell-steps), in the sweep's order.
+    A run with no directory but a kept digest (``kept_digest``) takes the digest's state,
+    ``finished`` or ``stopped``, with ``row["digest"]`` set."""
     rows = []
     for r in sweep.runs:
         row = {"name": r.name, "varied": r.varied, "state": run_state(run_dir(out, r.name))}
@@ -471,6 +499,9 @@ def plan(sweep: Sweep, out: Path) -> list[dict]:
             row["config"] = cfg
         except ConfigError as err:
             row["state"], row["reason"], row["cell_steps"] = "invalid", str(err), 0.0
+        else:
+            if row["state"] == "new" and (d := kept_digest(out, r.name, cfg)) is not None:
+                row["state"], row["digest"] = d.state, d
         rows.append(row)
     return rows
 
@@ -517,10 +548,11 @@ def run_sweep(sweep: Sweep, out: str | Path, *, client=None, workers: int | None
         elif row["state"] == "finished":
             res.skipped.append(row["name"])
         elif row["state"] == "stopped":
-            res.stopped[row["name"]] = _status_reason(out, row["name"])
+            res.stopped[row["name"]] = _status_of(out, row).get("reason", "stopped")
         else:
             todo.append(row)
-    res.core_seconds = sum(_status_wall(out, n) for n in [*res.skipped, *res.stopped])
+    res.core_seconds = sum(float(_status_of(out, row).get("wall_seconds", 0.0)) for row in rows
+                           if row["state"] in ("finished", "stopped"))
     pause = out / PAUSE_FILE
     pause.unlink(missing_ok=True)
     own = client is None
@@ -673,16 +705,13 @@ def _describe_job(job_id) -> str:
     return "ended"
 
 
-def _status_reason(out: Path, name: str) -> str:
+def _status_of(out: Path, row: dict) -> dict:
+    """The status of a planned run: its directory's, or that its kept digest recorded."""
     from ..runs.io import read_status
 
-    return str(read_status(run_dir(out, name)).get("reason", "stopped"))
-
-
-def _status_wall(out: Path, name: str) -> float:
-    from ..runs.io import read_status
-
-    return float(read_status(run_dir(out, name)).get("wall_seconds", 0.0))
+    if "digest" in row:
+        return dict(row["digest"].header.get("status", {}))
+    return read_status(run_dir(out, row["name"]))
 
 
 def _client(workers: int | None, scheduler: str | None):
@@ -788,7 +817,7 @@ def _execute(client, out, todo, res, checkpoint_every, progress, t_start, deadli
                 r = f.result()
             except Exception as err:  # the task never returned: a worker died too often, ...
                 r = {"state": "failed", "reason": f"{type(err).__name__}: {err}", "cpu_seconds": 0.0,
-                     "wall_seconds": _status_wall(out, name)}
+                     "wall_seconds": float(_status_of(out, row).get("wall_seconds", 0.0))}
             _log(out, run=name, event=r["state"], attempt=attempts[name], reason=r.get("reason"),
                  cpu_seconds=round(r.get("cpu_seconds", 0.0), 3))
             if r["state"] == "finished":
