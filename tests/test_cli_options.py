@@ -158,7 +158,8 @@ def test_every_flag_sets_its_field(tmp_path, monkeypatch):
              "steady_window": 0.5, "steady_avalanches": 3, "relax": 10.0, "record_every": 0.5,
              "snapshot_every": 50.0, "conventions": "model", "polarity_transport": "project",
              "initial_points": "voronoi", "lloyd_steps": 2, "driver": "driven", "delta": 0.01, "rest_tol": 1e-5,
-             "rest_max_time": 100.0}
+             "rest_max_time": 100.0, "shear_rate": 0.002, "kappa_gamma": 0.05, "mu_gamma": 20.0,
+             "shear_drive": "rate", "delta_gamma": 0.002}
     assert set(given) == set(RUN_FIELDS) - {"initial_file", "initial_format"}  # a tissue file: test_cli.py
     args = [a for k, v in given.items() for a in (FLAGS[k], str(v))]
     res = runner.invoke(app, ["run", "--out", str(tmp_path / "x"), "-q", *args])

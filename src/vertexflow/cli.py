@@ -42,7 +42,8 @@ err_console = Console(stderr=True, soft_wrap=True)
 RUN_FIELDS = ("geometry", "n_cells", "Lambda", "kappa", "v", "dt", "dt_mode", "dt_cap", "l_T1", "t1_ratio", "seed",
               "until", "steady_window", "steady_avalanches", "relax", "record_every", "snapshot_every",
               "conventions", "polarity_transport", "initial_points", "lloyd_steps", "initial_file", "initial_format",
-              "driver", "delta", "rest_tol", "rest_max_time")
+              "driver", "delta", "rest_tol", "rest_max_time", "shear_rate", "kappa_gamma", "mu_gamma",
+              "shear_drive", "delta_gamma")
 FLAG_NAMES = {"n_cells": "--cells", "initial_points": "--points", "initial_file": "--initial"}
 #: The fields that are no option, and why (a config file may still set them).
 NOT_OPTIONS = {"initial_sha256": "filled in from the file of --initial",
@@ -172,13 +173,15 @@ def _progress_bar(quiet: bool):
     progress = Progress(
         TextColumn("[bold]{task.fields[phase]:<5}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
         TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-        TextColumn("{task.fields[xlabel]} = {task.fields[vt]:.4g}  F = {task.fields[F]:.5g}  T1s = {task.fields[n_t1]}"),
+        TextColumn("{task.fields[xlabel]} = {task.fields[vt]:.4g}  {task.fields[ylabel]} = {task.fields[F]:.5g}  "
+                   "T1s = {task.fields[n_t1]}"),
         console=err_console, transient=False)
     tasks = {}
 
     def update(phase, done, total, info):
         if phase not in tasks:
-            tasks[phase] = progress.add_task(phase, total=total, phase=phase, vt=0.0, F=0.0, n_t1=0, xlabel="v t")
+            tasks[phase] = progress.add_task(phase, total=total, phase=phase, vt=0.0, F=0.0, n_t1=0, xlabel="v t",
+                                              ylabel="F")
         progress.update(tasks[phase], completed=done, total=total, **info)
 
     return progress, update

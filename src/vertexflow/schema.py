@@ -26,6 +26,9 @@ N_SERIES = len(SERIES_VARS)
 #: tissue's stress); ``sigma_xy`` the tissue's shear stress (1/A) dW/dgamma; ``gamma`` the box
 #: strain; ``W`` the elastic energy; ``n_t1`` the T1s made so far.
 SHEAR_SERIES_VARS = ("time", "gamma_drive", "sigma", "sigma_xy", "gamma", "W", "n_t1")
+#: The loading columns of both layouts: the drive's displacement and its stress (``vt`` and ``F``;
+#: ``gamma_drive`` and ``sigma``), which the steady-state rule and the analysis read.
+LOADING_COLUMNS = slice(1, 3)
 #: Units of each series column, written as the ``units`` attribute of the store's variables.
 SERIES_UNITS = {"vt": "sqrt(A0)", "F": "K A0^(3/2)", "W": "K A0^2", "n_t1": "count",
                 "mean_speed": "K A0^(3/2)/zeta", "time": "zeta/(K A0)"}
@@ -54,6 +57,17 @@ LOAD_STEP_VARS = ("D", "F_before", "F_after", "n_t1", "relax_time", "residual", 
 #: Units of the load-step columns (``converged`` is a bool and has none).
 LOAD_STEP_UNITS = {"D": "sqrt(A0)", "F_before": "K A0^(3/2)", "F_after": "K A0^(3/2)", "n_t1": "count",
                    "relax_time": "zeta/(K A0)", "residual": "K A0^(3/2)", "time": "zeta/(K A0)"}
+#: Columns of a strain-step row of athermal quasistatic shear (one per step, after the run clock
+#: at its end, the relaxations' FIRE steps so far): ``gamma`` the box strain after it;
+#: ``sigma_before`` and ``sigma_after`` the shear stress just after the affine shear and at rest
+#: (K A0); ``n_t1`` the T1s of its relaxation; ``relax_steps`` the FIRE steps it took;
+#: ``residual`` the largest tangential vertex force at its end; ``converged`` whether rest was
+#: reached. The analysis reads them as ``D``, ``F_before``, ``F_after``, ``n_t1`` and
+#: ``relax_time`` (``SHEAR_AS_LOAD_STEP``).
+SHEAR_LOAD_STEP_VARS = ("gamma", "sigma_before", "sigma_after", "n_t1", "relax_steps", "residual", "converged")
+SHEAR_LOAD_STEP_UNITS = {"gamma": "1", "sigma_before": "K A0", "sigma_after": "K A0", "n_t1": "count",
+                         "relax_steps": "count", "residual": "K A0^(3/2)", "time": "count"}
+SHEAR_AS_LOAD_STEP = dict(zip(SHEAR_LOAD_STEP_VARS, LOAD_STEP_VARS))
 #: The load-step columns a run digest keeps.
 DIGEST_LOAD_STEP_VARS = LOAD_STEP_VARS[:5]
 

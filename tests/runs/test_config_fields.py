@@ -26,7 +26,7 @@ def test_type_range_and_default(name, kind, bounds, default):
 
 
 @pytest.mark.parametrize("name, choices, default", [
-    ("geometry", ("sphere", "periodic"), "sphere"),
+    ("geometry", ("sphere", "periodic", "sheared"), "sphere"),
     ("dt_mode", ("fixed", "adaptive"), "fixed"),
     ("initial_format", ("topospam", "vtu", "vtk"), "from the extension"),
 ])

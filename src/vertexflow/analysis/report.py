@@ -54,6 +54,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from ..schema import SHEAR_AS_LOAD_STEP
 from ..runs.steady import late_mean_onset, steady_state_start
 from ._base import (axis_label, jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table,
                     unmeasured_reason)
@@ -213,7 +214,13 @@ def run_data_from_run(run, label: str = "") -> RunData:
     cfg = dict(run.config)
     s = run.series
     time = np.asarray(s["time"].values, np.float64)
-    vt = np.asarray(s["vt"].values, np.float64) if "vt" in s else None
+    # In the sheared box the drive is the shear spring's: its strain gamma_drive and stress sigma
+    # stand where v t and F stand, kappa_gamma for kappa and shear_rate for v (the box's area is
+    # N A0, so S = N dF / kappa reads S = A d sigma / kappa_gamma).
+    sheared = cfg.get("geometry") == "sheared"
+    x_name, y_name = ("gamma_drive", "sigma") if sheared else ("vt", "F")
+    kappa = float(cfg["kappa_gamma"] if sheared else cfg["kappa"])
+    vt = np.asarray(s[x_name].values, np.float64) if x_name in s else None
     bl = run.bond_lengths
     bt = np.asarray(bl["time"].values, np.float64) if "time" in bl.coords else np.zeros(bl.shape[0])
     ls = None
@@ -227,11 +234,13 @@ def run_data_from_run(run, label: str = "") -> RunData:
     if cfg.get("driver", "driven") == "quasistatic":
         g = getattr(run, "load_steps", None)
         cols = ("D", "F_before", "F_after", "n_t1", "relax_time")
-        ls = (pd.DataFrame({c: np.asarray(g[c].values) for c in cols}) if g is not None
+        # A strain step of quasistatic shear is read as a load step (schema.SHEAR_AS_LOAD_STEP).
+        stored = {v: k for k, v in SHEAR_AS_LOAD_STEP.items()} if sheared else {c: c for c in cols}
+        ls = (pd.DataFrame({c: np.asarray(g[stored[c]].values) for c in cols}) if g is not None
               else pd.DataFrame({c: np.zeros(0) for c in cols}))
-    return RunData(n_cells=int(cfg["n_cells"]), kappa=float(cfg["kappa"]),
-                   v=0.0 if ls is not None else float(cfg["v"]), load_steps=ls,
-                   time=time, F=np.asarray(s["F"].values, np.float64), vt=vt,
+    return RunData(n_cells=int(cfg["n_cells"]), kappa=kappa,
+                   v=0.0 if ls is not None else float(cfg["shear_rate" if sheared else "v"]), load_steps=ls,
+                   time=time, F=np.asarray(s[y_name].values, np.float64), vt=vt,
                    bond_lengths=np.asarray(bl.values), bond_time=bt,
                    l_T1=float(cfg["l_T1"]) if "l_T1" in cfg else None,
                    label=label or str(getattr(run, "path", "")), config=cfg,

@@ -298,7 +298,8 @@ class Minimum:
     tissue : the network at the end (a copy; positions, topology and polarities changed).
     status : ``CONVERGED``, ``NOT_CONVERGED``, or ``REFUSED`` (a collapsing bond whose T1 the
     rules refuse, named in ``refused``). steps : relaxation steps (force evaluations).
-    residual : largest tangential force at the end. t1 : the flipped bonds, in order.
+    residual : largest tangential force at the end. t1 : the flipped bonds, in order; cells :
+    the cells (P, Q, A, B) of each flip (``topology.t1``).
     """
 
     tissue: object
@@ -307,6 +308,7 @@ class Minimum:
     residual: float
     t1: list[int] = field(default_factory=list)
     refused: int = -1
+    cells: list[tuple[int, int, int, int]] = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -330,17 +332,17 @@ def minimise(tissue, *, method: str = "fire", dt: float = 0.02, dt_max: float = 
 
     t = tissue.copy()
     relax = Relaxation(t, method=method, dt=dt, dt_max=dt_max, tol=tol, max_steps=max_steps, l_T1=l_T1)
-    steps, flipped = 0, []
+    steps, flipped, cells = 0, [], []
     while True:
         relax.max_steps = max_steps - steps
         s, status, bond, u = relax(t.vertices)
         steps += s
         if status in (CONVERGED, NOT_CONVERGED) or steps >= max_steps:
-            return Minimum(t, status if status == CONVERGED else NOT_CONVERGED, steps, u, flipped)
+            return Minimum(t, status if status == CONVERGED else NOT_CONVERGED, steps, u, flipped, cells=cells)
         if len(flipped) >= max_t1:
-            return Minimum(t, NOT_CONVERGED, steps, u, flipped)
+            return Minimum(t, NOT_CONVERGED, steps, u, flipped, cells=cells)
         try:
-            t1(t, bond, t1_ratio * l_T1)
+            cells.append(t1(t, bond, t1_ratio * l_T1))
         except TopologyError:
-            return Minimum(t, REFUSED, steps, u, flipped, refused=bond)
+            return Minimum(t, REFUSED, steps, u, flipped, refused=bond, cells=cells)
         flipped.append(bond)

@@ -139,8 +139,9 @@ class ShearStep:
 
     gamma : the box strain after it. sigma_before, sigma_after : the stress just after the
     affine shear and at rest. n_t1 : T1s of its relaxation (``bonds``: the bonds flipped, in
-    order). steps : relaxation steps. residual : largest tangential force at the end.
-    converged : rest reached.
+    order; ``cells``: the cells (P, Q, A, B) of each, as ``topology.t1`` gives them). steps :
+    relaxation steps. residual : largest tangential force at the end. converged : rest reached.
+    refused : a short bond whose T1 the rules refuse, which ended the relaxation (-1: none).
     """
 
     gamma: float
@@ -151,6 +152,8 @@ class ShearStep:
     residual: float
     converged: bool
     bonds: list[int] = field(default_factory=list, repr=False)
+    cells: list[tuple[int, int, int, int]] = field(default_factory=list, repr=False)
+    refused: int = -1
 
 
 class QuasistaticShear:
@@ -195,7 +198,7 @@ class QuasistaticShear:
         before = stress(self.tissue)
         m = self.relax()
         return ShearStep(self.gamma, before, stress(self.tissue), len(m.t1), m.steps, m.residual,
-                         m.status == CONVERGED, list(m.t1))
+                         m.status == CONVERGED, list(m.t1), list(m.cells), m.refused)
 
     def size(self, s: ShearStep) -> float:
         """The avalanche size ``S = A (sigma_before - sigma_after) / kappa_gamma`` of a step (A0)."""
@@ -241,7 +244,9 @@ class DrivenShear(Simulation):
     dt, l_T1, t1_ratio, record_stride, polarity_transport, threads : as ``Simulation`` (fixed
         steps only).
 
-    ``advance`` returns a ``Chunk`` whose series rows are ``schema.SHEAR_SERIES_VARS``. The state
+    ``advance`` returns a ``Chunk`` whose series rows are ``schema.SHEAR_SERIES_VARS``;
+    ``advance(n, active=False)`` holds the box (strain rate 0, ``sigma`` the tissue's stress): the
+    passive relaxation of a run. The state
     (``get_state``) adds ``shear.box`` (gamma, sigma) and ``shear.sparams`` to the
     ``Simulation``'s; ``from_state`` continues it bit for bit.
     """
@@ -282,10 +287,42 @@ class DrivenShear(Simulation):
         """The tissue's shear stress now."""
         return stress(self.tissue)
 
+    def loading(self) -> tuple[float, float]:
+        """Where the drive stands: the strain of the spring's far end ``shear_rate t`` and ``sigma``."""
+        return float(self.sparams[S_RATE] * self.time), self.sigma
+
+    def begin_driving(self, record_stride: int) -> None:
+        """Start the driving as ``Simulation.begin_driving`` does; the spring's stress from 0 (as
+        every traction starts at 0), the box at the strain the relaxation held."""
+        super().begin_driving(record_stride)
+        if self.sparams[S_IMPOSED] < 0.5:
+            self.box[1] = 0.0
+
+    def _sp(self, active: bool) -> np.ndarray:
+        """The shear parameters of a step: the run's when ``active``, else the box held (an imposed
+        strain rate of 0)."""
+        if active:
+            return self.sparams
+        held = self.sparams.copy()
+        held[S_RATE], held[S_IMPOSED] = 0.0, 1.0
+        return held
+
+    def adopt(self, tissue, sigma: float) -> None:
+        """Take ``tissue`` (the same network after T1s and moves: the same numbers of vertices,
+        cells and bonds, in a sheared box) as the state, its strain as the box's and ``sigma`` as
+        the stress: what a quasistatic strain step leaves."""
+        own = self.tissue
+        for k in ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds", "polarity",
+                  "traction"):
+            getattr(own, k)[...] = getattr(tissue, k)
+        own.geometry = _box(tissue)
+        self._inner = None
+        self.box[:] = (own.geometry.gamma, float(sigma))
+
     def _sync_box(self) -> None:
         self._own.geometry = self._own.geometry.at_strain(float(self.box[0]))
 
-    def record(self, active: bool = False) -> None:
+    def record(self, active: bool = True) -> None:
         """Append a sample of the current state (a ``SHEAR_SERIES_VARS`` row)."""
         t = self.tissue
         g = t.geometry
@@ -293,7 +330,7 @@ class DrivenShear(Simulation):
         if self._n_series[0] + 1 > self._series.shape[0] or self._n_bl[0] + 1 > self._bl.shape[0]:
             raise RuntimeError("drain() the buffers before recording")
         record_shear(self.step, t.vertices, t.cell_vertices, t.cell_sides, t.bonds, t.polarity, t.traction, g.kind,
-                      g.params, self.fparams, self.sparams, self.box, stress(t), self.counters, self.tracker,
+                      g.params, self.fparams, self._sp(active), self.box, stress(t), self.counters, self.tracker,
                       self.bl_prev, self._series, self._n_series, self._bl, self._bl_step, self._n_bl, w[0], w[1],
                       w[2], w[3], w[4], w[6])
 
@@ -302,10 +339,11 @@ class DrivenShear(Simulation):
         g = t.geometry
         done_total = 0
         chunks = []
+        sp = self._sp(active)
         while done_total < n_steps:
             done, status, info = shear_advance(
                 t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds, t.polarity,
-                t.traction, g.kind, float(g.Lx), float(g.Ly), self.box, self.fparams, self.sparams, self.step,
+                t.traction, g.kind, float(g.Lx), float(g.Ly), self.box, self.fparams, sp, self.step,
                 n_steps - done_total, self.record_stride, self.counters, self.tracker, bl_prev, self._series,
                 self._n_series, self._bl, self._bl_step, self._n_bl, self._events, self._n_events, *self._work,
                 self._chunks(), self._batch_layout())

@@ -674,9 +674,18 @@ def periodic_tissue(n_cells: int, seed: int = 0, *, Lambda: float = 0.1, K: floa
 
 
 def make_tissue(geometry: str, n_cells: int, seed: int = 0, **kw) -> Tissue:
-    """``sphere_tissue`` or ``periodic_tissue`` by the name of the geometry."""
+    """``sphere_tissue`` or ``periodic_tissue`` by the name of the geometry; ``sheared``: the
+    periodic tissue of the same seed in the sheared box at strain 0, without traction (the
+    driving is the box's), so that a shear run and a flat traction run start alike."""
     if geometry == "sphere":
         return sphere_tissue(n_cells, seed, **kw)
     if geometry == "periodic":
         return periodic_tissue(n_cells, seed, **kw)
-    raise ValueError(f"geometry must be 'sphere' or 'periodic', got {geometry!r}")
+    if geometry == "sheared":
+        from .spaces import ShearedBox
+
+        t = periodic_tissue(n_cells, seed, **kw)
+        t = replace(t, geometry=ShearedBox(t.geometry.Lx, t.geometry.Ly))
+        t.traction[:] = 0.0
+        return t
+    raise ValueError(f"geometry must be 'sphere', 'periodic' or 'sheared', got {geometry!r}")

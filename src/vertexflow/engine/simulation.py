@@ -303,6 +303,18 @@ class Simulation:
         self._inner = None
         self._bl_prev = a
 
+    def begin_driving(self, record_stride: int) -> None:
+        """Start the driving: the clock, the counters and the avalanche tracker afresh, a sample
+        every ``record_stride`` steps."""
+        self.step = 0
+        self.counters[:] = 0
+        self.tracker[:] = (0.0, 0.0, -1.0)
+        self.record_stride = int(record_stride)
+
+    def loading(self) -> tuple[float, float]:
+        """Where the drive stands: the anchors' displacement ``v t`` and the mean traction ``F``."""
+        return float(self.fparams[dyn.P_V] * self.time), self.mean_traction()
+
     def mean_traction(self) -> float:
         """``F``, the mean traction now (without bringing a renumbered tissue back)."""
         t = self._inner[0] if self._inner_live else self._own

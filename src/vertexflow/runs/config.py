@@ -45,7 +45,7 @@ _INT_FIELDS = ("n_cells", "seed", "lloyd_steps", "steady_avalanches")
 #: Fields that take true or false.
 _BOOL_FIELDS = ("allow_large_dt",)
 #: Fields that take a name or a path, not a number.
-_TEXT_FIELDS = ("geometry", "driver", "dt_mode", "polarity_transport", "conventions", "initial_points", "initial_file",
+_TEXT_FIELDS = ("geometry", "shear_drive", "driver", "dt_mode", "polarity_transport", "conventions", "initial_points", "initial_file",
                 "initial_format", "initial_sha256")
 
 #: Named sets of conventions. ``model`` is MODEL.md's text (the field defaults); ``authors``
@@ -64,6 +64,15 @@ CONVENTIONS: dict[str, dict[str, Any]] = {
 #: driven N = 100 run at dt = 0.04, l_T1 = 0.002; none at dt <= 0.02; docs/convergence.md).
 #: The engine refuses ``dt > l_T1 / Lambda``; ``dt <= l_T1 / (2 Lambda)`` is the safe choice.
 DT_T1 = 1.0
+
+#: The driven shear's box strain is stepped explicitly with rate ``mu_gamma (sigma - sigma_xy)``;
+#: its mode has the rate ``mu_gamma (G_affine + kappa_gamma)`` and is stable while ``dt`` times it
+#: stays below 2. ``G_affine`` is 0.074 for a relaxed tissue at Lambda = 0.1 (docs/shear.md); the
+#: bound ``dt mu_gamma (G_AFFINE_BOUND + kappa_gamma) <= 1`` takes three times that and half the
+#: limit.
+G_AFFINE_BOUND = 0.25
+#: Rest of a quasistatic shear step by default (K A0^(3/2)): ``drivers.shear.REST_TOL``.
+SHEAR_REST_TOL = 1e-6
 
 
 def dt_max(Lambda: float, l_T1: float, K: float = 1.0, kappa: float = 0.0) -> float:
@@ -177,6 +186,14 @@ class RunConfig(BaseModel):
     ``adaptive_dt_cap``), and never past a recording time (``dynamics.adaptive_moves``;
     docs/convergence.md has the study behind it).
 
+    Sheared box (``geometry`` ``sheared``; ``drivers.shear``, docs/shear.md): the flat box under
+    Lees-Edwards conditions, no traction (``kappa`` and ``v`` unused), the box strain pulled
+    through a spring of stiffness ``kappa_gamma`` whose far end strains at ``shear_rate``, with
+    box mobility ``mu_gamma`` (``shear_drive`` ``spring``), or strained at ``shear_rate``
+    (``rate``). The traction's ``v t`` and ``F`` become the spring's strain ``gamma_drive`` and
+    stress ``sigma``, ``kappa`` becomes ``kappa_gamma``: ``until``, ``steady_window`` and the
+    steady-state rule read them so. The relaxation holds the box at zero strain. Fixed steps.
+
     ``allow_large_dt`` (default false) lifts the T1 bound ``dt <= DT_T1 l_T1 / Lambda`` (never
     the stability bounds): collapsing bonds may then step over the T1 threshold and stall. It is
     for studies that show what a too large step does (docs/convergence.md), not for results.
@@ -184,8 +201,10 @@ class RunConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    geometry: Literal["sphere", "periodic"] = Field(
-        "sphere", description="Space of the tissue: sphere, or periodic (a flat bi-periodic box)")
+    geometry: Literal["sphere", "periodic", "sheared"] = Field(
+        "sphere", description=(
+            "Space of the tissue: sphere, periodic (a flat bi-periodic box), or sheared (the flat box under "
+            "Lees-Edwards conditions, driven by its strain, not by traction: docs/shear.md)"))
     n_cells: int = Field(200, ge=4, le=1_000_000,
                          description=f"Number of cells N (safe from {SAFE_CELLS}; see docs/study.md)")
     Lambda: float = Field(0.1, ge=0.0, le=10.0, description="Perimeter tension Lambda (K A0^(3/2))")
@@ -199,7 +218,8 @@ class RunConfig(BaseModel):
     seed: int = Field(0, ge=0, lt=2**63, description="Seed of all random streams")
     until: float = Field(2.0, gt=0.0, description=(
         "End of driving, in units of v t (sqrt(A0)); with ``steady_window`` or ``steady_avalanches``, "
-        "the most it is driven; quasistatic runs: the total anchor displacement D"))
+        "the most it is driven; quasistatic runs: the total anchor displacement D; sheared box: the strain "
+        "shear_rate t of the shear spring's far end"))
     relax: float = Field(100.0, ge=0.0, description=(
         "Passive relaxation time before driving, T1s on and no traction (zeta/(K A0))"))
     record_every: float | None = Field(None, gt=0.0, description=(
@@ -245,7 +265,7 @@ class RunConfig(BaseModel):
     delta: float = Field(0.02, gt=0.0, le=1.0, description="Quasistatic anchor advance per load step (sqrt(A0))")
     rest_tol: float | None = Field(None, gt=0.0, description=(
         "Quasistatic rest: largest tangential vertex force (K A0^(3/2)), below kappa delta / 2"),
-        json_schema_extra={"unset": "kappa delta / 100"})
+        json_schema_extra={"unset": f"kappa delta / 100; sheared box {SHEAR_REST_TOL:g}"})
     rest_max_time: float = Field(5000.0, gt=0.0, le=1e7, description=(
         "Quasistatic: longest stretch of a relaxation without a new T1 before the load step is "
         "recorded as not at rest (zeta/(K A0))"))
@@ -255,6 +275,18 @@ class RunConfig(BaseModel):
     dt_cap: float | None = Field(None, gt=0.0, description=(
         "Largest adaptive step (zeta/(K A0)), at most the stability bound"),
         json_schema_extra={"unset": f"max(dt, min({DT_ADAPTIVE:g} / (1 + Lambda), {DT_SPRING:g} / kappa))"})
+    shear_rate: float = Field(1e-3, gt=0.0, le=1.0, description=(
+        "Sheared box: strain rate of the shear spring's far end (K A0/zeta), the analogue of ``v``; "
+        "``until`` is then its strain"))
+    kappa_gamma: float = Field(0.01, gt=0.0, le=1e3, description=(
+        "Sheared box: stiffness of the shear spring (K A0, stress per strain), the analogue of ``kappa``"))
+    mu_gamma: float = Field(100.0, gt=0.0, le=1e4, description=(
+        "Sheared box: mobility of the box strain (strain rate per stress, K A0/zeta per K A0)"))
+    shear_drive: Literal["spring", "rate"] = Field("spring", description=(
+        "Sheared box: spring (the strain pulled through the shear spring, stress drops measured) or rate "
+        "(the strain rate imposed, the stress recorded)"))
+    delta_gamma: float = Field(1e-3, gt=0.0, le=0.1, description=(
+        "Sheared box, quasistatic (AQS): the strain of one step, each relaxed to rest"))
 
     @model_validator(mode="before")
     @classmethod
@@ -290,8 +322,10 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_combinations(self) -> "RunConfig":
-        if self.geometry == "periodic" and self.n_cells < 16:
+        if self.geometry in ("periodic", "sheared") and self.n_cells < 16:
             raise ValueError(f"n_cells: a periodic box needs at least 16 cells (got {self.n_cells})")
+        if self.sheared:
+            self._check_sheared()
         bound = dt_max(self.Lambda, self.l_T1, kappa=self.kappa)
         if self.allow_large_dt:  # only the T1 bound is lifted: stability still holds
             bound = dt_max(0.0, self.l_T1, kappa=self.kappa) if self.Lambda > 0 else bound
@@ -305,15 +339,22 @@ class RunConfig(BaseModel):
             raise ValueError(f"t1_ratio * l_T1 = {self.t1_ratio * self.l_T1:g} must stay well below the typical "
                              f"bond length (~{TYPICAL_BOND:.2f}): use t1_ratio * l_T1 < 0.5")
         if self.duration < self.dt:
-            raise ValueError(f"the driving time until / v = {self.duration:g} is shorter than one step "
-                             f"(dt = {self.dt:g}): raise until or lower v")
+            raise ValueError(f"the driving time until / {self._rate_name} = {self.duration:g} is shorter than one "
+                             f"step (dt = {self.dt:g}): raise until or lower {self._rate_name}")
         if self.record_every is not None and self.record_every > self.duration:
             raise ValueError(f"record_every = {self.record_every:g} is longer than the driving time "
-                             f"until / v = {self.duration:g}: no sample would be recorded")
+                             f"until / {self._rate_name} = {self.duration:g}: no sample would be recorded")
         if self.steady_window is not None and self.steady_window >= self.until:
             raise ValueError(f"steady_window = {self.steady_window:g} must be shorter than until = {self.until:g}, "
                              "the most the run is driven (both in units of v t)")
-        if self.driver == "quasistatic":
+        if self.driver == "quasistatic" and self.sheared:
+            if self.delta_gamma > self.until:
+                raise ValueError(f"delta_gamma = {self.delta_gamma:g} is larger than until = {self.until:g}: no "
+                                 "strain step would be made (both are strains)")
+            if self.snapshot_every is not None and self.snapshot_every < self.delta_gamma:
+                raise ValueError(f"snapshot_every = {self.snapshot_every:g} is shorter than one strain step "
+                                 f"(delta_gamma = {self.delta_gamma:g}); for a quasistatic shear it is a strain")
+        elif self.driver == "quasistatic":
             if self.delta > self.until:
                 raise ValueError(f"delta = {self.delta:g} is larger than until = {self.until:g}: no load step "
                                  "would be made (both are anchor displacements)")
@@ -342,10 +383,37 @@ class RunConfig(BaseModel):
             raise ValueError("initial_format and initial_sha256 describe an initial_file, and none is given")
         return self
 
+    def _check_sheared(self) -> None:
+        if self.dt_mode != "fixed":
+            raise ValueError("dt_mode = 'adaptive' is not for the sheared box: the driven shear takes fixed steps")
+        bound = 1.0 / (self.mu_gamma * (G_AFFINE_BOUND + self.kappa_gamma))
+        if self.dt > bound:
+            raise ValueError(f"dt = {self.dt:g} is too large for the box strain (stability): with mu_gamma = "
+                             f"{self.mu_gamma:g} and kappa_gamma = {self.kappa_gamma:g} it must be <= {bound:.4g}")
+
+    @property
+    def sheared(self) -> bool:
+        """Whether the run drives the sheared box's strain (not the cells' tractions)."""
+        return self.geometry == "sheared"
+
+    @property
+    def _rate_name(self) -> str:
+        return "shear_rate" if self.sheared else "v"
+
+    @property
+    def drive_rate(self) -> float:
+        """The rate of the drive: ``v`` (sqrt(A0) per time), or ``shear_rate`` in the sheared box."""
+        return self.shear_rate if self.sheared else self.v
+
+    @property
+    def drive_stiffness(self) -> float:
+        """The stiffness of the drive's springs: ``kappa``, or ``kappa_gamma`` in the sheared box."""
+        return self.kappa_gamma if self.sheared else self.kappa
+
     @property
     def duration(self) -> float:
-        """Driving time ``until / v`` (time units)."""
-        return self.until / self.v
+        """Driving time ``until / v`` (``until / shear_rate`` in the sheared box; time units)."""
+        return self.until / self.drive_rate
 
     @property
     def quasistatic(self) -> bool:
@@ -359,10 +427,10 @@ class RunConfig(BaseModel):
         data = self.model_dump()
         data["record_every"] = rec
         if self.snapshot_every is not None:
-            unit = self.delta if self.quasistatic else self.dt
+            unit = self.load_step if self.quasistatic else self.dt
             data["snapshot_every"] = max(1, round(self.snapshot_every / unit)) * unit
         if self.quasistatic and self.rest_tol is None:
-            data["rest_tol"] = self.kappa * self.delta / 100.0
+            data["rest_tol"] = SHEAR_REST_TOL if self.sheared else self.kappa * self.delta / 100.0
         if self.dt_mode == "adaptive" and self.dt_cap is None:
             data["dt_cap"] = max(self.dt, adaptive_dt_cap(self.Lambda, self.kappa))
         if self.lloyd_steps is None:
@@ -373,9 +441,15 @@ class RunConfig(BaseModel):
     def adaptive(self) -> bool:
         return self.dt_mode == "adaptive"
 
+    @property
+    def load_step(self) -> float:
+        """The drive of one quasistatic load step: ``delta``, or ``delta_gamma`` in the sheared box."""
+        return self.delta_gamma if self.sheared else self.delta
+
     def load_steps(self, displacement: float) -> int:
-        """Number of whole load steps (of ``delta``) covering an anchor ``displacement``."""
-        return int(round(displacement / self.delta))
+        """Number of whole load steps (of ``delta``; ``delta_gamma`` in the sheared box) covering
+        an anchor ``displacement`` (a strain)."""
+        return int(round(displacement / self.load_step))
 
     def steps(self, time: float) -> int:
         """Number of whole steps covering ``time``."""

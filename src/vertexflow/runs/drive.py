@@ -3,6 +3,7 @@
 A phase is counted in whole units from 0 (``done``) up to ``total``: steps of ``dt`` for the
 dynamics (``Dynamics``: the passive relaxation and the driven phase), load steps of ``delta``
 for the quasistatic driving (``Loading``, which wraps ``drivers.quasistatic.QuasistaticDriver``).
+Athermal quasistatic shear (``ShearLoading``) counts strain steps of ``delta_gamma``.
 The protocol asks a driver to ``advance(to)``: it runs at most up to position ``to`` (the next
 event, never past it) and returns its output, which ``record`` then hands to the recorder.
 """
@@ -15,7 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from .config import RunConfig
-from ..engine.dynamics import C_T1, P_V
+from ..engine.dynamics import C_T1
 from ..engine.simulation import Simulation
 
 #: Wall-clock seconds a call of ``Simulation.advance`` aims at: long enough that a call's fixed
@@ -49,7 +50,8 @@ class Driver(Protocol):
         """The first position at or after ``done`` where a call may end, not past ``limit``."""
 
     def progress_values(self) -> dict:
-        """``vt``, ``F``, ``n_t1`` and ``xlabel`` for the progress callback."""
+        """``vt``, ``F``, ``n_t1``, ``xlabel`` and ``ylabel`` (the names of the first two) for the
+        progress callback."""
 
     def status_values(self) -> dict:
         """Fields the driver adds to status.toml."""
@@ -118,8 +120,9 @@ class Dynamics:
 
     def progress_values(self) -> dict:
         sim = self.sim
-        vt = sim.fparams[P_V] * sim.time if self.active else 0.0
-        return {"vt": vt, "F": sim.mean_traction(), "n_t1": int(sim.counters[C_T1]), "xlabel": self.xlabel}
+        vt, F = sim.loading()
+        return {"vt": vt if self.active else 0.0, "F": F, "n_t1": int(sim.counters[C_T1]), "xlabel": self.xlabel,
+                "ylabel": "sigma" if self.cfg.sheared else "F"}
 
     def status_values(self) -> dict:
         return {}
@@ -170,7 +173,7 @@ class Loading:
     def progress_values(self) -> dict:
         sim = self.sim
         return {"vt": self.done * self.cfg.delta, "F": sim.mean_traction(), "n_t1": int(sim.counters[C_T1]),
-                "xlabel": self.xlabel}
+                "xlabel": self.xlabel, "ylabel": "F"}
 
     def status_values(self) -> dict:
         """The anchor displacement ``D`` (sqrt(A0)) and the load steps done."""
@@ -178,3 +181,81 @@ class Loading:
 
     def checkpoint_time(self, ck) -> float:
         return self.time
+
+
+class ShearLoading:
+    """Athermal quasistatic shear of the sheared box (``drivers.shear.QuasistaticShear``): one
+    strain step of ``delta_gamma`` per call, the affine shear then FIRE to rest with the T1s of
+    ``minimise``, on the tissue of the run's ``DrivenShear`` (whose state the checkpoints keep:
+    the box strain and the stress at rest). Positions are strain steps. AQS has no clock: the
+    run clock counts the relaxations' FIRE steps so far, from ``clock``. The output of a call is
+    (``ShearLoadStep``, its series row, ``schema.SHEAR_SERIES_VARS``)."""
+
+    units = "strain steps"
+    xlabel = "gamma"
+
+    def __init__(self, sim, cfg: RunConfig, *, total: int, done: int, clock: float = 0.0):
+        self.sim, self.cfg, self.total, self.done, self.clock = sim, cfg, total, done, clock
+        self.aqs = None
+
+    @property
+    def time(self) -> float:
+        return self.clock
+
+    def on_grid(self, done: int, limit: int | None = None) -> int:
+        return done if limit is None else min(done, limit)
+
+    def advance(self, to: int):
+        from ..drivers.shear import QuasistaticShear
+        from ..errors import TopologyError
+
+        cfg, sim = self.cfg, self.sim
+        if self.aqs is None:
+            self.aqs = QuasistaticShear(sim.tissue, delta_gamma=cfg.delta_gamma, l_T1=cfg.l_T1,
+                                        t1_ratio=cfg.t1_ratio, kappa_gamma=cfg.kappa_gamma, tol=cfg.rest_tol)
+        step = self.aqs.step()
+        if step.refused >= 0:
+            raise TopologyError(f"quasistatic shear: the relaxation of strain step {self.done + 1} (gamma = "
+                                f"{step.gamma:.6g}) reached a short bond {step.refused} whose T1 the rules refuse")
+        self.done += 1
+        self.clock += step.steps
+        sim.adopt(self.aqs.tissue, sigma=step.sigma_after)
+        sim.counters[C_T1] += step.n_t1
+        W, _, _ = sim.sample(active=False)
+        row = np.array([self.clock, step.gamma, step.sigma_after, step.sigma_after, step.gamma, W,
+                        float(sim.counters[C_T1])])
+        return ShearLoadStep(step, self.clock, self.done, self.aqs.tissue), row
+
+    def record(self, rec, out) -> None:
+        rec.add_load_step(*out)
+
+    def progress_values(self) -> dict:
+        return {"vt": self.sim.gamma, "F": self.sim.sigma, "n_t1": int(self.sim.counters[C_T1]),
+                "xlabel": self.xlabel, "ylabel": "sigma"}
+
+    def status_values(self) -> dict:
+        """The box strain and the strain steps done."""
+        return {"gamma": self.sim.gamma, "strain_steps": self.done}
+
+    def checkpoint_time(self, ck) -> float:
+        return self.time
+
+
+class ShearLoadStep:
+    """One strain step as the recorder takes a load step: its row
+    (``schema.SHEAR_LOAD_STEP_VARS``), its T1s as event rows (the step index in the ``step``
+    column, all at the run clock of the step's end) and, after an avalanche, the bond lengths
+    at rest."""
+
+    def __init__(self, step, clock: float, index: int, tissue):
+        self.clock = clock
+        self.step = step
+        n = len(step.bonds)
+        self.events = np.array([(index, b, *cells) for b, cells in zip(step.bonds, step.cells)],
+                               np.int64).reshape(n, 6)
+        self.event_times = np.full(n, clock)
+        self.bond_lengths = tissue.bond_lengths().astype(np.float32) if n else None
+
+    def row(self) -> np.ndarray:
+        s = self.step
+        return np.array([s.gamma, s.sigma_before, s.sigma_after, s.n_t1, s.steps, s.residual, float(s.converged)])

@@ -46,7 +46,8 @@ from ..errors import RunLockedError, RunStoreError
 from ..engine.geometry import geometry_from_config
 from ..engine.mesh import Tissue
 from ..schema import (EVENT_COLS, EVENT_PHASES, EVENT_TABLE_COLS, GROUPS, LOAD_STEP_UNITS, LOAD_STEP_VARS,
-                     N_SERIES, SERIES_UNITS, SERIES_VARS, SNAPSHOT_FIELDS)
+                     SERIES_UNITS, SERIES_VARS, SHEAR_LOAD_STEP_UNITS, SHEAR_LOAD_STEP_VARS, SHEAR_SERIES_UNITS,
+                     SHEAR_SERIES_VARS, SNAPSHOT_FIELDS)
 
 STORE = "run.zarr"
 CONFIG_FILE = "config.toml"
@@ -280,23 +281,31 @@ def read_status(path: Path) -> dict:
         return {}
 
 
-def series_dataset(rows: np.ndarray) -> xr.Dataset:
-    """Dataset of series rows (n, 6) ordered as ``schema.SERIES_VARS``."""
-    data = {name: ("time", rows[:, k].astype(np.float64)) for k, name in enumerate(SERIES_VARS) if name != "time"}
+def series_dataset(rows: np.ndarray, columns: tuple[str, ...] = SERIES_VARS,
+                   time_units: str | None = None) -> xr.Dataset:
+    """Dataset of series rows (n, len(columns)) ordered as ``columns``: ``schema.SERIES_VARS``
+    (traction) or ``schema.SHEAR_SERIES_VARS`` (the sheared box); ``time_units`` for a clock
+    that is no time (quasistatic shear counts FIRE steps)."""
+    data = {name: ("time", rows[:, k].astype(np.float64)) for k, name in enumerate(columns) if name != "time"}
     ds = xr.Dataset(data, coords={"time": rows[:, 0].astype(np.float64)})
-    for k, u in SERIES_UNITS.items():
-        ds[k].attrs["units"] = u
+    units = SHEAR_SERIES_UNITS if columns == SHEAR_SERIES_VARS else SERIES_UNITS
+    for k in columns:
+        ds[k].attrs["units"] = units[k]
+    if time_units is not None:
+        ds["time"].attrs["units"] = time_units
     return ds
 
 
-def load_steps_dataset(rows: np.ndarray) -> xr.Dataset:
-    """Dataset of quasistatic load-step rows (n, 8): the relaxation clock at the end of each
-    step, then ``schema.LOAD_STEP_VARS``."""
-    data = {name: ("load_step", rows[:, k + 1].astype(np.int64 if name == "n_t1" else
+def load_steps_dataset(rows: np.ndarray, columns: tuple[str, ...] = LOAD_STEP_VARS) -> xr.Dataset:
+    """Dataset of quasistatic load-step rows (n, 8): the run clock at the end of each step, then
+    ``columns`` (``schema.LOAD_STEP_VARS``, or ``SHEAR_LOAD_STEP_VARS`` in the sheared box)."""
+    counts = ("n_t1", "relax_steps")
+    data = {name: ("load_step", rows[:, k + 1].astype(np.int64 if name in counts else
                                                      bool if name == "converged" else np.float64))
-            for k, name in enumerate(LOAD_STEP_VARS)}
+            for k, name in enumerate(columns)}
     ds = xr.Dataset(data, coords={"time": ("load_step", rows[:, 0].astype(np.float64))})
-    for k, u in LOAD_STEP_UNITS.items():
+    units = SHEAR_LOAD_STEP_UNITS if columns == SHEAR_LOAD_STEP_VARS else LOAD_STEP_UNITS
+    for k, u in units.items():
         ds[k].attrs["units"] = u
     return ds
 
@@ -316,9 +325,33 @@ def bond_length_dataset(lengths: np.ndarray, steps: np.ndarray, dt: float) -> xr
                       coords={"time": ("sample", steps * dt)})
 
 
+#: Prefix of the snapshot variables that record the tissue's space (``Space.field_data``: a
+#: sheared box's strain changes as the run goes; the configuration alone gives its size).
+SPACE_PREFIX = "space_"
+
+
 def snapshot_dataset(tissue: Tissue, time: float) -> xr.Dataset:
     data = {k: (("snapshot",) + dims, np.asarray(getattr(tissue, k))[None]) for k, dims in SNAPSHOT_FIELDS.items()}
+    for k, v in tissue.geometry.field_data().items():
+        name = SPACE_PREFIX + k
+        data[name] = (("snapshot", name + "_n"), np.asarray(v, np.float64).reshape(1, -1))
     return xr.Dataset(data, coords={"time": ("snapshot", np.array([time]))})
+
+
+def snapshot_space(snap, space):
+    """The space of the snapshot ``snap`` (one snapshot of the group): ``space`` (the space of
+    the run's configuration) as the snapshot recorded it, or ``space`` itself for a snapshot of a
+    version that recorded none."""
+    if not any(str(k).startswith(SPACE_PREFIX) for k in snap.data_vars):
+        return space
+
+    def field(name: str, size: int) -> np.ndarray:
+        values = np.asarray(snap[SPACE_PREFIX + name].values, np.float64).ravel()
+        if values.size != size:
+            raise RunStoreError(f"snapshot field {SPACE_PREFIX + name} holds {values.size} values, not {size}")
+        return values
+
+    return type(space).from_field_data(field)
 
 
 def write_toml(path: Path, data: dict[str, Any]) -> None:
@@ -395,7 +428,8 @@ class Run:
         arrays = {k: np.ascontiguousarray(snap[k].values) for k in SNAPSHOT_FIELDS}
         for k in ("cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds"):
             arrays[k] = arrays[k].astype(np.int32)
-        geometry = geometry_from_config(self.config.get("geometry", "sphere"), int(self.config["n_cells"]))
+        geometry = snapshot_space(snap, geometry_from_config(self.config.get("geometry", "sphere"),
+                                                             int(self.config["n_cells"])))
         return Tissue(geometry=geometry, Lambda=float(self.config["Lambda"]),
                       meta={"time": float(snap["time"]), "seed": self.config.get("seed")}, **arrays)
 
@@ -505,10 +539,11 @@ def open_run(path: str | Path) -> Run:
         groups[group] = ds
     series, relax, events, bl, snaps = (groups[g] for g in ("series", "relax", "events", "bond_lengths",
                                                             "snapshots"))
+    cols = SHEAR_SERIES_VARS if meta["config"].get("geometry") == "sheared" else SERIES_VARS
     if series is None:
-        series = series_dataset(np.zeros((0, N_SERIES)))
+        series = series_dataset(np.zeros((0, len(cols))), cols)
     if relax is None:
-        relax = series_dataset(np.zeros((0, N_SERIES)))
+        relax = series_dataset(np.zeros((0, len(cols))), cols)
     if events is None:
         ev = pd.DataFrame({k: pd.Series(dtype=np.int64) for k in EVENT_COLS})
         ev.insert(0, "time", pd.Series(dtype=np.float64))

@@ -22,7 +22,7 @@ from . import operations as ops
 from .checkpoint import Checkpoint
 from ._interrupts import on_interrupt
 from .config import RunConfig
-from .drive import Dynamics, Loading, Pace
+from .drive import Dynamics, Loading, Pace, ShearLoading
 from ..engine.dynamics import (C_DEFERRED, C_MOVES, C_REFUSED_MAX_SIDES, C_REFUSED_NEIGHBOURS,
                                C_REFUSED_THREE_SIDED, C_T1)
 from ..engine.simulation import Simulation, check_threads
@@ -71,12 +71,15 @@ class _Protocol:
         drive_units = cfg.load_steps if self.qs else cfg.steps
         self.drive_steps = cfg.load_steps(cfg.until) if self.qs else cfg.steps(cfg.duration)
         pace = Pace()
+        xlabel = "gamma" if self.qs and cfg.sheared else "D" if self.qs else "gamma_drive" if cfg.sheared else "v t"
         self.relaxation = Dynamics(sim, cfg, active=False, total=self.relax_steps,
                                    done=done if phase == "relax" else 0, pace=pace,
-                                   xlabel="D" if self.qs else "v t")
+                                   xlabel=xlabel)
         drive_done = done if phase == "drive" else 0
-        self.drive = (Loading(sim, cfg, total=self.drive_steps, done=drive_done) if self.qs else
-                      Dynamics(sim, cfg, active=True, total=self.drive_steps, done=drive_done, pace=pace))
+        loading = ShearLoading if cfg.sheared else Loading
+        self.drive = (loading(sim, cfg, total=self.drive_steps, done=drive_done) if self.qs else
+                      Dynamics(sim, cfg, active=True, total=self.drive_steps, done=drive_done, pace=pace,
+                               xlabel=xlabel))
         self.snap_stride = drive_units(cfg.snapshot_every) if cfg.snapshot_every else 0
         self.stop_key = None
         if stop_at is not None:
@@ -84,7 +87,7 @@ class _Protocol:
                              else Position(1, drive_units(stop_at)))
         # Driving until steady long enough: checked once per loading length (v t = 1).
         self.steady = cfg.steady_window is not None or cfg.steady_avalanches is not None
-        self.steady_stride = max(1, cfg.load_steps(1.0) if self.qs else cfg.steps(1.0 / cfg.v))
+        self.steady_stride = max(1, cfg.load_steps(1.0) if self.qs else cfg.steps(1.0 / cfg.drive_rate))
         self.steady_info: dict | None = None
         self.last_checkpoint = _time.monotonic()
         self.checkpoint_time: float | None = None
@@ -182,11 +185,7 @@ class _Protocol:
     def _start_drive(self) -> None:
         sim, cfg = self.sim, self.cfg
         self.relax_t1 = int(sim.counters[C_T1])
-        # Driving starts the clock, the T1 count and the avalanche tracker afresh.
-        sim.step = 0
-        sim.counters[:] = 0
-        sim.tracker[:] = (0.0, 0.0, -1.0)
-        sim.record_stride = cfg.steps(cfg.record_every)
+        sim.begin_driving(cfg.steps(cfg.record_every))
         self.phase = "drive"
         self.drive.done = 0
         self.rec.snapshot(sim.tissue, 0.0)
@@ -210,7 +209,7 @@ class _Protocol:
         ``steady_avalanches``); records where it stands in ``steady_info``."""
         cfg = self.cfg
         vt, F = self.rec.trace_arrays()
-        prog = steady_progress(vt, F, cfg.kappa)
+        prog = steady_progress(vt, F, cfg.drive_stiffness)
         done = ((cfg.steady_window is None or prog["steady_vt"] >= cfg.steady_window)
                 and (cfg.steady_avalanches is None or prog["avalanches"] >= cfg.steady_avalanches))
         ended = "steady" if done else ("until" if final else None)

@@ -13,18 +13,25 @@ import numpy as np
 from ..errors import RunStoreError
 from .io import (STORE, StoreWriter, _read_rows, bond_length_dataset, events_dataset, load_steps_dataset,
                  series_dataset, snapshot_dataset)
-from ..schema import SERIES_VARS
+from ..schema import LOAD_STEP_VARS, LOADING_COLUMNS, SERIES_VARS
 
 #: Wall-clock seconds between writes of the buffered output to the store.
 FLUSH_SECONDS = 10.0
-#: The (v t, F) columns of a series row, which the steady-state rule keeps.
-_VT_F = slice(SERIES_VARS.index("vt"), SERIES_VARS.index("F") + 1)
+#: The loading columns of a series row (v t and F; in the sheared box gamma_drive and sigma),
+#: which the steady-state rule keeps.
+_VT_F = LOADING_COLUMNS
 
 
 class Recorder:
-    """Buffers the output of the phases and appends it to the store now and then."""
+    """Buffers the output of the phases and appends it to the store now and then; ``columns``
+    and ``load_columns``: the names of a series row's and a load-step row's columns
+    (``schema.SERIES_VARS`` and ``LOAD_STEP_VARS``, or their shear twins); ``time_units``: of the
+    series' clock when it is no time."""
 
-    def __init__(self, out: Path, dt: float, rows: dict[str, int] | None = None):
+    def __init__(self, out: Path, dt: float, rows: dict[str, int] | None = None,
+                 columns: tuple[str, ...] = SERIES_VARS, load_columns: tuple[str, ...] = LOAD_STEP_VARS,
+                 time_units: str | None = None):
+        self.columns, self.load_columns, self.time_units = columns, load_columns, time_units
         self.writer = StoreWriter(out)
         if rows is not None:
             self.writer.restore(rows)
@@ -42,7 +49,8 @@ class Recorder:
             ds = _read_rows(out / STORE, "series", rows)
             if ds is None:
                 raise RunStoreError(f"the series of {out / STORE} cannot be read back; the store is corrupt")
-            self.trace.append(np.stack([np.asarray(ds["vt"]), np.asarray(ds["F"])], axis=1))
+            x, y = self.columns[_VT_F]
+            self.trace.append(np.stack([np.asarray(ds[x]), np.asarray(ds[y])], axis=1))
 
     def trace_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         rows = np.concatenate(self.trace) if self.trace else np.zeros((0, 2))
@@ -98,10 +106,12 @@ class Recorder:
 
         for group in ("relax", "series"):
             if self.pending[group]:
-                self.writer.append(group, series_dataset(np.concatenate(self.pending[group])), "time")
+                self.writer.append(group, series_dataset(np.concatenate(self.pending[group]), self.columns,
+                                                               self.time_units if group == "series" else None),
+                                   "time")
         if self.pending["load_steps"]:
-            self.writer.append("load_steps", load_steps_dataset(np.concatenate(self.pending["load_steps"])),
-                               "load_step")
+            self.writer.append("load_steps", load_steps_dataset(np.concatenate(self.pending["load_steps"]),
+                                                                self.load_columns), "load_step")
         if self.pending["events"]:
             self.writer.append("events", xr.concat(self.pending["events"], dim="event"), "event")
         if self.pending["bond_lengths"]:

@@ -37,6 +37,7 @@ from .recorder import Recorder
 from .rundir import RunExistsError, describe_run_dir, prepare_run_dir, provenance, resume_command
 from .steady import steady_progress
 from .validate import _self_intersecting, check_state
+from ..schema import SHEAR_LOAD_STEP_VARS, SHEAR_SERIES_VARS
 
 __all__ = ["CHECKPOINT_EVERY", "RELAX_SAMPLES", "ProgressFn", "RunExistsError", "check_state", "describe_run_dir",
            "initial_tissue", "is_finished", "prepare_run_dir", "provenance", "resume_command", "resume_run",
@@ -145,12 +146,9 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
         tissue = initial_tissue(cfg)
     write_toml(out / CONFIG_FILE, {"format_version": FORMAT_VERSION, "config": cfg.model_dump(),
                                    "provenance": provenance(cfg)})
-    rec = Recorder(out, cfg.dt)
+    rec = new_recorder(out, cfg)
     relax_steps = cfg.steps(cfg.relax)
-    sim = Simulation(tissue, kappa=cfg.kappa, v=0.0 if cfg.quasistatic else cfg.v, dt=cfg.dt, l_T1=cfg.l_T1,
-                     t1_ratio=cfg.t1_ratio, record_stride=max(1, relax_steps // RELAX_SAMPLES),
-                     polarity_transport=cfg.polarity_transport, dt_cap=cfg.dt_cap if cfg.adaptive else None,
-                     threads=threads)
+    sim = new_simulation(cfg, tissue, record_stride=max(1, relax_steps // RELAX_SAMPLES), threads=threads)
     proto = _Protocol(cfg, out, sim, rec, phase="relax", done=0, relax_t1=0, wall_before=0.0,
                       checkpoint_every=checkpoint_every, check_every=check_every, stop_at=stop_at,
                       progress=progress, resumes=resumes, deadline=deadline, pause_file=pause_file)
@@ -160,6 +158,41 @@ def _start_fresh(cfg, out, progress, checkpoint_every, check_every, stop_at, res
         proto._stopped_by_error("failed", err)
         raise
     proto.run()
+
+
+def new_simulation(cfg: RunConfig, tissue, *, record_stride: int, threads: int = 1) -> Simulation:
+    """The simulation of a run of ``cfg`` from ``tissue``: a ``Simulation`` of the traction
+    driving, or in the sheared box a ``drivers.shear.DrivenShear`` (also the state of quasistatic
+    shear, whose strain steps ``drive.ShearLoading`` makes)."""
+    common = dict(dt=cfg.dt, l_T1=cfg.l_T1, t1_ratio=cfg.t1_ratio, record_stride=record_stride,
+                  polarity_transport=cfg.polarity_transport, threads=threads)
+    if cfg.sheared:
+        from ..drivers.shear import DrivenShear
+
+        # Quasistatic shear moves the box itself (ShearLoading): the box's stress is the tissue's.
+        return DrivenShear(tissue, shear_rate=cfg.shear_rate, kappa_gamma=cfg.kappa_gamma, mu_gamma=cfg.mu_gamma,
+                           drive="rate" if cfg.quasistatic else cfg.shear_drive, **common)
+    return Simulation(tissue, kappa=cfg.kappa, v=0.0 if cfg.quasistatic else cfg.v,
+                      dt_cap=cfg.dt_cap if cfg.adaptive else None, **common)
+
+
+def simulation_from_state(cfg: RunConfig, state: dict, geometry) -> Simulation:
+    """The simulation of a run of ``cfg`` continued from a checkpoint's ``state``."""
+    if cfg.sheared:
+        from ..drivers.shear import DrivenShear
+
+        return DrivenShear.from_state(state, geometry, meta={"seed": cfg.seed})
+    return Simulation.from_state(state, geometry, meta={"seed": cfg.seed})
+
+
+def new_recorder(out: Path, cfg: RunConfig, rows: dict | None = None) -> Recorder:
+    """The recorder of a run of ``cfg``: the traction's columns (``schema.SERIES_VARS``,
+    ``LOAD_STEP_VARS``) or the sheared box's (``SHEAR_SERIES_VARS``, ``SHEAR_LOAD_STEP_VARS``;
+    quasistatic shear's clock counts FIRE steps)."""
+    if not cfg.sheared:
+        return Recorder(out, cfg.dt, rows=rows)
+    return Recorder(out, cfg.dt, rows=rows, columns=SHEAR_SERIES_VARS, load_columns=SHEAR_LOAD_STEP_VARS,
+                    time_units="count" if cfg.quasistatic else None)
 
 
 def is_finished(out: str | Path) -> bool:
@@ -203,7 +236,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
         _check_checkpoint_config(ck, cfg, out)
         geometry = geometry_from_config(cfg.geometry, cfg.n_cells)
         try:
-            sim = Simulation.from_state(ck.state, geometry, meta={"seed": cfg.seed})
+            sim = simulation_from_state(cfg, ck.state, geometry)
             sim.threads = threads
         except (KeyError, ValueError) as err:
             raise ckpt_mod.CheckpointError(f"checkpoint {ck.path} does not hold a usable state ({err}); "
@@ -219,7 +252,7 @@ def resume_run(out: str | Path, *, progress: ProgressFn | None = None,
             return out
         proto.write_status("running", f"resumed from the checkpoint at t = {ck.time:.6g}")
         try:
-            proto.rec = Recorder(out, cfg.dt, rows=ck.rows)
+            proto.rec = new_recorder(out, cfg, rows=ck.rows)
             if cfg.quasistatic and ck.phase == "drive":
                 # The relaxation clock: the time of the last load step the checkpoint kept.
                 proto.drive.clock = proto.checkpoint_time = proto.rec.last_time(out, "load_steps")
