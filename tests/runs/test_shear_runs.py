@@ -146,3 +146,21 @@ def test_the_analysis_reads_a_strain_step_as_a_load_step(aqs):
     assert d.kappa == run.config["kappa_gamma"] and d.v == 0.0
     np.testing.assert_array_equal(d.load_steps["F_before"].values, run.load_steps["sigma_before"].values)
     np.testing.assert_array_equal(d.load_steps["D"].values, run.load_steps["gamma"].values)
+
+
+def test_a_shear_runs_digest_and_pictures_keep_its_box_and_name_its_stress(aqs, whole, tmp_path):
+    from matplotlib.quiver import Quiver
+
+    from vertexflow.study.digest import make_digest
+    from vertexflow.viz import show
+
+    d = make_digest(vf.open_run(aqs))
+    assert d.tissue().geometry.gamma == pytest.approx(0.03, rel=1e-9)
+    assert d.run_data().kappa == AQS.get("kappa_gamma", 0.01)
+    for run, xlabel in ((aqs, r"strain $\gamma$"), (whole, r"shear spring's strain $\dot\gamma_0 t$")):
+        fig = show(run, loading=True, out=tmp_path / "s.png")
+        assert xlabel in [ax.get_xlabel() for ax in fig.axes]
+        assert r"shear stress" in " ".join(ax.get_ylabel() for ax in fig.axes)
+        assert not any(isinstance(c, Quiver) for ax in fig.axes for c in ax.collections)  # no traction acts
+    fig = show(whole, arrows=True, out=tmp_path / "a.png")  # unless asked for
+    assert any(isinstance(c, Quiver) for ax in fig.axes for c in ax.collections)

@@ -208,6 +208,12 @@ def trim_run_data(d: RunData, t_end: float) -> RunData:
                    n_t1=None if d.n_t1 is None else np.asarray(d.n_t1)[keep])
 
 
+def drive_stiffness(cfg: dict) -> float:
+    """The stiffness of a run's drive from its configuration: ``kappa``, or ``kappa_gamma`` for
+    the shear spring of the sheared box."""
+    return float(cfg["kappa_gamma"] if cfg.get("geometry") == "sheared" else cfg["kappa"])
+
+
 def run_data_from_run(run, label: str = "") -> RunData:
     """Adapter from a run object of ``vertexflow.open_run`` (``.config``, ``.series``,
     ``.bond_lengths``) to :class:`RunData`."""
@@ -219,7 +225,7 @@ def run_data_from_run(run, label: str = "") -> RunData:
     # N A0, so S = N dF / kappa reads S = A d sigma / kappa_gamma).
     sheared = cfg.get("geometry") == "sheared"
     x_name, y_name = ("gamma_drive", "sigma") if sheared else ("vt", "F")
-    kappa = float(cfg["kappa_gamma"] if sheared else cfg["kappa"])
+    kappa = drive_stiffness(cfg)
     vt = np.asarray(s[x_name].values, np.float64) if x_name in s else None
     bl = run.bond_lengths
     bt = np.asarray(bl["time"].values, np.float64) if "time" in bl.coords else np.zeros(bl.shape[0])

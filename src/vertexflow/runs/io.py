@@ -342,13 +342,20 @@ def snapshot_space(snap, space):
     """The space of the snapshot ``snap`` (one snapshot of the group): ``space`` (the space of
     the run's configuration) as the snapshot recorded it, or ``space`` itself for a snapshot of a
     version that recorded none."""
-    if not any(str(k).startswith(SPACE_PREFIX) for k in snap.data_vars):
+    fields = {str(k)[len(SPACE_PREFIX):]: snap[k].values for k in snap.data_vars if str(k).startswith(SPACE_PREFIX)}
+    return space_from_fields(space, fields)
+
+
+def space_from_fields(space, fields: dict):
+    """``space`` as the recorded ``fields`` (``Space.field_data`` by name) give it; ``space``
+    itself when there are none."""
+    if not fields:
         return space
 
     def field(name: str, size: int) -> np.ndarray:
-        values = np.asarray(snap[SPACE_PREFIX + name].values, np.float64).ravel()
+        values = np.asarray(fields[name], np.float64).ravel() if name in fields else np.zeros(0)
         if values.size != size:
-            raise RunStoreError(f"snapshot field {SPACE_PREFIX + name} holds {values.size} values, not {size}")
+            raise RunStoreError(f"the snapshot's space field {name!r} holds {values.size} values, not {size}")
         return values
 
     return type(space).from_field_data(field)

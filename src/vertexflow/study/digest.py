@@ -99,7 +99,7 @@ class Digest:
         import pandas as pd
 
         from ..analysis.pseudogap import BondHistogram
-        from ..analysis.report import RunData
+        from ..analysis.report import RunData, drive_stiffness
 
         h, a = self.header, self.arrays
         steady = h["steady"]
@@ -115,7 +115,7 @@ class Digest:
             ls = pd.DataFrame({c: np.asarray(a[f"ls_{c}"], np.float64)
                                for c in DIGEST_LOAD_STEP_VARS})
         cfg = self.config
-        d = RunData(n_cells=int(cfg["n_cells"]), kappa=float(cfg["kappa"]), v=float(h["v"]), time=time, F=F, vt=vt,
+        d = RunData(n_cells=int(cfg["n_cells"]), kappa=drive_stiffness(cfg), v=float(h["v"]), time=time, F=F, vt=vt,
                     bond_hist=BondHistogram(a["bond_counts"]), bond_time=np.asarray(a["bond_time"], np.float64),
                     l_T1=float(cfg["l_T1"]) if "l_T1" in cfg else None, label=label or self.name, config=cfg,
                     load_steps=ls)
@@ -135,7 +135,10 @@ class Digest:
         arrays = {k: np.ascontiguousarray(self.arrays[f"snap_{k}"]) for k in SNAPSHOT_KEYS}
         for k in ("cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds"):
             arrays[k] = arrays[k].astype(np.int32)
-        geometry = geometry_from_config(cfg.get("geometry", "sphere"), int(cfg["n_cells"]))
+        from ..runs.io import space_from_fields
+
+        fields = {k[len("snap_space_"):]: v for k, v in self.arrays.items() if k.startswith("snap_space_")}
+        geometry = space_from_fields(geometry_from_config(cfg.get("geometry", "sphere"), int(cfg["n_cells"])), fields)
         return Tissue(geometry=geometry, Lambda=float(cfg["Lambda"]),
                       meta={"time": float(self.header["snapshot"]["time"]), "seed": cfg.get("seed")}, **arrays)
 
@@ -232,6 +235,9 @@ def make_digest(run, *, name: str | None = None, censor_before: float | None = N
         t = run.state(-1)
         for k in SNAPSHOT_KEYS:
             arrays[f"snap_{k}"] = np.ascontiguousarray(getattr(t, k))
+        if t.geometry.name == "sheared":  # its strain is no part of the configuration
+            for k, v in t.geometry.field_data().items():
+                arrays[f"snap_space_{k}"] = np.asarray(v, np.float64)
         times = np.asarray(run.snapshot_times, float)
         arrays["snap_highlight"] = (t1_cells(run, times[-2], times[-1]) if len(times) > 1
                                     else np.zeros(0, int)).astype(np.int64)

@@ -44,7 +44,8 @@ def show(
     elev: float = typer.Option(DEFAULT_VIEW[0], "--elev", help="Elevation of the view direction, degrees."),
     azim: float = typer.Option(DEFAULT_VIEW[1], "--azim", help="Azimuth of the view direction, degrees."),
     cmap: Optional[str] = typer.Option(None, "--cmap", help="Matplotlib colour map [default: one per quantity]."),
-    arrows: bool = typer.Option(True, "--arrows/--no-arrows", help="Draw traction arrows f_alpha p_alpha."),
+    arrows: Optional[bool] = typer.Option(None, "--arrows/--no-arrows", help=(
+        "Draw traction arrows f_alpha p_alpha [default: yes, but not in the sheared box, where no traction acts].")),
     loading: bool = typer.Option(False, "--loading/--no-loading", help="Add the loading curve beside the tissue."),
     dpi: int = typer.Option(300, "--dpi", help="Resolution of raster output."),
 ):
@@ -67,7 +68,8 @@ def movie(
     elev: float = typer.Option(DEFAULT_VIEW[0], "--elev", help="Elevation of the view direction, degrees."),
     azim: float = typer.Option(DEFAULT_VIEW[1], "--azim", help="Azimuth of the view direction, degrees."),
     cmap: Optional[str] = typer.Option(None, "--cmap", help="Matplotlib colour map [default: one per quantity]."),
-    arrows: bool = typer.Option(True, "--arrows/--no-arrows", help="Draw traction arrows."),
+    arrows: Optional[bool] = typer.Option(None, "--arrows/--no-arrows", help=(
+        "Draw traction arrows [default: yes, but not in the sheared box, where no traction acts].")),
     t1_persist: int = typer.Option(1, "--t1-persist", help="Frames a T1's cells stay outlined."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .quantities import cell_quantity, resolve_name
-from .run import as_run, t1_cells
+from .run import as_run, loading_columns, t1_cells
 from .tissue import DEFAULT_VIEW
 
 __all__ = ["movie", "frame_plan", "render_frame", "FRAME_SIZE"]
@@ -78,9 +78,10 @@ def frame_plan(run, *, every: int = 1, color_by="sides", t1_persist: int = 1):
 
 def _loading_arrays(run):
     s = run.series
+    x_name, y_name = loading_columns(run.config)[:2]
     time = np.asarray(s["time"], float)
-    vt = np.asarray(s["vt"], float) if "vt" in s else float(run.config.get("v", 1.0)) * time
-    return time, vt, np.asarray(s["F"], float)
+    vt = np.asarray(s[x_name], float) if x_name in s else float(run.config.get("v", 1.0)) * time
+    return time, vt, np.asarray(s[y_name], float)
 
 
 class _Curve:
@@ -89,7 +90,8 @@ class _Curve:
     def __init__(self, time, vt, F, config):
         import xarray as xr
 
-        self.series = xr.Dataset({"F": ("time", F), "vt": ("time", vt)}, coords={"time": time})
+        x_name, y_name = loading_columns(config)[:2]
+        self.series = xr.Dataset({y_name: ("time", F), x_name: ("time", vt)}, coords={"time": time})
         self.config = config
         self.snapshot_times = np.zeros(0)
 
@@ -138,7 +140,7 @@ def _render_job(frame: dict) -> np.ndarray:
 
 
 def movie(run_dir, out="movie.mp4", *, fps: float = 10.0, jobs: int | None = None, every: int = 1,
-          color_by="sides", view=DEFAULT_VIEW, cmap=None, arrows: bool = True,
+          color_by="sides", view=DEFAULT_VIEW, cmap=None, arrows: bool | None = None,
           t1_persist: int = 1, size=FRAME_SIZE, dpi: int = FRAME_DPI, progress: bool = True,
           **kw) -> Path:
     """Write a movie of ``run_dir`` (a run or its directory) to ``out``; return the path written.
@@ -148,7 +150,8 @@ def movie(run_dir, out="movie.mp4", *, fps: float = 10.0, jobs: int | None = Non
     fps : frames per second.
     jobs : worker processes rendering frames (default: all cores; 1 renders in this process).
     every : use every ``every``-th snapshot (the last one always).
-    color_by, view, cmap, arrows : as in ``plot_tissue``.
+    color_by, view, cmap, arrows : as in ``plot_tissue`` (``arrows`` None: where a traction acts,
+        not in the sheared box).
     t1_persist : frames over which a T1's cells stay outlined (1: only the frame it happens).
     size : frame size in pixels (width, height).
     progress : show a rich progress bar on stderr.
@@ -163,6 +166,8 @@ def movie(run_dir, out="movie.mp4", *, fps: float = 10.0, jobs: int | None = Non
     if not frames:
         raise ValueError("the run has no snapshots to make a movie of")
     time, vt, F = _loading_arrays(run)
+    if arrows is None:
+        arrows = run.config.get("geometry") != "sheared"
     shared.update(color_by=resolve_name(color_by), view=tuple(view), cmap=cmap, arrows=arrows,
                   size=tuple(int(s) for s in size), dpi=int(dpi), kw=kw,
                   curve=_Curve(time, vt, F, dict(run.config)))

@@ -88,29 +88,51 @@ def plot_state(run, i: int = -1, ax=None, *, color_by="sides", highlight_t1: boo
             kw.setdefault("dt", times[i] - times[i - 1])
     if highlight_t1 and "highlight_cells" not in kw:
         kw["highlight_cells"] = t1_cells(run, times[i - 1], times[i]) if i > 0 else None
-    if time_label:
+    sheared = run.config.get("geometry") == "sheared"
+    if sheared:
+        kw.setdefault("arrows", False)  # no traction acts: the polarities drive nothing
+    # Quasistatic shear has no clock (its run clock counts FIRE steps).
+    if time_label and not (sheared and run.config.get("driver") == "quasistatic"):
         kw.setdefault("time", times[i])
     return plot_tissue(tissue, ax=ax, color_by=color_by, **kw)
 
 
+#: The loading curve's columns and axis labels: of the traction, and of the sheared box's spring.
+LOADING = {"traction": ("vt", "F", r"spring displacement $v t$ ($\sqrt{A_0}$)",
+                        r"tissue traction $F$ ($K A_0^{3/2}$)"),
+           "shear": ("gamma_drive", "sigma", r"shear spring's strain $\dot\gamma_0 t$",
+                     r"shear stress $\sigma$ ($K A_0$)"),
+           "aqs": ("gamma_drive", "sigma", r"strain $\gamma$", r"shear stress at rest $\sigma$ ($K A_0$)")}
+
+
+def loading_columns(config: dict) -> tuple[str, str, str, str]:
+    """The loading curve of a run of ``config``: the names of its x and y series (``vt`` and
+    ``F``; in the sheared box ``gamma_drive`` and ``sigma``) and their axis labels."""
+    if config.get("geometry") != "sheared":
+        return LOADING["traction"]
+    return LOADING["aqs" if config.get("driver") == "quasistatic" else "shear"]
+
+
 def plot_loading(run, ax=None, *, at: float | None = None, marker: bool = True, color="k",
                  marker_color="#d62728", label=None, figsize=None):
-    """Loading curve: tissue traction ``F`` against spring displacement ``v t``; return the axis.
+    """Loading curve: tissue traction ``F`` against spring displacement ``v t`` (in the sheared
+    box the stress ``sigma`` against the shear spring's strain); return the axis.
 
     ``at`` (a time): put a marker on the curve there (the movie moves it frame by frame).
     """
     run = as_run(run)
     s = run.series
+    x_name, y_name, x_label, y_label = loading_columns(run.config)
     time = np.asarray(s["time"], float)
-    F = np.asarray(s["F"], float)
-    vt = np.asarray(s["vt"], float) if "vt" in s else float(run.config.get("v", 1.0)) * time
+    F = np.asarray(s[y_name], float)
+    vt = np.asarray(s[x_name], float) if x_name in s else float(run.config.get("v", 1.0)) * time
     with journal_style():
         if ax is None:
             fig = plt.figure(figsize=figsize or (COLUMN_WIDTH, 0.7 * COLUMN_WIDTH))
             ax = fig.add_axes([0.19, 0.18, 0.76, 0.76])
         ax.plot(vt, F, color=color, lw=0.9, label=label)
-        ax.set_xlabel(r"spring displacement $v t$ ($\sqrt{A_0}$)")  # the model's units (MODEL.md)
-        ax.set_ylabel(r"tissue traction $F$ ($K A_0^{3/2}$)")
+        ax.set_xlabel(x_label)  # the model's units (MODEL.md)
+        ax.set_ylabel(y_label)
         if vt.size:
             span = vt.max() - vt.min() if vt.max() > vt.min() else 1.0
             ax.set_xlim(vt.min(), vt.max() + 0.02 * span)
@@ -124,14 +146,17 @@ def plot_loading(run, ax=None, *, at: float | None = None, marker: bool = True, 
 
 
 def show(run_dir, at: float | None = None, out=None, *, color_by="sides", view=DEFAULT_VIEW,
-         cmap=None, arrows: bool = True, loading: bool = False, dpi: int = 300, **kw):
+         cmap=None, arrows: bool | None = None, loading: bool = False, dpi: int = 300, **kw):
     """Figure of the snapshot nearest time ``at`` (the last when None); save it to ``out``.
 
+    ``arrows``: the polarities (default: where a traction acts, not in the sheared box).
     ``loading=True`` adds the loading curve on the right with a marker at the snapshot's time
     (page width). Returns the ``Figure`` (and saves it when ``out`` is given; the format
     follows the extension: ``.png``, ``.pdf``, ``.svg``).
     """
     run = as_run(run_dir)
+    if arrows is not None:
+        kw["arrows"] = arrows
     i = snapshot_index(run, at)
     t = float(np.asarray(run.snapshot_times, float)[i])
     with journal_style():
@@ -140,11 +165,10 @@ def show(run_dir, at: float | None = None, out=None, *, color_by="sides", view=D
             ax = fig.add_axes([0.0, 0.02, 0.36, 0.96])
             cax = fig.add_axes([0.365, 0.2, 0.012, 0.6])
             lax = fig.add_axes([0.57, 0.17, 0.41, 0.78])
-            plot_state(run, i, ax=ax, color_by=color_by, view=view, cmap=cmap, arrows=arrows,
-                       cax=cax, **kw)
+            plot_state(run, i, ax=ax, color_by=color_by, view=view, cmap=cmap, cax=cax, **kw)
             plot_loading(run, ax=lax, at=t)
         else:
-            ax = plot_state(run, i, color_by=color_by, view=view, cmap=cmap, arrows=arrows, **kw)
+            ax = plot_state(run, i, color_by=color_by, view=view, cmap=cmap, **kw)
             fig = ax.figure
         if out is not None:
             out = Path(out)
