@@ -67,7 +67,7 @@ def test_presets_are_valid_sweeps(name, conventions):
 def test_unknown_preset_is_refused():
     with pytest.raises(sw.SweepError, match="preset: must be one of"):
         st.preset_sweep("full")
-    with pytest.raises(sw.SweepError, match="geometry: a preset runs on one of sphere, periodic \\(got 'cube'\\)"):
+    with pytest.raises(sw.SweepError, match="geometry: a preset runs on one of sphere, periodic, sheared \\(got 'cube'\\)"):
         st.preset_sweep("paper", "model", "cube")
 
 
@@ -82,6 +82,61 @@ def test_a_preset_on_the_flat_box_is_the_spheres_runs_on_the_box(name):
     for a, b in zip(sphere.runs, flat.runs):
         assert (a.config.geometry, b.config.geometry) == ("sphere", "periodic")
         assert a.config.model_dump(exclude={"geometry"}) == b.config.model_dump(exclude={"geometry"})
+
+
+@pytest.mark.parametrize("name", list(st.SHEAR_PRESETS))
+def test_a_shear_preset_is_the_traction_presets_twin_in_the_sheared_box(name):
+    """The same sizes as the traction preset, shear rates for speeds, fixed steps, every driven
+    run capped beyond its onset plus its window, and athermal quasistatic shear at every size
+    (``paper``: four sizes over a factor of 8, for d_f)."""
+    shear, traction = st.preset_sweep(name, "model", "sheared"), st.preset_sweep(name, "model")
+    assert shear.spec["name"] == traction.spec["name"] + "-shear"
+    cfgs = [r.config for r in shear.runs]
+    assert {c.geometry for c in cfgs} == {"sheared"} and {c.dt_mode for c in cfgs} == {"fixed"}
+    assert {c.n_cells for c in cfgs} == {c.n_cells for c in (r.config for r in traction.runs)}
+    driven = [c for c in cfgs if not c.quasistatic]
+    aqs = [c for c in cfgs if c.quasistatic]
+    assert len({c.shear_rate for c in driven}) == len({c.v for c in (r.config for r in traction.runs)
+                                                         if not c.quasistatic})
+    # The onset 2 <sigma> / kappa_gamma is near 5-8 (docs/shear.md): room for the window beyond it.
+    assert all(c.until >= 10 + c.steady_window for c in cfgs)
+    assert {c.n_cells for c in aqs} == {c.n_cells for c in driven if c.shear_rate == min(d.shear_rate for d in driven)}
+    assert all(c.delta_gamma <= 1e-3 for c in aqs)
+    if name == "paper":
+        sizes = sorted({c.n_cells for c in aqs})
+        assert len(sizes) >= 4 and sizes[-1] / sizes[0] >= 8
+    assert all(re.fullmatch(r"N\d+(-rate[0-9.e-]+)?-seed\d+(-quasistatic)?", r.name) for r in shear.runs)
+    movie = [c for c in driven if c.snapshot_every * c.shear_rate < 1.0]
+    assert len(movie) == 1
+
+
+SHEAR_TINY = st.Preset("tiny", (36, 49), ((0.02, 1.5), (0.01, 1.0)), 2,
+                       {"relax": 5.0, "dt": 0.02, "record_every": 0.5, "snapshot_every_vt": 0.5,
+                        "movie_every_vt": 0.1}, "test",
+                       blocks=(st.Block((36, 49), "all", 2),
+                               st.Block((36,), "none", 1, {"driver": "quasistatic", "delta_gamma": 2e-3,
+                                                           "until": 0.4})))
+
+
+def test_a_shear_study_is_analysed_by_the_traction_studys_estimators(tmp_path, client):
+    """A study in the sheared box goes through the sweep, its digests and the report unchanged:
+    its flow points are the shear rates and the mean stress of the steady state."""
+    s = st.preset_sweep(SHEAR_TINY, "model", "sheared")
+    out = tmp_path / "shear"
+    assert sw.run_sweep(s, out, client=client).ok
+    summary = st.build_report(out, n_boot=20)
+    assert list(summary["groups"]) == ["model"] and summary["groups"]["model"]["runs"] == len(s.runs)
+    flow = pd.read_csv(out / st.REPORT_DIR / "model" / "flow_points.csv")
+    assert set(flow["v"]) == {0.0, 0.01, 0.02}  # the rates, and the quasistatic limit
+    run = vf.open_run(sw.run_dir(out, "N49-rate0.02-seed1"))
+    from vertexflow.analysis.report import run_data_from_run
+
+    d = run_data_from_run(run)
+    assert d.F is not None and np.array_equal(d.F, run.series["sigma"].values)
+    row = flow[(flow["n_cells"] == 49) & (flow["v"] == 0.02)].iloc[0]
+    assert 0 < row["F_mean"] < 0.1 and row["n_runs"] == 2
+    md = (out / "report.md").read_text()
+    assert "tau" in md and "**Uniform shear**" in md and "Not measured: the collapse tension" in md
 
 
 @pytest.fixture(scope="module")

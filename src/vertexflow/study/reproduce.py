@@ -173,8 +173,46 @@ PRESETS: dict[str, Preset] = {
                                            Block((100, 200), "near:1e-3", 6, _FIXED)))),
 }
 CONVENTION_NAMES = ("model", "authors")
-#: The spaces a preset runs on: the random-traction tissue on the sphere and on the flat box.
-PRESET_GEOMETRIES = ("sphere", "periodic")
+
+#: The quasistatic runs of a shear preset (athermal quasistatic shear): strain steps of 1e-3,
+#: about 20 between avalanches at N = 200 (18.5 avalanches per unit strain at delta_gamma =
+#: 2e-3), driven to gamma = 30 and ended once steady for 20. The stress peaks near gamma = 1.3
+#: and is steady from about 2 (N = 200; docs/shear.md), while the steady-state rule's onset,
+#: 2 <sigma> / kappa_gamma, lies near 5.
+AQS = {"driver": "quasistatic", "delta_gamma": 1e-3, "until": 30.0, "steady_window": 20.0}
+_SHEAR_BASE = {"relax": 100.0, "dt": 0.02, "steady_window": 20.0, "snapshot_every_vt": 2.0, "movie_every_vt": 0.1}
+
+#: The uniform-shear twins of the presets (``geometry = "sheared"``): the same sizes, the shear
+#: rates equal in number to the speeds (the shear spring's stiffness kappa_gamma equals kappa,
+#: so that the stress rises at kappa_gamma shear_rate as F at kappa v), every run driven at fixed
+#: steps (the driven shear has no adaptive steps) until steady for ``steady_window`` of the
+#: spring's strain (the onset 2 <sigma>_late / kappa_gamma near 5-8), and the quasistatic limit
+#: as athermal quasistatic shear at every size, since AQS gives every avalanche exactly.
+SHEAR_PRESETS: dict[str, Preset] = {
+    "quick": Preset("quick", (100, 200), _speeds(3e-3, 1e-3, 4, 30.0, 30.0), 3,
+                    {**_SHEAR_BASE, "relax": 50.0, "steady_window": 10.0},
+                    "uniform shear, every figure on a laptop",
+                    blocks=(Block((100, 200), "all", 3), Block((100, 200), "none", 1, {**AQS, "until": 20.0,
+                                                                                       "steady_window": 10.0}))),
+    "paper": Preset("paper", (100, 200, 400, 800), _speeds(3e-3, 2e-4, 6, 40.0, 40.0), 6, _SHEAR_BASE,
+                    "uniform shear beside the yielding study: d_f from N = 100-800 at the slowest rate and "
+                    "quasistatic, the flow curve from six rates at N = 100 and 200",
+                    blocks=(*(Block((n,), "slowest", k, SLOWEST_RECORDING) for n, k in
+                              {100: 6, 200: 4, 400: 3, 800: 2}.items()),
+                            Block((100, 200), "faster", 3),
+                            *(Block((n,), "none", k, AQS) for n, k in {100: 2, 200: 2, 400: 1, 800: 1}.items()))),
+    "paper+": Preset("paper+", (100, 200, 400, 800, 1600), _speeds(3e-3, 2e-4, 6, 60.0, 60.0), 16,
+                     {**_SHEAR_BASE, "steady_window": 40.0},
+                     "uniform shear beside the cluster study",
+                     blocks=(*(Block((n,), "slowest", k, SLOWEST_RECORDING) for n, k in
+                               {100: 16, 200: 12, 400: 8, 800: 6, 1600: 4}.items()),
+                             Block((100, 200, 400), "faster", 8),
+                             *(Block((n,), "none", k, {**AQS, "until": 50.0, "steady_window": 40.0})
+                               for n, k in {100: 4, 200: 4, 400: 2, 800: 2, 1600: 1}.items()))),
+}
+#: The spaces a preset runs on: the random-traction tissue on the sphere and on the flat box,
+#: and the uniform shear of the flat box (``SHEAR_PRESETS``).
+PRESET_GEOMETRIES = ("sphere", "periodic", "sheared")
 
 
 def _block_speeds(block: Block, speeds: tuple) -> list:
@@ -194,14 +232,18 @@ def _block_speeds(block: Block, speeds: tuple) -> list:
 
 
 def preset_sweep(preset: str | Preset, conventions: str = "model", geometry: str = "sphere") -> Sweep:
-    """The ``Sweep`` of a preset under ``conventions`` (``model`` or ``authors``), on the sphere or
+    """The ``Sweep`` of a preset under ``conventions`` (``model`` or ``authors``), on the sphere,
     on the flat bi-periodic box (``geometry = "periodic"``: the same sizes, speeds, seeds and
-    blocks, so that the two studies compare geometry only; its name ends in ``-flat``)."""
+    blocks, so that the two studies compare geometry only; its name ends in ``-flat``), or its
+    uniform-shear twin in the sheared box (``"sheared"``: ``SHEAR_PRESETS``, the speeds shear
+    rates, the quasistatic runs athermal quasistatic shear; its name ends in ``-shear``)."""
     from ..engine.spaces import SPACES
 
-    p = PRESETS.get(preset) if isinstance(preset, str) else preset
+    sheared = geometry == "sheared"
+    table = SHEAR_PRESETS if sheared else PRESETS
+    p = table.get(preset) if isinstance(preset, str) else preset
     if p is None:
-        raise SweepError(f"preset: must be one of {', '.join(PRESETS)} (got {preset!r})")
+        raise SweepError(f"preset: must be one of {', '.join(table)} (got {preset!r})")
     if conventions not in CONVENTION_NAMES:
         raise SweepError(f"conventions: must be one of {', '.join(CONVENTION_NAMES)} (got {conventions!r})")
     if geometry not in PRESET_GEOMETRIES:
@@ -211,6 +253,8 @@ def preset_sweep(preset: str | Preset, conventions: str = "model", geometry: str
     base["conventions"] = conventions
     if geometry != "sphere":
         base["geometry"] = geometry
+    rate = "shear_rate" if sheared else "v"
+    qs_every = 2.0 if sheared else 10.0  # snapshots of a quasistatic run: every gamma = 2, or D = 10
     runs = []
     speeds = p.speeds_for(conventions)
     slowest = min(v for v, _ in speeds)
@@ -228,24 +272,24 @@ def preset_sweep(preset: str | Preset, conventions: str = "model", geometry: str
         for v, until in speeds:
             for n in p.sizes:
                 for seed in range(1, p.seeds + 1):
-                    runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
+                    runs.append({"n_cells": n, rate: v, "until": until, "seed": seed,
                                  "snapshot_every": every_of(v, until, n, seed) / v})
-        name_keys = ["n_cells", "v", "seed"]
+        name_keys = ["n_cells", rate, "seed"]
     else:
         for block in p.blocks:
             for sp in _block_speeds(block, speeds):
                 for n in block.sizes:
                     for seed in block.seed_list:
-                        if sp is None:  # quasistatic: snapshots every 10 of displacement D
-                            runs.append({"n_cells": n, "seed": seed, "snapshot_every": 10.0, **block.extra})
+                        if sp is None:
+                            runs.append({"n_cells": n, "seed": seed, "snapshot_every": qs_every, **block.extra})
                             continue
                         v, until = sp
                         fixed = block.extra.get("dt_mode") == "fixed"
                         every = p.base.get("snapshot_every_vt", until) if fixed else every_of(v, until, n, seed)
-                        runs.append({"n_cells": n, "v": v, "until": until, "seed": seed,
+                        runs.append({"n_cells": n, rate: v, "until": until, "seed": seed,
                                      "snapshot_every": every / v, **block.extra})
-        name_keys = ["n_cells", "v", "seed", "driver", "dt_mode"]
-    suffix = {"sphere": "", "periodic": "-flat"}[geometry]
+        name_keys = ["n_cells", rate, "seed", "driver", "dt_mode"]
+    suffix = {"sphere": "", "periodic": "-flat", "sheared": "-shear"}[geometry]
     spec = {"name": f"{p.name}-{conventions}{suffix}", "description": p.purpose, "name_keys": name_keys,
             "base": base, "runs": runs}
     return Sweep.from_dict(spec, source=f"preset {p.name}")
@@ -404,8 +448,10 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
         snap = _snapshot_figure(main)
         if snap is not None:
             rep.figures["tissue"] = snap
-        collapse = _collapse_survey(out, [d for d in main if d.state == "finished"], out / REPORT_DIR / _slug(label),
-                                    seed=seed)
+        sheared = any(d.config.get("geometry") == "sheared" for d in main)
+        # The collapse tension is a traction measurement (a bond's collapse under frozen tractions).
+        collapse = None if sheared else _collapse_survey(out, [d for d in main if d.state == "finished"],
+                                                         out / REPORT_DIR / _slug(label), seed=seed)
         if collapse is not None and not collapse.table.empty:
             rep.tables["collapse_tension"] = collapse.table
             if (collapse.table["status"].isin(MEASURED)).any():
@@ -421,7 +467,7 @@ def build_report(out: str | Path, *, n_boot: int = 200, seed: int = 0, quiet: bo
         rep.mark_torn([{"run": n, "used_vt": vt} for n, vt in _censored_in(rep, stopped)])
         written = rep.write(folder)
         sections.append({"label": label, "runs": len(main), "pairs": len(pairs), "report": rep, "folder": folder,
-                         "collapse": collapse, "stepping": stepping,
+                         "collapse": collapse, "stepping": stepping, "sheared": sheared,
                          "figures": sorted(p for p in written if p.suffix == ".png")})
     movie = _movie(out, dest, usable)
     meta = _study_meta(index, digests)
@@ -728,6 +774,11 @@ def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], m
     for s in sections:
         pairs = f", and {s['pairs']} fixed-step twins of adaptive runs" if s.get("pairs") else ""
         lines += [f"## Conventions: {s['label']} ({s['runs']} runs{pairs})", ""]
+        if s.get("sheared"):
+            lines += ["**Uniform shear** (the sheared box, docs/shear.md): in every table and figure `F` is the shear "
+                      "spring's stress `sigma` (K A0), `v` its strain rate, `v t` its strain, `kappa` is `kappa_gamma` "
+                      "and `N` the box's area `A / A0`, so that `S = N dF / kappa` is `A d sigma / kappa_gamma`; the "
+                      "quasistatic runs are athermal quasistatic shear. The estimators are the traction's.", ""]
         if "error" in s:
             lines += [f"Not analysed: {s['error']}", ""]
             continue
@@ -743,6 +794,9 @@ def _markdown(out: Path, dest: Path, sections: list[dict], missing: list[str], m
             lines += ["### Scaling relations", "", rep.relations_markdown, ""]
         if s.get("stepping") is not None:
             lines += ["### Time stepping", "", s["stepping"].markdown, ""]
+        if s.get("sheared"):
+            lines += ["### Collapse tension", "", "Not measured: the collapse tension is that of a bond under "
+                      "frozen tractions, and the sheared box carries none.", ""]
         lines += _collapse_markdown(s.get("collapse"))
         lines += ["### Figures", ""]
         for p in s["figures"]:

@@ -80,7 +80,7 @@ RUNS_DIR = "runs"
 CHECKPOINT_EVERY = 120.0
 
 #: Short names of parameters in run names (the rest keep their own name).
-SHORT = {"n_cells": "N", "Lambda": "Lambda", "polarity_transport": "", "conventions": "",
+SHORT = {"n_cells": "N", "shear_rate": "rate", "Lambda": "Lambda", "polarity_transport": "", "conventions": "",
          "initial_points": "", "geometry": "", "initial_file": "", "driver": "", "dt_mode": ""}
 
 _SECTIONS = {"name", "description", "name_keys", "base", "product", "zip", "runs"}
@@ -229,6 +229,11 @@ QS_RELAX_TIME = 250.0
 QS_STEP_COST = 1.25
 
 
+#: Driven steps that one strain step of quasistatic shear costs (its FIRE relaxation, about 250
+#: steps, and the stress): 9.5 ms per strain step at N = 200, delta_gamma = 2e-3, through
+#: yielding to gamma = 4, against 86 ns per cell and step of the time loop.
+AQS_STEP_COST = 550.0
+
 #: Moves per base step of an adaptive run, for the cost estimate: measured at N = 100 to
 #: v t = 30, 0.30 at v = 2e-4, 0.40 at 1e-3 and 0.64 at 1e-2 (docs/convergence.md, "Adaptive
 #: steps"); the slow runs, which dominate a study's cost, set it.
@@ -239,8 +244,14 @@ def cell_steps(cfg: RunConfig) -> float:
     """Cells times steps of a run (relaxation and driving): what its cost is proportional to.
 
     A quasistatic run counts ``QS_RELAX_TIME`` per load step, a typical relaxation, at
-    ``QS_STEP_COST`` per step; an adaptive run ``ADAPTIVE_MOVES_PER_STEP`` moves per base step."""
-    drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME * QS_STEP_COST if cfg.quasistatic else cfg.duration
+    ``QS_STEP_COST`` per step (quasistatic shear ``AQS_STEP_COST`` steps per strain step); an
+    adaptive run ``ADAPTIVE_MOVES_PER_STEP`` moves per base step."""
+    if cfg.quasistatic and cfg.sheared:
+        drive = cfg.load_steps(cfg.until) * AQS_STEP_COST * cfg.dt
+    elif cfg.quasistatic:
+        drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME * QS_STEP_COST
+    else:
+        drive = cfg.duration
     moves = ADAPTIVE_MOVES_PER_STEP if cfg.dt_mode == "adaptive" else 1.0
     return cfg.n_cells * (cfg.relax + drive) / cfg.dt * moves
 
