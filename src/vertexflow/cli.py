@@ -715,18 +715,25 @@ def _report(out: Path, quiet: bool, to: Optional[Path] = None) -> None:
 
 @app.command("compare")
 def compare_cmd(
-    study_a: Path = typer.Argument(..., help="A study directory with a report."),
-    study_b: Path = typer.Argument(..., help="Another one (say the same preset under the other conventions)."),
+    studies: list[Path] = typer.Argument(..., help=(
+        "Two or more study directories with reports (the same preset under the other conventions, on the flat "
+        "box, in uniform shear, ...); the first is the one the others are measured against.")),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write the comparison (Markdown) here [default: print it]."),
+    figure: Optional[Path] = typer.Option(None, "--figure", help=(
+        "Also write one figure of them side by side here (.png, with a .pdf beside it): P(S) and the flow curves.")),
 ):
-    """Set the reports of two studies side by side: every exponent, the difference in errors, and <F>."""
+    """Set the reports of studies side by side: one table of every exponent, the differences in errors, and <F>."""
     from .study import reproduce as st
 
-    for d in (study_a, study_b):
+    if len(studies) < 2:
+        _fail(f"studies: compare needs two or more study directories (got {len(studies)})")
+    for d in studies:
         if not d.is_dir():
             _fail(f"{d} does not exist or is not a study directory")
     try:
-        text = st.compare_studies(study_a, study_b)
+        text = st.compare_studies(*studies)
+        if figure is not None:
+            st.compare_figure(studies, figure)
     except ConfigError as e:
         _fail(str(e))
     if out is None:
@@ -734,6 +741,8 @@ def compare_cmd(
     else:
         out.write_text(text)
         err_console.print(f"comparison in [bold]{out}[/]")
+    if figure is not None:
+        err_console.print(f"figure in [bold]{figure}[/]")
 
 
 @app.command("report")

@@ -511,6 +511,40 @@ def test_a_comparison_gives_each_difference_in_combined_errors(tmp_path):
     assert "| d_f | not measured | not measured | | |" in md and "2.107" not in md and "3.2" not in md
 
 
+def test_several_studies_in_one_table_and_one_figure(tmp_path):
+    """The sphere, the flat box and uniform shear side by side: one column each, each later one's
+    difference from the first in combined errors (bold beyond two), and one figure of P(S) and
+    the flow curves from the reports' sizes and flow points."""
+    rng = np.random.default_rng(1)
+
+    def fake(name, tau, beta, F_c, S_scale):
+        d = tmp_path / name / st.REPORT_DIR
+        (d / "model").mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({"groups": {"model": {"runs": 6, "exponents": {
+            "tau": tau, "beta": beta, "F_c(N=100)": [F_c, 0.001]}}}}))
+        S = S_scale * (1 - rng.random(500)) ** (-1 / (tau[0] - 1))
+        pd.DataFrame({"S": S, "n_cells": 100, "v": 2e-4}).to_csv(d / "model" / "sizes.csv", index=False)
+        v = np.array([2e-4, 1e-3, 3e-3])
+        pd.DataFrame({"n_cells": 100, "v": v, "n_runs": 3, "F_mean": F_c * (1 + (v / 1e-2) ** (1 / beta[0])),
+                      "F_err": 0.001}).to_csv(d / "model" / "flow_points.csv", index=False)
+        return tmp_path / name
+
+    studies = [fake("sphere", [1.50, 0.03], [1.1, 0.1], 0.12, 1.0), fake("flat", [1.52, 0.03], [1.2, 0.1], 0.11, 1.0),
+               fake("shear", [1.30, 0.02], [2.0, 0.2], 0.025, 2.0)]
+    md = st.compare_studies(*studies)
+    head = "| quantity | sphere (model, 6 runs) | flat (model, 6 runs) | shear (model, 6 runs) |"
+    assert md.count(head) == 1
+    assert "| tau | 1.50 ± 0.03 | 1.52 ± 0.03 | 1.300 ± 0.020 | 0.5 | **5.5** |" in md  # 0.02/0.042, 0.20/0.036
+    assert "| shear (model) from sphere (model), in errors |" in md
+    assert "# sphere against flat" in md and "# sphere against shear" in md
+    res = CliRunner().invoke(app, ["compare", *map(str, studies), "--figure", str(tmp_path / "cmp.png"),
+                                   "--out", str(tmp_path / "cmp.md")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "cmp.png").stat().st_size > 10_000 and (tmp_path / "cmp.pdf").is_file()
+    res = CliRunner().invoke(app, ["compare", str(studies[0])])
+    assert res.exit_code == 2 and "two or more study directories" in res.output
+
+
 #: A reduced quick preset, for CI's slow step: the authors' conventions (Lambda = 0.2 holds
 #: together up to v = 1e-2, so the speeds can be fast and the runs short), three speeds at
 #: N = 100 for the flow curve, a second size at the two slower ones for the finite-size rows and

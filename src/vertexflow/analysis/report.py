@@ -765,6 +765,8 @@ def _size_distribution(rep: Report, sizes: np.ndarray, ref_key: tuple[int, float
     from .powerlaw_fit import PowerLawFit
 
     pl = None
+    # The sizes themselves, for figures that set studies side by side (study.reproduce.compare_figure).
+    rep.tables["sizes"] = pd.DataFrame({"S": np.asarray(sizes, np.float64), "n_cells": ref_key[0], "v": ref_key[1]})
     try:
         pl = PowerLawFit(sizes, xmin=opt.xmin, xmax=opt.xmax, n_boot=opt.n_boot, seed=opt.seed).run()
         p = pl.results

@@ -955,16 +955,128 @@ def _cell(x) -> str:
     return round_to_error(*x) if x else "not measured"
 
 
-def compare_studies(a: str | Path, b: str | Path) -> str:
-    """Markdown that sets the reports of two studies side by side (say the same preset under
-    the two conventions): every exponent of each with its error, the difference and how many
-    combined standard errors it is, and the steady ``<F>`` at each (N, v) both studies have.
-    Every number is rounded to its error (a difference to the combined error); a quantity a
-    study does not measure says so.
+def _columns(studies) -> list[tuple[str, str, dict]]:
+    """(study, label, group of its summary) of every group of every study, in order."""
+    return [(Path(x).name, label, g) for x in studies for label, g in _summary(x)["groups"].items()]
+
+
+#: A difference of two measurements beyond this many combined errors is reported as one.
+DIFFERS_BEYOND = 2.0
+
+
+def side_by_side(studies) -> str:
+    """One Markdown table of every quantity of every group of ``studies`` (two or more study
+    directories with reports), a column each, rounded to its error, and for each column after
+    the first its difference from the first in combined errors (bold beyond
+    ``DIFFERS_BEYOND``); what a study does not measure says so."""
+    cols = _columns(studies)
+    names = [n for n in COMPARE_FIRST if any(n in g.get("exponents", {}) for _, _, g in cols)]
+    names += sorted({n for _, _, g in cols for n in g.get("exponents", {})} - set(names))
+    heads = [f"{s} ({label}, {g['runs']} runs)" for s, label, g in cols]
+    short = [f"{s} ({label})" for s, label, _ in cols]
+    lines = ["| quantity | " + " | ".join(heads) + " | "
+             + " | ".join(f"{h} from {short[0]}, in errors" for h in short[1:]) + " |",
+             "| --- |" + " ---: |" * (2 * len(heads) - 1)]
+    for n in names:
+        vals = [_measured(g.get("exponents", {}).get(n)) for _, _, g in cols]
+        diffs = []
+        for v in vals[1:]:
+            if vals[0] and v:
+                z = abs(v[0] - vals[0][0]) / float(np.hypot(v[1], vals[0][1]))
+                diffs.append(f"**{z:.1f}**" if z > DIFFERS_BEYOND else f"{z:.1f}")
+            else:
+                diffs.append("")
+        lines.append(f"| {n} | " + " | ".join(_cell(v) for v in vals) + " | " + " | ".join(diffs) + " |")
+    return "\n".join(lines)
+
+
+def compare_figure(studies, path: str | Path) -> Path:
+    """One figure of ``studies`` side by side, written to ``path`` (a ``.pdf`` beside a ``.png``):
+    (a) the avalanche-size distribution P(S) of each study's reference group (its largest N at its
+    slowest driving, where ``tau`` is measured), log-binned, with its ``tau``; (b) its flow curve
+    at the size of its yield point, ``v`` against ``<F> / F_c - 1`` (``F_c`` its ``F_c(N)``), whose
+    slope is ``beta``. Each reads the study's report (``sizes.csv``, ``flow_points.csv``,
+    ``summary.json``)."""
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from ..analysis._base import round_to_error
+
+    path = Path(path)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(8.0, 3.4))
+    for k, x in enumerate(studies):
+        for label, g in _summary(x)["groups"].items():
+            color = f"C{k}"
+            name = f"{Path(x).name} ({label})"
+            folder = Path(x) / REPORT_DIR / _slug(label)
+            ex = g.get("exponents", {})
+            sizes = folder / "sizes.csv"
+            if sizes.is_file():
+                t = pd.read_csv(sizes)
+                S = t["S"].to_numpy()
+                S = S[S > 0]
+                if len(S) > 1:
+                    edges = np.geomspace(S.min(), S.max() * 1.0001, 16)
+                    h, _ = np.histogram(S, edges)
+                    dens = h / (len(S) * np.diff(edges))
+                    mid = np.sqrt(edges[1:] * edges[:-1])
+                    tau = _measured(ex.get("tau"))
+                    tag = f", tau = {round_to_error(*tau)}" if tau else ", tau not measured"
+                    ax.loglog(mid[h > 0], dens[h > 0], "o-", ms=3, lw=0.8, color=color,
+                              label=f"{name}: N = {int(t['n_cells'].iloc[0])}{tag}")
+            flow = _flow_points(x, label)
+            if flow is None:
+                continue
+            for n in sorted(set(flow["n_cells"])):
+                fc = _measured(ex.get(f"F_c(N={n})"))
+                rows = flow[(flow["n_cells"] == n) & (flow["v"] > 0)]
+                if not fc or len(rows) < 2:
+                    continue
+                excess = rows["F_mean"].to_numpy() / fc[0] - 1.0
+                keep = excess > 0
+                beta = _measured(ex.get("beta"))
+                tag = f", beta = {round_to_error(*beta)}" if beta else ""
+                bx.loglog(excess[keep], rows["v"].to_numpy()[keep], "s-", ms=3, lw=0.8, color=color,
+                          label=f"{name}: N = {n}{tag}")
+                break
+    ax.set_xlabel("avalanche size S (cells)")
+    ax.set_ylabel("P(S)")
+    ax.set_title("(a) avalanche sizes", fontsize=9)
+    bx.set_xlabel(r"$\langle F\rangle / F_c - 1$")
+    bx.set_ylabel("driving rate v")
+    bx.set_title("(b) flow curves", fontsize=9)
+    for a in (ax, bx):
+        if a.lines:
+            a.legend(fontsize=6, frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150)
+    fig.savefig(path.with_suffix(".pdf"))
+    plt.close(fig)
+    return path
+
+
+def compare_studies(a: str | Path, b: str | Path, *more: str | Path) -> str:
+    """Markdown that sets the reports of two or more studies side by side (say the same preset
+    under the two conventions, or on the sphere, the flat box and in uniform shear): one table of
+    every quantity of every study (``side_by_side``), then each study against the first: every
+    exponent of each with its error, the difference and how many combined standard errors it is,
+    and the steady ``<F>`` at each (N, v) both studies have. Every number is rounded to its error
+    (a difference to the combined error); a quantity a study does not measure says so.
 
     Reads each study's ``report/summary.json`` and flow points (``vertexflow report`` writes
     them). Raises ``SweepError`` if a study has no report.
     """
+    studies = (a, b, *more)
+    lines = [f"# {', '.join(Path(x).name for x in studies)} side by side", "",
+             f"Differences beyond {DIFFERS_BEYOND:g} combined errors are bold.", "", side_by_side(studies), ""]
+    for other in studies[1:]:
+        lines += _pair_markdown(a, other)
+    return "\n".join(lines)
+
+
+def _pair_markdown(a: str | Path, b: str | Path) -> list[str]:
+    """The sections of ``compare_studies`` of study ``b`` against ``a``."""
     from ..analysis._base import round_to_error, round_value
 
     sa, sb = _summary(a), _summary(b)
@@ -999,7 +1111,7 @@ def compare_studies(a: str | Path, b: str | Path) -> str:
                                      f"{round_to_error(r.F_mean_b, r.F_err_b)} | "
                                      f"{round_value(r.F_mean_b - r.F_mean_a, e, sign=True)} |")
             lines.append("")
-    return "\n".join(lines)
+    return lines
 
 
 # --- the docs' tables, generated from shipped digests -----------------------------------------
