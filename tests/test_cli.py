@@ -168,7 +168,7 @@ def test_reproduce_on_the_flat_box_says_so_and_refuses_another_space_in_one_line
     assert "preset quick under the model conventions on the periodic box:" in res.output
     assert not out.exists()
     res = runner.invoke(app, ["reproduce", "--preset", "quick", "--geometry", "cube", "--out", str(out), "--dry-run"])
-    assert res.exit_code == 2 and "geometry: a preset runs on one of sphere, periodic (got 'cube')" in res.output
+    assert res.exit_code == 2 and "geometry: a preset runs on one of sphere, periodic, sheared (got 'cube')" in res.output
     assert len(res.output.strip().splitlines()) == 1
 
 
