@@ -765,7 +765,8 @@ def _print_plan(rows, out: Path, where: Where) -> None:
     from .study import sweep as sw
 
     table = Table(title=f"sweep into {out}")
-    # A quasistatic run has a load step delta in place of v, and reaches a displacement D.
+    # A quasistatic run has a load step delta in place of v, and reaches a displacement D (a
+    # shear run: its shear rate or strain step, and a strain).
     # The run names whole (the other columns give way), so that each can be found again.
     widest = max((len(r["name"]) for r in rows), default=3)
     for col in ("run", "state", "N", "v (delta)", "dt", "v t (D)", "est. core-min"):
@@ -778,7 +779,7 @@ def _print_plan(rows, out: Path, where: Where) -> None:
                  else f"{r['state']} (digest)" if "digest" in r else r["state"])
         table.add_row(r["name"], state,
                       *(("", "", "", "") if c is None else
-                        (str(c.n_cells), f"delta {c.delta:g}" if c.quasistatic else f"{c.v:g}", f"{c.dt:g}",
+                        (str(c.n_cells), f"delta {c.load_step:g}" if c.quasistatic else f"{c.drive_rate:g}", f"{c.dt:g}",
                          f"{c.until:g}")),
                       f"{sw.run_core_seconds(r, s) / 60:.2f}" if r["state"] != "invalid" else "")
     Console().print(table)
