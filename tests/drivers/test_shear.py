@@ -170,3 +170,25 @@ def test_the_driven_shears_avalanches_are_found_by_the_traction_analysis(at_rest
     big = r.sizes > np.median(r.sizes)
     t1_in = cols["n_t1"][k_end] - cols["n_t1"][np.maximum(k_start - 1, 0)]
     assert (t1_in[big] > 0).mean() >= 0.8
+
+
+@pytest.mark.slow
+def test_quasistatic_shear_converges_in_its_strain_step(at_rest):
+    """Halving the strain step finds the same avalanches: AQS follows one path of minima, and a
+    step small against the strain between avalanches neither skips nor merges them; the sizes
+    differ only by the resolution of the stress before each (docs/shear.md)."""
+    found = {}
+    for dg in (2e-3, 1e-3):
+        q = sh.QuasistaticShear(at_rest, delta_gamma=dg)
+        sizes, where = [], []
+        for k in range(int(round(1.6 / dg))):
+            s = q.step()
+            if s.n_t1:
+                sizes.append(q.size(s))
+                where.append(s.gamma)
+        found[dg] = (np.array(sizes), np.array(where), s.sigma_after)
+    (s2, g2, end2), (s1, g1, end1) = found[2e-3], found[1e-3]
+    assert len(s2) >= 5 and len(s1) == len(s2)
+    np.testing.assert_allclose(g1, g2, atol=2e-3)  # each avalanche within one coarse step
+    np.testing.assert_allclose(s1, s2, rtol=0.1)
+    assert end1 == pytest.approx(end2, rel=1e-4)  # the same minimum at the end, to the rest tolerance
