@@ -229,9 +229,10 @@ QS_RELAX_TIME = 250.0
 QS_STEP_COST = 1.25
 
 
-#: Driven steps that one strain step of quasistatic shear costs (its FIRE relaxation, about 250
-#: steps, and the stress): 9.5 ms per strain step at N = 200, delta_gamma = 2e-3, through
-#: yielding to gamma = 4, against 86 ns per cell and step of the time loop.
+#: Driven steps that one strain step of quasistatic shear costs at N = 200 (its FIRE relaxation
+#: and the stress): 9.5 ms per strain step at delta_gamma = 2e-3 through yielding to gamma = 4,
+#: against 86 ns per cell and step of the time loop. The FIRE steps grow with the box's side:
+#: 87 ms per strain step at N = 800 (1160 steps at 94 ns), so the cost goes as sqrt(N / 200).
 AQS_STEP_COST = 550.0
 
 #: Moves per base step of an adaptive run, for the cost estimate: measured at N = 100 to
@@ -247,7 +248,7 @@ def cell_steps(cfg: RunConfig) -> float:
     ``QS_STEP_COST`` per step (quasistatic shear ``AQS_STEP_COST`` steps per strain step); an
     adaptive run ``ADAPTIVE_MOVES_PER_STEP`` moves per base step."""
     if cfg.quasistatic and cfg.sheared:
-        drive = cfg.load_steps(cfg.until) * AQS_STEP_COST * cfg.dt
+        drive = cfg.load_steps(cfg.until) * AQS_STEP_COST * (cfg.n_cells / 200.0) ** 0.5 * cfg.dt
     elif cfg.quasistatic:
         drive = cfg.load_steps(cfg.until) * QS_RELAX_TIME * QS_STEP_COST
     else:
