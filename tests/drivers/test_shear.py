@@ -192,3 +192,17 @@ def test_quasistatic_shear_converges_in_its_strain_step(at_rest):
     np.testing.assert_allclose(g1, g2, atol=2e-3)  # each avalanche within one coarse step
     np.testing.assert_allclose(s1, s2, rtol=0.1)
     assert end1 == pytest.approx(end2, rel=1e-4)  # the same minimum at the end, to the rest tolerance
+
+
+def test_the_cell_pass_sums_the_stress_of_the_bonds_across_t1s(at_rest):
+    """The time loop takes ``sigma_xy`` from the cell pass (``kernels.batches_shear_sum``, each
+    cell's edges once, in fixed point), not from a second pass over the bonds: with an imposed
+    rate the stress a step records is the one its box step used, which must be the bonds' sum
+    (``ShearedBox.stress``) at the positions the step started from, T1s and relaid-out batches
+    included."""
+    sim = sh.DrivenShear(at_rest, shear_rate=2e-2, dt=0.02, record_stride=1, drive="rate")
+    sim.record()
+    s = sim.advance(12000).series
+    cols = {name: s[:, k] for k, name in enumerate(sh.SHEAR_SERIES_VARS)}
+    assert cols["n_t1"][-1] >= 3
+    np.testing.assert_allclose(cols["sigma"][1:], cols["sigma_xy"][:-1], rtol=0, atol=1e-13)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..engine import dynamics as _dyn
 from ..engine._jit import kernel
-from ..engine.kernels import is_finite
+from ..engine.kernels import batches_shear_sum, is_finite
 from ..engine.spaces.sheared import offset_of, shear_stress
 
 #: Indices into the float64 ``sparams`` of the driven shear.
@@ -47,7 +47,8 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
     kernels get the box ``(Lx, Ly, offset_of(gamma))``. Everything else as ``dynamics.advance``
     (no traction acts: its cell passes run passive), whose steps this loop takes with the box
     step between the move and the cell pass: ``sigma_xy`` at the positions the forces were
-    taken at, the box's strain rate from it, the spring stress, then the affine flow of the
+    taken at (summed by the cell pass that took them, ``kernels.batches_shear_sum``), the box's
+    strain rate from it, the spring stress, then the affine flow of the
     step ``x += gammadot dt y`` carried into the box at its new strain. Returns (steps_done,
     status, info) as ``dynamics.advance``.
     """
@@ -67,6 +68,7 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
     V = X.shape[0]
     ms = cell_vertices.shape[1]
     params = (Lx, Ly, offset_of(box[0], Lx, Ly))
+    stress_unit = 0.5 * Lam / (Lx * Ly)  # each bond is an edge of two cells
     (order, batches, gv, ca, cs, fo, vslot, w, lr, gbuf, ebuf, acc, lane_of, batch_of, open_batch,
      lay, bint, bl2, affected) = layout
     n_batches = _dyn.batches_for(cell_vertices, cell_sides, vertex_cells, order, batches, gv, vslot,
@@ -82,7 +84,8 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
             return s, _dyn.STATUS_FLUSH, -1
         if bad >= 0:
             return s, _dyn.STATUS_INVERTED, bad
-        sxy = shear_stress(X, bonds, kind, params, Lam)
+        # The stress of the positions the forces were taken at: the last cell pass summed it.
+        sxy = batches_shear_sum(bint, n_batches) * stress_unit
         if imposed:
             rate = rate0
         else:

@@ -63,10 +63,14 @@ def is_finite(x):
 
 # Rows of the per-lane scratch ``acc`` (ACC_ROWS, BATCH) of ``batch_cells``: mean offset,
 # centre, area, summed c.n, summed gradient, normal, rolling q, second moments, torque,
-# force coefficients, shortest edge, TILT^2 |normal|^2.
-(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN, R_IN) = (
-    0, 3, 6, 7, 8, 11, 14, 17, 23, 26, 29, 30, 31)
-ACC_ROWS = 32
+# force coefficients, shortest edge, TILT^2 |normal|^2, and the edges' sum of e_x e_y / |e|
+# (the shear stress of the sheared box, ``batches_shear_sum``).
+(R_S, R_XC, R_AREA, R_CN, R_GS, R_N, R_Q, R_MOM, R_GAM, R_K, R_H, R_LMIN, R_IN, R_SXY) = (
+    0, 3, 6, 7, 8, 11, 14, 17, 23, 26, 29, 30, 31, 32)
+ACC_ROWS = 33
+#: Fixed-point unit of a cell's sum of ``e_x e_y / |e|`` (at most its perimeter, a few
+#: sqrt(A0)): 2^40 keeps 1e-12 per cell and room for 10^6 cells in an int64.
+SXY_SCALE = float(2 ** 40)
 
 
 # Entries of the int64 ``lay`` array of a batch layout: batches in use, positions of ``order``
@@ -103,8 +107,9 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
     (ACC_ROWS BATCH,) float64; the layout's bookkeeping: lane_of, batch_of (N,) int32 (each
     cell's position in ``order`` and its batch), open_batch (max_sides + 1,) int32 (the
     overflow batch of each side number that takes new cells), lay (N_LAY,) int64 (``Y_*``),
-    bint (rows, 2) int64 and bl2 (rows,) float64 (each batch's returns of the cell pass:
-    first inverted cell, short edges; shortest edge squared), affected (rows,) int32 scratch.
+    bint (rows, 3) int64 and bl2 (rows,) float64 (each batch's returns of the cell pass:
+    first inverted cell, short edges, the sum over its cells' edges of ``e_x e_y / |e|`` in
+    units of ``1 / SXY_SCALE``; shortest edge squared), affected (rows,) int32 scratch.
     """
     n_over_batches = over_cap // BATCH + max_sides + 1
     # a fresh layout has at most one partly filled batch per side number
@@ -123,7 +128,7 @@ def batch_buffers(n_vertices, n_cells, max_sides, over_cap):
             np.zeros(3 * bound), np.zeros((n_vertices, 3), dtype=np.int32), np.zeros(ms),
             np.zeros(LR_ROWS * BATCH), np.zeros(ms), np.zeros(ms), np.zeros(ACC_ROWS * BATCH),
             np.zeros(n_cells, dtype=np.int32), np.zeros(n_cells, dtype=np.int32),
-            np.zeros(max_sides + 1, dtype=np.int32), lay, np.zeros((nb, 2), dtype=np.int64),
+            np.zeros(max_sides + 1, dtype=np.int32), lay, np.zeros((nb, 3), dtype=np.int64),
             np.zeros(nb), np.zeros(nb, dtype=np.int32))
 
 
@@ -401,6 +406,19 @@ def reduce_batches(bint, bl2, nb):
 
 
 @kernel
+def batches_shear_sum(bint, nb):
+    """The sum over every cell's edges of ``e_x e_y / |e|`` from the cell pass's per-batch sums
+    (``bint[:, 2]``, fixed point): the same in any layout of the cells in batches, serial or
+    on threads, to ``1 / SXY_SCALE`` per cell. Each bond is an edge of two cells, so
+    ``Lambda / (2 A)`` times it is the shear stress ``sigma_xy`` of the positions of the pass
+    (``spaces.sheared.shear_stress``, summed over the bonds)."""
+    s = np.int64(0)
+    for b in range(nb):
+        s += bint[b, 2]
+    return s / SXY_SCALE
+
+
+@kernel
 def tilt_correction(M, n, kind, prm, A, G, acc):
     """The area weight of triangles near edge-on, for one batch of ``batch_cells``.
 
@@ -593,6 +611,7 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             lm = acc[R_LMIN * B + j]
             acc[R_LMIN * B + j] = l2 if l2 < lm else lm
             il = rsqrt(l2)
+            acc[R_SXY * B + j] += ex * ey * il
             E[3 * k * B + j] = ex * il
             E[(3 * k + 1) * B + j] = ey * il
             E[(3 * k + 2) * B + j] = ez * il
@@ -714,6 +733,7 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
         if batches[b, BT_LIVE] == 0:
             bint[b, 0] = -1
             bint[b, 1] = 0
+            bint[b, 2] = 0
             bl2[b] = np.inf
             continue
         M = batches[b, BT_M]
@@ -772,6 +792,19 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
         bint[b, 0] = bad_b
         bint[b, 1] = ns
         bl2[b] = lm
+        # Each cell once (a lane a flipped cell left is a copy of a live one, relayout_flipped),
+        # in fixed point: an integer sum is the same in any order, so the stress does not
+        # depend on how the cells were laid out in batches.
+        q = np.int64(0)
+        for j in range(n):
+            c = order[c0 + j]
+            once = True
+            for i in range(j):
+                if order[c0 + i] == c:
+                    once = False
+            if once:
+                q += np.int64(math.floor(acc[R_SXY * B + j] * SXY_SCALE + 0.5))
+        bint[b, 2] = q
         if bad_b >= 0 and (bad < 0 or bad_b < bad):
             bad = bad_b
     return bad, n_short, l2min
