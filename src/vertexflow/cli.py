@@ -655,7 +655,7 @@ def _print_outcomes(res) -> None:
         err_console.print(f"[bold yellow]stopped:[/] {name}: {why}", highlight=False)
     if res.stopped:
         err_console.print(f"{len(res.stopped)} runs were stopped by the physics (kept up to the stop, not run again: "
-                          "remove a run's directory to run it anew)", highlight=False)
+                          "remove a run's directory and its digest to run it anew)", highlight=False)
     for name, why in {**res.invalid, **res.failed}.items():
         err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
 

@@ -1045,6 +1045,10 @@ def compare_figure(studies, path: str | Path) -> Path:
     bx.set_xlabel(r"$\langle F\rangle / F_c - 1$")
     bx.set_ylabel("driving rate v")
     bx.set_title("(b) flow curves", fontsize=9)
+    from matplotlib.ticker import NullFormatter
+
+    bx.xaxis.set_minor_formatter(NullFormatter())  # a short decade: minor labels would overlap
+    bx.yaxis.set_minor_formatter(NullFormatter())
     for a in (ax, bx):
         if a.lines:
             a.legend(fontsize=6, frameon=False)
