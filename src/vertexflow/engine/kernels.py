@@ -408,7 +408,8 @@ def reduce_batches(bint, bl2, nb):
 @kernel
 def batches_shear_sum(bint, nb):
     """The sum over every cell's edges of ``e_x e_y / |e|`` from the cell pass's per-batch sums
-    (``bint[:, 2]``, fixed point): the same in any layout of the cells in batches, serial or
+    (``bint[:, 2]``, fixed point; a passive pass only, ``active`` False, as the sheared box's
+    are: a traction run's pass does not pay for it): the same in any layout of the cells in batches, serial or
     on threads, to ``1 / SXY_SCALE`` per cell. Each bond is an edge of two cells, so
     ``Lambda / (2 A)`` times it is the shear stress ``sigma_xy`` of the positions of the pass
     (``spaces.sheared.shear_stress``, summed over the bonds)."""
@@ -611,7 +612,8 @@ def batch_cells(M, n, kind, prm, w, A, C, Lr, Fo, K, A0, hl, kappa, vdt, l2_shor
             lm = acc[R_LMIN * B + j]
             acc[R_LMIN * B + j] = l2 if l2 < lm else lm
             il = rsqrt(l2)
-            acc[R_SXY * B + j] += ex * ey * il
+            if not active:  # the sheared box's passes: no traction acts (its stress, below)
+                acc[R_SXY * B + j] += ex * ey * il
             E[3 * k * B + j] = ex * il
             E[(3 * k + 1) * B + j] = ey * il
             E[(3 * k + 2) * B + j] = ez * il
@@ -796,7 +798,7 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
         # in fixed point: an integer sum is the same in any order, so the stress does not
         # depend on how the cells were laid out in batches.
         q = np.int64(0)
-        for j in range(n):
+        for j in range(n if not active else 0):
             c = order[c0 + j]
             once = True
             for i in range(j):
