@@ -26,6 +26,14 @@ N_SERIES = len(SERIES_VARS)
 #: tissue's stress); ``sigma_xy`` the tissue's shear stress (1/A) dW/dgamma; ``gamma`` the box
 #: strain; ``W`` the elastic energy; ``n_t1`` the T1s made so far.
 SHEAR_SERIES_VARS = ("time", "gamma_drive", "sigma", "sigma_xy", "gamma", "W", "n_t1")
+
+
+def series_vars(geometry: str | None) -> tuple[str, ...]:
+    """The columns of the series of a run in ``geometry``: ``SHEAR_SERIES_VARS`` in the sheared
+    box, else ``SERIES_VARS``."""
+    return SHEAR_SERIES_VARS if geometry == "sheared" else SERIES_VARS
+
+
 #: The loading columns of both layouts: the drive's displacement and its stress (``vt`` and ``F``;
 #: ``gamma_drive`` and ``sigma``), which the steady-state rule and the analysis read.
 LOADING_COLUMNS = slice(1, 3)

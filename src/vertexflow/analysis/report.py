@@ -54,7 +54,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from ..schema import SHEAR_AS_LOAD_STEP
+from ..schema import LOADING_COLUMNS, SHEAR_AS_LOAD_STEP, series_vars
 from ..runs.steady import late_mean_onset, steady_state_start
 from ._base import (axis_label, jsonable, quote, round_error, round_to_error, sigma_apart, to_markdown_table,
                     unmeasured_reason)
@@ -224,7 +224,7 @@ def run_data_from_run(run, label: str = "") -> RunData:
     # stand where v t and F stand, kappa_gamma for kappa and shear_rate for v (the box's area is
     # N A0, so S = N dF / kappa reads S = A d sigma / kappa_gamma).
     sheared = cfg.get("geometry") == "sheared"
-    x_name, y_name = ("gamma_drive", "sigma") if sheared else ("vt", "F")
+    x_name, y_name = series_vars(cfg.get("geometry"))[LOADING_COLUMNS]
     kappa = drive_stiffness(cfg)
     vt = np.asarray(s[x_name].values, np.float64) if x_name in s else None
     bl = run.bond_lengths

@@ -44,9 +44,10 @@ import numpy as np
 
 from ..engine import dynamics as _dyn
 from ..engine.energy import energy_and_gradient
+from ..engine.mesh import in_sheared_box
 from ..engine.simulation import SERIES_CAPACITY, Chunk, Simulation, concat_chunks
 from ..engine.spaces import ShearedBox
-from ..schema import SHEAR_SERIES_VARS  # the columns of the driven shear's series
+from ..schema import SHEAR_SERIES_VARS, SNAPSHOT_FIELDS  # the columns of the driven shear's series
 from ._shear_loop import N_SPARAMS, S_IMPOSED, S_KAPPA, S_MU, S_RATE, record_shear, shear_advance  # noqa: F401
 from .minimise import CONVERGED, minimise
 
@@ -70,11 +71,7 @@ def _box(tissue) -> ShearedBox:
 def sheared_tissue(tissue, gamma: float = 0.0):
     """A flat tissue (any box of the flat kind) as a tissue of the sheared box at strain 0, then
     carried affinely to ``gamma``. No traction: ``f_alpha = 0``."""
-    g = tissue.geometry
-    if g.chi != 0 or not hasattr(g, "Lx") or g.shear_offset != 0.0:
-        raise ValueError(f"a sheared tissue is made from an unsheared flat box, not from the {g.name}")
-    t = dataclasses.replace(tissue.copy(), geometry=ShearedBox(g.Lx, g.Ly))
-    t.traction[:] = 0.0
+    t = in_sheared_box(tissue)
     return shear(t, gamma) if gamma else t
 
 
@@ -312,8 +309,7 @@ class DrivenShear(Simulation):
         cells and bonds, in a sheared box) as the state, its strain as the box's and ``sigma`` as
         the stress: what a quasistatic strain step leaves."""
         own = self.tissue
-        for k in ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bonds", "vertex_bonds", "polarity",
-                  "traction"):
+        for k in SNAPSHOT_FIELDS:  # the tissue's arrays
             getattr(own, k)[...] = getattr(tissue, k)
         own.geometry = _box(tissue)
         self._inner = None

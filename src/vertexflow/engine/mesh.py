@@ -682,10 +682,18 @@ def make_tissue(geometry: str, n_cells: int, seed: int = 0, **kw) -> Tissue:
     if geometry == "periodic":
         return periodic_tissue(n_cells, seed, **kw)
     if geometry == "sheared":
-        from .spaces import ShearedBox
-
-        t = periodic_tissue(n_cells, seed, **kw)
-        t = replace(t, geometry=ShearedBox(t.geometry.Lx, t.geometry.Ly))
-        t.traction[:] = 0.0
-        return t
+        return in_sheared_box(periodic_tissue(n_cells, seed, **kw))
     raise ValueError(f"geometry must be 'sphere', 'periodic' or 'sheared', got {geometry!r}")
+
+
+def in_sheared_box(tissue: Tissue) -> Tissue:
+    """A flat tissue (any box of the flat kind, unsheared) as a tissue of the sheared box at
+    strain 0 (a copy), without traction: the sheared box's driving is its strain."""
+    from .spaces import ShearedBox
+
+    g = tissue.geometry
+    if g.chi != 0 or not hasattr(g, "Lx") or g.shear_offset != 0.0:
+        raise ValueError(f"a sheared tissue is made from an unsheared flat box, not from the {g.name}")
+    t = replace(tissue.copy(), geometry=ShearedBox(g.Lx, g.Ly))
+    t.traction[:] = 0.0
+    return t

@@ -47,7 +47,7 @@ from ..engine.geometry import geometry_from_config
 from ..engine.mesh import Tissue
 from ..schema import (EVENT_COLS, EVENT_PHASES, EVENT_TABLE_COLS, GROUPS, LOAD_STEP_UNITS, LOAD_STEP_VARS,
                      SERIES_UNITS, SERIES_VARS, SHEAR_LOAD_STEP_UNITS, SHEAR_LOAD_STEP_VARS, SHEAR_SERIES_UNITS,
-                     SHEAR_SERIES_VARS, SNAPSHOT_FIELDS)
+                     SHEAR_SERIES_VARS, SNAPSHOT_FIELDS, series_vars)
 
 STORE = "run.zarr"
 CONFIG_FILE = "config.toml"
@@ -546,7 +546,7 @@ def open_run(path: str | Path) -> Run:
         groups[group] = ds
     series, relax, events, bl, snaps = (groups[g] for g in ("series", "relax", "events", "bond_lengths",
                                                             "snapshots"))
-    cols = SHEAR_SERIES_VARS if meta["config"].get("geometry") == "sheared" else SERIES_VARS
+    cols = series_vars(meta["config"].get("geometry"))
     if series is None:
         series = series_dataset(np.zeros((0, len(cols))), cols)
     if relax is None:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import matplotlib.pyplot as plt
 
+from ..schema import LOADING_COLUMNS, series_vars
 from ._style import COLUMN_WIDTH, PAGE_WIDTH, journal_style
 from .quantities import resolve_name
 from .tissue import DEFAULT_VIEW, plot_tissue
@@ -97,20 +98,20 @@ def plot_state(run, i: int = -1, ax=None, *, color_by="sides", highlight_t1: boo
     return plot_tissue(tissue, ax=ax, color_by=color_by, **kw)
 
 
-#: The loading curve's columns and axis labels: of the traction, and of the sheared box's spring.
-LOADING = {"traction": ("vt", "F", r"spring displacement $v t$ ($\sqrt{A_0}$)",
-                        r"tissue traction $F$ ($K A_0^{3/2}$)"),
-           "shear": ("gamma_drive", "sigma", r"shear spring's strain $\dot\gamma_0 t$",
-                     r"shear stress $\sigma$ ($K A_0$)"),
-           "aqs": ("gamma_drive", "sigma", r"strain $\gamma$", r"shear stress at rest $\sigma$ ($K A_0$)")}
+#: The loading curve's axis labels: of the traction, and of the sheared box's spring (driven, AQS).
+LOADING_LABELS = {"traction": (r"spring displacement $v t$ ($\sqrt{A_0}$)", r"tissue traction $F$ ($K A_0^{3/2}$)"),
+                  "shear": (r"shear spring's strain $\dot\gamma_0 t$", r"shear stress $\sigma$ ($K A_0$)"),
+                  "aqs": (r"strain $\gamma$", r"shear stress at rest $\sigma$ ($K A_0$)")}
 
 
 def loading_columns(config: dict) -> tuple[str, str, str, str]:
-    """The loading curve of a run of ``config``: the names of its x and y series (``vt`` and
-    ``F``; in the sheared box ``gamma_drive`` and ``sigma``) and their axis labels."""
-    if config.get("geometry") != "sheared":
-        return LOADING["traction"]
-    return LOADING["aqs" if config.get("driver") == "quasistatic" else "shear"]
+    """The loading curve of a run of ``config``: the names of its x and y series
+    (``schema.LOADING_COLUMNS`` of its layout: ``vt`` and ``F``, in the sheared box
+    ``gamma_drive`` and ``sigma``) and their axis labels."""
+    geometry = config.get("geometry")
+    kind = ("traction" if geometry != "sheared" else "aqs" if config.get("driver") == "quasistatic"
+            else "shear")
+    return (*series_vars(geometry)[LOADING_COLUMNS], *LOADING_LABELS[kind])
 
 
 def plot_loading(run, ax=None, *, at: float | None = None, marker: bool = True, color="k",
