@@ -23,8 +23,8 @@ from vertexflow.runs.runner import resume_run, run_simulation
 from ..runs.test_checkpoint import assert_same_run
 from .test_sweep import _sweep, _wait_for
 
-#: Three runs of 3-6 s each here: the adaptive one goes first (the largest estimate), then N80,
-#: then N60, which two workers start only when one of the others is done.
+#: Three runs: the adaptive one goes first (the largest estimate, and twice as long as the
+#: others), then N80, then N60, which two workers start only when one of the others is done.
 BUDGET = """
 name = "budget"
 [base]
@@ -42,13 +42,15 @@ seed = [1]
 n_cells = 80
 seed = 3
 v = 0.002
-until = 10.0
+until = 20.0
 dt = 0.01
 dt_mode = "adaptive"
 """
-#: Seconds of budget of the sliced sweeps: less than any run takes, so that the first runs are
-#: paused mid-way and the last is not started.
-BUDGET_S = 1.5
+#: The budget of the sliced sweeps, as a fraction of the uninterrupted sweep's wall time (and at
+#: least ``BUDGET_MIN_S``): less than any run takes, so that the first runs are paused mid-way and
+#: the last is not started, on a fast machine and on a loaded one alike.
+BUDGET_FRACTION = 0.45
+BUDGET_MIN_S = 0.3
 
 
 def _same_study(ref: Path, out: Path, s: sw.Sweep) -> None:
@@ -58,18 +60,24 @@ def _same_study(ref: Path, out: Path, s: sw.Sweep) -> None:
 
 @pytest.fixture(scope="module")
 def budget_reference(tmp_path_factory, client):
-    """The budget sweep run without a budget (which also warms the shared workers)."""
+    """The budget sweep run without a budget (which also warms the shared workers), and the
+    budget in seconds of the sliced sweeps, from the wall time of a second uninterrupted sweep
+    on the warm workers."""
     root = tmp_path_factory.mktemp("budget-ref")
     s = _sweep(BUDGET, root)
     res = sw.run_sweep(s, root / "study", client=client)
     assert res.ok and len(res.finished) == 3 and not res.paused
-    return s, root / "study"
+    (root / "timed").mkdir()
+    t0 = time.perf_counter()
+    assert sw.run_sweep(_sweep(BUDGET, root / "timed"), root / "timed" / "study", client=client).ok
+    budget_s = max(BUDGET_MIN_S, BUDGET_FRACTION * (time.perf_counter() - t0))
+    return s, root / "study", budget_s
 
 
 def test_a_sweep_cut_by_its_budget_continues_to_the_uninterrupted_results(tmp_path, budget_reference, client):
-    s, ref = budget_reference
+    s, ref, budget_s = budget_reference
     out = tmp_path / "study"
-    res = sw.run_sweep(s, out, client=client, hours=BUDGET_S / 3600)
+    res = sw.run_sweep(s, out, client=client, hours=budget_s / 3600)
     assert res.ok and res.paused and not res.failed and len(res.finished) < len(s.runs)
     status = {n: read_status(sw.run_dir(out, n)) for n in res.paused}
     mid = [n for n, st in status.items() if st.get("state") == "paused" and st["phase"] == "drive"]
@@ -95,7 +103,7 @@ def _checkpointed_in_drive(out: Path) -> bool:
 @pytest.mark.timing
 @pytest.mark.slow
 def test_a_sweep_killed_mid_slice_continues_to_the_uninterrupted_results(tmp_path, budget_reference):
-    s, ref = budget_reference
+    s, ref, _ = budget_reference
     p = tmp_path / "s.toml"
     p.write_text(BUDGET)
     out = tmp_path / "study"
@@ -150,7 +158,7 @@ def test_a_budget_ended_sweep_exits_0_and_says_to_run_it_again(tmp_path, budget_
     p = tmp_path / "s.toml"
     p.write_text(BUDGET)
     out = tmp_path / "study"
-    hours = f"{BUDGET_S / 3600:.6g}"
+    hours = f"{budget_reference[2] / 3600:.6g}"
     args = ["sweep", str(p), "--out", str(out), "--scheduler", client.scheduler.address, "--hours", hours, "-q"]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
@@ -167,7 +175,7 @@ def test_reproduce_at_its_budget_writes_no_report_and_says_how_to_make_one(tmp_p
     monkeypatch.setattr(st, "preset_sweep", lambda preset, conventions, geometry="sphere": budget_reference[0])
     out = tmp_path / "study"
     res = CliRunner().invoke(app, ["reproduce", "--out", str(out), "--scheduler", client.scheduler.address,
-                                   "--yes", "-q", "--hours", f"{BUDGET_S / 3600:.6g}"])
+                                   "--yes", "-q", "--hours", f"{budget_reference[2] / 3600:.6g}"])
     assert res.exit_code == 0, res.output
     assert _LINE.search(res.output) and f"vertexflow report {out}" in res.output, res.output
     assert not (out / "report.md").exists() and not (out / st.REPORT_DIR).exists()
