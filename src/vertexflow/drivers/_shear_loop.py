@@ -7,13 +7,57 @@ from __future__ import annotations
 import numpy as np
 
 from ..engine import dynamics as _dyn
+from numba import prange
+
 from ..engine._jit import kernel
-from ..engine.kernels import batches_shear_sum, is_finite
+from ..engine.kernels import batches_shear_sum, is_finite, move_vertex, restore
 from ..engine.spaces.sheared import offset_of, shear_stress
 
 #: Indices into the float64 ``sparams`` of the driven shear.
 S_RATE, S_KAPPA, S_MU, S_IMPOSED = range(4)
 N_SPARAMS = 4
+
+@kernel(inline="always")
+def move_and_shear_vertex(m, X, fo, vslot, X_old, kind, prm, dt, dg, Lx):
+    """Vertex ``m``'s move (``kernels.move_vertex``), then its affine flow ``x += dg y``; returns
+    its ``|u|^2``. The flow moves x only, by less than a box length: wrapping x back is what
+    put_back would do for a y inside the box, without its divisions."""
+    u2 = move_vertex(m, X, fo, vslot, X_old, kind, prm, dt)
+    x = X[m, 0] + dg * X[m, 1]
+    if x >= Lx:
+        x -= Lx
+    elif x < 0.0:
+        x += Lx
+    X[m, 0] = x
+    return u2
+
+
+@kernel
+def move_and_shear(X, fo, vslot, X_old, kind, params, dt, dg, Lx):
+    """``kernels.move_pass`` (at the box before the step, ``params``) and the affine flow of the
+    step ``dg`` in one pass over the vertices; as ``move_pass``, nothing has moved when the
+    returned ``sum |u|^2`` is not finite."""
+    prm = params
+    s2 = 0.0
+    for m in range(X.shape[0]):
+        s2 += move_and_shear_vertex(m, X, fo, vslot, X_old, kind, prm, dt, dg, Lx)
+    if not is_finite(s2):
+        restore(X, X_old)
+    return s2
+
+
+@kernel(parallel=True)
+def move_and_shear_threads(X, fo, vslot, X_old, kind, params, dt, dg, Lx):
+    """``move_and_shear`` over the vertices in parallel (each vertex's move is its own: the serial
+    positions bit for bit)."""
+    prm = params
+    s2 = 0.0
+    for m in prange(X.shape[0]):
+        s2 += move_and_shear_vertex(m, X, fo, vslot, X_old, kind, prm, dt, dg, Lx)
+    if not is_finite(s2):
+        restore(X, X_old)
+    return s2
+
 
 @kernel
 def record_shear(step, X, cell_vertices, cell_sides, bonds, polarity, traction, kind, params, fparams,
@@ -46,10 +90,11 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
     ``box`` (2,) float64: the box strain ``gamma`` and the spring stress ``sigma``, mutated; the
     kernels get the box ``(Lx, Ly, offset_of(gamma))``. Everything else as ``dynamics.advance``
     (no traction acts: its cell passes run passive), whose steps this loop takes with the box
-    step between the move and the cell pass: ``sigma_xy`` at the positions the forces were
-    taken at (summed by the cell pass that took them, ``kernels.batches_shear_sum``), the box's
-    strain rate from it, the spring stress, then the affine flow of the
-    step ``x += gammadot dt y`` carried into the box at its new strain. Returns (steps_done,
+    step taken with the move: ``sigma_xy`` at the positions the forces were taken at (summed by
+    the cell pass that took them, ``kernels.batches_shear_sum``), the box's strain rate from it,
+    then, in one pass over the vertices, the move and the affine flow of the step
+    ``x += gammadot dt y`` carried into the box at its new strain (``move_and_shear``), then the
+    spring stress. Returns (steps_done,
     status, info) as ``dynamics.advance``.
     """
     dt = fparams[_dyn.P_DT]
@@ -65,7 +110,6 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
     mu = sparams[S_MU]
     imposed = sparams[S_IMPOSED] > 0.5
     E = bonds.shape[0]
-    V = X.shape[0]
     ms = cell_vertices.shape[1]
     params = (Lx, Ly, offset_of(box[0], Lx, Ly))
     stress_unit = 0.5 * Lam / (Lx * Ly)  # each bond is an edge of two cells
@@ -90,25 +134,21 @@ def shear_advance(X, cell_vertices, cell_sides, vertex_cells, bonds, vertex_bond
             rate = rate0
         else:
             rate = mu * (box[1] - sxy)
-        s2 = _dyn.move_step(X, fo, vslot, X_old, kind, params, dt, n_chunks)
-        if not (is_finite(s2) and is_finite(rate)):
+        if not is_finite(rate):
             return s, _dyn.STATUS_NONFINITE, -1
         dg = rate * dt
+        if n_chunks > 1:
+            s2 = move_and_shear_threads(X, fo, vslot, X_old, kind, params, dt, dg, Lx)
+        else:
+            s2 = move_and_shear(X, fo, vslot, X_old, kind, params, dt, dg, Lx)
+        if not is_finite(s2):
+            return s, _dyn.STATUS_NONFINITE, -1
         if imposed:
             box[1] = sxy
         else:
             box[1] += kg * (rate0 - rate) * dt
         box[0] += dg
         params = (Lx, Ly, offset_of(box[0], Lx, Ly))
-        # The affine flow moves x only, by less than a box length: wrapping x back is what
-        # put_back would do for a y inside the box, without its divisions.
-        for m in range(V):
-            x = X[m, 0] + dg * X[m, 1]
-            if x >= Lx:
-                x -= Lx
-            elif x < 0.0:
-                x += Lx
-            X[m, 0] = x
         bad, n_short, l2min = _dyn.cell_pass(X, order, batches, n_batches, gv, ca, cs, fo, polarity, traction,
                                              kind, params, K, A0, Lam, 0.0, 0.0, dt, lt1_flag, False, True, rot,
                                              w, lr, gbuf, ebuf, acc, bint, bl2, ms, n_chunks)

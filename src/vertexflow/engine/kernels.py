@@ -794,16 +794,20 @@ def step_batches(X, order, batches, b0, b1, gv, ca, cs, fo, polarity, traction, 
         bint[b, 0] = bad_b
         bint[b, 1] = ns
         bl2[b] = lm
-        # Each cell once (a lane a flipped cell left is a copy of a live one, relayout_flipped),
-        # in fixed point: an integer sum is the same in any order, so the stress does not
-        # depend on how the cells were laid out in batches.
+        # Each cell once, in fixed point: an integer sum is the same in any order, so the
+        # stress does not depend on how the cells were laid out in batches. Only a batch with
+        # fewer live lanes than lanes holds copies (the lanes flipped cells left, which
+        # relayout_flipped fills with live ones), and only there is a lane compared with the
+        # lanes before it.
         q = np.int64(0)
+        copies = batches[b, BT_LIVE] < n
         for j in range(n if not active else 0):
-            c = order[c0 + j]
             once = True
-            for i in range(j):
-                if order[c0 + i] == c:
-                    once = False
+            if copies:
+                c = order[c0 + j]
+                for i in range(j):
+                    if order[c0 + i] == c:
+                        once = False
             if once:
                 q += np.int64(math.floor(acc[R_SXY * B + j] * SXY_SCALE + 0.5))
         bint[b, 2] = q
