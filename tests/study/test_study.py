@@ -517,11 +517,11 @@ def test_several_studies_in_one_table_and_one_figure(tmp_path):
     the flow curves from the reports' sizes and flow points."""
     rng = np.random.default_rng(1)
 
-    def fake(name, tau, beta, F_c, S_scale):
+    def fake(name, tau, beta, F_c, S_scale, geometry="sphere"):
         d = tmp_path / name / st.REPORT_DIR
         (d / "model").mkdir(parents=True)
-        (d / "summary.json").write_text(json.dumps({"groups": {"model": {"runs": 6, "exponents": {
-            "tau": tau, "beta": beta, "F_c(N=100)": [F_c, 0.001]}}}}))
+        (d / "summary.json").write_text(json.dumps({"sweep": {"base": {"geometry": geometry}}, "groups": {"model": {
+            "runs": 6, "exponents": {"tau": tau, "beta": beta, "F_c(N=100)": [F_c, 0.001]}}}}))
         S = S_scale * (1 - rng.random(500)) ** (-1 / (tau[0] - 1))
         pd.DataFrame({"S": S, "n_cells": 100, "v": 2e-4}).to_csv(d / "model" / "sizes.csv", index=False)
         v = np.array([2e-4, 1e-3, 3e-3])
@@ -529,14 +529,22 @@ def test_several_studies_in_one_table_and_one_figure(tmp_path):
                       "F_err": 0.001}).to_csv(d / "model" / "flow_points.csv", index=False)
         return tmp_path / name
 
-    studies = [fake("sphere", [1.50, 0.03], [1.1, 0.1], 0.12, 1.0), fake("flat", [1.52, 0.03], [1.2, 0.1], 0.11, 1.0),
-               fake("shear", [1.30, 0.02], [2.0, 0.2], 0.025, 2.0)]
+    studies = [fake("sphere", [1.50, 0.03], [1.1, 0.1], 0.12, 1.0),
+               fake("flat", [1.52, 0.03], [1.2, 0.1], 0.11, 1.0, "periodic"),
+               fake("shear", [1.30, 0.02], [2.0, 0.2], 0.025, 2.0, "sheared")]
     md = st.compare_studies(*studies)
-    head = "| quantity | sphere (model, 6 runs) | flat (model, 6 runs) | shear (model, 6 runs) |"
+    head = ("| quantity | sphere (model, 6 runs, random traction) | flat (model, 6 runs, random traction) "
+            "| shear (model, 6 runs, uniform shear) |")
     assert md.count(head) == 1
     assert "| tau | 1.50 ± 0.03 | 1.52 ± 0.03 | 1.300 ± 0.020 | 0.5 | **5.5** |" in md  # 0.02/0.042, 0.20/0.036
     assert "| shear (model) from sphere (model), in errors |" in md
     assert "# sphere against flat" in md and "# sphere against shear" in md
+    # a yield traction and a yield stress are other quantities: no difference between the drivings
+    assert "| F_c(N=100) | 0.1200 ± 0.0010 | 0.1100 ± 0.0010 | 0.0250 ± 0.0010 | **7.1** | another quantity |" in md
+    pair = md.split("# sphere against shear")[1]
+    assert "| F_c(N=100) | 0.1200 ± 0.0010 | 0.0250 ± 0.0010 | another quantity | |" in pair
+    assert "driven by random traction, shear by uniform shear" in pair and "Steady `<F>`" not in pair
+    assert "Steady `<F>`" in md.split("# sphere against flat")[1].split("# sphere against shear")[0]
     res = CliRunner().invoke(app, ["compare", *map(str, studies), "--figure", str(tmp_path / "cmp.png"),
                                    "--out", str(tmp_path / "cmp.md")])
     assert res.exit_code == 0, res.output

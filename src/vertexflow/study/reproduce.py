@@ -955,9 +955,35 @@ def _cell(x) -> str:
     return round_to_error(*x) if x else "not measured"
 
 
-def _columns(studies) -> list[tuple[str, str, dict]]:
-    """(study, label, group of its summary) of every group of every study, in order."""
-    return [(Path(x).name, label, g) for x in studies for label, g in _summary(x)["groups"].items()]
+def _columns(studies) -> list[tuple[str, str, dict, str]]:
+    """(study, label, group of its summary, driving) of every group of every study, in order."""
+    out = []
+    for x in studies:
+        s = _summary(x)
+        out += [(Path(x).name, label, g, driving(s)) for label, g in s["groups"].items()]
+    return out
+
+
+#: What drives a study's tissue, by the space of its runs: the traction quantities (``F``) of a
+#: study in uniform shear are the shear spring's stress (``sigma``), another quantity.
+DRIVINGS = {"sheared": "uniform shear"}
+RANDOM_TRACTION = "random traction"
+#: A summary row named so is in the units of the drive (``F``, or ``sigma`` in uniform shear):
+#: two studies of different drivings are not compared on it.
+DRIVE_UNITS_PREFIX = "F_"
+OTHER_DRIVING = "another quantity"
+
+
+def driving(summary: dict) -> str:
+    """The driving of the study whose report ``summary`` is (``DRIVINGS``; random traction on the
+    sphere and on the flat box), from its sweep's base geometry."""
+    base = (summary.get("sweep") or {}).get("base") or {}
+    return DRIVINGS.get(str(base.get("geometry", "sphere")), RANDOM_TRACTION)
+
+
+def _comparable(name: str, da: str, db: str) -> bool:
+    """Whether row ``name`` of a study of driving ``da`` may be compared with one of ``db``."""
+    return da == db or not name.startswith(DRIVE_UNITS_PREFIX)
 
 
 #: A difference of two measurements beyond this many combined errors is reported as one.
@@ -970,18 +996,21 @@ def side_by_side(studies) -> str:
     the first its difference from the first in combined errors (bold beyond
     ``DIFFERS_BEYOND``); what a study does not measure says so."""
     cols = _columns(studies)
-    names = [n for n in COMPARE_FIRST if any(n in g.get("exponents", {}) for _, _, g in cols)]
-    names += sorted({n for _, _, g in cols for n in g.get("exponents", {})} - set(names))
-    heads = [f"{s} ({label}, {g['runs']} runs)" for s, label, g in cols]
-    short = [f"{s} ({label})" for s, label, _ in cols]
+    names = [n for n in COMPARE_FIRST if any(n in g.get("exponents", {}) for _, _, g, _ in cols)]
+    names += sorted({n for _, _, g, _ in cols for n in g.get("exponents", {})} - set(names))
+    mixed = len({d for *_, d in cols}) > 1
+    heads = [f"{s} ({label}, {g['runs']} runs{', ' + d if mixed else ''})" for s, label, g, d in cols]
+    short = [f"{s} ({label})" for s, label, _, _ in cols]
     lines = ["| quantity | " + " | ".join(heads) + " | "
              + " | ".join(f"{h} from {short[0]}, in errors" for h in short[1:]) + " |",
              "| --- |" + " ---: |" * (2 * len(heads) - 1)]
     for n in names:
-        vals = [_measured(g.get("exponents", {}).get(n)) for _, _, g in cols]
+        vals = [_measured(g.get("exponents", {}).get(n)) for _, _, g, _ in cols]
         diffs = []
-        for v in vals[1:]:
-            if vals[0] and v:
+        for v, col in zip(vals[1:], cols[1:]):
+            if not _comparable(n, cols[0][3], col[3]):
+                diffs.append(OTHER_DRIVING if vals[0] and v else "")
+            elif vals[0] and v:
                 z = abs(v[0] - vals[0][0]) / float(np.hypot(v[1], vals[0][1]))
                 diffs.append(f"**{z:.1f}**" if z > DIFFERS_BEYOND else f"{z:.1f}")
             else:
@@ -1084,7 +1113,12 @@ def _pair_markdown(a: str | Path, b: str | Path) -> list[str]:
     from ..analysis._base import round_to_error, round_value
 
     sa, sb = _summary(a), _summary(b)
+    da, db = driving(sa), driving(sb)
     lines = [f"# {Path(a).name} against {Path(b).name}", ""]
+    if da != db:
+        lines += [f"{Path(a).name} is driven by {da}, {Path(b).name} by {db}: the rows in the units of "
+                  f"the drive (`{DRIVE_UNITS_PREFIX}...`: a traction against a shear stress) are "
+                  "other quantities, shown without a difference.", ""]
     for la, ga in sa["groups"].items():
         for lb, gb in sb["groups"].items():
             ea, eb = ga.get("exponents", {}), gb.get("exponents", {})
@@ -1096,7 +1130,9 @@ def _pair_markdown(a: str | Path, b: str | Path) -> list[str]:
                       "| --- | ---: | ---: | ---: | ---: |"]
             for n in names:
                 va, vb = _measured(ea.get(n)), _measured(eb.get(n))
-                if va and vb:
+                if va and vb and not _comparable(n, da, db):
+                    lines.append(f"| {n} | {_cell(va)} | {_cell(vb)} | {OTHER_DRIVING} | |")
+                elif va and vb:
                     d = vb[0] - va[0]
                     e = float(np.hypot(va[1], vb[1]))
                     lines.append(f"| {n} | {_cell(va)} | {_cell(vb)} | {round_value(d, e, sign=True)} | "
@@ -1104,7 +1140,7 @@ def _pair_markdown(a: str | Path, b: str | Path) -> list[str]:
                 else:
                     lines.append(f"| {n} | {_cell(va)} | {_cell(vb)} | | |")
             fa, fb = _flow_points(a, la), _flow_points(b, lb)
-            if fa is not None and fb is not None:
+            if fa is not None and fb is not None and da == db:
                 m = fa.merge(fb, on=["n_cells", "v"], suffixes=("_a", "_b"))
                 if len(m):
                     lines += ["", f"Steady `<F>` where both have runs ({ha} / {hb}):", "",
