@@ -86,7 +86,8 @@ def test_a_preset_on_the_flat_box_is_the_spheres_runs_on_the_box(name):
 
 @pytest.mark.parametrize("name", list(st.SHEAR_PRESETS))
 def test_a_shear_preset_is_the_traction_presets_twin_in_the_sheared_box(name):
-    """The same sizes as the traction preset, shear rates for speeds, fixed steps, every driven
+    """The same sizes as the traction preset, shear rates for speeds (and faster ones, up to where
+    the flow curve rises), fixed steps, every driven
     run capped beyond its onset plus its window, and athermal quasistatic shear at every size
     (``paper``: four sizes over a factor of 8, for d_f)."""
     shear, traction = st.preset_sweep(name, "model", "sheared"), st.preset_sweep(name, "model")
@@ -96,8 +97,13 @@ def test_a_shear_preset_is_the_traction_presets_twin_in_the_sheared_box(name):
     assert {c.n_cells for c in cfgs} == {c.n_cells for c in (r.config for r in traction.runs)}
     driven = [c for c in cfgs if not c.quasistatic]
     aqs = [c for c in cfgs if c.quasistatic]
-    assert len({c.shear_rate for c in driven}) == len({c.v for c in (r.config for r in traction.runs)
-                                                         if not c.quasistatic})
+    speeds = {c.v for c in (r.config for r in traction.runs) if not c.quasistatic}
+    rates = {c.shear_rate for c in driven}
+    if name == "quick":
+        assert len(rates) == len(speeds)
+    else:  # the traction's speeds, and the faster rates where the shear stress rises with the rate
+        assert rates == speeds | {v for v, _ in st.FAST_SHEAR_RATES}
+    assert max(rates) >= 3e-2 and min(rates) == min(speeds)
     # The onset 2 <sigma> / kappa_gamma is near 5-8 (docs/shear.md): room for the window beyond it.
     assert all(c.until >= 10 + c.steady_window for c in cfgs)
     assert {c.n_cells for c in aqs} == {c.n_cells for c in driven if c.shear_rate == min(d.shear_rate for d in driven)}

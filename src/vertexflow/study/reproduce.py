@@ -182,26 +182,34 @@ CONVENTION_NAMES = ("model", "authors")
 AQS = {"driver": "quasistatic", "delta_gamma": 1e-3, "until": 30.0, "steady_window": 20.0}
 _SHEAR_BASE = {"relax": 100.0, "dt": 0.02, "steady_window": 20.0, "snapshot_every_vt": 2.0, "movie_every_vt": 0.1}
 
+#: The shear rates above the traction's speeds: the steady stress of uniform shear does not rise
+#: with the rate up to 1e-2 (its flow curve is flat there: 0.0251 at N = 100 from 3e-3 to 1e-2,
+#: 0.0273 at 3e-2, 0.044 at 1e-1), so the flow curve and beta need rates up to 8e-2. At 3e-1 the
+#: fixed step dt = 0.02 folds a cell.
+FAST_SHEAR_RATES = _speeds(7.8e-2, 5.2e-3, 6, 40.0, 40.0)
+
 #: The uniform-shear twins of the presets (``geometry = "sheared"``): the same sizes, the shear
-#: rates equal in number to the speeds (the shear spring's stiffness kappa_gamma equals kappa,
-#: so that the stress rises at kappa_gamma shear_rate as F at kappa v), every run driven at fixed
+#: rates of the speeds (the shear spring's stiffness kappa_gamma equals kappa, so that the
+#: stress rises at kappa_gamma shear_rate as F at kappa v) and ``FAST_SHEAR_RATES``, every run driven at fixed
 #: steps (the driven shear has no adaptive steps) until steady for ``steady_window`` of the
 #: spring's strain (the onset 2 <sigma>_late / kappa_gamma near 5-8), and the quasistatic limit
 #: as athermal quasistatic shear at every size, since AQS gives every avalanche exactly.
 SHEAR_PRESETS: dict[str, Preset] = {
-    "quick": Preset("quick", (100, 200), _speeds(3e-3, 1e-3, 4, 30.0, 30.0), 3,
+    "quick": Preset("quick", (100, 200), _speeds(4.5e-2, 1e-3, 4, 30.0, 30.0), 3,
                     {**_SHEAR_BASE, "relax": 50.0, "steady_window": 10.0},
                     "uniform shear, every figure on a laptop",
                     blocks=(Block((100, 200), "all", 3), Block((100, 200), "none", 1, {**AQS, "until": 20.0,
                                                                                        "steady_window": 10.0}))),
-    "paper": Preset("paper", (100, 200, 400, 800), _speeds(3e-3, 2e-4, 6, 40.0, 40.0), 6, _SHEAR_BASE,
+    "paper": Preset("paper", (100, 200, 400, 800), FAST_SHEAR_RATES + _speeds(3e-3, 2e-4, 6, 40.0, 40.0), 6,
+                    _SHEAR_BASE,
                     "uniform shear beside the yielding study: d_f from N = 100-800 at the slowest rate and "
-                    "quasistatic, the flow curve from six rates at N = 100 and 200",
+                    "quasistatic, the flow curve from twelve rates at N = 100 and 200",
                     blocks=(*(Block((n,), "slowest", k, SLOWEST_RECORDING) for n, k in
                               {100: 6, 200: 4, 400: 3, 800: 2}.items()),
                             Block((100, 200), "faster", 3),
                             *(Block((n,), "none", k, AQS) for n, k in {100: 2, 200: 2, 400: 1, 800: 1}.items()))),
-    "paper+": Preset("paper+", (100, 200, 400, 800, 1600), _speeds(3e-3, 2e-4, 6, 60.0, 60.0), 16,
+    "paper+": Preset("paper+", (100, 200, 400, 800, 1600),
+                     _speeds(7.8e-2, 5.2e-3, 6, 60.0, 60.0) + _speeds(3e-3, 2e-4, 6, 60.0, 60.0), 16,
                      {**_SHEAR_BASE, "steady_window": 40.0},
                      "uniform shear beside the cluster study",
                      blocks=(*(Block((n,), "slowest", k, SLOWEST_RECORDING) for n, k in
