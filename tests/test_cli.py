@@ -170,8 +170,8 @@ def test_reproduce_on_the_flat_box_says_so_and_refuses_another_space_in_one_line
     res = runner.invoke(app, ["reproduce", "--preset", "quick", "--geometry", "sheared", "--out", str(out), "--dry-run"],
                         terminal_width=200)
     assert res.exit_code == 0, res.output
-    assert "N100-rate0.003-seed1" in res.output and "N200-seed1-quasistatic" in res.output and not out.exists()
-    assert "│    0.0021 │" in res.output  # a shear rate, where a traction run has its v
+    assert "N100-rate0.045-seed1" in res.output and "N200-seed1-quasistatic" in res.output and not out.exists()
+    assert "│    0.0036 │" in res.output  # a shear rate, where a traction run has its v
     res = runner.invoke(app, ["reproduce", "--preset", "quick", "--geometry", "cube", "--out", str(out), "--dry-run"])
     assert res.exit_code == 2 and "geometry: a preset runs on one of sphere, periodic, sheared (got 'cube')" in res.output
     assert len(res.output.strip().splitlines()) == 1
