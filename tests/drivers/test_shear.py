@@ -206,3 +206,34 @@ def test_the_cell_pass_sums_the_stress_of_the_bonds_across_t1s(at_rest):
     cols = {name: s[:, k] for k, name in enumerate(sh.SHEAR_SERIES_VARS)}
     assert cols["n_t1"][-1] >= 3
     np.testing.assert_allclose(cols["sigma"][1:], cols["sigma_xy"][:-1], rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("where", ["stress", "vertex"])
+def test_a_driven_shear_that_goes_non_finite_stops_with_its_last_positions(at_rest, where):
+    """A spring stress or a vertex that is not finite stops the driven shear with a message at
+    the step it happened, and the move and affine flow of that step never happen: a rate that is
+    not finite moves nothing, and a vertex that is not finite leaves its cell with no positive
+    area, which the cell pass reports before any move."""
+    from vertexflow.errors import UnstableError
+
+    sim = sh.DrivenShear(at_rest, shear_rate=1e-2, dt=0.02, record_stride=10)
+    sim.advance(20)
+    if where == "stress":
+        sim.box[1] = np.nan
+    else:
+        sim.tissue.vertices[0, 0] = np.nan
+    before = sim.tissue.vertices.copy()
+    with pytest.raises(UnstableError) as err:
+        sim.advance(10)
+    assert sim.step == 20 and err.value.step == 20
+    if where == "stress":
+        assert err.value.cause == "nonfinite"
+    else:  # its area is not positive: a cell turned over while the box was sheared, and it says so
+        assert err.value.cause == "crushed" and err.value.cell is not None
+        assert "while sheared at shear_rate = 0.01" in str(err.value) and "passive" not in str(err.value)
+    np.testing.assert_array_equal(sim.tissue.vertices, before)  # (NaN where it was NaN)
+    if where == "vertex":  # with the box held, the relaxation's message
+        held = sh.DrivenShear(at_rest, shear_rate=1e-2, dt=0.02, record_stride=10)
+        held.tissue.vertices[0, 0] = np.nan
+        with pytest.raises(UnstableError, match="into the passive relaxation"):
+            held.advance(10, active=False)

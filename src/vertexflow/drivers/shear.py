@@ -349,9 +349,20 @@ class DrivenShear(Simulation):
             if status == _dyn.STATUS_FLUSH:
                 chunks.append(self.drain())
                 continue
-            self._raise_for(status, info, False)
+            self._raise_for(status, info, active)
         chunks.append(self.drain())
         return concat_chunks(chunks)
+
+    def _inverted_message(self, cell: int, active: bool) -> tuple[str, str]:
+        """A cell that turned over with the box held is the relaxation's (``Simulation``'s
+        message); one that turned over while the box was sheared says so, with the strain."""
+        if not active:
+            return super()._inverted_message(cell, active)
+        rate = float(self.sparams[S_RATE])
+        return (f"{self._inverted_what(cell)} (t = {self.time:.6g}, box strain gamma = {self.gamma:.4g}) while "
+                f"sheared at shear_rate = {rate:g}. If it happens within a few steps of the start, dt = "
+                f"{self.dt:g} is too large; otherwise the shear was too fast for the step: lower shear_rate "
+                f"or dt (at dt = 0.02 a shear rate of 0.1 runs and 0.3 folds cells)"), "crushed"
 
     def get_state(self) -> dict[str, np.ndarray]:
         out = super().get_state()

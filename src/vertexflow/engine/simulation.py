@@ -368,15 +368,20 @@ class Simulation:
         numba.set_num_threads(self._threads)
         return CHUNKS_PER_THREAD * self._threads
 
+    def _inverted_what(self, cell: int) -> str:
+        """Which cell turned over, how it started and at which step: the head of every message."""
+        t = self.tissue
+        step0, X0, cv0, cs0 = self._start
+        area0 = t.geometry.cell_area(X0[cv0[cell, :cs0[cell]]])
+        return (f"cell {cell} ({int(t.cell_sides[cell])} sides; area {area0:.3g} at t = {step0 * self.dt:.6g}) "
+                f"inverted or folded (non-positive signed area) at step {self.step}")
+
     def _inverted_message(self, cell: int, active: bool) -> tuple[str, str]:
         """Why cell ``cell`` turned over, with the advice that fits the phase; and its cause
         (``"torn"`` or ``"crushed"``, see ``UnstableError``)."""
         t = self.tissue
         m = int(t.cell_sides[cell])
-        step0, X0, cv0, cs0 = self._start
-        area0 = t.geometry.cell_area(X0[cv0[cell, :cs0[cell]]])
-        what = (f"cell {cell} ({m} sides; area {area0:.3g} at t = {step0 * self.dt:.6g}) inverted or folded "
-                f"(non-positive signed area) at step {self.step}")
+        what = self._inverted_what(cell)
         if not active:
             why = ("a triangle cannot lose a side, so its T1s are refused" if m == 3
                    else "it shrank faster than its bonds could flip")
