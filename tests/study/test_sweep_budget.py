@@ -202,21 +202,25 @@ def test_a_task_after_the_deadline_returns_paused_and_touches_nothing(tmp_path):
 @pytest.mark.parametrize("mode, v, until", [("fixed", 0.003, 3.0), ("adaptive", 0.002, 8.0)])
 def test_slices_of_a_run_at_deadlines_make_the_uninterrupted_run(tmp_path, monkeypatch, mode, v, until):
     """Paused wherever the wall clock ends each slice, and resumed, a run is the uninterrupted one
-    (about 2 s of run, in slices of 0.5 s and more)."""
+    (in slices of a quarter of the uninterrupted run's wall time, then longer)."""
     cfg = vf.make_config(n_cells=60, seed=4, dt=0.01, relax=2.0, v=v, until=until, record_every=0.5,
                          snapshot_every=1000.0, dt_mode=mode)
     ref, out = tmp_path / "ref", tmp_path / "sliced"
+    t0 = time.perf_counter()
     run_simulation(cfg, ref)
-    # Calls of 50 ms, not 1 s: each slice is cut after several calls, at no set step.
-    monkeypatch.setattr(vf.runs.drive, "CALL_SECONDS", 0.05)
-    run_simulation(cfg, out, deadline=time.time() + 0.5)
+    # A slice from the run's own wall time here, so that a fast machine does not finish the run
+    # within the first slice and a slow one does not spend every slice resuming.
+    slice_s = 0.25 * (time.perf_counter() - t0)
+    # Calls of a tenth of a slice, not 1 s: each slice is cut after several calls, at no set step.
+    monkeypatch.setattr(vf.runs.drive, "CALL_SECONDS", slice_s / 10)
+    run_simulation(cfg, out, deadline=time.time() + slice_s)
     paused_at = []
     while not vf.runs.runner.is_finished(out):
         st = read_status(out)
         assert st["state"] == "paused" and "continue with the same command" in st["reason"]
         paused_at.append(st["time"])
         # Longer slices each time: a slow machine's resume never eats a whole slice for ever.
-        resume_run(out, deadline=time.time() + 0.5 * (len(paused_at) + 1))
+        resume_run(out, deadline=time.time() + slice_s * (len(paused_at) + 1))
     assert any(0.0 < t < cfg.duration for t in paused_at), paused_at  # paused in the driving
     assert_same_run(vf.open_run(ref), vf.open_run(out))
 
