@@ -209,7 +209,7 @@ SHEAR_PRESETS: dict[str, Preset] = {
                             Block((100, 200), "faster", 3),
                             *(Block((n,), "none", k, AQS) for n, k in {100: 2, 200: 2, 400: 1, 800: 1}.items()))),
     "paper+": Preset("paper+", (100, 200, 400, 800, 1600),
-                     _speeds(7.8e-2, 5.2e-3, 6, 60.0, 60.0) + _speeds(3e-3, 2e-4, 6, 60.0, 60.0), 16,
+                     tuple((v, 60.0) for v, _ in FAST_SHEAR_RATES) + _speeds(3e-3, 2e-4, 6, 60.0, 60.0), 16,
                      {**_SHEAR_BASE, "steady_window": 40.0},
                      "uniform shear beside the cluster study",
                      blocks=(*(Block((n,), "slowest", k, SLOWEST_RECORDING) for n, k in
