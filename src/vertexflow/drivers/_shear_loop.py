@@ -5,10 +5,9 @@ driver does not recompile the kernels."""
 from __future__ import annotations
 
 import numpy as np
-
-from ..engine import dynamics as _dyn
 from numba import prange
 
+from ..engine import dynamics as _dyn
 from ..engine._jit import kernel
 from ..engine.kernels import batches_shear_sum, is_finite, move_vertex, restore
 from ..engine.spaces.sheared import offset_of, shear_stress
