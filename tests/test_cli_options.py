@@ -154,7 +154,7 @@ def test_every_flag_sets_its_field(tmp_path, monkeypatch):
     monkeypatch.setattr("vertexflow.runs.runner.run_simulation", lambda cfg, out, **kw: seen.update(cfg=cfg))
     monkeypatch.setattr("vertexflow.cli._report_stop", lambda out: None)
     given = {"geometry": "sphere", "n_cells": 120, "Lambda": 0.2, "kappa": 0.02, "v": 0.002, "dt": 0.005,
-             "dt_mode": "adaptive", "dt_cap": 0.05, "l_T1": 0.004, "t1_ratio": 1.5, "seed": 7, "until": 1.5,
+             "dt_mode": "implicit", "dt_cap": 0.05, "implicit_tol": 2e-4, "l_T1": 0.004, "t1_ratio": 1.5, "seed": 7, "until": 1.5,
              "steady_window": 0.5, "steady_avalanches": 3, "relax": 10.0, "record_every": 0.5,
              "snapshot_every": 50.0, "conventions": "model", "polarity_transport": "project",
              "initial_points": "voronoi", "lloyd_steps": 2, "driver": "driven", "delta": 0.01, "rest_tol": 1e-5,

@@ -7,7 +7,8 @@ sphere through the runner (relaxation, driving, recording, snapshots, T1s). Stag
 loading the entry points of stage 1 from the cache as every process does: a collapse-tension
 measurement (FIRE and overdamped relaxations) and the settling of a snapshot to rest on the
 sphere, the same on the flat box after a driven run there, tiny quasistatic runs on both, and
-the uniform shear of the sheared box (a quasistatic strain step and a driven shear).
+the uniform shear of the sheared box (a quasistatic strain step and a driven shear), and the
+implicit steps of a slowly driven tissue.
 The two stages together are the one filling order of the kernels. It writes the entry points
 it called, in order, to MARKER (``_jit.write_entries``): the marker of a complete stage.
 """
@@ -60,6 +61,22 @@ def _sheared() -> None:
     sim.advance(50)
 
 
+def _implicit() -> None:
+    """The implicit steps (``engine.implicit``): a relaxed tiny tissue driven slowly, so that implicit
+    steps are taken and every kernel of theirs is called, on the sphere and the flat box."""
+    from .engine.mesh import periodic_tissue, sphere_tissue
+    from .engine.simulation import Simulation
+
+    for t in (sphere_tissue(20, 1, points="lloyd"), periodic_tissue(20, 1, points="lloyd")):
+        sim = Simulation(t, kappa=0.01, v=1e-4, dt=0.01, l_T1=0.002, record_stride=200, dt_cap=0.09,
+                         implicit_tol=1e-4)
+        try:
+            sim.advance(4000, active=False)
+            sim.advance(2000)
+        except Exception:  # whether this tiny tissue stays whole is no matter: its kernels are compiled
+            pass
+
+
 def main(argv: list[str]) -> None:
     os.environ.setdefault("VERTEXFLOW_WARMING", "1")  # this process is the one that compiles
     from .engine import _jit
@@ -87,6 +104,7 @@ def main(argv: list[str]) -> None:
                                   relax=1.0, dt=0.01, seed=1)
                 run_simulation(cfg, tmp / f"qs-{geometry}", checkpoint_every=1e9)
             _sheared()
+            _implicit()
         else:
             raise SystemExit(f"no stage {stage}: there are {len(_jit.STAGES)}")
     _jit.write_entries(mark)

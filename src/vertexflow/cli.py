@@ -39,7 +39,7 @@ err_console = Console(stderr=True, soft_wrap=True)
 
 #: The ``RunConfig`` fields that ``run`` takes as options, in the order of its help; the option of
 #: a field is ``--`` and its name in lower case with "-" for "_", unless ``FLAG_NAMES`` names it.
-RUN_FIELDS = ("geometry", "n_cells", "Lambda", "kappa", "v", "dt", "dt_mode", "dt_cap", "l_T1", "t1_ratio", "seed",
+RUN_FIELDS = ("geometry", "n_cells", "Lambda", "kappa", "v", "dt", "dt_mode", "dt_cap", "implicit_tol", "l_T1", "t1_ratio", "seed",
               "until", "steady_window", "steady_avalanches", "relax", "record_every", "snapshot_every",
               "conventions", "polarity_transport", "initial_points", "lloyd_steps", "initial_file", "initial_format",
               "driver", "delta", "rest_tol", "rest_max_time", "shear_rate", "kappa_gamma", "mu_gamma",

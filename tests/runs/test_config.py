@@ -69,3 +69,26 @@ def test_dt_beyond_the_t1_bound_is_refused():
     with pytest.raises(ConfigError, match=r"T1 threshold.*<= 0.02"):
         make_config(dt=0.03, l_T1=0.002)
     assert make_config(dt=0.03, l_T1=0.04).dt == 0.03
+
+
+def test_implicit_steps_resolve_their_cap_and_tolerance():
+    from vertexflow.runs.config import IMPLICIT_TOL, adaptive_dt_cap
+
+    cfg = make_config(dt_mode="implicit").resolved()
+    assert cfg.implicit and cfg.adaptive
+    assert cfg.implicit_tol == IMPLICIT_TOL
+    assert cfg.dt_cap == max(cfg.dt, adaptive_dt_cap(cfg.Lambda, cfg.kappa))
+    assert make_config(dt_mode="implicit", implicit_tol=1e-3).resolved().implicit_tol == 1e-3
+    assert make_config(dt_mode="adaptive").resolved().implicit_tol is None
+
+
+@pytest.mark.parametrize("kw,words", [
+    ({"implicit_tol": 1e-4}, "needs dt_mode = 'implicit'"),
+    ({"dt_mode": "adaptive", "implicit_tol": 1e-4}, "needs dt_mode = 'implicit'"),
+    ({"dt_mode": "implicit", "implicit_tol": -1.0}, "implicit_tol"),
+    ({"dt_mode": "implicit", "driver": "quasistatic", "delta": 0.02}, "for driven runs"),
+    ({"dt_mode": "implicit", "geometry": "sheared"}, "not for the sheared box"),
+])
+def test_implicit_steps_refuse_what_they_cannot_do(kw, words):
+    with pytest.raises(ValueError, match=words):
+        make_config(**kw)

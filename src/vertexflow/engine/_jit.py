@@ -150,7 +150,8 @@ WARMING_ENV = "VERTEXFLOW_WARMING"
 NO_WARMUP_ENV = "VERTEXFLOW_NO_WARMUP"
 #: The stages of the cache, in filling order, as (name, what it compiles, seconds on two cores).
 STAGES = (("driven", "the kernels of a driven run on the sphere", 60),
-          ("rest", "the remaining kernels (flat box, quasistatic driver, collapse tension, uniform shear)", 60))
+          ("rest", "the remaining kernels (flat box, quasistatic driver, collapse tension, uniform shear, "
+           "implicit steps)", 60))
 #: How many stages this process has loaded (or found it cannot load: it then compiles in place).
 _stages_loaded = 0
 _warm_lock = threading.RLock()

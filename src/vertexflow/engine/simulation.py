@@ -80,6 +80,9 @@ class Simulation:
         ``"project"`` (the authors' code: only re-projected onto the tangent plane).
     dt_cap : None for fixed steps ``dt``; else adaptive steps, multiples of ``dt`` up to
         ``dt_cap`` (``dynamics.adaptive_moves``; the time stays ``step * dt``).
+    implicit_tol : None, or implicit steps (``engine.implicit``) wherever they are at least
+        ``implicit.SWITCH`` explicit caps long, with this bound on their local error estimate
+        (sqrt(A0) per vertex); adaptive explicit moves up to ``dt_cap`` (required) elsewhere.
     renumber_every : renumber the tissue in memory along the Z-order curve of its cell centres
         every this many steps (rounded up to a multiple of ``record_stride``; 0: never; None:
         ``RENUMBER_STEPS`` for tissues of at least ``RENUMBER_MIN_CELLS`` cells, else never).
@@ -97,7 +100,8 @@ class Simulation:
 
     def __init__(self, tissue: Tissue, *, kappa: float, v: float, dt: float, l_T1: float,
                  t1_ratio: float = 1.25, record_stride: int = 100, polarity_transport: str = "corotate",
-                 dt_cap: float | None = None, threads: int = 1, renumber_every: int | None = None):
+                 dt_cap: float | None = None, threads: int = 1, renumber_every: int | None = None,
+                 implicit_tol: float | None = None):
         ensure_compiled()
         if polarity_transport not in dyn.ROTATION_FACTOR:
             raise ValueError(f"polarity_transport must be one of {sorted(dyn.ROTATION_FACTOR)}, "
@@ -128,6 +132,16 @@ class Simulation:
         if isinstance(renumber_every, bool) or not int(renumber_every) == renumber_every or renumber_every < 0:
             raise ValueError(f"renumber_every must be a whole number of steps, 0 or more, got {renumber_every!r}")
         self.renumber_every = int(renumber_every)
+        if implicit_tol is not None:
+            if dt_cap is None or not dt_cap > dt:
+                raise ValueError("implicit_tol: implicit steps need adaptive explicit moves (dt_cap > dt) for the "
+                                 "phases where they do not pay")
+            if not implicit_tol > 0:
+                raise ValueError(f"implicit_tol must be positive, got {implicit_tol!r}")
+            if self.renumber_every:
+                raise ValueError("implicit_tol: implicit steps do not run on a renumbered tissue (renumber_every = 0)")
+        self.implicit_tol = None if implicit_tol is None else float(implicit_tol)
+        self._be = None  # the implicit solver (engine.implicit.BackwardEuler), made at its first step
         #: The order the loop keeps the tissue in (``mesh.Numbering``); None: the tissue's own.
         self.numbering: Numbering | None = None
         # Cells that flips may move to overflow batches between two full rebuilds of the batch
@@ -237,6 +251,8 @@ class Simulation:
 
     def _advance(self, n_steps: int, active: bool, max_moves: int | None) -> Chunk:
         """``advance`` in the current ``numbering`` (None: the tissue's own)."""
+        if self.implicit_tol is not None:
+            return self._advance_implicit(n_steps, active, max_moves)
         num = self.numbering
         t, bl_prev = self._working()
         kind, params = self._geometry()
@@ -261,6 +277,91 @@ class Simulation:
                 self._to_own_ids(num, *rows)
             if max_moves is not None and status == dyn.STATUS_DONE:
                 break
+            if status == dyn.STATUS_FLUSH:
+                chunks.append(self.drain())
+                continue
+            self._raise_for(status, info, active)
+        chunks.append(self.drain())
+        return concat_chunks(chunks)
+
+    @property
+    def implicit(self):
+        """The implicit solver (``engine.implicit.BackwardEuler``) with its counters, or None."""
+        if self.implicit_tol is None:
+            return None
+        if self._be is None:
+            from .implicit import BackwardEuler
+
+            self._be = BackwardEuler(self._own, kappa=float(self.fparams[dyn.P_KAPPA]),
+                                     v=float(self.fparams[dyn.P_V]), tol=self.implicit_tol,
+                                     l_T1=float(self.fparams[dyn.P_LT1]))
+        return self._be
+
+    def _advance_implicit(self, n_steps: int, active: bool, max_moves: int | None) -> Chunk:
+        """``advance`` with implicit steps in the quiet phases (``engine.implicit``): each move ends
+        no later than the next recording step; it is implicit when the T1 window at the present
+        speeds allows at least ``SWITCH`` explicit caps and the step (halved until it does)
+        converges within its bounds, else the run takes adaptive explicit moves to the next
+        recording step. Every choice depends on the state alone."""
+        from . import implicit as im
+
+        t = self._own
+        kind, params = self._geometry()
+        be = self.implicit
+        dt = self.dt
+        m_switch = im.SWITCH * float(self.fparams[dyn.P_DTCAP]) / dt
+        l_T1 = float(self.fparams[dyn.P_LT1])
+        rs = self.record_stride
+        E = t.n_bonds
+        n_chunks = self._chunks()
+        moves0 = int(self.counters[dyn.C_MOVES])
+        done_total = 0
+        chunks = []
+        while done_total < n_steps:
+            if max_moves is not None and int(self.counters[dyn.C_MOVES]) - moves0 >= int(max_moves):
+                break
+            if (self._n_series[0] + 1 > self._series.shape[0] or self._n_bl[0] + 1 > self._bl.shape[0]
+                    or self._n_events[0] + E > self._events.shape[0]):
+                chunks.append(self.drain())
+            left = n_steps - done_total
+            m_max = min(left, rs - self.step % rs)
+            umax = be.velocity(t, active)
+            if not np.isfinite(umax):
+                self._raise_for(dyn.STATUS_NONFINITE, -1, active)
+            m = m_max
+            if m >= m_switch:
+                # no longer than the first bond reaching l_T1 at the present speeds needs
+                m = min(m, int(np.ceil(be.closing_time(t, m * dt) / dt)))
+            Xnew = None
+            while m >= m_switch:
+                Xnew = be.solve(t, m * dt, active)
+                if Xnew is not None:
+                    break
+                be.reject()
+                m = int(np.ceil(m * be.shorten)) if be.shorten is not None else m // 2
+            if Xnew is not None:
+                status, info = im.move_prescribed(
+                    t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
+                    t.polarity, t.traction, kind, params, self.fparams, active, self.step, m, rs,
+                    self.counters, self.tracker, self._bl_prev, self._series, self._n_series, self._bl,
+                    self._bl_step, self._n_bl, self._events, self._n_events, *self._work, n_chunks,
+                    self._batch_layout(), Xnew)
+                if status in (dyn.STATUS_DONE, dyn.STATUS_INVERTED, dyn.STATUS_TOPOLOGY):
+                    self.step += m
+                    done_total += m
+                self._raise_for(status, info, active)
+                continue
+            # adaptive explicit moves to the next recording step (or the end of the call)
+            k = m_max
+            moves_left = -1 if max_moves is None else int(max_moves) - (int(self.counters[dyn.C_MOVES]) - moves0)
+            done, status, info = dyn.advance(
+                t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
+                t.polarity, t.traction, kind, params, self.fparams, active, self.step, k, rs,
+                self.counters, self.tracker, self._bl_prev, self._series, self._n_series, self._bl,
+                self._bl_step, self._n_bl, self._events, self._n_events, *self._work, moves_left, n_chunks,
+                self._batch_layout())
+            self.step += int(done)
+            done_total += int(done)
             if status == dyn.STATUS_FLUSH:
                 chunks.append(self.drain())
                 continue
@@ -420,6 +521,8 @@ class Simulation:
         out["record_stride"] = np.array(self.record_stride, dtype=np.int64)
         out["geometry_params"] = np.array(t.geometry.params, dtype=np.float64)
         out["renumber_every"] = np.array(self.renumber_every, dtype=np.int64)
+        if self.implicit_tol is not None:
+            out["implicit_tol"] = np.array(self.implicit_tol, dtype=np.float64)
         if self.numbering is not None:
             for k in NUMBERING_ARRAYS:
                 out[f"numbering.{k}"] = getattr(self.numbering, k).copy()
@@ -462,7 +565,8 @@ class Simulation:
                   polarity_transport="corotate" if fp[dyn.P_ROT] == 1.0 else "project",
                   dt_cap=float(fp[dyn.P_DTCAP]) if fp[dyn.P_DTCAP] > fp[dyn.P_DT] else None,
                   # states written before renumbering existed were never renumbered
-                  renumber_every=int(state.get("renumber_every", 0)))
+                  renumber_every=int(state.get("renumber_every", 0)),
+                  implicit_tol=float(state["implicit_tol"]) if "implicit_tol" in state else None)
         if "numbering.cells" in state:
             num = Numbering(*(np.asarray(state[f"numbering.{k}"], dtype=np.int64).copy() for k in NUMBERING_ARRAYS))
             num.check(tissue)

@@ -35,6 +35,10 @@ DT_SPRING = 3.0
 #: two thirds of the stability bound ``DT_STABLE``: near the cap the stiffest area modes decay
 #: without overshoot (they blow up only above 0.2 to 0.25 at Lambda = 0.1, see DT_STABLE).
 DT_ADAPTIVE = 0.1
+#: Default bound on the local error estimate of an implicit step (``dt_mode = "implicit"``,
+#: ``engine.implicit``), sqrt(A0) per vertex: a twentieth of MODEL.md's l_T1, the error a fixed
+#: step of dt = 0.02 makes on a vertex moving at 0.05 and turning within one time unit.
+IMPLICIT_TOL = 1e-4
 
 #: Version of the layout of a run's config.toml; 1 is the layout without ``format_version``.
 FORMAT_VERSION = 3
@@ -184,7 +188,10 @@ class RunConfig(BaseModel):
     a whole multiple of ``dt`` (the floor), as large as the largest vertex speed and the shortest
     bond allow without a bond stepping over the T1 window, up to ``dt_cap`` (default
     ``adaptive_dt_cap``), and never past a recording time (``dynamics.adaptive_moves``;
-    docs/convergence.md has the study behind it).
+    docs/convergence.md has the study behind it); or ``implicit``: the adaptive moves where the
+    tissue moves fast, and backward-Euler steps with the energy's Hessian (``engine.implicit``)
+    in the quiet phases, as long as the T1 window and their error bound ``implicit_tol``
+    (default ``IMPLICIT_TOL``) allow, never past a recording time.
 
     Sheared box (``geometry`` ``sheared``; ``drivers.shear``, docs/shear.md): the flat box under
     Lees-Edwards conditions, no traction (``kappa`` and ``v`` unused), the box strain pulled
@@ -269,12 +276,16 @@ class RunConfig(BaseModel):
     rest_max_time: float = Field(5000.0, gt=0.0, le=1e7, description=(
         "Quasistatic: longest stretch of a relaxation without a new T1 before the load step is "
         "recorded as not at rest (zeta/(K A0))"))
-    dt_mode: Literal["fixed", "adaptive"] = Field("fixed", description=(
-        "fixed (every step dt) or adaptive (whole multiples of dt, as large as the vertex speeds and the "
-        "shortest bond allow, up to ``dt_cap``)"))
+    dt_mode: Literal["fixed", "adaptive", "implicit"] = Field("fixed", description=(
+        "fixed (every step dt), adaptive (whole multiples of dt, as large as the vertex speeds and the "
+        "shortest bond allow, up to ``dt_cap``) or implicit (adaptive moves, and backward-Euler steps in the "
+        "quiet phases up to the T1 window and ``implicit_tol``)"))
     dt_cap: float | None = Field(None, gt=0.0, description=(
-        "Largest adaptive step (zeta/(K A0)), at most the stability bound"),
+        "Largest adaptive explicit step (zeta/(K A0)), at most the stability bound"),
         json_schema_extra={"unset": f"max(dt, min({DT_ADAPTIVE:g} / (1 + Lambda), {DT_SPRING:g} / kappa))"})
+    implicit_tol: float | None = Field(None, gt=0.0, le=0.1, description=(
+        "Implicit steps: bound on their local error estimate |D - h u| / 2 per vertex (sqrt(A0))"),
+        json_schema_extra={"unset": f"{IMPLICIT_TOL:g} with dt_mode implicit"})
     shear_rate: float = Field(1e-3, gt=0.0, le=1.0, description=(
         "Sheared box: strain rate of the shear spring's far end (K A0/zeta), the analogue of ``v``; "
         "``until`` is then its strain"))
@@ -365,16 +376,19 @@ class RunConfig(BaseModel):
             if self.snapshot_every is not None and self.snapshot_every < self.delta:
                 raise ValueError(f"snapshot_every = {self.snapshot_every:g} is shorter than one load step "
                                  f"(delta = {self.delta:g}); for a quasistatic run it is a displacement")
+        if self.implicit_tol is not None and self.dt_mode != "implicit":
+            raise ValueError(f"implicit_tol = {self.implicit_tol:g} bounds the error of implicit steps: it needs "
+                             "dt_mode = 'implicit'")
         if self.dt_cap is not None:
-            if self.dt_mode != "adaptive":
+            if self.dt_mode == "fixed":
                 raise ValueError(f"dt_cap = {self.dt_cap:g} is the largest adaptive step: it needs "
-                                 "dt_mode = 'adaptive'")
+                                 "dt_mode = 'adaptive' or 'implicit'")
             top = stable_dt(self.Lambda, self.kappa)
             if not self.dt <= self.dt_cap <= top:
                 raise ValueError(f"dt_cap = {self.dt_cap:g} must be between dt = {self.dt:g} and the "
                                  f"stability bound {top:.4g} (Lambda = {self.Lambda:g}, kappa = {self.kappa:g})")
-        if self.dt_mode == "adaptive" and self.quasistatic:
-            raise ValueError("dt_mode = 'adaptive' is for driven runs: the quasistatic driver adapts the "
+        if self.dt_mode != "fixed" and self.quasistatic:
+            raise ValueError(f"dt_mode = '{self.dt_mode}' is for driven runs: the quasistatic driver adapts the "
                              "steps of its relaxations itself")
         if 0 < self.relax < self.dt:
             raise ValueError(f"relax = {self.relax:g} is shorter than one step (dt = {self.dt:g}): "
@@ -385,7 +399,7 @@ class RunConfig(BaseModel):
 
     def _check_sheared(self) -> None:
         if self.dt_mode != "fixed":
-            raise ValueError("dt_mode = 'adaptive' is not for the sheared box: the driven shear takes fixed steps")
+            raise ValueError(f"dt_mode = '{self.dt_mode}' is not for the sheared box: the driven shear takes fixed steps")
         bound = 1.0 / (self.mu_gamma * (G_AFFINE_BOUND + self.kappa_gamma))
         if self.dt > bound:
             raise ValueError(f"dt = {self.dt:g} is too large for the box strain (stability): with mu_gamma = "
@@ -431,15 +445,22 @@ class RunConfig(BaseModel):
             data["snapshot_every"] = max(1, round(self.snapshot_every / unit)) * unit
         if self.quasistatic and self.rest_tol is None:
             data["rest_tol"] = SHEAR_REST_TOL if self.sheared else self.kappa * self.delta / 100.0
-        if self.dt_mode == "adaptive" and self.dt_cap is None:
+        if self.dt_mode != "fixed" and self.dt_cap is None:
             data["dt_cap"] = max(self.dt, adaptive_dt_cap(self.Lambda, self.kappa))
+        if self.dt_mode == "implicit" and self.implicit_tol is None:
+            data["implicit_tol"] = IMPLICIT_TOL
         if self.lloyd_steps is None:
             data["lloyd_steps"] = default_lloyd_steps(self.n_cells)
         return RunConfig(**data)
 
     @property
     def adaptive(self) -> bool:
-        return self.dt_mode == "adaptive"
+        """Whether the explicit steps adapt (``dt_mode`` adaptive, or implicit between its implicit steps)."""
+        return self.dt_mode != "fixed"
+
+    @property
+    def implicit(self) -> bool:
+        return self.dt_mode == "implicit"
 
     @property
     def load_step(self) -> float:

@@ -159,6 +159,9 @@ class _Protocol:
             "checkpoint_time": self.checkpoint_time, "rows": self.rec.rows,
             "steady": self.steady_info,
         }
+        be = getattr(sim, "implicit", None)
+        if be is not None:  # why implicit steps fell back, since this process started the run
+            status["implicit_steps"] = be.summary()
         status.update(self.drive.status_values())
         write_toml(self.out / STATUS_FILE, {"status": status})
 

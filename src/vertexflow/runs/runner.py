@@ -173,7 +173,8 @@ def new_simulation(cfg: RunConfig, tissue, *, record_stride: int, threads: int =
         return DrivenShear(tissue, shear_rate=cfg.shear_rate, kappa_gamma=cfg.kappa_gamma, mu_gamma=cfg.mu_gamma,
                            drive="rate" if cfg.quasistatic else cfg.shear_drive, **common)
     return Simulation(tissue, kappa=cfg.kappa, v=0.0 if cfg.quasistatic else cfg.v,
-                      dt_cap=cfg.dt_cap if cfg.adaptive else None, **common)
+                      dt_cap=cfg.dt_cap if cfg.adaptive else None,
+                      implicit_tol=cfg.implicit_tol if cfg.implicit else None, **common)
 
 
 def simulation_from_state(cfg: RunConfig, state: dict, geometry) -> Simulation:
