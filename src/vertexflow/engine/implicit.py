@@ -27,8 +27,9 @@ by SciPy's SuperLU; the residual is exact, so the Jacobian's approximations (the
 chord of the sphere, the Hessian taken at the start) cost iterations, never accuracy.
 
 A step that does not converge in ``NEWTON_MAX`` iterations, whose factorisation fails, or that
-breaks either bound is retried at half its length; below ``SWITCH`` times the explicit cap the
-run takes explicit adaptive moves instead (avalanches: the speeds are high and an explicit move
+breaks either bound is retried at most half as long (ending before a bond enters the T1 window),
+at most ``MAX_TRIES`` times; below ``SWITCH`` times the explicit cap the run takes explicit
+adaptive moves instead (avalanches: the speeds are high and an explicit move
 is hundreds of times cheaper than a factorisation), and tries an implicit step again at the next
 recording time. Every choice depends on the state alone, so a run cut at recording times
 continues bit for bit.
@@ -51,6 +52,9 @@ NEWTON_MAX = 8
 #: Newton stops once the largest residual of a vertex displacement is below this (sqrt(A0)):
 #: far below every length the physics resolves, so that the step is the exact implicit step.
 NEWTON_TOL = 1e-10
+#: Implicit steps tried (each shorter) from one state before the run takes explicit moves to the
+#: next recording time: a flowing tissue that rejects three steps will reject more.
+MAX_TRIES = 3
 #: A Newton iteration that shrinks the residual by less than this factor refactorises the Jacobian
 #: at its iterate (full Newton); faster ones keep the factors (the chord method).
 REFACTOR_RATE = 0.1

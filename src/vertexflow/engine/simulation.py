@@ -333,12 +333,16 @@ class Simulation:
                 # no longer than the first bond reaching l_T1 at the present speeds needs
                 m = min(m, int(np.ceil(be.closing_time(t, m * dt) / dt)))
             Xnew = None
-            while m >= m_switch:
+            tries = 0
+            while m >= m_switch and tries < im.MAX_TRIES:
                 Xnew = be.solve(t, m * dt, active)
                 if Xnew is not None:
                     break
                 be.reject()
-                m = int(np.ceil(m * be.shorten)) if be.shorten is not None else m // 2
+                tries += 1
+                # at least halved, or ended before the bond that entered the T1 window does (the
+                # explicit moves then take its T1 at its own step)
+                m = min(int(m * be.shorten) if be.shorten is not None else m, m // 2)
             if Xnew is not None:
                 status, info = im.move_prescribed(
                     t.vertices, t.cell_vertices, t.cell_sides, t.vertex_cells, t.bonds, t.vertex_bonds,
