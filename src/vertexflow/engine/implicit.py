@@ -329,11 +329,13 @@ class BackwardEuler:
         self.reasons: dict[str, int] = {}
         self.last_reason = ""
         self.last_error = 0.0
-        #: Keep the factors from step to step (chord Newton across steps): faster, but a resumed
-        #: run is then not bit for bit the uninterrupted one. Off by default (measurements only).
-        self.reuse = False
+        #: Keep the factors from step to step (the chord method across steps) while the step length
+        #: and the topology stay: the Jacobian is a function of its birth state (``birth``), which a
+        #: checkpoint keeps, so a resumed run refactorises the same matrix and continues bit for bit.
+        self.reuse = True
         self._lu = None
-        self._lu_key = None
+        #: (X, T, polarity, h, kappa) at which the present factors were made, or None.
+        self._birth = None
         #: After a rejected step: the share of it to try next (None: half).
         self.shorten = None
 
@@ -343,6 +345,7 @@ class BackwardEuler:
         p = self._pattern
         if p is None or not p.matches(t.cell_vertices, t.cell_sides):
             p = self._pattern = Pattern(t.cell_vertices, t.cell_sides, t.n_vertices)
+            self._lu = self._birth = None
         return p
 
     def reject(self) -> None:
@@ -362,17 +365,40 @@ class BackwardEuler:
                 f"explicit moves ({why or 'none'}); {self.n_factor} factorisations, {self.n_newton} Newton "
                 f"iterations, {self.n_forces} force evaluations")
 
-    def _factor(self, t, X, h: float, kappa: float):
+    def birth_state(self) -> dict[str, np.ndarray]:
+        """The state the present factors were made from, for a checkpoint (empty: none)."""
+        if self._birth is None or not self.reuse:
+            return {}
+        X, T, p, h, kappa = self._birth
+        return {"implicit.birth_X": X.copy(), "implicit.birth_T": T.copy(), "implicit.birth_p": p.copy(),
+                "implicit.birth_hk": np.array([h, kappa])}
+
+    def restore_birth(self, t, state: dict) -> None:
+        """Make the factors of a checkpoint's ``birth_state`` again (on the tissue's topology, which
+        is the one they were made on: a new topology drops them before a checkpoint can keep them)."""
+        if "implicit.birth_X" not in state:
+            return
+        h, kappa = (float(x) for x in np.asarray(state["implicit.birth_hk"]))
+        saved = t.polarity
+        try:
+            t.polarity = np.ascontiguousarray(state["implicit.birth_p"], dtype=np.float64)
+            self._factor(t, np.ascontiguousarray(state["implicit.birth_X"], dtype=np.float64), h, kappa,
+                         np.ascontiguousarray(state["implicit.birth_T"], dtype=np.float64))
+        finally:
+            t.polarity = saved
+
+    def _factor(self, t, X, h: float, kappa: float, T):
         """The SuperLU factors of ``I + h T^T (H(X) + kappa B B^T) T`` (None, with the reason, when
-        a cell is inverted at ``X`` or the matrix is singular)."""
+        a cell is inverted at ``X`` or the matrix is singular); kept, with their birth state."""
         from scipy.sparse.linalg import splu
 
         from .hessian import reduced_blocks, scatter_blocks
 
         g = t.geometry
         pat = self._pattern_for(t)
+        self._lu = self._birth = None
         bad = reduced_blocks(X, t.cell_vertices, t.cell_sides, t.polarity, g.kind, g.params, float(t.K),
-                             float(t.A0), float(t.Lambda), kappa, self._T, self._blocks)
+                             float(t.A0), float(t.Lambda), kappa, T, self._blocks)
         if bad >= 0:
             self.last_reason = f"cell {bad} is inverted"
             return None
@@ -387,7 +413,32 @@ class BackwardEuler:
             self.last_reason = f"the Jacobian is singular ({e})"
             return None
         self.n_factor += 1
+        self._lu = lu
+        self._birth = (X.copy(), T.copy(), t.polarity.copy(), h, kappa)
         return lu
+
+    def accurate_step(self, t, active: bool, h_max: float, delta: float) -> float:
+        """The longest step, up to ``h_max``, whose error the velocities' rate of change predicts
+        within ``tol``: ``h^2 |du/dt| / 2 <= tol``, with ``du/dt`` from one explicit probe step of
+        ``delta`` (one force evaluation, after ``velocity``). It sees the stiff modes the filtered
+        estimate forgives, so it errs short: a stiff transient is left to the explicit moves,
+        and a flowing tissue costs no solve that would be rejected."""
+        g = t.geometry
+        xi = self._xi
+        np.multiply(self._U, delta, out=xi)
+        grad, centres, sarea, scratch, force = self._work
+        rmax, dmax, bad = be_residual(t.vertices, xi, self._T, t.cell_vertices, t.cell_sides, t.polarity,
+                                      t.traction, g.kind, g.params, float(t.K), float(t.A0), float(t.Lambda),
+                                      self.kappa if active else 0.0, self.v, delta, active, self._Xw, grad,
+                                      centres, sarea, scratch, force, self._traction, self._R)
+        self.n_forces += 1
+        if bad >= 0 or not np.isfinite(rmax):
+            return 0.0
+        # u(X + delta u) = (xi - R) / delta, so du/dt = (xi - R - delta u) / delta^2 = -R / delta^2
+        acc = max_norm2(self._R) / (delta * delta)
+        if acc == 0.0:
+            return h_max
+        return min(h_max, float(np.sqrt(2.0 * self.tol / acc)))
 
     def closing_time(self, t, h_max: float) -> float:
         """When the first bond would reach ``l_T1`` at the velocities of ``velocity`` (up to ``h_max``)."""
@@ -415,14 +466,14 @@ class BackwardEuler:
         g = t.geometry
         self.shorten = None
         kappa = self.kappa if active else 0.0
-        lu = None
-        if self.reuse and self._lu is not None and self._lu_key == (h, id(self._pattern)):
+        self._pattern_for(t)  # a new topology drops the factors
+        b = self._birth
+        if self.reuse and self._lu is not None and b[3] == h and b[4] == kappa:
             lu = self._lu
         else:
-            lu = self._factor(t, t.vertices, h, kappa)
+            lu = self._factor(t, t.vertices, h, kappa, self._T)
         if lu is None:
             return None
-        self._lu, self._lu_key = lu, (h, id(self._pattern))
         xi = self._xi
         np.multiply(self._U, h, out=xi)  # the explicit step as the first guess
         grad, centres, sarea, scratch, force = self._work
@@ -456,10 +507,9 @@ class BackwardEuler:
             if rmax > REFACTOR_RATE * r_prev:
                 # the Jacobian of the start has gone stale along the step (short bonds): Newton's
                 # own, at the present iterate
-                lu = self._factor(t, self._Xw, h, kappa)
+                lu = self._factor(t, self._Xw, h, kappa, self._T)
                 if lu is None:
                     return None
-                self._lu = lu
             r_prev = rmax
             delta = lu.solve(self._R.ravel())
             xi -= delta.reshape(xi.shape)

@@ -308,6 +308,8 @@ class Simulation:
         t = self._own
         kind, params = self._geometry()
         be = self.implicit
+        be.kappa = float(self.fparams[dyn.P_KAPPA])  # the drive may have changed them since
+        be.v = float(self.fparams[dyn.P_V])
         dt = self.dt
         m_switch = im.SWITCH * float(self.fparams[dyn.P_DTCAP]) / dt
         l_T1 = float(self.fparams[dyn.P_LT1])
@@ -332,6 +334,10 @@ class Simulation:
             if m >= m_switch:
                 # no longer than the first bond reaching l_T1 at the present speeds needs
                 m = min(m, int(np.ceil(be.closing_time(t, m * dt) / dt)))
+            if m >= m_switch and be.accurate_step(t, active, m * dt, dt) < m_switch * dt:
+                # the velocities change too fast for an implicit step worth its solve: its error
+                # would reject it (the step length itself stays, so that the factors are kept)
+                m = 0
             Xnew = None
             tries = 0
             while m >= m_switch and tries < im.MAX_TRIES:
@@ -527,6 +533,9 @@ class Simulation:
         out["renumber_every"] = np.array(self.renumber_every, dtype=np.int64)
         if self.implicit_tol is not None:
             out["implicit_tol"] = np.array(self.implicit_tol, dtype=np.float64)
+            if self._be is not None:
+                self._be._pattern_for(t)  # factors of an older topology are not kept
+                out.update(self._be.birth_state())
         if self.numbering is not None:
             for k in NUMBERING_ARRAYS:
                 out[f"numbering.{k}"] = getattr(self.numbering, k).copy()
@@ -576,6 +585,8 @@ class Simulation:
             num.check(tissue)
             sim.numbering = num
         sim.fparams[:] = fp
+        if sim.implicit_tol is not None:
+            sim.implicit.restore_birth(sim._own, state)
         sim.step = int(state["step"])
         sim._start = (sim.step, *sim._start[1:])
         if np.shape(state["counters"]) == (dyn.C_MOVES,):  # before the moves were counted
