@@ -39,7 +39,7 @@ import numpy as np
 from .. import __version__
 from ..drivers.collapse import MEASURED
 from ..analysis.report import TEAR_MARGIN, censor_time, trim_run_data  # noqa: F401 (the censoring rule)
-from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, run_dir, run_state
+from .sweep import INDEX_FILE, RUNS_DIR, Sweep, SweepError, check_run_name, run_dir, run_state
 
 REPORT_DIR = "report"
 
@@ -315,6 +315,8 @@ def _index_names(root: Path) -> tuple[dict, list[str]]:
         names = [r["name"] for r in data.get("runs", [])]
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, KeyError, TypeError) as err:
         raise SweepError(f"{index} is not a usable study index ({err})") from None
+    for name in names:  # before anything is opened or written under any of them
+        check_run_name(name, str(index))
     return data, names
 
 

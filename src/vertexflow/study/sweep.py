@@ -55,6 +55,7 @@ import itertools
 import json
 import math
 import os
+import re
 import signal
 import time
 import tomllib
@@ -280,8 +281,26 @@ def calibrate(n_cells: int = 200, steps: int = 3000) -> float:
 
 # --- the study directory ----------------------------------------------------------------------
 
+#: A run's name is the name of its folder (``runs/<name>``) and of its digest: letters, digits and
+#: ``_ . = + , -``, starting with a letter or digit, at most 200 characters, no ``..``. Every name
+#: ``run_name`` makes is one; a study file from elsewhere that names a path is refused.
+RUN_NAME = re.compile(r"[^\W_][\w.=+,-]{0,199}")
+
+
+def check_run_name(name: Any, where: str = "") -> str:
+    """``name`` if it is a run name (``RUN_NAME``), else ``SweepError`` saying why (a study file's run
+    names are data, never paths: no separator, no ``..``, not absolute)."""
+    if not isinstance(name, str) or not RUN_NAME.fullmatch(name) or ".." in name:
+        shown = repr(name) if not isinstance(name, str) or len(name) <= 80 else repr(name[:80] + "...")
+        raise SweepError(f"{where + ': ' if where else ''}run name {shown} is not allowed: a run's name is "
+                         "the name of its folder, 1 to 200 letters, digits and _ . = + , - (starting with a "
+                         "letter or digit, no '..'), never a path")
+    return name
+
+
 def run_dir(out: Path, name: str) -> Path:
-    return Path(out) / RUNS_DIR / name
+    """The folder of run ``name`` in the study ``out`` (``SweepError`` for a name that is not one)."""
+    return Path(out) / RUNS_DIR / check_run_name(name)
 
 
 def run_state(path: Path) -> str:
