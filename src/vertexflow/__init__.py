@@ -1,5 +1,11 @@
-"""vertexflow: vertex-model simulations of epithelial tissues driven by random cell traction."""
+"""vertexflow: vertex-model simulations of epithelial tissues driven by random cell traction.
 
+The public names below are imported on first use (``_LAZY``), so that ``import vertexflow`` (and
+the command line, which imports it at start-up) loads neither Numba nor SciPy, xarray or
+matplotlib until a command needs them.
+"""
+
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version as _version
 
 try:
@@ -8,27 +14,38 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+src"
 
 from .errors import ConfigError, TopologyError, UnstableError, VertexflowError
-from .engine.spaces import PeriodicBox, Sphere
-from .engine.mesh import Tissue, make_tissue, periodic_tissue, sphere_tissue, validate
 
-__all__ = [
-    "ConfigError", "PeriodicBox", "Sphere", "Tissue", "TopologyError", "UnstableError",
-    "VertexflowError", "__version__", "make_tissue", "periodic_tissue", "sphere_tissue", "validate",
-]
+#: Public name -> the module (relative to the package) that defines it.
+_LAZY = {
+    "PeriodicBox": "engine.spaces", "Sphere": "engine.spaces",
+    "Tissue": "engine.mesh", "make_tissue": "engine.mesh", "periodic_tissue": "engine.mesh",
+    "sphere_tissue": "engine.mesh", "validate": "engine.mesh",
+    "energy": "engine.energy", "energy_gradient": "engine.energy",
+    "Run": "runs.io", "open_run": "runs.io",
+    "RunConfig": "runs.config", "make_config": "runs.config",
+    "run_simulation": "runs.runner",
+    "CollapseTension": "drivers.collapse",
+    "TissueFileError": "formats.tissue_io", "read_tissue": "formats.tissue_io",
+    "tissue_from_arrays": "formats.tissue_io", "write_tissue": "formats.tissue_io",
+}
 
-from .engine.energy import energy, energy_gradient
-from .runs.io import Run, open_run
-from .runs.config import RunConfig, make_config
-from .runs.runner import run_simulation
+__all__ = sorted(["ConfigError", "TopologyError", "UnstableError", "VertexflowError", "__version__", *_LAZY])
 
-from .drivers.collapse import CollapseTension
-from .formats.tissue_io import TissueFileError, read_tissue, tissue_from_arrays, write_tissue
 
-__all__ += ["TissueFileError", "read_tissue", "tissue_from_arrays", "write_tissue"]
-__all__ += ["CollapseTension", "Run", "RunConfig", "energy", "energy_gradient", "make_config", "open_run", "run_simulation"]
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 # The old module paths of the flat layout (vertexflow.geometry, vertexflow.runner, ...) still
 # import, with a DeprecationWarning: docs/architecture.md lists them.
-from . import _moved
+from . import _moved  # noqa: E402
 
 _moved.install()

@@ -61,8 +61,9 @@ class _Package(types.ModuleType):
         raise AttributeError(f"module {self.__name__!r} has no attribute {name!r}")
 
     def __setattr__(self, name, value):
-        if (name in MOVED and isinstance(value, types.ModuleType) and name in self.__dict__
-                and not isinstance(self.__dict__[name], types.ModuleType)):
+        public = self.__dict__.get("_LAZY", {})
+        if name in MOVED and isinstance(value, types.ModuleType) and (
+                name in public or (name in self.__dict__ and not isinstance(self.__dict__[name], types.ModuleType))):
             return
         super().__setattr__(name, value)
 

@@ -7,28 +7,29 @@ draws on a matplotlib axis. See ``docs/analysis.md``.
 This package imports nothing from the simulation engine.
 """
 
-from ._base import Results, to_markdown_table
-from .avalanches import Avalanches, QuasistaticAvalanches, compare_velocities, plot_scan, plot_velocity_check
-from .durations import DurationScaling
-from .finite_size import FiniteSizeScaling
-from .flow_curve import FlowCurve
-from .powerlaw_fit import PowerLawFit
-from .pseudogap import PseudoGap, PseudoGapWindows
-from .relations import ScalingRelations
+from importlib import import_module
 
-__all__ = [
-    "Avalanches",
-    "DurationScaling",
-    "FiniteSizeScaling",
-    "FlowCurve",
-    "PowerLawFit",
-    "PseudoGap",
-    "PseudoGapWindows",
-    "QuasistaticAvalanches",
-    "Results",
-    "ScalingRelations",
-    "compare_velocities",
-    "plot_scan",
-    "plot_velocity_check",
-    "to_markdown_table",
-]
+#: Public name -> its module. Imported on first use, so that ``import vertexflow.analysis.cli`` (done
+#: by the command line at start-up) loads neither SciPy nor matplotlib.
+_NAMES = {
+    "Results": "_base", "to_markdown_table": "_base",
+    "Avalanches": "avalanches", "QuasistaticAvalanches": "avalanches", "compare_velocities": "avalanches",
+    "plot_scan": "avalanches", "plot_velocity_check": "avalanches",
+    "DurationScaling": "durations", "FiniteSizeScaling": "finite_size", "FlowCurve": "flow_curve",
+    "PowerLawFit": "powerlaw_fit", "PseudoGap": "pseudogap", "PseudoGapWindows": "pseudogap",
+    "ScalingRelations": "relations",
+}
+
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        value = getattr(import_module(f".{_NAMES[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_NAMES))

@@ -19,7 +19,6 @@ from typing import List, Optional
 
 import typer
 
-from .report import AnalysisOptions, analyze_runs, choices_text, not_measured_text, run_data_from_run, summary_markdown
 
 __all__ = ["analyze"]
 
@@ -49,6 +48,7 @@ def load_run(run, label: str, steady_from: float | None = None):
     enters up to (else None). A run left out gives ``(None, why, None)``. See the module
     docstring."""
     from ..study.digest import DigestError, make_digest
+    from .report import run_data_from_run
     from .report import TEAR_MARGIN, censor_time, trim_run_data
 
     name = Path(label).name
@@ -128,6 +128,8 @@ def analyze(
         _fail(str(err))
     if not runs:
         _fail(f"none of the {len(run_dirs)} runs can be analysed (see above)")
+    from .report import AnalysisOptions, analyze_runs, choices_text, not_measured_text, summary_markdown
+
     try:
         options = AnalysisOptions(steady_from=steady_from, dt_sample=dt_sample, xmin=xmin, xmax=xmax,
                                   lmin=lmin, lmax=lmax, n_boot=n_boot, seed=seed)
