@@ -219,3 +219,16 @@ def test_an_unreadable_initial_file_is_refused_with_a_reason(tmp_path, content):
     assert "not a readable vtu file: " in line and not line.rstrip().endswith(":")
     assert "Error" in line.split("not a readable vtu file: ")[1]  # at least the kind of failure
     assert not out.exists()
+
+
+def test_markup_in_a_sweep_file_appears_verbatim_in_its_error(tmp_path):
+    from typer.testing import CliRunner
+
+    from vertexflow.cli import app
+
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('[base]\nn_cells = 100\n[product]\nkapa = [0.1, 0.2]\n')
+    res = CliRunner().invoke(app, ["sweep", str(sweep), "--out", str(tmp_path / "o"), "--dry-run"])
+    assert res.exit_code == 2, res.output
+    assert "[product] has unknown parameter(s) kapa" in " ".join(res.output.split()), res.output
+    assert "Traceback" not in res.output

@@ -19,6 +19,7 @@ from typing import Any, Callable, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from .errors import ConfigError, VertexflowError
@@ -163,7 +164,8 @@ def _main(version: bool = typer.Option(False, "--version", callback=_version, is
 
 
 def _fail(message: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    # the message holds the user's own text (a sweep file's "[product]", a path): shown verbatim
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
     raise typer.Exit(code)
 
 
@@ -652,12 +654,12 @@ def reproduce(
 def _print_outcomes(res) -> None:
     """The runs that did not finish, each with its reason."""
     for name, why in res.stopped.items():
-        err_console.print(f"[bold yellow]stopped:[/] {name}: {why}", highlight=False)
+        err_console.print(f"[bold yellow]stopped:[/] {escape(f'{name}: {why}')}", highlight=False)
     if res.stopped:
         err_console.print(f"{len(res.stopped)} runs were stopped by the physics (kept up to the stop, not run again: "
                           "remove a run's directory and its digest to run it anew)", highlight=False)
     for name, why in {**res.invalid, **res.failed}.items():
-        err_console.print(f"[bold red]failed:[/] {name}: {why}", highlight=False)
+        err_console.print(f"[bold red]failed:[/] {escape(f'{name}: {why}')}", highlight=False)
 
 
 def _sweep_progress_printer():
@@ -696,7 +698,7 @@ def _report(out: Path, quiet: bool, to: Optional[Path] = None) -> None:
 
         for label, g in summary["groups"].items():
             if g.get("error"):
-                err_console.print(f"{label} ({g['runs']} runs): not analysed: {g['error']}", highlight=False)
+                err_console.print(escape(f"{label} ({g['runs']} runs): not analysed: {g['error']}"), highlight=False)
                 continue
             try:  # why a quantity is not measured, as the report says it
                 skipped = json.loads((dest / st.REPORT_DIR / st._slug(label) / "exponents.json").read_text())["skipped"]
@@ -777,7 +779,7 @@ def _print_plan(rows, out: Path, where: Where) -> None:
         c = r.get("config")
         state = (f"invalid: {r['reason']}" if r["state"] == "invalid"
                  else f"{r['state']} (digest)" if "digest" in r else r["state"])
-        table.add_row(r["name"], state,
+        table.add_row(escape(r["name"]), escape(state),
                       *(("", "", "", "") if c is None else
                         (str(c.n_cells), f"delta {c.load_step:g}" if c.quasistatic else f"{c.drive_rate:g}", f"{c.dt:g}",
                          f"{c.until:g}")),
@@ -796,7 +798,7 @@ def main() -> None:  # pragma: no cover
     try:
         app()
     except VertexflowError as e:
-        err_console.print(f"[bold red]error:[/] {e}")
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}")
         sys.exit(1)
 
 

@@ -92,3 +92,15 @@ def test_implicit_steps_resolve_their_cap_and_tolerance():
 def test_implicit_steps_refuse_what_they_cannot_do(kw, words):
     with pytest.raises(ValueError, match=words):
         make_config(**kw)
+
+
+def test_unknown_key_names_the_closest_public_one():
+    with pytest.raises(ConfigError) as e:
+        make_config(kapa=0.1)
+    msg = str(e.value)
+    assert "did you mean 'kappa'?" in msg and "initial_sha256" not in msg
+    with pytest.raises(ConfigError, match="did you mean 'Lambda'"):
+        make_config(lambda_=0.1)
+    with pytest.raises(ConfigError) as e:
+        make_config(zzzz=1)
+    assert "did you mean" not in str(e.value)

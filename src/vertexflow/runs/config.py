@@ -46,6 +46,8 @@ FORMAT_VERSION = 3
 TYPICAL_BOND = (2.0 / (3.0 * 3.0 ** 0.5)) ** 0.5
 
 _INT_FIELDS = ("n_cells", "seed", "lloyd_steps", "steady_avalanches")
+#: Fields a configuration records but no user sets: filled in from what the user gave.
+_FILLED_IN = ("initial_sha256",)
 #: Fields that take true or false.
 _BOOL_FIELDS = ("allow_large_dt",)
 #: Fields that take a name or a path, not a number.
@@ -574,8 +576,17 @@ def _explain(err: ValidationError) -> str:
     loc = ".".join(str(x) for x in e.get("loc", ())) or "config"
     msg = e.get("msg", "invalid")
     if e.get("type") == "extra_forbidden":
-        allowed = ", ".join(RunConfig.model_fields)
-        return f"unknown parameter '{loc}'; allowed: {allowed}"
+        import difflib
+
+        # the parameters a user sets (initial_sha256 is filled in from the tissue file)
+        public = [k for k in RunConfig.model_fields if k not in _FILLED_IN]
+        close = difflib.get_close_matches(loc, public, n=1, cutoff=0.6) or difflib.get_close_matches(
+            loc.lower(), [k.lower() for k in public], n=1, cutoff=0.6)
+        hint = ""
+        if close:
+            name = next(k for k in public if k.lower() == close[0].lower())
+            hint = f"; did you mean '{name}'?"
+        return f"unknown parameter '{loc}'{hint} (the parameters: {', '.join(public)})"
     msg = msg.removeprefix("Value error, ")
     if loc == "config":
         return msg
