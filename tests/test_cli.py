@@ -232,3 +232,18 @@ def test_markup_in_a_sweep_file_appears_verbatim_in_its_error(tmp_path):
     assert res.exit_code == 2, res.output
     assert "[product] has unknown parameter(s) kapa" in " ".join(res.output.split()), res.output
     assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("where", ["file", "file-deeper"])
+def test_an_out_through_a_file_is_one_line_and_exit_2(tmp_path, where):
+    from typer.testing import CliRunner
+
+    from vertexflow.cli import app
+
+    f = tmp_path / "afile"
+    f.write_text("x")
+    out = f / "x" if where == "file" else f / "x" / "y"
+    res = CliRunner().invoke(app, ["run", "--cells", "100", "--out", str(out), "-q"])
+    assert res.exit_code == 2, res.output
+    assert "is a file, not a folder" in " ".join(res.output.split()) and "Traceback" not in res.output
+    assert f.read_text() == "x"

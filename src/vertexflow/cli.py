@@ -199,6 +199,21 @@ def _build_config(config_file: Optional[Path], overrides: dict):
     return make_config(**values)
 
 
+def _check_out(out: Path, option: str = "--out") -> None:
+    """One line and exit 2, before any work, when the folder ``out`` cannot be made: a file on the
+    way, or a folder there that cannot be written."""
+    import os
+
+    p = Path(out).absolute()
+    for parent in (p, *p.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                _fail(f"{option} {out}: {parent} is a file, not a folder")
+            if parent != p and not os.access(parent, os.W_OK | os.X_OK):
+                _fail(f"{option} {out}: cannot create it in {parent} (no permission to write there)")
+            return
+
+
 def _run_options(checkpoint_every, check_every, threads=1):
     from .runs.runner import _check_options
 
@@ -306,6 +321,7 @@ def run(
         return
     if out is None:
         _fail("give the run directory to create with --out (or --resume DIR to continue one)")
+    _check_out(out)
     try:
         cfg = _build_config(config, fields)
     except ConfigError as e:
