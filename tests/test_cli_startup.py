@@ -47,3 +47,14 @@ def test_the_package_names_are_there_on_first_use():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["Tissue", "True", "True"]
+
+
+@pytest.mark.parametrize("module", ["engine.active", "engine.kernels", "engine.implicit", "drivers.collapse",
+                                    "analysis.report", "study.reproduce", "runs.io", "formats.tissue_io",
+                                    "viz.tissue"])
+def test_every_room_imports_first_in_a_fresh_process(module):
+    """With the package's names imported on first use, nothing imports a room's modules in a fixed
+    order any more: each must import first, alone, without meeting a half-made module."""
+    out = subprocess.run([sys.executable, "-c", f"import vertexflow.{module}"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]

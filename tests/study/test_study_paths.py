@@ -59,3 +59,15 @@ def test_report_of_a_tampered_study_refuses_and_writes_nothing_outside(tmp_path,
     assert not (tmp_path / "R").exists() or not any((tmp_path / "R").iterdir())
     assert not any(p.name.endswith(".digest.npz") for p in tmp_path.parent.glob("*.npz"))
     assert os.path.isdir(study)
+
+
+def test_a_missing_extra_is_named_in_one_line(monkeypatch):
+    import importlib.util
+
+    from vertexflow.study.sweep import jobqueue_cluster, require_extra
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "cryptography" else real(name, *a))
+    with pytest.raises(SweepError, match=r"needs cryptography, which is not installed: pip install 'vertexflow\[cluster\]'"):
+        jobqueue_cluster("slurm", jobs=1)
+    require_extra("cluster", ("os",), "nothing")  # present: no error

@@ -287,6 +287,17 @@ def calibrate(n_cells: int = 200, steps: int = 3000) -> float:
 RUN_NAME = re.compile(r"[^\W_][\w.=+,-]{0,199}")
 
 
+def require_extra(extra: str, modules: tuple[str, ...], what: str) -> None:
+    """``SweepError`` in one line, naming ``pip install 'vertexflow[EXTRA]'``, when one of ``modules``
+    is missing: before any work, not as a traceback from deep inside the library that needs it."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise SweepError(f"{what} needs {', '.join(m.replace('_', '-') for m in missing)}, which "
+                         f"{'is' if len(missing) == 1 else 'are'} not installed: pip install 'vertexflow[{extra}]'")
+
+
 def check_run_name(name: Any, where: str = "") -> str:
     """``name`` if it is a run name (``RUN_NAME``), else ``SweepError`` saying why (a study file's run
     names are data, never paths: no separator, no ``..``, not absolute)."""
@@ -911,11 +922,9 @@ def jobqueue_cluster(system: str, *, jobs: int, cores_per_job: int = 1, memory_p
     >>> run_sweep(Sweep.from_file("paper.toml"), "study", client=Client(cluster, security=cluster.security),
     ...           cluster=cluster, jobs=64)                              # doctest: +SKIP
     """
-    try:
-        import dask_jobqueue
-    except ImportError:
-        raise SweepError("a batch-system cluster needs dask-jobqueue: pip install dask-jobqueue") from None
+    require_extra("cluster", ("dask_jobqueue", "cryptography"), "a batch-system cluster (its TLS certificates)")
     import dask
+    import dask_jobqueue
     from distributed import Security
 
     if system not in JOBQUEUE:
