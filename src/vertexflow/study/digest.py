@@ -51,6 +51,28 @@ SNAPSHOT_KEYS = ("vertices", "cell_vertices", "cell_sides", "vertex_cells", "bon
                  "polarity", "traction")
 
 
+#: The most a digest may expand to in memory (bytes, all its members together): a digest of the
+#: largest shipped run is under 3 MB, so this leaves room for runs a thousand times longer while a
+#: crafted archive (a few MB that expand to GB) is refused before anything is decompressed.
+#: ``VERTEXFLOW_DIGEST_LIMIT`` (bytes) overrides it.
+MAX_DIGEST_BYTES = 2 * 1024 ** 3
+_LIMIT_ENV = "VERTEXFLOW_DIGEST_LIMIT"
+
+
+def digest_limit() -> int:
+    """``MAX_DIGEST_BYTES``, or the limit ``VERTEXFLOW_DIGEST_LIMIT`` gives (a positive whole number)."""
+    raw = os.environ.get(_LIMIT_ENV)
+    if raw is None:
+        return MAX_DIGEST_BYTES
+    try:
+        value = int(raw)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise DigestError(f"{_LIMIT_ENV} = {raw!r}: give the limit in bytes, a positive whole number")
+    return value
+
+
 class DigestError(VertexflowError):
     """A digest that cannot be used (truncated, altered, of another format); one line says why."""
 
@@ -277,10 +299,56 @@ def write_digest(digest: Digest, folder: str | Path, *, replace: bool = False) -
     return path
 
 
+def check_members(path: Path, limit: int | None = None) -> None:
+    """Refuse, before anything is decompressed, a digest whose members would take more than
+    ``limit`` bytes (default ``digest_limit()``) or are not plain numeric arrays: the archive's
+    declared sizes (which bound what ``zipfile`` decompresses) and every member's ``.npy`` header
+    (its dtype and shape, which bound what NumPy allocates) are read and checked first."""
+    limit = digest_limit() if limit is None else limit
+    with zipfile.ZipFile(path) as zf:
+        infos = zf.infolist()
+        if "header.npy" not in {i.filename for i in infos}:
+            raise DigestError(f"{path} is not a vertexflow digest (no header)")
+        declared = sum(i.file_size for i in infos)
+        if declared > limit:
+            raise DigestError(f"{path}: its members expand to {declared} bytes, beyond the limit of {limit} "
+                              f"(set {_LIMIT_ENV} to read larger digests)")
+        total = 0
+        for info in infos:
+            name = info.filename
+            if not name.endswith(".npy") or "/" in name:
+                raise DigestError(f"{path}: member {name!r} is not an array of a digest")
+            with zf.open(info) as f:
+                try:
+                    major, minor = np.lib.format.read_magic(f)
+                    if (major, minor) == (1, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+                    elif (major, minor) == (2, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+                    else:
+                        raise ValueError(f"format version {major}.{minor}")
+                except ValueError as err:
+                    raise DigestError(f"{path}: member {name!r} has no readable array header ({err})") from None
+            if dtype.hasobject or dtype.kind not in "biufcSU":
+                raise DigestError(f"{path}: member {name!r} holds {dtype} data, not plain numbers or bytes "
+                                  "(a digest never holds objects)")
+            nbytes = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+            if nbytes > info.file_size:
+                raise DigestError(f"{path}: member {name!r} declares a {'x'.join(map(str, shape))} array of "
+                                  f"{dtype} ({nbytes} bytes) in {info.file_size} bytes")
+            total += nbytes
+        if total > limit:
+            raise DigestError(f"{path}: its arrays take {total} bytes, beyond the limit of {limit}")
+
+
 def read_digest(path: str | Path) -> Digest:
-    """Read and check a digest; ``DigestError`` (one line) if it is not a usable one."""
+    """Read and check a digest; ``DigestError`` (one line) if it is not a usable one.
+
+    The archive's members are checked before anything is decompressed (``check_members``: sizes
+    within ``digest_limit()``, plain numeric arrays only)."""
     path = Path(path)
     try:
+        check_members(path)
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
@@ -296,7 +364,9 @@ def read_digest(path: str | Path) -> Digest:
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise DigestError(f"{path} is not a vertexflow digest (format {header.get('format') if isinstance(header, dict) else None!r})")
     version = header.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise DigestError(f"{path} has a broken header (format_version {version!r} is not a whole number >= 1)")
+    if version > FORMAT_VERSION:
         raise DigestError(f"{path} is a digest of format version {version}, newer than this vertexflow reads "
                           f"({FORMAT_VERSION}); upgrade vertexflow")
     want = header.pop("arrays_sha256", None)
