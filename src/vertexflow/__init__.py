@@ -13,7 +13,7 @@ try:
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+src"
 
-from .errors import ConfigError, TopologyError, UnstableError, VertexflowError
+from .errors import ConfigError, TopologyError, UnstableError, VertexflowError  # noqa: F401 (public)
 
 #: Public name -> the module (relative to the package) that defines it.
 _LAZY = {

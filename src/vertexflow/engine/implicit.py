@@ -458,11 +458,9 @@ class BackwardEuler:
                                       active, grad, centres, sarea, scratch, force, self._U))
 
     def solve(self, t, h: float, active: bool):
-        """The backward-Euler step of length ``h`` from the tissue's state (after ``velocity``)."""
-        from scipy.sparse.linalg import splu
-
-        from .hessian import reduced_blocks, scatter_blocks
-
+        """The backward-Euler step of length ``h`` from the tissue's state (after ``velocity``): the
+        new positions (V, 3; a work array, valid until the next call), or None with the reason in
+        ``last_reason`` and, where it knows, the share of ``h`` to try next in ``shorten``."""
         g = t.geometry
         self.shorten = None
         kappa = self.kappa if active else 0.0

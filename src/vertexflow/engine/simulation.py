@@ -312,7 +312,6 @@ class Simulation:
         be.v = float(self.fparams[dyn.P_V])
         dt = self.dt
         m_switch = im.SWITCH * float(self.fparams[dyn.P_DTCAP]) / dt
-        l_T1 = float(self.fparams[dyn.P_LT1])
         rs = self.record_stride
         E = t.n_bonds
         n_chunks = self._chunks()
