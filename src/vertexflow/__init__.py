@@ -6,6 +6,7 @@ matplotlib until a command needs them.
 """
 
 from importlib import import_module
+from typing import TYPE_CHECKING
 from importlib.metadata import PackageNotFoundError, version as _version
 
 try:
@@ -30,6 +31,17 @@ _LAZY = {
 }
 
 __all__ = sorted(["ConfigError", "TopologyError", "UnstableError", "VertexflowError", "__version__", *_LAZY])
+
+
+if TYPE_CHECKING:  # for type checkers and the API docs; at run time ``__getattr__`` imports them
+    from .drivers.collapse import CollapseTension
+    from .engine.energy import energy, energy_gradient
+    from .engine.mesh import Tissue, make_tissue, periodic_tissue, sphere_tissue, validate
+    from .engine.spaces import PeriodicBox, Sphere
+    from .formats.tissue_io import TissueFileError, read_tissue, tissue_from_arrays, write_tissue
+    from .runs.config import RunConfig, make_config
+    from .runs.io import Run, open_run
+    from .runs.runner import run_simulation
 
 
 def __getattr__(name: str):

@@ -8,6 +8,7 @@ This package imports nothing from the simulation engine.
 """
 
 from importlib import import_module
+from typing import TYPE_CHECKING
 
 #: Public name -> its module. Imported on first use, so that ``import vertexflow.analysis.cli`` (done
 #: by the command line at start-up) loads neither SciPy nor matplotlib.
@@ -21,6 +22,17 @@ _NAMES = {
 }
 
 __all__ = sorted(_NAMES)
+
+
+if TYPE_CHECKING:  # for type checkers and the API docs; at run time ``__getattr__`` imports them
+    from ._base import Results, to_markdown_table
+    from .avalanches import Avalanches, QuasistaticAvalanches, compare_velocities, plot_scan, plot_velocity_check
+    from .durations import DurationScaling
+    from .finite_size import FiniteSizeScaling
+    from .flow_curve import FlowCurve
+    from .powerlaw_fit import PowerLawFit
+    from .pseudogap import PseudoGap, PseudoGapWindows
+    from .relations import ScalingRelations
 
 
 def __getattr__(name: str):
