@@ -27,7 +27,7 @@ def test_type_range_and_default(name, kind, bounds, default):
 
 @pytest.mark.parametrize("name, choices, default", [
     ("geometry", ("sphere", "periodic", "sheared"), "sphere"),
-    ("dt_mode", ("fixed", "adaptive"), "fixed"),
+    ("dt_mode", ("fixed", "adaptive", "implicit"), "fixed"),
     ("initial_format", ("topospam", "vtu", "vtk"), "from the extension"),
 ])
 def test_the_choices_of_a_literal_field(name, choices, default):
