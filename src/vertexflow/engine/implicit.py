@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import kernel
+from .active import add_traction
 from .dynamics import (C_MOVES, P_A0, P_DT, P_K, P_KAPPA, P_LAMBDA, P_LNEW, P_LT1, P_ROT, P_V, STATUS_DONE,
                        STATUS_INVERTED, STATUS_NONFINITE, STATUS_TOPOLOGY, batches_for, cell_pass, move_all_by,
                        record_sample, t1_phase)
@@ -109,17 +110,9 @@ def be_residual(X0, xi, T, cell_vertices, cell_sides, polarity, traction0, kind,
                 sx += dx
                 sy += dy
                 sz += dz
-            px = polarity[c, 0]
-            py = polarity[c, 1]
-            pz = polarity[c, 2]
-            f = traction0[c] - kappa * ((px * sx + py * sy + pz * sz) / M - v * h)
-            traction[c] = f
-            s = f / M
-            for k in range(M):
-                q = cell_vertices[c, k]
-                force[q, 0] += s * px
-                force[q, 1] += s * py
-                force[q, 2] += s * pz
+            traction[c] = traction0[c] - kappa * ((polarity[c, 0] * sx + polarity[c, 1] * sy
+                                                    + polarity[c, 2] * sz) / M - v * h)
+        add_traction(cell_vertices, cell_sides, polarity, traction, force)
     rmax = 0.0
     for m in range(V):
         for i in range(2):
@@ -143,14 +136,7 @@ def tangent_velocity(X, T, cell_vertices, cell_sides, polarity, traction, kind, 
         force[m, 1] = -grad[m, 1]
         force[m, 2] = -grad[m, 2]
     if active:
-        for c in range(cell_sides.shape[0]):
-            M = cell_sides[c]
-            s = traction[c] / M
-            for k in range(M):
-                q = cell_vertices[c, k]
-                force[q, 0] += s * polarity[c, 0]
-                force[q, 1] += s * polarity[c, 1]
-                force[q, 2] += s * polarity[c, 2]
+        add_traction(cell_vertices, cell_sides, polarity, traction, force)
     umax = 0.0
     for m in range(V):
         u2 = 0.0
@@ -329,10 +315,9 @@ class BackwardEuler:
         self.reasons: dict[str, int] = {}
         self.last_reason = ""
         self.last_error = 0.0
-        #: Keep the factors from step to step (the chord method across steps) while the step length
-        #: and the topology stay: the Jacobian is a function of its birth state (``birth``), which a
-        #: checkpoint keeps, so a resumed run refactorises the same matrix and continues bit for bit.
-        self.reuse = True
+        # The factors are kept from step to step (the chord method across steps) while the step
+        # length and the topology stay: the Jacobian is a function of its birth state, which a
+        # checkpoint keeps, so a resumed run refactorises the same matrix and continues bit for bit.
         self._lu = None
         #: (X, T, polarity, h, kappa) at which the present factors were made, or None.
         self._birth = None
@@ -367,7 +352,7 @@ class BackwardEuler:
 
     def birth_state(self) -> dict[str, np.ndarray]:
         """The state the present factors were made from, for a checkpoint (empty: none)."""
-        if self._birth is None or not self.reuse:
+        if self._birth is None:
             return {}
         X, T, p, h, kappa = self._birth
         return {"implicit.birth_X": X.copy(), "implicit.birth_T": T.copy(), "implicit.birth_p": p.copy(),
@@ -466,7 +451,7 @@ class BackwardEuler:
         kappa = self.kappa if active else 0.0
         self._pattern_for(t)  # a new topology drops the factors
         b = self._birth
-        if self.reuse and self._lu is not None and b[3] == h and b[4] == kappa:
+        if self._lu is not None and b[3] == h and b[4] == kappa:
             lu = self._lu
         else:
             lu = self._factor(t, t.vertices, h, kappa, self._T)
