@@ -14,7 +14,7 @@ import vertexflow as vf
 SRC = Path(vf.__file__).resolve().parent
 
 #: The layers, bottom up: a module may import from its own layer and the layers below it.
-LAYERS = (("errors", "schema"), ("engine",), ("formats",), ("drivers",), ("runs", "_warmup"), ("analysis",),
+LAYERS = (("errors", "schema", "_lazy"), ("engine",), ("formats",), ("drivers",), ("runs", "_warmup"), ("analysis",),
           ("viz",), ("study",), ("cli", "__main__"))
 LAYER = {room: i for i, rooms in enumerate(LAYERS) for room in rooms}
 #: Modules outside the order: the package's front door (it gathers the public API of every room)

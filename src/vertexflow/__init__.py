@@ -5,7 +5,7 @@ the command line, which imports it at start-up) loads neither Numba nor SciPy, x
 matplotlib until a command needs them.
 """
 
-from importlib import import_module
+from ._lazy import lazy_names
 from typing import TYPE_CHECKING
 from importlib.metadata import PackageNotFoundError, version as _version
 
@@ -44,16 +44,7 @@ if TYPE_CHECKING:  # for type checkers and the API docs; at run time ``__getattr
     from .runs.runner import run_simulation
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_names(__name__, _LAZY, globals())
 
 
 # The old module paths of the flat layout (vertexflow.geometry, vertexflow.runner, ...) still

@@ -7,7 +7,7 @@ draws on a matplotlib axis. See ``docs/analysis.md``.
 This package imports nothing from the simulation engine.
 """
 
-from importlib import import_module
+from .._lazy import lazy_names
 from typing import TYPE_CHECKING
 
 #: Public name -> its module. Imported on first use, so that ``import vertexflow.analysis.cli`` (done
@@ -35,13 +35,4 @@ if TYPE_CHECKING:  # for type checkers and the API docs; at run time ``__getattr
     from .relations import ScalingRelations
 
 
-def __getattr__(name: str):
-    if name in _NAMES:
-        value = getattr(import_module(f".{_NAMES[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_NAMES))
+__getattr__, __dir__ = lazy_names(__name__, _NAMES, globals())

@@ -10,7 +10,7 @@ imported on first use, so that ``import vertexflow.viz.cli`` (done by the comman
 start-up) does not load matplotlib.
 """
 
-from importlib import import_module
+from .._lazy import lazy_names
 
 _NAMES = {
     "COLUMN_WIDTH": "_style", "PAGE_WIDTH": "_style", "journal_style": "_style",
@@ -25,13 +25,4 @@ _NAMES = {
 __all__ = sorted(_NAMES)
 
 
-def __getattr__(name: str):
-    if name in _NAMES:
-        value = getattr(import_module(f".{_NAMES[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_NAMES))
+__getattr__, __dir__ = lazy_names(__name__, _NAMES, globals())
